@@ -1,0 +1,674 @@
+// The `moebius` command: deform, interpolate and measure OBJ meshes from the shell.
+//
+// Exit status: 0 done, 2 bad input or arguments (nothing written), 3 the solver did not
+// converge (nothing written but the --report). Every error is caught here, so no input crashes.
+#include <algorithm>
+#include <cctype>
+#include <cerrno>
+#include <chrono>
+#include <climits>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <exception>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <new>
+#include <set>
+#include <stdexcept>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "moebius/deform.h"
+#include "moebius/io.h"
+#include "moebius/measures.h"
+#include "moebius/mesh.h"
+#include "moebius/types.h"
+
+namespace {
+
+using moebius::Index;
+
+constexpr const char* kVersion = "0.1.0";
+
+constexpr int kExitSuccess = 0;
+constexpr int kExitBadInput = 2;
+constexpr int kExitNotConverged = 3;
+
+/// A malformed command line: reported with a hint to --help.
+class UsageError : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+std::string format(const char* pattern, double value) {
+  char buffer[64];
+  std::snprintf(buffer, sizeof buffer, pattern, value);
+  return buffer;
+}
+
+std::string usage() {
+  // The defaults shown are the library's, so the help cannot drift from the code.
+  const moebius::DeformOptions defaults;
+  return std::string("moebius ") + kVersion +
+         " - deform and measure meshes with piecewise Möbius transformations\n"
+         "\n"
+         "usage:\n"
+         "  moebius deform REST.obj PINS.csv -o OUT.obj [--mode amap|mc|iap] [--dim auto|2|3]\n"
+         "          [--alpha-inv A] [--max-iters N] [--tolerance T] [--report REPORT.json]\n"
+         "  moebius interpolate A.obj B.obj -o OUT.obj --t T [--mc]      (T may be <0 or >1)\n"
+         "  moebius measure REST.obj DEFORMED.obj [--json]\n"
+         "  moebius --help | --version\n"
+         "\n"
+         "deform: moves the pinned vertices exactly to their targets and the rest of the mesh\n"
+         "by piecewise Möbius transformations. OUT.obj keeps the vertex order, the polygon faces\n"
+         "and the texture coordinates of REST.obj.\n"
+         "  -o OUT.obj          the deformed mesh to write\n"
+         "  --mode MODE         amap: as-Möbius-as-possible (default); mc: exact metric-conformal\n"
+         "                      (length cross-ratios kept); iap: exact intersection angles (2D)\n"
+         "  --dim DIM           auto: planar meshes in the plane, others in space (default);\n"
+         "                      2: planar solve (the mesh must be planar); 3: space solve\n"
+         "  --alpha-inv A       inversion control, A >= 0 (default 0.1 planar, 0.5 space)\n"
+         "  --max-iters N       iteration limit, N >= 1 (default " +
+         std::to_string(defaults.maxIterations) +
+         ")\n"
+         "  --tolerance T       relative constraint tolerance, T > 0 (default " +
+         format("%g", defaults.tolerance) +
+         ")\n"
+         "  --report FILE       write a JSON report: iterations, seconds, converged, energy,\n"
+         "                      max_constraint_error, max_pin_error and the per-iteration\n"
+         "                      history. It is written even when the solver does not converge\n"
+         "                      (with \"converged\": false), so pipelines can inspect the run.\n"
+         "  PINS.csv holds one pin a line, 'index x y z': 0-based vertex index in OBJ order and\n"
+         "  target position; blank lines and lines starting with # are skipped.\n"
+         "\n"
+         "interpolate: the shape at time T between A.obj (T = 0) and B.obj (T = 1), which must\n"
+         "have the same vertices and faces; --mc keeps it metric-conformal. Not available in\n"
+         "this build yet: the arguments are checked, then it exits with status 2.\n"
+         "\n"
+         "measure: conformal distortion of DEFORMED.obj against REST.obj (same vertices and\n"
+         "faces): quasiconformal, metric-conformal and intersection-angle errors, concyclicity,\n"
+         "polygon cross-ratio change and flipped faces; --json prints them as one JSON object.\n"
+         "\n"
+         "exit status:\n"
+         "  0  done\n"
+         "  2  bad input or arguments; the message names the file, line or element, and no\n"
+         "     output file is written\n"
+         "  3  the solver did not converge; OUT.obj is not written (the --report is)\n";
+}
+
+// ---------------------------------------------------------------------------------------------
+// Command-line parsing.
+
+/// Options and positional arguments of one command; options given twice keep the last value.
+struct CommandLine {
+  std::vector<std::string> positionals;
+  std::map<std::string, std::string> values;
+  std::set<std::string> flags;
+  bool help = false;
+
+  const std::string* value(const std::string& option) const {
+    const auto found = values.find(option);
+    return found == values.end() ? nullptr : &found->second;
+  }
+  bool flag(const std::string& option) const { return flags.count(option) != 0; }
+};
+
+CommandLine parseCommandLine(const std::string& command, const std::vector<std::string>& args,
+                             const std::set<std::string>& valueOptions,
+                             const std::set<std::string>& flagOptions) {
+  CommandLine line;
+  bool onlyPositionals = false;
+  for (std::size_t a = 0; a < args.size(); ++a) {
+    const std::string& arg = args[a];
+    if (onlyPositionals || arg.size() < 2 || arg[0] != '-') {
+      line.positionals.push_back(arg);
+      continue;
+    }
+    if (arg == "--") {
+      onlyPositionals = true;
+      continue;
+    }
+    if (arg == "-h" || arg == "--help") {
+      line.help = true;
+      continue;
+    }
+    // Long options also accept the --name=value spelling.
+    const std::size_t equals = arg.find('=');
+    const bool hasInlineValue = arg.compare(0, 2, "--") == 0 && equals != std::string::npos;
+    const std::string name = hasInlineValue ? arg.substr(0, equals) : arg;
+    if (valueOptions.count(name) != 0) {
+      if (hasInlineValue) {
+        line.values[name] = arg.substr(equals + 1);
+      } else if (a + 1 < args.size()) {
+        // The next argument is the value even when it starts with '-' ("--t -0.5").
+        line.values[name] = args[++a];
+      } else {
+        throw UsageError("option " + name + " needs a value");
+      }
+    } else if (flagOptions.count(name) != 0) {
+      if (hasInlineValue) throw UsageError("option " + name + " takes no value");
+      line.flags.insert(name);
+    } else {
+      throw UsageError("unknown option '" + arg + "' for '" + command + "'");
+    }
+  }
+  return line;
+}
+
+void requirePositionals(const std::string& command, const CommandLine& line, std::size_t count,
+                        const std::string& what) {
+  if (line.positionals.size() < count) {
+    throw UsageError(command + " needs " + what);
+  }
+  if (line.positionals.size() > count) {
+    throw UsageError(command + " takes " + what + ", but '" + line.positionals[count] +
+                     "' is one argument too many");
+  }
+}
+
+const std::string& requireValue(const std::string& command, const CommandLine& line,
+                                const std::string& option, const std::string& what) {
+  const std::string* value = line.value(option);
+  if (value == nullptr) throw UsageError(command + " needs " + option + " " + what);
+  return *value;
+}
+
+double parseFiniteNumber(const std::string& option, const std::string& text) {
+  const char* begin = text.c_str();
+  char* end = nullptr;
+  // strtod would skip leading blanks and accept "nan" or "inf"; neither is a valid number here.
+  const bool blankStart = text.empty() || std::isspace(static_cast<unsigned char>(text[0]));
+  const double value = blankStart ? NAN : std::strtod(begin, &end);
+  if (blankStart || end != begin + text.size() || !std::isfinite(value)) {
+    throw UsageError(option + " needs a finite number, got '" + text + "'");
+  }
+  return value;
+}
+
+int parsePositiveInteger(const std::string& option, const std::string& text) {
+  const char* begin = text.c_str();
+  char* end = nullptr;
+  errno = 0;
+  const bool digitStart = !text.empty() && std::isdigit(static_cast<unsigned char>(text[0]));
+  const long long value = digitStart ? std::strtoll(begin, &end, 10) : 0;
+  if (!digitStart || end != begin + text.size() || errno == ERANGE || value < 1 ||
+      value > INT_MAX) {
+    throw UsageError(option + " needs a whole number from 1 to " + std::to_string(INT_MAX) +
+                     ", got '" + text + "'");
+  }
+  return static_cast<int>(value);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Input and output.
+
+void requireInputFile(const std::string& path) {
+  std::error_code error;
+  const auto status = std::filesystem::status(path, error);
+  if (!std::filesystem::exists(status)) throw moebius::ParseError(path + ": no such file");
+  if (std::filesystem::is_directory(status)) {
+    throw moebius::ParseError(path + ": is a directory, not a file");
+  }
+}
+
+/// Fails before any work when the file could not be created later (its directory is missing).
+void requireOutputDirectory(const std::string& path) {
+  const std::filesystem::path parent = std::filesystem::path(path).parent_path();
+  std::error_code error;
+  if (!parent.empty() && !std::filesystem::is_directory(parent, error)) {
+    throw moebius::Error(path + ": cannot write the file, directory '" + parent.string() +
+                         "' does not exist");
+  }
+}
+
+/// Builds the mesh of an OBJ, naming the file in the library's message.
+moebius::PolygonMesh buildMesh(const moebius::ObjMesh& obj, const std::string& path) {
+  try {
+    return moebius::PolygonMesh(obj.positions, obj.faces);
+  } catch (const moebius::InvalidMeshError& error) {
+    throw moebius::InvalidMeshError(path + ": " + error.what());
+  }
+}
+
+/// A face the way the OBJ file spells it (1-based), or a note that there is none.
+std::string describeFace(const moebius::PolygonList& faces, Index face) {
+  if (face >= faces.size()) return "no such face";
+  std::string text = "'f";
+  for (Index corner = 0; corner < faces.degree(face); ++corner) {
+    text += " " + std::to_string(faces.vertex(face, corner) + 1);
+  }
+  return text + "'";
+}
+
+/// Two shapes of one mesh: the same number of vertices and the same faces, in the same order.
+void requireSameMesh(const moebius::ObjMesh& first, const std::string& firstPath,
+                     const moebius::ObjMesh& second, const std::string& secondPath) {
+  if (first.positions.rows() != second.positions.rows()) {
+    throw moebius::InvalidMeshError(secondPath + ": has " +
+                                    std::to_string(second.positions.rows()) + " vertices but " +
+                                    firstPath + " has " + std::to_string(first.positions.rows()) +
+                                    "; both shapes must have the same vertices in the same order");
+  }
+  const Index faceCount = std::max(first.faces.size(), second.faces.size());
+  for (Index face = 0; face < faceCount; ++face) {
+    const bool same = face < first.faces.size() && face < second.faces.size() &&
+                      first.faces.degree(face) == second.faces.degree(face) &&
+                      std::equal(first.faces.indices.begin() + first.faces.offsets[face],
+                                 first.faces.indices.begin() + first.faces.offsets[face + 1],
+                                 second.faces.indices.begin() + second.faces.offsets[face]);
+    if (!same) {
+      throw moebius::InvalidMeshError(
+          secondPath + ": face " + std::to_string(face) + " differs from " + firstPath + " (" +
+          firstPath + ": " + describeFace(first.faces, face) + ", " + secondPath + ": " +
+          describeFace(second.faces, face) + "); both shapes must have the same faces");
+    }
+  }
+}
+
+/// Writes `text` to a temporary file beside `path` and renames it, so no partial file remains.
+void writeFileAtomically(const std::string& path, const std::string& text) {
+  const std::string temporary =
+      path + ".tmp-" + std::to_string(std::chrono::steady_clock::now().time_since_epoch().count());
+  {
+    std::ofstream out(temporary, std::ios::binary | std::ios::trunc);
+    if (out) out << text;
+    if (out) out.flush();
+    if (!out) {
+      const std::string reason = std::strerror(errno);
+      std::remove(temporary.c_str());
+      throw moebius::Error(path + ": cannot write the file (" + reason + ")");
+    }
+  }
+  std::error_code error;
+  std::filesystem::rename(temporary, path, error);
+  if (error) {
+    std::remove(temporary.c_str());
+    throw moebius::Error(path + ": cannot write the file (" + error.message() + ")");
+  }
+}
+
+// ---------------------------------------------------------------------------------------------
+// JSON output (hand-written: the tool has no dependencies beyond the library).
+
+std::string jsonNumber(double value) {
+  return std::isfinite(value) ? format("%.17g", value) : "null";
+}
+
+std::string jsonString(const std::string& text) {
+  std::string quoted = "\"";
+  for (const char c : text) {
+    if (c == '"' || c == '\\') {
+      quoted += '\\';
+      quoted += c;
+    } else if (static_cast<unsigned char>(c) < 0x20) {
+      char escape[8];
+      std::snprintf(escape, sizeof escape, "\\u%04x", static_cast<unsigned>(c));
+      quoted += escape;
+    } else {
+      quoted += c;
+    }
+  }
+  return quoted + "\"";
+}
+
+/// One JSON object; members keep their insertion order and are rendered when added.
+class JsonObject {
+ public:
+  JsonObject& number(const std::string& key, double value) { return raw(key, jsonNumber(value)); }
+  JsonObject& integer(const std::string& key, long long value) {
+    return raw(key, std::to_string(value));
+  }
+  JsonObject& boolean(const std::string& key, bool value) {
+    return raw(key, value ? "true" : "false");
+  }
+  JsonObject& string(const std::string& key, const std::string& value) {
+    return raw(key, jsonString(value));
+  }
+  JsonObject& raw(const std::string& key, std::string json) {
+    members_.emplace_back(key, std::move(json));
+    return *this;
+  }
+
+  /// One member a line for the top level; nested objects stay on one line.
+  std::string render(bool multiline) const {
+    const std::string open = multiline ? "{\n  " : "{";
+    const std::string separator = multiline ? ",\n  " : ", ";
+    std::string json = open;
+    for (std::size_t m = 0; m < members_.size(); ++m) {
+      if (m > 0) json += separator;
+      json += jsonString(members_[m].first) + ": " + members_[m].second;
+    }
+    return json + (multiline ? "\n}\n" : "}");
+  }
+
+ private:
+  std::vector<std::pair<std::string, std::string>> members_;
+};
+
+// ---------------------------------------------------------------------------------------------
+// deform
+
+const char* modeName(moebius::DeformMode mode) {
+  switch (mode) {
+    case moebius::DeformMode::Amap:
+      return "amap";
+    case moebius::DeformMode::MetricConformal:
+      return "mc";
+    case moebius::DeformMode::IntersectionAngle:
+      return "iap";
+  }
+  return "unknown";
+}
+
+moebius::DeformMode parseMode(const std::string& text) {
+  if (text == "amap") return moebius::DeformMode::Amap;
+  if (text == "mc") return moebius::DeformMode::MetricConformal;
+  if (text == "iap") return moebius::DeformMode::IntersectionAngle;
+  throw UsageError("--mode must be amap, mc or iap, got '" + text + "'");
+}
+
+moebius::Dimension parseDimension(const std::string& text) {
+  if (text == "auto") return moebius::Dimension::Auto;
+  if (text == "2") return moebius::Dimension::Planar;
+  if (text == "3") return moebius::Dimension::Space;
+  throw UsageError("--dim must be auto, 2 or 3, got '" + text + "'");
+}
+
+struct DeformRequest {
+  std::string restPath, pinsPath, outputPath, reportPath;
+  moebius::DeformOptions options;
+};
+
+DeformRequest parseDeformRequest(const CommandLine& line) {
+  requirePositionals("deform", line, 2, "REST.obj and PINS.csv");
+  DeformRequest request;
+  request.restPath = line.positionals[0];
+  request.pinsPath = line.positionals[1];
+  request.outputPath = requireValue("deform", line, "-o", "OUT.obj");
+  if (const std::string* report = line.value("--report")) request.reportPath = *report;
+  if (const std::string* mode = line.value("--mode")) request.options.mode = parseMode(*mode);
+  if (const std::string* dim = line.value("--dim")) {
+    request.options.dimension = parseDimension(*dim);
+  }
+  if (const std::string* alpha = line.value("--alpha-inv")) {
+    request.options.alphaInversion = parseFiniteNumber("--alpha-inv", *alpha);
+    if (request.options.alphaInversion < 0.0) {
+      throw UsageError("--alpha-inv must be >= 0, got '" + *alpha + "'");
+    }
+  }
+  if (const std::string* iterations = line.value("--max-iters")) {
+    request.options.maxIterations = parsePositiveInteger("--max-iters", *iterations);
+  }
+  if (const std::string* tolerance = line.value("--tolerance")) {
+    request.options.tolerance = parseFiniteNumber("--tolerance", *tolerance);
+    if (request.options.tolerance <= 0.0) {
+      throw UsageError("--tolerance must be > 0, got '" + *tolerance + "'");
+    }
+  }
+  return request;
+}
+
+std::string deformReport(const DeformRequest& request, const moebius::PolygonMesh& mesh,
+                         std::size_t pinCount, const moebius::DeformResult& result) {
+  std::string history = "[";
+  for (std::size_t i = 0; i < result.history.size(); ++i) {
+    const moebius::IterationReport& step = result.history[i];
+    JsonObject entry;
+    entry.integer("iteration", step.iteration)
+        .number("energy", step.energy)
+        .number("constraint_error", step.constraintLInf)
+        .number("alpha", step.alpha)
+        .number("eta", step.eta)
+        .number("step", step.stepLInf);
+    history += (i == 0 ? "\n    " : ",\n    ") + entry.render(false);
+  }
+  history += result.history.empty() ? "]" : "\n  ]";
+  const moebius::DeformOptions& options = request.options;
+  JsonObject report;
+  report.string("moebius_version", kVersion)
+      .string("rest", request.restPath)
+      .string("pins", request.pinsPath)
+      .string("output", request.outputPath)
+      .string("mode", modeName(options.mode))
+      .string("dimension", result.dimension == moebius::Dimension::Space ? "3d" : "2d")
+      .integer("vertices", mesh.numVertices())
+      .integer("faces", mesh.numFaces())
+      .integer("pin_count", static_cast<long long>(pinCount))
+      .boolean("converged", result.converged)
+      .boolean("cancelled", result.cancelled)
+      .integer("iterations", result.iterations)
+      .number("seconds", result.seconds)
+      .number("energy", result.energy)
+      .number("max_constraint_error", result.maxConstraintError)
+      .number("max_pin_error", result.maxPinError)
+      .number("tolerance", options.tolerance)
+      .integer("max_iterations", options.maxIterations)
+      // null: the library picked its default for the dimension.
+      .raw("alpha_inversion",
+           options.alphaInversion < 0.0 ? "null" : jsonNumber(options.alphaInversion))
+      .raw("history", history);
+  return report.render(true);
+}
+
+int runDeform(const std::vector<std::string>& args) {
+  const CommandLine line = parseCommandLine(
+      "deform", args,
+      {"-o", "--mode", "--dim", "--alpha-inv", "--max-iters", "--tolerance", "--report"}, {});
+  if (line.help) {
+    std::fputs(usage().c_str(), stdout);
+    return kExitSuccess;
+  }
+  const DeformRequest request = parseDeformRequest(line);
+  requireInputFile(request.restPath);
+  requireInputFile(request.pinsPath);
+  requireOutputDirectory(request.outputPath);
+  if (!request.reportPath.empty()) requireOutputDirectory(request.reportPath);
+
+  const moebius::ObjMesh obj = moebius::readObj(request.restPath);
+  const moebius::PolygonMesh mesh = buildMesh(obj, request.restPath);
+  const std::vector<moebius::Pin> pins = moebius::readPins(request.pinsPath);
+  moebius::DeformResult result;
+  // The library names the pin, vertex or mesh problem; the prefix names the file it came from.
+  try {
+    result = moebius::deform(mesh, pins, request.options);
+  } catch (const moebius::InvalidPinsError& error) {
+    throw moebius::InvalidPinsError(request.pinsPath + ": " + error.what());
+  } catch (const moebius::InvalidArgumentError& error) {
+    throw moebius::InvalidArgumentError(request.restPath + ": " + error.what());
+  } catch (const moebius::UnsupportedError& error) {
+    throw moebius::UnsupportedError(request.restPath + ": " + error.what());
+  }
+
+  const bool writeReport = !request.reportPath.empty();
+  if (writeReport) {
+    writeFileAtomically(request.reportPath, deformReport(request, mesh, pins.size(), result));
+  }
+  const std::string iterations =
+      std::to_string(result.iterations) + (result.iterations == 1 ? " iteration" : " iterations");
+  if (!result.converged) {
+    const std::string reportNote = writeReport ? "; report in " + request.reportPath : "";
+    std::fprintf(stderr,
+                 "moebius: error: the solver did not converge in %s (max constraint error %s, "
+                 "tolerance %s); %s was not written%s\n",
+                 iterations.c_str(), format("%.3g", result.maxConstraintError).c_str(),
+                 format("%g", request.options.tolerance).c_str(), request.outputPath.c_str(),
+                 reportNote.c_str());
+    return kExitNotConverged;
+  }
+  try {
+    moebius::writeObj(request.outputPath, obj, result.positions);
+  } catch (...) {
+    // A report claiming success must not outlive a failed write: nothing is written on error.
+    if (writeReport) std::remove(request.reportPath.c_str());
+    throw;
+  }
+  const std::string dimension = result.dimension == moebius::Dimension::Space ? "3D" : "2D";
+  std::printf(
+      "deformed %lld vertices (%s, %s) in %s, %.3f s; max pin error %s, "
+      "max constraint error %s\n",
+      static_cast<long long>(mesh.numVertices()), dimension.c_str(), modeName(request.options.mode),
+      iterations.c_str(), result.seconds, format("%.3g", result.maxPinError).c_str(),
+      format("%.3g", result.maxConstraintError).c_str());
+  return kExitSuccess;
+}
+
+// ---------------------------------------------------------------------------------------------
+// interpolate
+
+struct InterpolateRequest {
+  std::string firstPath, secondPath, outputPath;
+  double time = 0.0;
+  bool metricConformal = false;
+};
+
+int runInterpolate(const std::vector<std::string>& args) {
+  const CommandLine line = parseCommandLine("interpolate", args, {"-o", "--t"}, {"--mc"});
+  if (line.help) {
+    std::fputs(usage().c_str(), stdout);
+    return kExitSuccess;
+  }
+  requirePositionals("interpolate", line, 2, "A.obj and B.obj");
+  InterpolateRequest request;
+  request.firstPath = line.positionals[0];
+  request.secondPath = line.positionals[1];
+  request.outputPath = requireValue("interpolate", line, "-o", "OUT.obj");
+  request.time = parseFiniteNumber("--t", requireValue("interpolate", line, "--t", "T"));
+  request.metricConformal = line.flag("--mc");
+  requireInputFile(request.firstPath);
+  requireInputFile(request.secondPath);
+  requireOutputDirectory(request.outputPath);
+
+  const moebius::ObjMesh first = moebius::readObj(request.firstPath);
+  const moebius::ObjMesh second = moebius::readObj(request.secondPath);
+  requireSameMesh(first, request.firstPath, second, request.secondPath);
+  buildMesh(first, request.firstPath);
+  buildMesh(second, request.secondPath);
+  throw moebius::UnsupportedError("interpolation is not available in this build yet");
+}
+
+// ---------------------------------------------------------------------------------------------
+// measure
+
+struct Summary {
+  double max = 0.0;
+  double mean = 0.0;
+};
+
+/// Largest and mean value; 0 for no values (no error to report), NaN when any value is NaN.
+Summary summarize(const moebius::Vector& values) {
+  if (values.size() == 0) return {};
+  return {values.hasNaN() ? NAN : values.maxCoeff(), values.mean()};
+}
+
+int runMeasure(const std::vector<std::string>& args) {
+  const CommandLine line = parseCommandLine("measure", args, {}, {"--json"});
+  if (line.help) {
+    std::fputs(usage().c_str(), stdout);
+    return kExitSuccess;
+  }
+  requirePositionals("measure", line, 2, "REST.obj and DEFORMED.obj");
+  const std::string& restPath = line.positionals[0];
+  const std::string& deformedPath = line.positionals[1];
+  requireInputFile(restPath);
+  requireInputFile(deformedPath);
+
+  const moebius::ObjMesh rest = moebius::readObj(restPath);
+  const moebius::ObjMesh deformed = moebius::readObj(deformedPath);
+  requireSameMesh(rest, restPath, deformed, deformedPath);
+  const moebius::PolygonMesh mesh = buildMesh(rest, restPath);
+  const moebius::DeformationMeasures measures =
+      moebius::measureDeformation(mesh, deformed.positions);
+
+  const Summary quasiconformal = summarize(measures.quasiconformal);
+  const Summary metricConformal = summarize(measures.metricConformal);
+  const Summary intersectionAngle = summarize(measures.intersectionAngle);
+  const Summary concyclicity = summarize(measures.concyclicity);
+  const Summary polygonCrossRatio = summarize(measures.polygonCrossRatio);
+  const long long interiorEdges = static_cast<long long>(mesh.interiorFlaps().size());
+  const bool flipsMeasured = measures.flippedFaces >= 0;
+
+  if (line.flag("--json")) {
+    JsonObject json;
+    json.number("quasiconformal_max", quasiconformal.max)
+        .number("quasiconformal_mean", quasiconformal.mean)
+        .number("mc_max", metricConformal.max)
+        .number("mc_mean", metricConformal.mean)
+        .number("iap_max", intersectionAngle.max)
+        .number("iap_mean", intersectionAngle.mean)
+        .number("concyclicity_max", concyclicity.max)
+        .number("polygon_cross_ratio_max", polygonCrossRatio.max)
+        // null: flips are only defined when both shapes are planar.
+        .raw("flipped_faces",
+             flipsMeasured ? std::to_string(measures.flippedFaces) : std::string("null"))
+        .integer("interior_edges", interiorEdges)
+        .integer("faces", mesh.numFaces());
+    std::fputs(json.render(true).c_str(), stdout);
+    return kExitSuccess;
+  }
+  std::printf("%s against %s: %lld faces, %lld interior edges\n", deformedPath.c_str(),
+              restPath.c_str(), static_cast<long long>(mesh.numFaces()), interiorEdges);
+  std::printf("%-22s %-14s %s\n", "measure", "max", "mean");
+  const auto row = [](const char* name, const Summary& summary, bool withMean) {
+    std::printf("%-22s %-14s %s\n", name, format("%.6g", summary.max).c_str(),
+                withMean ? format("%.6g", summary.mean).c_str() : "-");
+  };
+  row("quasiconformal", quasiconformal, true);
+  row("metric_conformal", metricConformal, true);
+  row("intersection_angle", intersectionAngle, true);
+  row("concyclicity", concyclicity, false);
+  row("polygon_cross_ratio", polygonCrossRatio, false);
+  std::printf(
+      "%-22s %s\n", "flipped_faces",
+      flipsMeasured ? std::to_string(measures.flippedFaces).c_str() : "n/a (needs planar shapes)");
+  return kExitSuccess;
+}
+
+// ---------------------------------------------------------------------------------------------
+
+int run(const std::vector<std::string>& args) {
+  if (args.empty()) {
+    std::fputs(usage().c_str(), stderr);
+    std::fputs("moebius: error: no command given\n", stderr);
+    return kExitBadInput;
+  }
+  const std::string& command = args[0];
+  const std::vector<std::string> rest(args.begin() + 1, args.end());
+  if (command == "-h" || command == "--help" || command == "help") {
+    std::fputs(usage().c_str(), stdout);
+    return kExitSuccess;
+  }
+  if (command == "--version") {
+    std::printf("moebius %s\n", kVersion);
+    return kExitSuccess;
+  }
+  if (command == "deform") return runDeform(rest);
+  if (command == "interpolate") return runInterpolate(rest);
+  if (command == "measure") return runMeasure(rest);
+  throw UsageError("unknown command '" + command + "' (expected deform, interpolate or measure)");
+}
+
+void printError(const char* message) { std::fprintf(stderr, "moebius: error: %s\n", message); }
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  try {
+    return run(std::vector<std::string>(argv + 1, argv + argc));
+  } catch (const UsageError& error) {
+    printError(error.what());
+    std::fputs("Run 'moebius --help' for usage.\n", stderr);
+  } catch (const moebius::Error& error) {
+    printError(error.what());
+  } catch (const std::bad_alloc&) {
+    printError("out of memory");
+  } catch (const std::exception& error) {
+    printError(error.what());
+  } catch (...) {
+    printError("unexpected internal error");
+  }
+  return kExitBadInput;
+}

@@ -1,0 +1,64 @@
+// Handle-based piecewise Möbius deformation (paper section 6).
+#pragma once
+
+#include <vector>
+
+#include "moebius/mesh.h"
+#include "moebius/solver.h"
+#include "moebius/types.h"
+
+namespace moebius {
+
+enum class DeformMode {
+  Amap,               ///< as-Möbius-as-possible with inversion control
+  MetricConformal,    ///< exact MC: length cross-ratios of every interior edge kept
+  IntersectionAngle,  ///< exact IAP (planar only): circumcircle intersection angles kept
+};
+
+enum class Dimension {
+  Auto,    ///< planar when every vertex and pin target lies in one plane, else space
+  Planar,  ///< complex-plane solve (2D)
+  Space,   ///< quaternionic solve (3D)
+};
+
+struct DeformOptions {
+  DeformMode mode = DeformMode::Amap;
+  Dimension dimension = Dimension::Auto;
+  /// Inversion control alpha_inv; negative picks the paper's default (0.1 planar, 0.5 space).
+  double alphaInversion = -1.0;
+  int maxIterations = 200;
+  /// Constraint tolerance, relative (residuals are made dimensionless).
+  double tolerance = 1e-10;
+  ProgressCallback progress;
+};
+
+struct DeformResult {
+  Positions positions;  ///< #V by 3 deformed positions (unreferenced vertices unchanged)
+  bool converged = false;
+  bool cancelled = false;
+  Dimension dimension = Dimension::Planar;  ///< the one used
+  int iterations = 0;                       ///< over all stages
+  double seconds = 0.0;
+  double energy = 0.0;              ///< AMAP energy of the result (normalised units)
+  double maxConstraintError = 0.0;  ///< relative
+  double maxPinError = 0.0;         ///< in the input's units
+  std::vector<IterationReport> history;
+};
+
+/// Checks pins against the mesh: vertex in range and referenced, finite target, no vertex
+/// pinned twice to different targets (exact duplicates are merged). Throws InvalidPinsError.
+std::vector<Pin> validatePins(const PolygonMesh& mesh, const std::vector<Pin>& pins);
+
+/// True when every referenced vertex lies in one plane (relative tolerance 1e-9 of the size).
+bool isPlanar(const PolygonMesh& mesh);
+
+/// Deforms `mesh` so that every pinned vertex reaches its target exactly.
+///
+/// Planar meshes are solved in the complex plane with the ED system (vertex reciprocals Y,
+/// positions w, edge deviations e for exact MC/IAP); polygon faces keep their cross-ratios, so
+/// each moves by one Möbius map. A component without pins stays where it is; one with a single
+/// pin translates. Throws InvalidPinsError, InvalidArgumentError or UnsupportedError.
+DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& pins,
+                    const DeformOptions& options = {});
+
+}  // namespace moebius

@@ -1,0 +1,159 @@
+// Constrained Gauss-Newton optimiser (paper section 8, after Tang et al. 2014).
+//
+// Minimises E(x) = sum of squared energy residuals F(x) subject to C(x) = 0. Each iteration
+// solves (alpha^2 J_F^T J_F + J_C^T J_C + beta^2 I) D = -(alpha^2 J_F^T F + J_C^T C) and steps
+// x += eta D with eta found by bisection from 1: a step is taken when it lowers the L-infinity
+// norm of [alpha F; C] (the paper's test) or the objective alpha^2 |F|^2 + |C|^2; a full step
+// that fails gets one second-order correction. alpha starts at alpha0 and halves every
+// iteration down to alphaMin, so the iterates converge to the constraints; beta keeps the
+// system definite (closeness to the previous iterate). As alpha shrinks the energy freezes and
+// the last iterations project onto the constraints: the result meets them to the tolerance but
+// is not an exact constrained minimiser. Converged: constraints met and the step or the relative
+// energy change below its tolerance. Variables can be fixed (hard pins, region solves): they are eliminated.
+//
+// The sparsity pattern of the normal matrix is built and analysed once per problem; each
+// iteration only re-assembles its values and re-factorises.
+#pragma once
+
+#include <functional>
+#include <memory>
+#include <vector>
+
+#include "moebius/types.h"
+
+namespace moebius {
+
+/// How the unknowns are grouped: node n owns the reals [offset(n), offset(n + 1)) of x.
+/// Residual blocks reference nodes, so patterns are built per node, not per real.
+class VariableLayout {
+ public:
+  /// Appends `count` nodes of `size` reals each; returns the first new node.
+  Index addNodes(Index count, int size);
+  Index numNodes() const { return static_cast<Index>(offsets_.size()) - 1; }
+  Index numVariables() const { return offsets_.back(); }
+  Index offset(Index node) const { return offsets_[node]; }
+  int nodeSize(Index node) const { return static_cast<int>(offsets_[node + 1] - offsets_[node]); }
+  /// Fixed nodes keep their value in x; the solver never changes them.
+  void fix(Index node) { fixed_[node] = 1; }
+  bool isFixed(Index node) const { return fixed_[node] != 0; }
+
+ private:
+  std::vector<Index> offsets_{0};
+  std::vector<char> fixed_;
+};
+
+/// A family of residual blocks of one shape: every block has residualsPerBlock() residuals and
+/// depends on nodesPerBlock() nodes. Implementations provide analytic Jacobians.
+class ResidualSet {
+ public:
+  virtual ~ResidualSet() = default;
+  virtual Index numBlocks() const = 0;
+  virtual int residualsPerBlock() const = 0;
+  virtual int nodesPerBlock() const = 0;
+  /// Writes the nodesPerBlock() nodes block b depends on.
+  virtual void blockNodes(Index b, Index* nodes) const = 0;
+  /// Writes the residuals of block b at x, and when `jacobian` is not null its row-major
+  /// Jacobian (#R by the sum of the block's node sizes, columns in blockNodes order).
+  virtual void evaluate(Index b, const Vector& x, double* residuals, double* jacobian) const = 0;
+};
+
+/// Energy residual sets, constraint residual sets, and the variable layout they index.
+struct LeastSquaresProblem {
+  VariableLayout layout;
+  std::vector<std::unique_ptr<ResidualSet>> energies;
+  std::vector<std::unique_ptr<ResidualSet>> constraints;
+};
+
+/// Largest difference between the analytic Jacobian of `set` and central finite differences
+/// (step h) at x, over every block; for tests of new residual sets.
+double jacobianError(const ResidualSet& set, const VariableLayout& layout, const Vector& x,
+                     double h = 1e-6);
+
+/// Sparse symmetric positive definite solver back end, chosen once per problem.
+class SparseCholesky {
+ public:
+  virtual ~SparseCholesky() = default;
+  /// Symbolic analysis of the lower triangle's pattern; called once.
+  virtual void analyzePattern(const SparseMatrix& lower) = 0;
+  /// Numeric factorisation with the analysed pattern; false when not positive definite.
+  virtual bool factorize(const SparseMatrix& lower) = 0;
+  virtual Vector solve(const Vector& rhs) const = 0;
+  virtual const char* name() const = 0;
+};
+
+/// Eigen's simplicial LDL^T with AMD ordering.
+std::unique_ptr<SparseCholesky> makeEigenCholesky();
+/// The fastest available back end on this build.
+std::unique_ptr<SparseCholesky> makeDefaultCholesky();
+
+struct GaussNewtonOptions {
+  double alpha0 = 10.0;              ///< initial energy weight
+  double alphaDecay = 0.5;           ///< factor applied after every iteration
+  /// alpha stays at this floor; a step that fails there with unmet constraints ends the solve.
+  double alphaMin = 1e-10;
+  double beta = 1e-6;                ///< proximity weight
+  int maxIterations = 200;
+  double constraintTolerance = 1e-10;  ///< L-infinity bound on C(x) for convergence
+  /// Convergence also needs the energy to be stationary: a relative decrease below this...
+  double energyTolerance = 1e-10;
+  /// ...or an L-infinity step below this.
+  double stepTolerance = 1e-9;
+  double minStep = 1e-8;             ///< the line search gives up below this eta
+};
+
+/// State after one iteration, passed to the progress callback.
+struct IterationReport {
+  int iteration = 0;
+  double energy = 0.0;           ///< sum of squared energy residuals (unweighted)
+  double energyLInf = 0.0;       ///< L-infinity of the energy residuals (unweighted)
+  double constraintLInf = 0.0;   ///< L-infinity of the constraint residuals
+  double merit = 0.0;            ///< L-infinity of [alpha F; C] with this iteration's alpha
+  double objective = 0.0;        ///< alpha^2 |F|^2 + |C|^2 with this iteration's alpha
+  double alpha = 0.0;            ///< energy weight used in this iteration
+  double eta = 0.0;              ///< accepted step length, 0 when the line search failed
+  double stepLInf = 0.0;         ///< L-infinity of the accepted step
+  bool corrected = false;        ///< the full step took a second-order correction
+};
+
+/// Returns false to cancel the solve.
+using ProgressCallback = std::function<bool(const IterationReport&)>;
+
+struct SolveReport {
+  int iterations = 0;
+  bool converged = false;
+  bool cancelled = false;
+  bool factorizationFailed = false;
+  double energy = 0.0;
+  double maxConstraintError = 0.0;
+  double setupSeconds = 0.0;
+  double solveSeconds = 0.0;
+  std::vector<IterationReport> history;
+};
+
+/// Solves one LeastSquaresProblem, possibly many times (the pattern analysis is kept).
+class ConstrainedGaussNewton {
+ public:
+  ConstrainedGaussNewton(const LeastSquaresProblem& problem, GaussNewtonOptions options = {},
+                         std::unique_ptr<SparseCholesky> cholesky = nullptr);
+  ~ConstrainedGaussNewton();
+  ConstrainedGaussNewton(const ConstrainedGaussNewton&) = delete;
+  ConstrainedGaussNewton& operator=(const ConstrainedGaussNewton&) = delete;
+
+  /// Iterates from x (#numVariables, fixed entries kept) and leaves the best iterate in x.
+  SolveReport solve(Vector& x, const ProgressCallback& progress = {});
+
+  /// Energy and constraint residual norms at x without stepping.
+  IterationReport evaluate(const Vector& x) const;
+
+  Index numFreeVariables() const;
+  const GaussNewtonOptions& options() const { return options_; }
+  GaussNewtonOptions& options() { return options_; }
+
+ private:
+  struct Impl;
+  const LeastSquaresProblem& problem_;
+  GaussNewtonOptions options_;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace moebius

@@ -1,0 +1,439 @@
+// pybind11 bindings of the moebius library: the native module `moebius._native`.
+//
+// The Python package validates arguments and converts them (float64, C order) before calling
+// these functions; they still check what they rely on, so a direct call with bad input raises a
+// Python exception instead of crashing. Solves and file I/O run with the GIL released.
+#include <pybind11/eigen.h>
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+
+#include <algorithm>
+#include <cstdint>
+#include <exception>
+#include <memory>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "moebius/deform.h"
+#include "moebius/generate.h"
+#include "moebius/io.h"
+#include "moebius/measures.h"
+#include "moebius/mesh.h"
+#include "moebius/solver.h"
+#include "moebius/types.h"
+
+namespace py = pybind11;
+using namespace pybind11::literals;
+
+namespace {
+
+using moebius::Index;
+using moebius::Pin;
+using moebius::PolygonList;
+using moebius::PolygonMesh;
+using moebius::Positions;
+
+/// Row-major #V by 3 doubles: a C-contiguous float64 numpy array maps without a copy.
+using PositionsRef = Eigen::Ref<const Positions>;
+using Texcoords = Eigen::Matrix<double, Eigen::Dynamic, 2, Eigen::RowMajor>;
+using TexcoordsRef = Eigen::Ref<const Texcoords>;
+/// Only safe casts (no forcecast): floats never silently become indices.
+using IndexArray = py::array_t<Index, py::array::c_style>;
+
+/// Package that holds `_errors`, taken from this module's name so a vendored copy works too.
+std::string& packageName() {
+  static std::string name;
+  return name;
+}
+
+/// Sets the Python error to the package's class `className`, or to `fallback` when the package
+/// layer is not importable (the native module used on its own).
+void setError(const char* className, PyObject* fallback, const char* message) {
+  PyObject* type = fallback;
+  py::object cls;
+  if (!packageName().empty()) {
+    try {
+      cls = py::module_::import((packageName() + "._errors").c_str()).attr(className);
+      type = cls.ptr();
+    } catch (py::error_already_set&) {
+      // The import error is dropped on purpose: the library error is the one to report.
+    }
+  }
+  PyErr_SetString(type, message);
+}
+
+void translateException(std::exception_ptr error) {
+  try {
+    if (error) std::rethrow_exception(error);
+  } catch (const moebius::InvalidMeshError& e) {
+    setError("InvalidMeshError", PyExc_ValueError, e.what());
+  } catch (const moebius::InvalidPinsError& e) {
+    setError("InvalidPinsError", PyExc_ValueError, e.what());
+  } catch (const moebius::InvalidArgumentError& e) {
+    setError("InvalidArgumentError", PyExc_ValueError, e.what());
+  } catch (const moebius::ParseError& e) {
+    setError("ParseError", PyExc_ValueError, e.what());
+  } catch (const moebius::UnsupportedError& e) {
+    setError("UnsupportedError", PyExc_NotImplementedError, e.what());
+  } catch (const moebius::Error& e) {
+    setError("MoebiusError", PyExc_RuntimeError, e.what());
+  }
+}
+
+py::array_t<Index> toArray(const std::vector<Index>& values) {
+  py::array_t<Index> out(static_cast<py::ssize_t>(values.size()));
+  std::copy(values.begin(), values.end(), out.mutable_data());
+  return out;
+}
+
+std::vector<Index> toVector(const IndexArray& values, const char* name) {
+  if (values.ndim() != 1) {
+    throw moebius::InvalidArgumentError(std::string(name) + " must be a 1-D integer array");
+  }
+  return std::vector<Index>(values.data(), values.data() + values.size());
+}
+
+/// Builds a PolygonList from the flat form; the library checks the offsets and indices.
+PolygonList makePolygons(const IndexArray& indices, const IndexArray& offsets, const char* name) {
+  PolygonList polygons;
+  polygons.indices = toVector(indices, name);
+  polygons.offsets = toVector(offsets, name);
+  return polygons;
+}
+
+py::tuple polygonsToArrays(const PolygonList& polygons) {
+  return py::make_tuple(toArray(polygons.indices), toArray(polygons.offsets));
+}
+
+std::vector<Pin> makePins(const IndexArray& vertices, PositionsRef targets) {
+  const std::vector<Index> indices = toVector(vertices, "pins");
+  if (static_cast<Index>(indices.size()) != targets.rows()) {
+    throw moebius::InvalidArgumentError("pins and targets must have the same length (" +
+                                        std::to_string(indices.size()) + " vs " +
+                                        std::to_string(targets.rows()) + ")");
+  }
+  std::vector<Pin> pins(indices.size());
+  for (std::size_t p = 0; p < indices.size(); ++p) {
+    pins[p].vertex = indices[p];
+    pins[p].target = targets.row(static_cast<Index>(p)).transpose();
+  }
+  return pins;
+}
+
+py::tuple pinsToArrays(const std::vector<Pin>& pins) {
+  py::array_t<Index> vertices(static_cast<py::ssize_t>(pins.size()));
+  Positions targets(static_cast<Index>(pins.size()), 3);
+  for (std::size_t p = 0; p < pins.size(); ++p) {
+    vertices.mutable_data()[p] = pins[p].vertex;
+    targets.row(static_cast<Index>(p)) = pins[p].target.transpose();
+  }
+  return py::make_tuple(vertices, py::cast(std::move(targets)));
+}
+
+moebius::DeformMode parseMode(const std::string& mode) {
+  if (mode == "amap") return moebius::DeformMode::Amap;
+  if (mode == "mc") return moebius::DeformMode::MetricConformal;
+  if (mode == "iap") return moebius::DeformMode::IntersectionAngle;
+  throw moebius::InvalidArgumentError("mode must be one of 'amap', 'mc', 'iap', got '" + mode +
+                                      "'");
+}
+
+moebius::Dimension parseDimension(const std::string& dimension) {
+  if (dimension == "auto") return moebius::Dimension::Auto;
+  if (dimension == "2d" || dimension == "2") return moebius::Dimension::Planar;
+  if (dimension == "3d" || dimension == "3") return moebius::Dimension::Space;
+  throw moebius::InvalidArgumentError("dim must be one of 'auto', '2d', '3d', got '" + dimension +
+                                      "'");
+}
+
+const char* dimensionName(moebius::Dimension dimension) {
+  switch (dimension) {
+    case moebius::Dimension::Planar:
+      return "2d";
+    case moebius::Dimension::Space:
+      return "3d";
+    case moebius::Dimension::Auto:
+      break;
+  }
+  return "auto";
+}
+
+py::dict reportToDict(const moebius::IterationReport& report) {
+  return py::dict("iteration"_a = report.iteration, "energy"_a = report.energy,
+                  "constraint_error"_a = report.constraintLInf, "alpha"_a = report.alpha,
+                  "eta"_a = report.eta, "energy_linf"_a = report.energyLInf,
+                  "merit"_a = report.merit, "step"_a = report.stepLInf);
+}
+
+py::dict deformMesh(const PolygonMesh& mesh, const IndexArray& pinVertices, PositionsRef pinTargets,
+                    const std::string& mode, const std::string& dimension, double alphaInversion,
+                    int maxIterations, double tolerance, const py::object& progress) {
+  const std::vector<Pin> pins = makePins(pinVertices, pinTargets);
+  moebius::DeformOptions options;
+  options.mode = parseMode(mode);
+  options.dimension = parseDimension(dimension);
+  options.alphaInversion = alphaInversion;
+  options.maxIterations = maxIterations;
+  options.tolerance = tolerance;
+
+  // An exception from the callback (or Ctrl-C) cancels the solve and is re-raised afterwards.
+  std::exception_ptr callbackError;
+  const bool hasProgress = !progress.is_none();
+  options.progress = [&](const moebius::IterationReport& report) -> bool {
+    py::gil_scoped_acquire gil;
+    if (callbackError) return false;
+    try {
+      if (PyErr_CheckSignals() != 0) throw py::error_already_set();
+      if (!hasProgress) return true;
+      const py::object answer = progress(reportToDict(report));
+      if (answer.is_none()) return true;
+      const int keepGoing = PyObject_IsTrue(answer.ptr());
+      if (keepGoing < 0) throw py::error_already_set();
+      return keepGoing != 0;
+    } catch (...) {
+      callbackError = std::current_exception();
+      return false;
+    }
+  };
+
+  moebius::DeformResult result;
+  {
+    py::gil_scoped_release release;
+    result = moebius::deform(mesh, pins, options);
+  }
+  if (callbackError) std::rethrow_exception(callbackError);
+
+  py::list history;
+  for (const moebius::IterationReport& report : result.history) {
+    history.append(reportToDict(report));
+  }
+  return py::dict("vertices"_a = py::cast(std::move(result.positions)),
+                  "converged"_a = result.converged, "cancelled"_a = result.cancelled,
+                  "dimension"_a = dimensionName(result.dimension),
+                  "iterations"_a = result.iterations, "seconds"_a = result.seconds,
+                  "energy"_a = result.energy, "max_constraint_error"_a = result.maxConstraintError,
+                  "max_pin_error"_a = result.maxPinError, "history"_a = std::move(history));
+}
+
+py::dict measureMesh(const PolygonMesh& mesh, PositionsRef deformed) {
+  const Positions positions = deformed;
+  moebius::DeformationMeasures measures;
+  {
+    py::gil_scoped_release release;
+    measures = moebius::measureDeformation(mesh, positions);
+  }
+  py::object flipped = py::none();
+  if (measures.flippedFaces >= 0) flipped = py::int_(measures.flippedFaces);
+  return py::dict("quasiconformal"_a = py::cast(std::move(measures.quasiconformal)),
+                  "mc_error"_a = py::cast(std::move(measures.metricConformal)),
+                  "iap_error"_a = py::cast(std::move(measures.intersectionAngle)),
+                  "concyclicity"_a = py::cast(std::move(measures.concyclicity)),
+                  "polygon_cross_ratio"_a = py::cast(std::move(measures.polygonCrossRatio)),
+                  "flipped_faces"_a = flipped);
+}
+
+py::array_t<Index> interiorEdges(const PolygonMesh& mesh) {
+  const std::vector<moebius::Flap>& flaps = mesh.interiorFlaps();
+  py::array_t<Index> out({static_cast<py::ssize_t>(flaps.size()), py::ssize_t{2}});
+  Index* data = out.mutable_data();
+  for (std::size_t e = 0; e < flaps.size(); ++e) {
+    data[2 * e] = flaps[e].i;
+    data[2 * e + 1] = flaps[e].k;
+  }
+  return out;
+}
+
+double maxPinErrorOf(PositionsRef positions, const IndexArray& pinVertices,
+                     PositionsRef pinTargets) {
+  return moebius::maxPinError(positions, makePins(pinVertices, pinTargets));
+}
+
+py::dict objToDict(moebius::ObjMesh&& obj) {
+  py::object faceTexcoords = py::none();
+  if (!obj.faceTexcoords.indices.empty()) {
+    faceTexcoords = polygonsToArrays(obj.faceTexcoords);
+  }
+  return py::dict(
+      "positions"_a = py::cast(std::move(obj.positions)), "faces"_a = polygonsToArrays(obj.faces),
+      "texcoords"_a = py::cast(std::move(obj.texcoords)), "face_texcoords"_a = faceTexcoords);
+}
+
+void writeObjFile(const std::string& path, PositionsRef positions, const IndexArray& faceIndices,
+                  const IndexArray& faceOffsets, TexcoordsRef texcoords,
+                  const IndexArray& texcoordIndices, const IndexArray& texcoordOffsets) {
+  moebius::ObjMesh obj;
+  obj.positions = positions;
+  obj.faces = makePolygons(faceIndices, faceOffsets, "faces");
+  obj.texcoords = texcoords;
+  obj.faceTexcoords = makePolygons(texcoordIndices, texcoordOffsets, "face_texcoords");
+  py::gil_scoped_release release;
+  moebius::writeObj(path, obj, obj.positions);
+}
+
+py::tuple generatedToTuple(moebius::GeneratedMesh&& mesh) {
+  return py::make_tuple(py::cast(std::move(mesh.positions)), toArray(mesh.faces.indices),
+                        toArray(mesh.faces.offsets));
+}
+
+void checkPositive(Index value, const char* name) {
+  if (value < 1) {
+    throw moebius::InvalidArgumentError(std::string(name) + " must be a positive integer, got " +
+                                        std::to_string(value));
+  }
+}
+
+}  // namespace
+
+PYBIND11_MODULE(_native, m) {
+  m.doc() = "Native core of the moebius package (use the functions of `moebius` instead).";
+  {
+    const std::string name = py::str(m.attr("__name__"));
+    const std::size_t dot = name.rfind('.');
+    packageName() = dot == std::string::npos ? std::string() : name.substr(0, dot);
+  }
+  py::register_exception_translator(&translateException);
+
+  py::class_<PolygonMesh>(m, "Mesh",
+                          "Validated polygon mesh with half-edge topology (moebius::PolygonMesh).")
+      .def(py::init(
+               [](PositionsRef positions, const IndexArray& indices, const IndexArray& offsets) {
+                 const Positions copy = positions;
+                 const PolygonList faces = makePolygons(indices, offsets, "faces");
+                 py::gil_scoped_release release;
+                 return std::make_unique<PolygonMesh>(copy, faces);
+               }),
+           "positions"_a, "face_indices"_a, "face_offsets"_a,
+           "Builds the mesh from (n, 3) float64 positions and faces in flat form (indices, and "
+           "offsets rising from 0); raises InvalidMeshError naming the bad face, edge or vertex.")
+      .def_property_readonly("num_vertices", &PolygonMesh::numVertices)
+      .def_property_readonly("num_faces", &PolygonMesh::numFaces)
+      .def_property_readonly("num_edges", &PolygonMesh::numEdges)
+      .def_property_readonly("num_halfedges", &PolygonMesh::numHalfedges)
+      .def_property_readonly("num_components", &PolygonMesh::numComponents)
+      .def_property_readonly("max_face_degree", &PolygonMesh::maxFaceDegree)
+      .def_property_readonly("is_triangle_mesh", &PolygonMesh::isTriangleMesh)
+      .def_property_readonly("bounding_box_diagonal", &PolygonMesh::boundingBoxDiagonal)
+      .def_property_readonly(
+          "positions", [](const PolygonMesh& mesh) { return Positions(mesh.positions()); },
+          "(n, 3) float64 copy of the rest positions.")
+      .def_property_readonly(
+          "faces", [](const PolygonMesh& mesh) { return polygonsToArrays(mesh.faces()); },
+          "(indices, offsets) int64 arrays of the faces.")
+      .def_property_readonly("interior_edges", &interiorEdges,
+                             "(#I, 2) int64 array of the (i, k) vertex pairs of interior edges, in "
+                             "measure order.")
+      .def("is_planar", &moebius::isPlanar, "True when every referenced vertex lies in one plane.")
+      .def("__repr__", [](const PolygonMesh& mesh) {
+        return "<moebius._native.Mesh with " + std::to_string(mesh.numVertices()) +
+               " vertices and " + std::to_string(mesh.numFaces()) + " faces>";
+      });
+
+  m.def("deform", &deformMesh, "mesh"_a, "pin_vertices"_a, "pin_targets"_a, "mode"_a = "amap",
+        "dimension"_a = "auto", "alpha_inv"_a = -1.0, "max_iters"_a = 200, "tolerance"_a = 1e-10,
+        "progress"_a = py::none(),
+        "Deforms `mesh` with (k,) int64 pins and (k, 3) float64 targets; returns a dict of the "
+        "result. The GIL is released during the solve; `progress(report)` is called with it "
+        "held and cancels when it returns a false value other than None or raises.");
+  m.def(
+      "validate_pins",
+      [](const PolygonMesh& mesh, const IndexArray& vertices, PositionsRef targets) {
+        return pinsToArrays(moebius::validatePins(mesh, makePins(vertices, targets)));
+      },
+      "mesh"_a, "pin_vertices"_a, "pin_targets"_a,
+      "Checks pins against `mesh` (raises InvalidPinsError); returns the merged (vertices, "
+      "targets).");
+  m.def("measure", &measureMesh, "mesh"_a, "deformed"_a,
+        "Measures of (n, 3) deformed positions against the rest shape of `mesh`, as a dict of "
+        "arrays.");
+  m.def("max_pin_error", &maxPinErrorOf, "positions"_a, "pin_vertices"_a, "pin_targets"_a,
+        "Largest distance between a pinned vertex of (n, 3) positions and its target.");
+  m.def("face_concyclicity", &moebius::faceConcyclicity, "mesh"_a, "positions"_a,
+        "(#F,) concyclicity of the faces of `mesh` at (n, 3) positions.");
+
+  m.def(
+      "read_obj",
+      [](const std::string& path) {
+        moebius::ObjMesh obj;
+        {
+          py::gil_scoped_release release;
+          obj = moebius::readObj(path);
+        }
+        return objToDict(std::move(obj));
+      },
+      "path"_a, "Reads an OBJ file; raises ParseError \"FILE:LINE: what is wrong\".");
+  m.def(
+      "parse_obj",
+      [](const std::string& text, const std::string& name) {
+        return objToDict(moebius::parseObj(text, name));
+      },
+      "text"_a, "name"_a = "<string>", "Parses OBJ text; raises ParseError.");
+  m.def("write_obj", &writeObjFile, "path"_a, "positions"_a, "face_indices"_a, "face_offsets"_a,
+        "texcoords"_a, "texcoord_indices"_a, "texcoord_offsets"_a,
+        "Writes an OBJ file atomically (empty texcoord indices: no texture coordinates).");
+  m.def(
+      "read_pins",
+      [](const std::string& path) {
+        std::vector<Pin> pins;
+        {
+          py::gil_scoped_release release;
+          pins = moebius::readPins(path);
+        }
+        return pinsToArrays(pins);
+      },
+      "path"_a, "Reads a pin file; returns ((k,) int64 vertices, (k, 3) float64 targets).");
+  m.def(
+      "parse_pins",
+      [](const std::string& text, const std::string& name) {
+        return pinsToArrays(moebius::parsePins(text, name));
+      },
+      "text"_a, "name"_a = "<string>", "Parses pin-file text; raises ParseError.");
+
+  m.def(
+      "triangle_grid",
+      [](Index nx, Index ny, double width, double height) {
+        checkPositive(nx, "nx");
+        checkPositive(ny, "ny");
+        return generatedToTuple(moebius::triangleGrid(nx, ny, width, height));
+      },
+      "nx"_a, "ny"_a, "width"_a = 1.0, "height"_a = 1.0);
+  m.def(
+      "quad_grid",
+      [](Index nx, Index ny, double width, double height) {
+        checkPositive(nx, "nx");
+        checkPositive(ny, "ny");
+        return generatedToTuple(moebius::quadGrid(nx, ny, width, height));
+      },
+      "nx"_a, "ny"_a, "width"_a = 1.0, "height"_a = 1.0);
+  m.def(
+      "disc",
+      [](Index rings) {
+        checkPositive(rings, "rings");
+        return generatedToTuple(moebius::disc(rings));
+      },
+      "rings"_a);
+  m.def(
+      "random_delaunay",
+      [](Index count, std::uint64_t seed) {
+        checkPositive(count, "count");
+        return generatedToTuple(moebius::randomDelaunay(count, seed));
+      },
+      "count"_a, "seed"_a = 0);
+  m.def(
+      "uv_sphere",
+      [](Index stacks, Index slices) {
+        checkPositive(stacks, "stacks");
+        checkPositive(slices, "slices");
+        return generatedToTuple(moebius::uvSphere(stacks, slices));
+      },
+      "stacks"_a, "slices"_a);
+  m.def(
+      "circular_quad_band",
+      [](Index rings, Index segments) {
+        checkPositive(rings, "rings");
+        checkPositive(segments, "segments");
+        return generatedToTuple(moebius::circularQuadBand(rings, segments));
+      },
+      "rings"_a, "segments"_a);
+}

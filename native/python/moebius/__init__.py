@@ -1,0 +1,71 @@
+"""Möbius Deform: deform meshes with piecewise Möbius transformations.
+
+    import moebius
+    result = moebius.deform(vertices, faces, pins, targets, mode="amap")
+    result.vertices  # (n, 3) float64
+
+Inputs are numpy arrays or sequences: vertices (n, 3) floats (float32 accepted), faces an
+(m, 3) / (m, 4) integer array or a sequence of polygons, pins (k,) integers, targets (k, 3)
+floats. Bad input raises a ValueError subclass naming the argument; errors found by the native
+library carry the same messages as the command-line tool.
+"""
+
+from __future__ import annotations
+
+from . import generate
+from ._api import (
+    DeformResult,
+    Mesh,
+    ObjData,
+    deform,
+    is_planar,
+    max_pin_error,
+    measure,
+    parse_obj,
+    parse_pins,
+    read_obj,
+    read_pins,
+    validate_pins,
+    write_obj,
+)
+from ._errors import (
+    CancelledError,
+    ConvergenceError,
+    InvalidArgumentError,
+    InvalidMeshError,
+    InvalidPinsError,
+    MoebiusError,
+    ParseError,
+    UnsupportedError,
+)
+from ._validate import MODES, Polygons
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "MODES",
+    "CancelledError",
+    "ConvergenceError",
+    "DeformResult",
+    "InvalidArgumentError",
+    "InvalidMeshError",
+    "InvalidPinsError",
+    "Mesh",
+    "MoebiusError",
+    "ObjData",
+    "ParseError",
+    "Polygons",
+    "UnsupportedError",
+    "__version__",
+    "deform",
+    "generate",
+    "is_planar",
+    "max_pin_error",
+    "measure",
+    "parse_obj",
+    "parse_pins",
+    "read_obj",
+    "read_pins",
+    "validate_pins",
+    "write_obj",
+]

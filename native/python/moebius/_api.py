@@ -1,0 +1,411 @@
+"""The deform, measure and file functions of the moebius package."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from . import _native
+from ._errors import CancelledError, ConvergenceError, InvalidArgumentError, InvalidMeshError
+from ._validate import (
+    as_dim,
+    as_faces,
+    as_int,
+    as_mode,
+    as_pins,
+    as_positions,
+    as_real,
+    faces_from_flat,
+)
+
+ProgressCallback = Callable[[dict], Any]
+
+
+class Mesh:
+    """A validated polygon mesh, for reading its topology (interior edges, components, ...).
+
+    Args:
+        vertices: (n, 3) float array (float32 or float64, any memory order).
+        faces: (m, 3) or (m, 4) integer array, a sequence of polygons or a `Polygons` pair.
+
+    Raises:
+        InvalidMeshError: the mesh is unusable; the message names the face, edge or vertex.
+    """
+
+    def __init__(self, vertices: Any, faces: Any) -> None:
+        positions = as_positions(vertices, "vertices")
+        indices, offsets = as_faces(faces)
+        self._native = _native.Mesh(positions, indices, offsets)
+
+    @property
+    def num_vertices(self) -> int:
+        """Number of vertices, referenced or not."""
+        return self._native.num_vertices
+
+    @property
+    def num_faces(self) -> int:
+        """Number of faces."""
+        return self._native.num_faces
+
+    @property
+    def num_edges(self) -> int:
+        """Number of edges (each unordered vertex pair of a face side once)."""
+        return self._native.num_edges
+
+    @property
+    def num_components(self) -> int:
+        """Number of face-connected components."""
+        return self._native.num_components
+
+    @property
+    def is_triangle_mesh(self) -> bool:
+        """True when every face is a triangle."""
+        return self._native.is_triangle_mesh
+
+    @property
+    def bounding_box_diagonal(self) -> float:
+        """Length of the bounding-box diagonal of the referenced vertices."""
+        return self._native.bounding_box_diagonal
+
+    @property
+    def vertices(self) -> np.ndarray:
+        """(n, 3) float64 copy of the vertex positions."""
+        return self._native.positions
+
+    @property
+    def faces(self) -> np.ndarray | list[np.ndarray]:
+        """(m, k) int64 array when every face has k vertices, else a list of int64 arrays."""
+        return faces_from_flat(*self._native.faces)
+
+    @property
+    def interior_edges(self) -> np.ndarray:
+        """(#I, 2) int64 array of the (i, k) vertex pairs of the interior edges."""
+        return self._native.interior_edges
+
+    def is_planar(self) -> bool:
+        """True when every referenced vertex lies in one plane."""
+        return self._native.is_planar()
+
+    def __repr__(self) -> str:
+        return f"<moebius.Mesh with {self.num_vertices} vertices and {self.num_faces} faces>"
+
+
+@dataclasses.dataclass(repr=False)
+class DeformResult:
+    """Outcome of `deform`.
+
+    Attributes:
+        vertices: (n, 3) float64 deformed positions (unreferenced vertices unchanged).
+        converged: the constraints were met to the tolerance.
+        cancelled: the progress callback stopped the solve.
+        iterations: solver iterations over all stages.
+        seconds: wall time of the native solve.
+        energy: AMAP energy of the result (normalised units).
+        max_constraint_error: largest relative constraint residual.
+        max_pin_error: largest pin-to-target distance, in the input's units.
+        dimension: "2d" (complex-plane solve) or "3d" (quaternionic solve).
+        mode: "amap", "mc" or "iap".
+        history: one dict a iteration: iteration, energy, constraint_error, alpha, eta, ...
+    """
+
+    vertices: np.ndarray
+    converged: bool
+    cancelled: bool
+    iterations: int
+    seconds: float
+    energy: float
+    max_constraint_error: float
+    max_pin_error: float
+    dimension: str
+    mode: str
+    history: list[dict] = dataclasses.field(default_factory=list)
+
+    @property
+    def report(self) -> dict:
+        """The solve summary with the keys of the CLI's REPORT.json."""
+        return {
+            "iterations": self.iterations,
+            "seconds": self.seconds,
+            "converged": self.converged,
+            "cancelled": self.cancelled,
+            "energy": self.energy,
+            "max_constraint_error": self.max_constraint_error,
+            "max_pin_error": self.max_pin_error,
+            "mode": self.mode,
+            "dimension": self.dimension,
+        }
+
+    def __repr__(self) -> str:
+        return (
+            f"DeformResult(converged={self.converged}, cancelled={self.cancelled}, "
+            f"iterations={self.iterations}, max_constraint_error={self.max_constraint_error:.3g}, "
+            f"max_pin_error={self.max_pin_error:.3g}, dimension={self.dimension!r}, "
+            f"mode={self.mode!r}, vertices=<{self.vertices.shape[0]} x 3>)"
+        )
+
+
+def deform(
+    vertices: Any,
+    faces: Any,
+    pins: Any,
+    targets: Any,
+    mode: str = "amap",
+    dim: str | int = "auto",
+    alpha_inv: float | None = None,
+    max_iters: int = 200,
+    tolerance: float = 1e-10,
+    progress: ProgressCallback | None = None,
+    check: bool = True,
+) -> DeformResult:
+    """Deforms a mesh with piecewise Möbius transformations so that the pins reach the targets.
+
+    Args:
+        vertices: (n, 3) float array of rest positions (float32 accepted, any memory order).
+        faces: (m, 3) or (m, 4) integer array, a sequence of polygons (mixed sizes) or a
+            `Polygons` pair of flat (indices, offsets).
+        pins: (k,) integer array-like of pinned vertex indices.
+        targets: (k, 3) float array-like of target positions, one per pin.
+        mode: "amap" (as-Möbius-as-possible), "mc" (exact metric-conformal) or "iap" (exact
+            intersection-angle preserving, planar only).
+        dim: "auto" (planar meshes in the complex plane, others with quaternions), "2d"/2 or
+            "3d"/3.
+        alpha_inv: inversion-control weight >= 0; None picks the paper's default (0.1 planar,
+            0.5 space).
+        max_iters: iteration limit (>= 1).
+        tolerance: relative constraint tolerance (> 0).
+        progress: called after every iteration with a dict (iteration, energy,
+            constraint_error, alpha, eta, ...); returning False (any false value but None)
+            cancels, an exception it raises cancels and propagates.
+        check: raise on a failed or cancelled solve; False returns the result instead.
+
+    Returns:
+        DeformResult with (n, 3) float64 `vertices`.
+
+    Raises:
+        InvalidMeshError, InvalidPinsError, InvalidArgumentError: bad input (all ValueError).
+        UnsupportedError: the library cannot solve this input yet (e.g. a 3D solve).
+        ConvergenceError: not converged (check=True); the result is in `.result`.
+        CancelledError: the callback cancelled (check=True); the result is in `.result`.
+    """
+    positions = as_positions(vertices, "vertices")
+    indices, offsets = as_faces(faces)
+    pin_array, target_array = as_pins(pins, targets)
+    mode = as_mode(mode)
+    dimension = as_dim(dim)
+    alpha = -1.0 if alpha_inv is None else as_real(alpha_inv, "alpha_inv")
+    iterations = as_int(max_iters, "max_iters")
+    tol = as_real(tolerance, "tolerance", strict=True)
+    if progress is not None and not callable(progress):
+        raise InvalidArgumentError(
+            f"progress must be callable or None, got {type(progress).__name__}"
+        )
+
+    mesh = _native.Mesh(positions, indices, offsets)
+    raw = _native.deform(
+        mesh, pin_array, target_array, mode, dimension, alpha, iterations, tol, progress
+    )
+    result = DeformResult(mode=mode, **raw)
+    # The same wording as the command-line tool's exit-3 message.
+    done = f"{result.iterations} iteration" + ("" if result.iterations == 1 else "s")
+    if check and result.cancelled:
+        raise CancelledError(f"the solve was cancelled after {done}", result)
+    if check and not result.converged:
+        raise ConvergenceError(
+            f"the solver did not converge in {done} (max constraint error "
+            f"{result.max_constraint_error:.3g}, tolerance {tol:g})",
+            result,
+        )
+    return result
+
+
+def _summary(values: np.ndarray, empty: float) -> tuple[float, float]:
+    if values.size == 0:
+        return empty, empty
+    return float(np.max(values)), float(np.mean(values))
+
+
+def measure(rest_vertices: Any, deformed_vertices: Any, faces: Any) -> dict:
+    """Discrete conformal measures of a deformation (all invariant to a global similarity).
+
+    Args:
+        rest_vertices: (n, 3) float array of the rest shape.
+        deformed_vertices: (n, 3) float array of the deformed shape.
+        faces: as for `deform`.
+
+    Returns:
+        dict of
+        quasiconformal: (#F,) ratio of singular values of each face's affine map (1 = similar);
+        mc_error: (#I,) |lcr_w / lcr_z - 1| per interior edge;
+        iap_error: (#I,) change of the circumcircle intersection angle per interior edge;
+        concyclicity: (#F,) of the deformed faces (0 = circular; 0 for triangles);
+        polygon_cross_ratio: (#F,) largest change of a face cross-ratio (0 for triangles);
+        interior_edges: (#I, 2) int64 (i, k) vertex pairs, the order of mc_error and iap_error;
+        flipped_faces: faces whose orientation reversed (planar shapes only, else None);
+        and the floats quasiconformal_max, quasiconformal_mean, mc_max, mc_mean, iap_max,
+        iap_mean, concyclicity_max, polygon_cross_ratio_max.
+    """
+    rest = as_positions(rest_vertices, "rest_vertices")
+    deformed = as_positions(deformed_vertices, "deformed_vertices")
+    if deformed.shape != rest.shape:
+        raise InvalidMeshError(
+            "deformed_vertices must have the same shape as rest_vertices "
+            f"({deformed.shape} vs {rest.shape})"
+        )
+    indices, offsets = as_faces(faces)
+    mesh = _native.Mesh(rest, indices, offsets)
+    measures = _native.measure(mesh, deformed)
+    measures["interior_edges"] = mesh.interior_edges
+    measures["quasiconformal_max"], measures["quasiconformal_mean"] = _summary(
+        measures["quasiconformal"], 1.0
+    )
+    measures["mc_max"], measures["mc_mean"] = _summary(measures["mc_error"], 0.0)
+    measures["iap_max"], measures["iap_mean"] = _summary(measures["iap_error"], 0.0)
+    measures["concyclicity_max"] = _summary(measures["concyclicity"], 0.0)[0]
+    measures["polygon_cross_ratio_max"] = _summary(measures["polygon_cross_ratio"], 0.0)[0]
+    return measures
+
+
+def is_planar(vertices: Any, faces: Any) -> bool:
+    """True when every referenced vertex of the mesh lies in one plane (what dim="auto" uses).
+
+    Args:
+        vertices: (n, 3) float array.
+        faces: as for `deform`.
+    """
+    return Mesh(vertices, faces).is_planar()
+
+
+def max_pin_error(vertices: Any, pins: Any, targets: Any) -> float:
+    """Largest distance between a pinned vertex and its target.
+
+    Args:
+        vertices: (n, 3) float array.
+        pins: (k,) integer array-like of vertex indices.
+        targets: (k, 3) float array-like.
+    """
+    positions = as_positions(vertices, "vertices")
+    pin_array, target_array = as_pins(pins, targets)
+    return float(_native.max_pin_error(positions, pin_array, target_array))
+
+
+class ObjData(NamedTuple):
+    """Contents of an OBJ file, unpackable as (vertices, faces, texcoords, face_texcoords)."""
+
+    vertices: np.ndarray
+    """(n, 3) float64 positions in file order."""
+    faces: np.ndarray | list[np.ndarray]
+    """(m, k) int64 array when every face has k vertices, else a list of int64 arrays."""
+    texcoords: np.ndarray
+    """(t, 2) float64 texture coordinates (t may be 0)."""
+    face_texcoords: np.ndarray | list[np.ndarray] | None
+    """Texture-coordinate indices laid out like `faces`, or None when the file has none."""
+
+
+def _obj_data(raw: dict) -> ObjData:
+    face_texcoords = raw["face_texcoords"]
+    return ObjData(
+        vertices=raw["positions"],
+        faces=faces_from_flat(*raw["faces"]),
+        texcoords=raw["texcoords"],
+        face_texcoords=None if face_texcoords is None else faces_from_flat(*face_texcoords),
+    )
+
+
+def read_obj(path: str | os.PathLike) -> ObjData:
+    """Reads a Wavefront OBJ file (v, vt, f; normals and groups are ignored).
+
+    Raises:
+        ParseError: "FILE:LINE: what is wrong".
+    """
+    return _obj_data(_native.read_obj(os.fspath(path)))
+
+
+def parse_obj(text: str, name: str = "<string>") -> ObjData:
+    """Parses OBJ text; `name` stands for the file in error messages."""
+    return _obj_data(_native.parse_obj(text, name))
+
+
+def write_obj(
+    path: str | os.PathLike,
+    vertices: Any,
+    faces: Any,
+    texcoords: Any = None,
+    face_texcoords: Any = None,
+) -> None:
+    """Writes an OBJ file (atomically: a failure leaves no partial file).
+
+    Args:
+        path: output file.
+        vertices: (n, 3) float array.
+        faces: as for `deform`.
+        texcoords: (t, 2) float array or None.
+        face_texcoords: texture-coordinate indices laid out like `faces`, or None.
+    """
+    positions = as_positions(vertices, "vertices")
+    indices, offsets = as_faces(faces)
+    if (texcoords is None) != (face_texcoords is None):
+        raise InvalidArgumentError("texcoords and face_texcoords must be given together")
+    if texcoords is None:
+        uv = np.zeros((0, 2))
+        uv_indices, uv_offsets = np.zeros(0, dtype=np.int64), np.zeros(1, dtype=np.int64)
+    else:
+        uv = np.asarray(texcoords)
+        if uv.dtype.kind not in "fiu" or uv.ndim != 2 or uv.shape[1] != 2:
+            raise InvalidArgumentError(
+                f"texcoords must be a (t, 2) array of floats, got {uv.dtype} of shape {uv.shape}"
+            )
+        uv = np.ascontiguousarray(uv, dtype=np.float64)
+        uv_indices, uv_offsets = as_faces(face_texcoords, "face_texcoords")
+    _native.write_obj(os.fspath(path), positions, indices, offsets, uv, uv_indices, uv_offsets)
+
+
+def read_pins(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Reads a pin file (`index x y z` a line, `#` comments).
+
+    Returns:
+        ((k,) int64 vertex indices, (k, 3) float64 targets).
+
+    Raises:
+        ParseError: "FILE:LINE: what is wrong".
+    """
+    return _native.read_pins(os.fspath(path))
+
+
+def parse_pins(text: str, name: str = "<string>") -> tuple[np.ndarray, np.ndarray]:
+    """Parses pin-file text; returns ((k,) int64 vertices, (k, 3) float64 targets)."""
+    return _native.parse_pins(text, name)
+
+
+def validate_pins(vertices: Any, faces: Any, pins: Any, targets: Any) -> tuple[np.ndarray, ...]:
+    """Checks pins against a mesh as `deform` does, without solving.
+
+    Returns:
+        ((k',) int64 pins, (k', 3) float64 targets) with exact duplicates merged.
+
+    Raises:
+        InvalidPinsError: a pin is out of range, unreferenced, not finite or pinned twice.
+    """
+    mesh = Mesh(vertices, faces)
+    pin_array, target_array = as_pins(pins, targets)
+    return _native.validate_pins(mesh._native, pin_array, target_array)
+
+
+__all__ = [
+    "DeformResult",
+    "Mesh",
+    "ObjData",
+    "deform",
+    "is_planar",
+    "max_pin_error",
+    "measure",
+    "parse_obj",
+    "parse_pins",
+    "read_obj",
+    "read_pins",
+    "validate_pins",
+    "write_obj",
+]

@@ -1,0 +1,333 @@
+#include "deform_planar.h"
+
+#include <cmath>
+
+#include "moebius/algebra.h"
+
+namespace moebius::detail {
+namespace {
+
+// Node numbering of the ED system: Y of vertex v is node v, w is node V + v, and the edge
+// deviation of extended edge p is node 2V + p. Every node is one complex number.
+struct EdNodes {
+  Index numVertices;
+  Index y(Index v) const { return v; }
+  Index w(Index v) const { return numVertices + v; }
+  Index e(Index pair) const { return 2 * numVertices + pair; }
+};
+
+inline Complex complexAt(const Vector& x, Index node) { return {x[2 * node], x[2 * node + 1]}; }
+
+// Writes the 2x2 real block of multiplication by a into a row-major Jacobian with K columns.
+inline void putComplex(double* jacobian, int K, int column, Complex a) {
+  jacobian[column] = a.real();
+  jacobian[column + 1] = -a.imag();
+  jacobian[K + column] = a.imag();
+  jacobian[K + column + 1] = a.real();
+}
+
+inline void putResidual(double* residual, Complex r) {
+  residual[0] = r.real();
+  residual[1] = r.imag();
+}
+
+// AMAP energy per extended edge: Y_i z_ik Y_k - (w_k - w_i).
+class AmapResiduals final : public ResidualSet {
+ public:
+  AmapResiduals(const std::vector<VertexPair>& pairs, const std::vector<Complex>& z, EdNodes n)
+      : pairs_(pairs), z_(z), n_(n) {}
+  Index numBlocks() const override { return static_cast<Index>(pairs_.size()); }
+  int residualsPerBlock() const override { return 2; }
+  int nodesPerBlock() const override { return 4; }
+  void blockNodes(Index b, Index* nodes) const override {
+    const VertexPair& p = pairs_[b];
+    nodes[0] = n_.y(p.i);
+    nodes[1] = n_.y(p.k);
+    nodes[2] = n_.w(p.i);
+    nodes[3] = n_.w(p.k);
+  }
+  void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
+    const VertexPair& p = pairs_[b];
+    const Complex zik = z_[p.k] - z_[p.i];
+    const Complex yi = complexAt(x, n_.y(p.i)), yk = complexAt(x, n_.y(p.k));
+    const Complex wi = complexAt(x, n_.w(p.i)), wk = complexAt(x, n_.w(p.k));
+    putResidual(residual, yi * zik * yk - (wk - wi));
+    if (!jacobian) return;
+    putComplex(jacobian, 8, 0, zik * yk);
+    putComplex(jacobian, 8, 2, yi * zik);
+    putComplex(jacobian, 8, 4, 1.0);
+    putComplex(jacobian, 8, 6, -1.0);
+  }
+
+ private:
+  const std::vector<VertexPair>& pairs_;
+  const std::vector<Complex>& z_;
+  EdNodes n_;
+};
+
+// Inversion control per extended edge: alpha_inv (Y_k - Y_i), zero when the face's map has c = 0.
+class InversionResiduals final : public ResidualSet {
+ public:
+  InversionResiduals(const std::vector<VertexPair>& pairs, double weight, EdNodes n)
+      : pairs_(pairs), weight_(weight), n_(n) {}
+  Index numBlocks() const override { return static_cast<Index>(pairs_.size()); }
+  int residualsPerBlock() const override { return 2; }
+  int nodesPerBlock() const override { return 2; }
+  void blockNodes(Index b, Index* nodes) const override {
+    nodes[0] = n_.y(pairs_[b].i);
+    nodes[1] = n_.y(pairs_[b].k);
+  }
+  void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
+    const Complex yi = complexAt(x, n_.y(pairs_[b].i)), yk = complexAt(x, n_.y(pairs_[b].k));
+    putResidual(residual, weight_ * (yk - yi));
+    if (!jacobian) return;
+    putComplex(jacobian, 4, 0, -weight_);
+    putComplex(jacobian, 4, 2, weight_);
+  }
+
+ private:
+  const std::vector<VertexPair>& pairs_;
+  double weight_;
+  EdNodes n_;
+};
+
+// Edge-deviation compatibility, hard: (Y_i z_ik Y_k - e_ik (w_k - w_i)) / |z_ik| = 0.
+class DeviationConstraints final : public ResidualSet {
+ public:
+  DeviationConstraints(const std::vector<VertexPair>& pairs, const std::vector<Complex>& z,
+                       EdNodes n)
+      : pairs_(pairs), z_(z), n_(n) {}
+  Index numBlocks() const override { return static_cast<Index>(pairs_.size()); }
+  int residualsPerBlock() const override { return 2; }
+  int nodesPerBlock() const override { return 5; }
+  void blockNodes(Index b, Index* nodes) const override {
+    const VertexPair& p = pairs_[b];
+    nodes[0] = n_.y(p.i);
+    nodes[1] = n_.y(p.k);
+    nodes[2] = n_.w(p.i);
+    nodes[3] = n_.w(p.k);
+    nodes[4] = n_.e(b);
+  }
+  void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
+    const VertexPair& p = pairs_[b];
+    const Complex zik = z_[p.k] - z_[p.i];
+    const double inverseLength = 1.0 / std::abs(zik);
+    const Complex yi = complexAt(x, n_.y(p.i)), yk = complexAt(x, n_.y(p.k));
+    const Complex wi = complexAt(x, n_.w(p.i)), wk = complexAt(x, n_.w(p.k));
+    const Complex e = complexAt(x, n_.e(b));
+    putResidual(residual, (yi * zik * yk - e * (wk - wi)) * inverseLength);
+    if (!jacobian) return;
+    putComplex(jacobian, 10, 0, zik * yk * inverseLength);
+    putComplex(jacobian, 10, 2, yi * zik * inverseLength);
+    putComplex(jacobian, 10, 4, e * inverseLength);
+    putComplex(jacobian, 10, 6, -e * inverseLength);
+    putComplex(jacobian, 10, 8, -(wk - wi) * inverseLength);
+  }
+
+ private:
+  const std::vector<VertexPair>& pairs_;
+  const std::vector<Complex>& z_;
+  EdNodes n_;
+};
+
+// Exact MC: |e|^2 - 1 = 0; exact IAP: Im(e) = 0.
+class DeviationShapeConstraints final : public ResidualSet {
+ public:
+  DeviationShapeConstraints(Index count, DeformMode mode, EdNodes n)
+      : count_(count), metric_(mode == DeformMode::MetricConformal), n_(n) {}
+  Index numBlocks() const override { return count_; }
+  int residualsPerBlock() const override { return 1; }
+  int nodesPerBlock() const override { return 1; }
+  void blockNodes(Index b, Index* nodes) const override { nodes[0] = n_.e(b); }
+  void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
+    const Complex e = complexAt(x, n_.e(b));
+    if (metric_) {
+      residual[0] = std::norm(e) - 1.0;
+      if (jacobian) {
+        jacobian[0] = 2.0 * e.real();
+        jacobian[1] = 2.0 * e.imag();
+      }
+    } else {
+      residual[0] = e.imag();
+      if (jacobian) {
+        jacobian[0] = 0.0;
+        jacobian[1] = 1.0;
+      }
+    }
+  }
+
+ private:
+  Index count_;
+  bool metric_;
+  EdNodes n_;
+};
+
+// One Möbius map per polygon: each run (i, j, k, l) of consecutive vertices keeps its rest
+// cross-ratio, (w_j - w_i)(w_l - w_k) - CR0 (w_i - w_l)(w_k - w_j) = 0, scaled to be relative.
+class CrossRatioConstraints final : public ResidualSet {
+ public:
+  struct Run {
+    Index v[4];
+    Complex restCrossRatio;
+    double inverseScale;
+  };
+  CrossRatioConstraints(std::vector<Run> runs, EdNodes n) : runs_(std::move(runs)), n_(n) {}
+  Index numBlocks() const override { return static_cast<Index>(runs_.size()); }
+  int residualsPerBlock() const override { return 2; }
+  int nodesPerBlock() const override { return 4; }
+  void blockNodes(Index b, Index* nodes) const override {
+    for (int c = 0; c < 4; ++c) nodes[c] = n_.w(runs_[b].v[c]);
+  }
+  void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
+    const Run& run = runs_[b];
+    const Complex wi = complexAt(x, n_.w(run.v[0])), wj = complexAt(x, n_.w(run.v[1]));
+    const Complex wk = complexAt(x, n_.w(run.v[2])), wl = complexAt(x, n_.w(run.v[3]));
+    const Complex a = wj - wi, bb = wl - wk, c = wi - wl, d = wk - wj;
+    const Complex cr = run.restCrossRatio;
+    const double s = run.inverseScale;
+    putResidual(residual, (a * bb - cr * c * d) * s);
+    if (!jacobian) return;
+    putComplex(jacobian, 8, 0, (-bb - cr * d) * s);
+    putComplex(jacobian, 8, 2, (bb + cr * c) * s);
+    putComplex(jacobian, 8, 4, (-a - cr * c) * s);
+    putComplex(jacobian, 8, 6, (a + cr * d) * s);
+  }
+
+ private:
+  std::vector<Run> runs_;
+  EdNodes n_;
+};
+
+std::vector<CrossRatioConstraints::Run> polygonRuns(const PolygonMesh& mesh,
+                                                    const std::vector<Complex>& z) {
+  std::vector<CrossRatioConstraints::Run> runs;
+  for (Index f = 0; f < mesh.numFaces(); ++f) {
+    const Index degree = mesh.faceDegree(f);
+    // A polygon has degree - 3 independent cross-ratios beyond its Möbius map.
+    for (Index start = 0; start + 3 < degree; ++start) {
+      CrossRatioConstraints::Run run;
+      for (int c = 0; c < 4; ++c) run.v[c] = mesh.faceVertex(f, start + c);
+      const Complex zi = z[run.v[0]], zj = z[run.v[1]], zk = z[run.v[2]], zl = z[run.v[3]];
+      const Complex denominator = (zi - zl) * (zk - zj);
+      run.restCrossRatio = (zj - zi) * (zl - zk) / denominator;
+      run.inverseScale = 1.0 / std::abs(denominator);
+      runs.push_back(run);
+    }
+  }
+  return runs;
+}
+
+GaussNewtonOptions solverOptions(const DeformOptions& options, int maxIterations) {
+  GaussNewtonOptions gn;
+  gn.maxIterations = maxIterations;
+  gn.constraintTolerance = options.tolerance;
+  return gn;
+}
+
+void fixNodes(VariableLayout& layout, const PolygonMesh& mesh, const std::vector<char>& isPinned,
+              EdNodes n) {
+  for (Index v = 0; v < mesh.numVertices(); ++v) {
+    if (isPinned[v]) layout.fix(n.w(v));
+    // Unused vertices have no residuals; fixing keeps the system definite without beta.
+    if (!mesh.isReferenced(v)) {
+      layout.fix(n.y(v));
+      layout.fix(n.w(v));
+    }
+  }
+}
+
+ProgressCallback offsetProgress(const ProgressCallback& progress, int offset) {
+  if (!progress) return {};
+  return [progress, offset](const IterationReport& report) {
+    IterationReport shifted = report;
+    shifted.iteration += offset;
+    return progress(shifted);
+  };
+}
+
+}  // namespace
+
+LeastSquaresProblem makePlanarProblem(const PolygonMesh& mesh, const std::vector<Complex>& z,
+                                      const std::vector<char>& isPinned, DeformMode exactMode,
+                                      double alphaInversion) {
+  const Index V = mesh.numVertices();
+  const EdNodes nodes{V};
+  const std::vector<VertexPair>& pairs = mesh.extendedEdges();
+  const bool deviations = exactMode != DeformMode::Amap;
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(2 * V + (deviations ? static_cast<Index>(pairs.size()) : 0), 2);
+  fixNodes(problem.layout, mesh, isPinned, nodes);
+  problem.energies.push_back(std::make_unique<AmapResiduals>(pairs, z, nodes));
+  if (alphaInversion > 0.0) {
+    problem.energies.push_back(std::make_unique<InversionResiduals>(pairs, alphaInversion, nodes));
+  }
+  if (deviations) {
+    problem.constraints.push_back(std::make_unique<DeviationConstraints>(pairs, z, nodes));
+    problem.constraints.push_back(std::make_unique<DeviationShapeConstraints>(
+        static_cast<Index>(pairs.size()), exactMode, nodes));
+  }
+  std::vector<CrossRatioConstraints::Run> runs = polygonRuns(mesh, z);
+  if (!runs.empty()) {
+    problem.constraints.push_back(
+        std::make_unique<CrossRatioConstraints>(std::move(runs), nodes));
+  }
+  return problem;
+}
+
+PlanarSolve solvePlanar(const PolygonMesh& mesh, const std::vector<Complex>& z,
+                        const std::vector<Complex>& targets, const std::vector<char>& isPinned,
+                        const DeformOptions& options, double alphaInversion) {
+  const Index V = mesh.numVertices();
+  const EdNodes nodes{V};
+  const std::vector<VertexPair>& pairs = mesh.extendedEdges();
+  PlanarSolve result;
+
+  // Stage 1: AMAP from the identity (Y = 1, w = rest, pins at their targets).
+  const LeastSquaresProblem amap =
+      makePlanarProblem(mesh, z, isPinned, DeformMode::Amap, alphaInversion);
+  Vector x(amap.layout.numVariables());
+  for (Index v = 0; v < V; ++v) {
+    const Complex w = isPinned[v] ? targets[v] : z[v];
+    x[2 * nodes.y(v)] = 1.0;
+    x[2 * nodes.y(v) + 1] = 0.0;
+    x[2 * nodes.w(v)] = w.real();
+    x[2 * nodes.w(v) + 1] = w.imag();
+  }
+  {
+    ConstrainedGaussNewton solver(amap, solverOptions(options, options.maxIterations));
+    result.amap = solver.solve(x, options.progress);
+  }
+  result.converged = result.amap.converged;
+  result.cancelled = result.amap.cancelled;
+
+  if (options.mode != DeformMode::Amap && !result.cancelled) {
+    // Stage 2: exact MC or IAP from the AMAP result, with e_ik = Y_i z_ik Y_k / (w_k - w_i).
+    const int remaining = options.maxIterations - result.amap.iterations;
+    const LeastSquaresProblem exact =
+        makePlanarProblem(mesh, z, isPinned, options.mode, alphaInversion);
+    Vector xe(exact.layout.numVariables());
+    xe.head(x.size()) = x;
+    for (size_t p = 0; p < pairs.size(); ++p) {
+      const Index i = pairs[p].i, k = pairs[p].k;
+      const Complex image = complexAt(x, nodes.y(i)) * (z[k] - z[i]) * complexAt(x, nodes.y(k));
+      const Complex edge = complexAt(x, nodes.w(k)) - complexAt(x, nodes.w(i));
+      const Complex e = std::abs(edge) > 0.0 ? image / edge : Complex(1.0, 0.0);
+      xe[2 * nodes.e(static_cast<Index>(p))] = e.real();
+      xe[2 * nodes.e(static_cast<Index>(p)) + 1] = e.imag();
+    }
+    result.converged = false;
+    if (remaining > 0) {
+      ConstrainedGaussNewton solver(exact, solverOptions(options, remaining));
+      result.exact = solver.solve(xe, offsetProgress(options.progress, result.amap.iterations));
+      result.converged = result.exact.converged;
+      result.cancelled = result.exact.cancelled;
+    }
+    x = xe.head(x.size());
+  }
+
+  result.positions.resize(V);
+  for (Index v = 0; v < V; ++v) result.positions[v] = complexAt(x, nodes.w(v));
+  return result;
+}
+
+}  // namespace moebius::detail

@@ -1,0 +1,225 @@
+// Constrained Gauss-Newton on small problems with known answers.
+#include <gtest/gtest.h>
+
+#include <Eigen/QR>
+#include <cmath>
+
+#include "moebius/solver.h"
+
+namespace moebius {
+namespace {
+
+// Residual x_n - target_n for each one-real node n.
+class DistanceResiduals final : public ResidualSet {
+ public:
+  explicit DistanceResiduals(Vector targets) : targets_(std::move(targets)) {}
+  Index numBlocks() const override { return targets_.size(); }
+  int residualsPerBlock() const override { return 1; }
+  int nodesPerBlock() const override { return 1; }
+  void blockNodes(Index b, Index* nodes) const override { nodes[0] = b; }
+  void evaluate(Index b, const Vector& x, double* r, double* j) const override {
+    r[0] = x[b] - targets_[b];
+    if (j) j[0] = 1.0;
+  }
+
+ private:
+  Vector targets_;
+};
+
+// One constraint on the first two one-real nodes: x0^2 + x1^2 - 1 = 0.
+class CircleConstraint final : public ResidualSet {
+ public:
+  Index numBlocks() const override { return 1; }
+  int residualsPerBlock() const override { return 1; }
+  int nodesPerBlock() const override { return 2; }
+  void blockNodes(Index, Index* nodes) const override {
+    nodes[0] = 0;
+    nodes[1] = 1;
+  }
+  void evaluate(Index, const Vector& x, double* r, double* j) const override {
+    r[0] = x[0] * x[0] + x[1] * x[1] - 1.0;
+    if (j) {
+      j[0] = 2.0 * x[0];
+      j[1] = 2.0 * x[1];
+    }
+  }
+};
+
+// A two-real node coupled to a three-real node: r = A [x_a; x_b] - c, for pattern checks.
+class DenseCoupling final : public ResidualSet {
+ public:
+  DenseCoupling(Eigen::MatrixXd a, Vector c) : a_(std::move(a)), c_(std::move(c)) {}
+  Index numBlocks() const override { return 1; }
+  int residualsPerBlock() const override { return static_cast<int>(a_.rows()); }
+  int nodesPerBlock() const override { return 2; }
+  void blockNodes(Index, Index* nodes) const override {
+    nodes[0] = 1;
+    nodes[1] = 0;
+  }
+  void evaluate(Index, const Vector& x, double* r, double* j) const override {
+    Vector v(5);
+    v << x.segment(3, 2), x.segment(0, 3);  // node 1 (2 reals at 3) then node 0 (3 reals at 0)
+    const Vector res = a_ * v - c_;
+    for (Index k = 0; k < res.size(); ++k) r[k] = res[k];
+    if (j) {
+      for (Index k = 0; k < a_.rows(); ++k)
+        for (Index c = 0; c < 5; ++c) j[k * 5 + c] = a_(k, c);
+    }
+  }
+
+ private:
+  Eigen::MatrixXd a_;
+  Vector c_;
+};
+
+TEST(SolverTest, UnconstrainedLeastSquaresReachesTheTargets) {
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(3, 1);
+  problem.energies.push_back(std::make_unique<DistanceResiduals>(Vector::LinSpaced(3, 1, 3)));
+  ConstrainedGaussNewton solver(problem);
+  Vector x = Vector::Zero(3);
+  const SolveReport report = solver.solve(x);
+  EXPECT_TRUE(report.converged);
+  EXPECT_NEAR((x - Vector::LinSpaced(3, 1, 3)).lpNorm<Eigen::Infinity>(), 0.0, 1e-10);
+}
+
+TEST(SolverTest, MultiRealNodesAssembleTheFullNormalMatrix) {
+  // A random well-posed linear least-squares problem: one Gauss-Newton step is exact.
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(1, 3);
+  problem.layout.addNodes(1, 2);
+  Eigen::MatrixXd a = Eigen::MatrixXd::Random(7, 5);
+  Vector c = Vector::Random(7);
+  problem.energies.push_back(std::make_unique<DenseCoupling>(a, c));
+  ConstrainedGaussNewton solver(problem);
+  Vector x = Vector::Zero(5);
+  solver.solve(x);
+  Vector v(5);
+  v << x.segment(3, 2), x.segment(0, 3);
+  const Vector expected = a.colPivHouseholderQr().solve(c);
+  EXPECT_NEAR((v - expected).lpNorm<Eigen::Infinity>(), 0.0, 1e-8);
+}
+
+TEST(SolverTest, FixedNodesAreNeverChanged) {
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(3, 1);
+  problem.layout.fix(1);
+  problem.energies.push_back(std::make_unique<DistanceResiduals>(Vector::Constant(3, 5.0)));
+  ConstrainedGaussNewton solver(problem);
+  EXPECT_EQ(solver.numFreeVariables(), 2);
+  Vector x = Vector::Constant(3, -1.0);
+  solver.solve(x);
+  EXPECT_EQ(x[1], -1.0);
+  EXPECT_NEAR(x[0], 5.0, 1e-10);
+  EXPECT_NEAR(x[2], 5.0, 1e-10);
+}
+
+TEST(SolverTest, QuadraticConstraintIsMetAndTheEnergyMinimised) {
+  // Nearest point of the unit circle to (2, 2): (1, 1) / sqrt(2).
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(2, 1);
+  problem.energies.push_back(std::make_unique<DistanceResiduals>(Vector::Constant(2, 2.0)));
+  problem.constraints.push_back(std::make_unique<CircleConstraint>());
+  ConstrainedGaussNewton solver(problem);
+  Vector x(2);
+  x << 0.3, 0.1;
+  const SolveReport report = solver.solve(x);
+  ASSERT_TRUE(report.converged);
+  EXPECT_LT(report.maxConstraintError, 1e-10);
+  EXPECT_LT(std::abs(x.squaredNorm() - 1.0), 1e-10);
+  // The shrinking energy weight freezes the energy before the exact constrained minimum: the
+  // method promises the constraints exactly and the minimiser only approximately.
+  EXPECT_NEAR(x[0], std::sqrt(0.5), 1e-4);
+  EXPECT_NEAR(x[1], std::sqrt(0.5), 1e-4);
+}
+
+TEST(SolverTest, IterationsBehaveAsDesigned) {
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(2, 1);
+  problem.energies.push_back(std::make_unique<DistanceResiduals>(Vector::Constant(2, 2.0)));
+  problem.constraints.push_back(std::make_unique<CircleConstraint>());
+  GaussNewtonOptions options;
+  ConstrainedGaussNewton solver(problem, options);
+  Vector x(2);
+  x << 3.0, -0.5;
+  const SolveReport report = solver.solve(x);
+  ASSERT_TRUE(report.converged);
+  ASSERT_GE(report.history.size(), 2u);
+  double alpha = options.alpha0;
+  for (size_t n = 0; n < report.history.size(); ++n) {
+    const IterationReport& it = report.history[n];
+    // alpha starts at alpha0 and halves after every iteration, down to its floor.
+    EXPECT_DOUBLE_EQ(it.alpha, alpha);
+    alpha = std::max(alpha * options.alphaDecay, options.alphaMin);
+    // An accepted step lowers the L-infinity merit or the objective, measured with that
+    // iteration's alpha.
+    if (n > 0 && it.eta > 0.0) {
+      const IterationReport& before = report.history[n - 1];
+      const double meritBefore = std::max(it.alpha * before.energyLInf, before.constraintLInf);
+      const double constraintSquaresBefore =
+          (before.objective - before.alpha * before.alpha * before.energy);
+      const double objectiveBefore = it.alpha * it.alpha * before.energy + constraintSquaresBefore;
+      EXPECT_TRUE(it.merit < meritBefore || it.objective < objectiveBefore) << "iteration " << n;
+    }
+    EXPECT_GE(it.eta, 0.0);
+    EXPECT_LE(it.eta, 1.0);
+  }
+  EXPECT_LT(report.history.back().constraintLInf, options.constraintTolerance);
+}
+
+TEST(SolverTest, CallbackCancels) {
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(2, 1);
+  problem.energies.push_back(std::make_unique<DistanceResiduals>(Vector::Constant(2, 2.0)));
+  problem.constraints.push_back(std::make_unique<CircleConstraint>());
+  ConstrainedGaussNewton solver(problem);
+  Vector x = Vector::Constant(2, 0.5);
+  int calls = 0;
+  const SolveReport report = solver.solve(x, [&](const IterationReport&) { return ++calls < 2; });
+  EXPECT_TRUE(report.cancelled);
+  EXPECT_FALSE(report.converged);
+  EXPECT_EQ(calls, 2);
+  EXPECT_EQ(report.iterations, 2);
+}
+
+TEST(SolverTest, IterationLimitReportsNoConvergence) {
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(2, 1);
+  problem.energies.push_back(std::make_unique<DistanceResiduals>(Vector::Constant(2, 2.0)));
+  problem.constraints.push_back(std::make_unique<CircleConstraint>());
+  GaussNewtonOptions options;
+  options.maxIterations = 1;
+  ConstrainedGaussNewton solver(problem, options);
+  Vector x = Vector::Constant(2, 0.1);
+  const SolveReport report = solver.solve(x);
+  EXPECT_FALSE(report.converged);
+  EXPECT_EQ(report.iterations, 1);
+}
+
+TEST(SolverTest, JacobianCheckerFindsAWrongJacobian) {
+  class Wrong final : public ResidualSet {
+   public:
+    Index numBlocks() const override { return 1; }
+    int residualsPerBlock() const override { return 1; }
+    int nodesPerBlock() const override { return 1; }
+    void blockNodes(Index, Index* nodes) const override { nodes[0] = 0; }
+    void evaluate(Index, const Vector& x, double* r, double* j) const override {
+      r[0] = x[0] * x[0];
+      if (j) j[0] = x[0];  // should be 2 x
+    }
+  };
+  VariableLayout layout;
+  layout.addNodes(1, 1);
+  Vector x = Vector::Constant(1, 1.5);
+  EXPECT_NEAR(jacobianError(Wrong(), layout, x), 1.5, 1e-6);
+  EXPECT_LT(jacobianError(CircleConstraint(), [] {
+              VariableLayout l;
+              l.addNodes(2, 1);
+              return l;
+            }(),
+                          Vector::Constant(2, 0.7)),
+            1e-8);
+}
+
+}  // namespace
+}  // namespace moebius

@@ -1,0 +1,510 @@
+"""Tests of the `moebius` command-line tool, run as a subprocess.
+
+The binary is MOEBIUS_CLI if set, else <repo>/build/bin/moebius. Most inputs are small planar
+grids written into tmp_path; the real meshes come from <repo>/../shared.
+"""
+
+import json
+import math
+import os
+import subprocess
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+CLI = Path(os.environ.get("MOEBIUS_CLI", REPO / "build" / "bin" / "moebius"))
+SHARED = REPO.parent / "shared"
+WOODY = SHARED / "meshes" / "woody.obj"
+WOODY_PULL = SHARED / "cases" / "woody_pull.csv"
+
+if not CLI.is_file():
+    pytest.skip(
+        f"moebius CLI not found at {CLI}: build it (cmake --build build) or set MOEBIUS_CLI",
+        allow_module_level=True,
+    )
+
+needs_shared = pytest.mark.skipif(
+    not (WOODY.is_file() and WOODY_PULL.is_file()),
+    reason=f"shared test data not found under {SHARED}",
+)
+
+GRID_CELLS = 6
+GRID_SIDE = GRID_CELLS + 1
+GRID_VERTICES = GRID_SIDE * GRID_SIDE
+GRID_FACES = 2 * GRID_CELLS * GRID_CELLS
+
+
+def run(*args, timeout=300):
+    """Runs the CLI with `args` (paths are converted to strings)."""
+    return subprocess.run(
+        [str(CLI), *map(str, args)], check=False, capture_output=True, text=True, timeout=timeout
+    )
+
+
+def grid_vertices():
+    """Vertices of the GRID_CELLS x GRID_CELLS grid in z = 0, row by row."""
+    return [(float(i), float(j), 0.0) for j in range(GRID_SIDE) for i in range(GRID_SIDE)]
+
+
+def grid_triangles():
+    """Counter-clockwise triangles (0-based) of the grid, two per cell."""
+    triangles = []
+    for j in range(GRID_CELLS):
+        for i in range(GRID_CELLS):
+            a = j * GRID_SIDE + i
+            b, c, d = a + 1, a + GRID_SIDE + 1, a + GRID_SIDE
+            triangles += [(a, b, c), (a, c, d)]
+    return triangles
+
+
+def write_obj(path, vertices, faces, texcoords=None):
+    """Writes an OBJ; with texcoords, vertex v uses texture coordinate v (`f a/a`)."""
+    lines = [f"v {x!r} {y!r} {z!r}" for x, y, z in vertices]
+    if texcoords is not None:
+        lines += [f"vt {u!r} {v!r}" for u, v in texcoords]
+    for face in faces:
+        if texcoords is None:
+            lines.append("f " + " ".join(str(v + 1) for v in face))
+        else:
+            lines.append("f " + " ".join(f"{v + 1}/{v + 1}" for v in face))
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def write_grid(path, texcoords=False):
+    vertices = grid_vertices()
+    uv = [(x / GRID_CELLS, y / GRID_CELLS) for x, y, _ in vertices] if texcoords else None
+    return write_obj(path, vertices, grid_triangles(), uv)
+
+
+def write_pins(path, pins):
+    """Writes (index, (x, y, z)) pins in the `index x y z` format."""
+    lines = ["# index x y z"] + [f"{index} {x!r} {y!r} {z!r}" for index, (x, y, z) in pins]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def read_obj(path):
+    """Vertex positions, texture coordinates and faces (lists of `v/vt` token strings)."""
+    vertices, texcoords, faces = [], [], []
+    for line in Path(path).read_text().splitlines():
+        fields = line.split()
+        if not fields:
+            continue
+        if fields[0] == "v":
+            vertices.append(tuple(float(value) for value in fields[1:4]))
+        elif fields[0] == "vt":
+            texcoords.append(tuple(float(value) for value in fields[1:3]))
+        elif fields[0] == "f":
+            faces.append(fields[1:])
+    return vertices, texcoords, faces
+
+
+def face_indices(faces):
+    """Faces as tuples of (vertex, texcoord or None), 1-based as in the file."""
+    result = []
+    for face in faces:
+        corners = []
+        for token in face:
+            parts = token.split("/")
+            texcoord = int(parts[1]) if len(parts) > 1 and parts[1] else None
+            corners.append((int(parts[0]), texcoord))
+        result.append(tuple(corners))
+    return result
+
+
+@pytest.fixture
+def grid(tmp_path):
+    return write_grid(tmp_path / "grid.obj")
+
+
+@pytest.fixture
+def grid_pins(tmp_path):
+    """Three pins: two bottom corners fixed, the top-right corner pulled."""
+    top_right = GRID_VERTICES - 1
+    return write_pins(
+        tmp_path / "pins.csv",
+        [(0, (0.0, 0.0, 0.0)), (GRID_CELLS, (6.0, 0.0, 0.0)), (top_right, (7.0, 6.5, 0.0))],
+    )
+
+
+def assert_bad_input(result, *fragments, output=None):
+    """Exit 2, an error on stderr naming every fragment, and no output file."""
+    assert result.returncode == 2, result.stderr
+    assert "error" in result.stderr
+    for fragment in fragments:
+        assert fragment in result.stderr, (fragment, result.stderr)
+    assert "Traceback" not in result.stderr and "terminate" not in result.stderr
+    if output is not None:
+        assert not Path(output).exists()
+
+
+# --- usage -------------------------------------------------------------------------------------
+
+
+def test_help_exits_zero():
+    for flag in ("--help", "-h"):
+        result = run(flag)
+        assert result.returncode == 0
+        assert "moebius deform REST.obj PINS.csv -o OUT.obj" in result.stdout
+        assert "moebius measure" in result.stdout
+
+
+def test_help_documents_report_on_non_convergence():
+    assert "written even when the solver does not converge" in run("--help").stdout
+
+
+def test_command_help_exits_zero():
+    result = run("deform", "--help")
+    assert result.returncode == 0
+    assert "--max-iters" in result.stdout
+
+
+def test_no_arguments_exits_two_with_usage():
+    result = run()
+    assert result.returncode == 2
+    assert "usage" in result.stderr
+
+
+def test_version():
+    result = run("--version")
+    assert result.returncode == 0
+    assert result.stdout.strip() == "moebius 0.1.0"
+
+
+def test_unknown_command():
+    assert_bad_input(run("frobnicate"), "frobnicate", "--help")
+
+
+# --- bad input to deform -----------------------------------------------------------------------
+
+
+def test_missing_rest_file(tmp_path, grid_pins):
+    out = tmp_path / "out.obj"
+    missing = tmp_path / "missing.obj"
+    assert_bad_input(run("deform", missing, grid_pins, "-o", out), "missing.obj", output=out)
+
+
+def test_missing_pins_file(tmp_path, grid):
+    out = tmp_path / "out.obj"
+    missing = tmp_path / "missing.csv"
+    assert_bad_input(run("deform", grid, missing, "-o", out), "missing.csv", output=out)
+
+
+def test_malformed_obj_line(tmp_path, grid_pins):
+    lines = write_grid(tmp_path / "grid.obj").read_text().splitlines()
+    lines[4] = "v 4.0 abc 0.0"
+    broken = tmp_path / "broken.obj"
+    broken.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "out.obj"
+    # Line 5 (1-based) holds the bad vertex.
+    assert_bad_input(run("deform", broken, grid_pins, "-o", out), "broken.obj:5", output=out)
+
+
+def test_face_index_out_of_range(tmp_path, grid_pins):
+    faces = grid_triangles()
+    faces[3] = (faces[3][0], faces[3][1], 998)
+    bad = write_obj(tmp_path / "badface.obj", grid_vertices(), faces)
+    out = tmp_path / "out.obj"
+    result = run("deform", bad, grid_pins, "-o", out)
+    assert_bad_input(result, "badface.obj", output=out)
+    # The message names the OBJ line of the face or the face itself.
+    face_line = GRID_VERTICES + 4
+    assert f"badface.obj:{face_line}" in result.stderr or "face 3" in result.stderr
+
+
+def test_pin_index_out_of_range(tmp_path, grid):
+    pins = write_pins(tmp_path / "pins.csv", [(0, (0.0, 0.0, 0.0)), (900, (1.0, 1.0, 0.0))])
+    out = tmp_path / "out.obj"
+    assert_bad_input(run("deform", grid, pins, "-o", out), "pins.csv", "pin 1", "900", output=out)
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
+def test_non_finite_pin(tmp_path, grid, value):
+    pins = tmp_path / "pins.csv"
+    pins.write_text(f"# index x y z\n0 0 0 0\n12 {value} 1 0\n")
+    out = tmp_path / "out.obj"
+    result = run("deform", grid, pins, "-o", out)
+    assert_bad_input(result, "pins.csv", output=out)
+    # Either the parser names line 3 or the pin check names the pin and its vertex.
+    assert "pins.csv:3" in result.stderr or ("pin 1" in result.stderr and "12" in result.stderr)
+
+
+def test_vertex_pinned_twice_with_different_targets(tmp_path, grid):
+    pins = write_pins(
+        tmp_path / "pins.csv",
+        [(0, (0.0, 0.0, 0.0)), (17, (3.0, 2.0, 0.0)), (17, (3.5, 2.0, 0.0))],
+    )
+    out = tmp_path / "out.obj"
+    assert_bad_input(run("deform", grid, pins, "-o", out), "pins.csv", "17", output=out)
+
+
+def test_malformed_pin_line(tmp_path, grid):
+    pins = tmp_path / "pins.csv"
+    pins.write_text("0 0 0 0\n\n# comment\n5 1 two 0\n")
+    out = tmp_path / "out.obj"
+    assert_bad_input(run("deform", grid, pins, "-o", out), "pins.csv:4", output=out)
+
+
+def test_unknown_option(tmp_path, grid, grid_pins):
+    out = tmp_path / "out.obj"
+    result = run("deform", grid, grid_pins, "-o", out, "--frobnicate")
+    assert_bad_input(result, "--frobnicate", "--help", output=out)
+
+
+def test_missing_output_option(tmp_path, grid, grid_pins):
+    assert_bad_input(run("deform", grid, grid_pins), "-o")
+
+
+def test_missing_option_value(tmp_path, grid, grid_pins):
+    out = tmp_path / "out.obj"
+    assert_bad_input(run("deform", grid, grid_pins, "-o", out, "--mode"), "--mode", output=out)
+
+
+def test_extra_positional_argument(tmp_path, grid, grid_pins):
+    out = tmp_path / "out.obj"
+    assert_bad_input(run("deform", grid, grid_pins, "extra", "-o", out), "extra", output=out)
+
+
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [
+        ("--mode", "fast"),
+        ("--dim", "4"),
+        ("--max-iters", "-1"),
+        ("--max-iters", "0"),
+        ("--max-iters", "2.5"),
+        ("--max-iters", "many"),
+        ("--tolerance", "abc"),
+        ("--tolerance", "0"),
+        ("--tolerance", "-1e-8"),
+        ("--tolerance", "nan"),
+        ("--alpha-inv", "-0.1"),
+        ("--alpha-inv", "inf"),
+        ("--alpha-inv", ""),
+    ],
+)
+def test_bad_option_value(tmp_path, grid, grid_pins, option, value):
+    out = tmp_path / "out.obj"
+    result = run("deform", grid, grid_pins, "-o", out, option, value)
+    assert_bad_input(result, option, output=out)
+    assert f"'{value}'" in result.stderr
+
+
+def test_non_planar_mesh_with_dim_2(tmp_path):
+    # A closed octahedron: no plane holds its vertices.
+    vertices = [(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)]
+    faces = [
+        (0, 2, 4), (2, 1, 4), (1, 3, 4), (3, 0, 4),
+        (2, 0, 5), (1, 2, 5), (3, 1, 5), (0, 3, 5),
+    ]  # fmt: skip
+    mesh = write_obj(tmp_path / "octahedron.obj", vertices, faces)
+    pins = write_pins(tmp_path / "pins.csv", [(4, (0.0, 0.0, 1.5)), (5, (0.0, 0.0, -1.0))])
+    out = tmp_path / "out.obj"
+    result = run("deform", mesh, pins, "-o", out, "--dim", "2")
+    assert_bad_input(result, "octahedron.obj", "planar", output=out)
+
+
+def test_failure_keeps_existing_output(tmp_path, grid):
+    pins = write_pins(tmp_path / "pins.csv", [(900, (1.0, 1.0, 0.0))])
+    out = tmp_path / "out.obj"
+    out.write_text("previous result\n")
+    assert run("deform", grid, pins, "-o", out).returncode == 2
+    assert out.read_text() == "previous result\n"
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["grid.obj", "out.obj", "pins.csv"]
+
+
+# --- successful deformations -------------------------------------------------------------------
+
+
+def test_planar_grid_deform(tmp_path, grid, grid_pins):
+    out = tmp_path / "out.obj"
+    result = run("deform", grid, grid_pins, "-o", out, "--dim", "2")
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith(f"deformed {GRID_VERTICES} vertices (2D, amap)")
+    vertices, _, faces = read_obj(out)
+    _, _, rest_faces = read_obj(grid)
+    assert len(vertices) == GRID_VERTICES
+    assert face_indices(faces) == face_indices(rest_faces)
+    assert all(math.isfinite(c) for vertex in vertices for c in vertex)
+    assert vertices[GRID_VERTICES - 1] == pytest.approx((7.0, 6.5, 0.0), abs=1e-9)
+    assert not list(tmp_path.glob("*.tmp*"))
+
+
+def test_similarity_pins_give_the_similarity(tmp_path, grid):
+    angle, scale, shift = 0.7, 1.5, (2.0, -3.0)
+    cos, sin = math.cos(angle), math.sin(angle)
+
+    def similarity(point):
+        x, y, _ = point
+        return (
+            scale * (cos * x - sin * y) + shift[0],
+            scale * (sin * x + cos * y) + shift[1],
+            0.0,
+        )
+
+    rest = grid_vertices()
+    pinned = [0, GRID_CELLS, GRID_VERTICES - 4]
+    pins = write_pins(tmp_path / "pins.csv", [(v, similarity(rest[v])) for v in pinned])
+    out = tmp_path / "out.obj"
+    result = run("deform", grid, pins, "-o", out)
+    assert result.returncode == 0, result.stderr
+    vertices, _, _ = read_obj(out)
+    for vertex, expected in zip(vertices, map(similarity, rest), strict=True):
+        assert vertex == pytest.approx(expected, abs=1e-6)
+
+
+def test_report_has_required_keys(tmp_path, grid, grid_pins):
+    out = tmp_path / "out.obj"
+    report_path = tmp_path / "report.json"
+    result = run("deform", grid, grid_pins, "-o", out, "--mode", "mc", "--report", report_path)
+    assert result.returncode == 0, result.stderr
+    report = json.loads(report_path.read_text())
+    for key in (
+        "iterations",
+        "seconds",
+        "converged",
+        "energy",
+        "max_constraint_error",
+        "max_pin_error",
+        "mode",
+        "dimension",
+        "vertices",
+        "faces",
+        "history",
+    ):
+        assert key in report, key
+    assert report["converged"] is True
+    assert report["mode"] == "mc"
+    assert report["dimension"] == "2d"
+    assert report["vertices"] == GRID_VERTICES
+    assert report["faces"] == GRID_FACES
+    assert report["history"]
+    for step in report["history"]:
+        assert set(step) >= {"iteration", "energy", "constraint_error", "alpha", "eta"}
+    assert report["max_pin_error"] < 1e-9
+
+
+def test_texture_coordinates_survive(tmp_path, grid_pins):
+    textured = write_grid(tmp_path / "textured.obj", texcoords=True)
+    out = tmp_path / "out.obj"
+    assert run("deform", textured, grid_pins, "-o", out).returncode == 0
+    _, rest_texcoords, rest_faces = read_obj(textured)
+    _, texcoords, faces = read_obj(out)
+    assert texcoords == pytest.approx(rest_texcoords)
+    assert all("/" in token for face in faces for token in face)
+    assert face_indices(faces) == face_indices(rest_faces)
+
+
+@needs_shared
+def test_woody_metric_conformal(tmp_path):
+    out = tmp_path / "woody_mc.obj"
+    result = run("deform", WOODY, WOODY_PULL, "-o", out, "--mode", "mc")
+    assert result.returncode == 0, result.stderr
+    measured = run("measure", WOODY, out, "--json")
+    assert measured.returncode == 0, measured.stderr
+    measures = json.loads(measured.stdout)
+    assert measures["mc_max"] < 1e-7
+    assert measures["faces"] == 1267
+
+
+@needs_shared
+def test_not_converged_exits_three_and_writes_only_the_report(tmp_path):
+    out = tmp_path / "woody_mc.obj"
+    report_path = tmp_path / "report.json"
+    result = run(
+        "deform", WOODY, WOODY_PULL, "-o", out, "--mode", "mc", "--max-iters", "1",
+        "--report", report_path,
+    )  # fmt: skip
+    assert result.returncode == 3, result.stderr
+    assert "did not converge" in result.stderr
+    assert "constraint error" in result.stderr
+    assert not out.exists()
+    report = json.loads(report_path.read_text())
+    assert report["converged"] is False
+    assert report["iterations"] <= 1
+
+
+# --- measure -----------------------------------------------------------------------------------
+
+
+def test_measure_identical_shapes(tmp_path, grid):
+    result = run("measure", grid, grid, "--json")
+    assert result.returncode == 0, result.stderr
+    measures = json.loads(result.stdout)
+    assert set(measures) >= {
+        "quasiconformal_max",
+        "quasiconformal_mean",
+        "mc_max",
+        "mc_mean",
+        "iap_max",
+        "iap_mean",
+        "concyclicity_max",
+        "polygon_cross_ratio_max",
+        "flipped_faces",
+        "interior_edges",
+        "faces",
+    }
+    assert measures["quasiconformal_max"] == pytest.approx(1.0, abs=1e-9)
+    assert measures["mc_max"] == pytest.approx(0.0, abs=1e-9)
+    assert measures["iap_max"] == pytest.approx(0.0, abs=1e-9)
+    assert measures["flipped_faces"] == 0
+    assert measures["faces"] == GRID_FACES
+    # Interior edges of the grid: all edges minus the 4 * GRID_CELLS on the boundary.
+    edges = 2 * GRID_CELLS * GRID_SIDE + GRID_CELLS * GRID_CELLS
+    assert measures["interior_edges"] == edges - 4 * GRID_CELLS
+
+
+def test_measure_table(tmp_path, grid):
+    result = run("measure", grid, grid)
+    assert result.returncode == 0, result.stderr
+    for name in (
+        "quasiconformal",
+        "metric_conformal",
+        "intersection_angle",
+        "concyclicity",
+        "polygon_cross_ratio",
+        "flipped_faces",
+    ):
+        assert name in result.stdout
+
+
+def test_measure_different_vertex_count(tmp_path, grid):
+    vertices = grid_vertices() + [(9.0, 9.0, 0.0)]
+    other = write_obj(tmp_path / "other.obj", vertices, grid_triangles())
+    assert_bad_input(run("measure", grid, other), "other.obj", "vertices")
+
+
+def test_measure_different_face(tmp_path, grid):
+    faces = grid_triangles()
+    faces[5] = (faces[5][1], faces[5][2], faces[5][0])
+    other = write_obj(tmp_path / "other.obj", grid_vertices(), faces)
+    assert_bad_input(run("measure", grid, other), "other.obj", "face 5")
+
+
+# --- interpolate -------------------------------------------------------------------------------
+
+
+def test_interpolate_not_available(tmp_path, grid):
+    out = tmp_path / "out.obj"
+    result = run("interpolate", grid, grid, "-o", out, "--t", "-0.5", "--mc")
+    assert_bad_input(result, "not available", output=out)
+
+
+def test_interpolate_bad_time(tmp_path, grid):
+    out = tmp_path / "out.obj"
+    result = run("interpolate", grid, grid, "-o", out, "--t", "abc")
+    assert_bad_input(result, "--t", "'abc'", output=out)
+
+
+def test_interpolate_needs_time(tmp_path, grid):
+    assert_bad_input(run("interpolate", grid, grid, "-o", tmp_path / "out.obj"), "--t")
+
+
+def test_interpolate_checks_the_meshes(tmp_path, grid):
+    other = write_obj(tmp_path / "other.obj", grid_vertices()[:-1], grid_triangles()[:-2])
+    out = tmp_path / "out.obj"
+    result = run("interpolate", grid, other, "-o", out, "--t", "0.5")
+    assert_bad_input(result, "other.obj", output=out)
+    assert "not available" not in result.stderr
