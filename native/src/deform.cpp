@@ -182,7 +182,7 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
     for (size_t p = 0; p < pins.size() && frame; ++p) {
       if (frame->distance(pins[p].target) > kPlanarTolerance * frame->scale) {
         if (options.dimension == Dimension::Planar) {
-          throw InvalidArgumentError("pin " + std::to_string(p) + ": the target of vertex " +
+          throw InvalidPinsError("pin " + std::to_string(p) + ": the target of vertex " +
                                      std::to_string(pins[p].vertex) +
                                      " is off the mesh plane; a planar solve needs every target "
                                      "in that plane");
@@ -208,6 +208,21 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
   for (const Pin& pin : pins) {
     targets[pin.vertex] = frame->toComplex(pin.target);
     isPinned[pin.vertex] = 1;
+  }
+  // A component with no pin keeps its place and one with a single pin translates: any
+  // similarity about that pin has zero energy, so the solve would pick one arbitrarily.
+  std::vector<Index> componentPins(mesh.numComponents(), 0);
+  std::vector<Complex> componentShift(mesh.numComponents(), 0.0);
+  for (const Pin& pin : pins) {
+    const Index c = mesh.vertexComponent(pin.vertex);
+    ++componentPins[c];
+    componentShift[c] = targets[pin.vertex] - z[pin.vertex];
+  }
+  for (Index v = 0; v < V; ++v) {
+    const Index c = mesh.vertexComponent(v);
+    if (c < 0 || componentPins[c] > 1 || isPinned[v]) continue;
+    targets[v] = z[v] + componentShift[c];
+    isPinned[v] = 1;
   }
   const double alphaInversion = options.alphaInversion >= 0.0 ? options.alphaInversion : 0.1;
   detail::PlanarSolve solve = detail::solvePlanar(mesh, z, targets, isPinned, options,

@@ -34,6 +34,8 @@ class EigenCholesky final : public SparseCholesky {
   Eigen::SimplicialLDLT<SparseMatrix, Eigen::Lower, Eigen::AMDOrdering<int>> ldlt_;
 };
 
+constexpr size_t kStallWindow = 10;
+
 double secondsSince(std::chrono::steady_clock::time_point start) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
 }
@@ -449,8 +451,15 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
         report.converged = true;
         break;
       }
-    } else if (alpha <= options_.alphaMin && !accepted) {
-      break;  // no progress at the smallest energy weight: the constraints cannot be met here
+    } else if (alpha <= options_.alphaMin) {
+      // At the smallest energy weight only the constraints drive the steps: no step, or no
+      // real progress over a stretch of iterations, means they cannot be met from here.
+      const size_t n = report.history.size();
+      const bool stalled = n > kStallWindow && report.history[n - 1 - kStallWindow].alpha <=
+                                                   options_.alphaMin &&
+                           constraintLInf > 0.99 * report.history[n - 1 - kStallWindow]
+                                                       .constraintLInf;
+      if (!accepted || stalled) break;
     }
     alpha = std::max(alpha * options_.alphaDecay, options_.alphaMin);
   }

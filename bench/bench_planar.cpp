@@ -1,0 +1,493 @@
+// Planar deformation benchmark (issue 2): AMAP, exact MC and exact IAP on woody_pull and on
+// generated planar meshes, timed per case with the peak memory of that case alone.
+//
+// Every (mesh, mode, repetition) runs in a forked child that loads or generates its own mesh,
+// so the parent stays small and each peak RSS (ru_maxrss of the child) belongs to one case.
+#include <sys/resource.h>
+#include <sys/types.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <csignal>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <ctime>
+#include <exception>
+#include <fstream>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "moebius/deform.h"
+#include "moebius/generate.h"
+#include "moebius/io.h"
+#include "moebius/measures.h"
+#include "moebius/mesh.h"
+#include "moebius/types.h"
+
+namespace {
+
+using moebius::Index;
+using Clock = std::chrono::steady_clock;
+
+constexpr double kPi = 3.14159265358979323846;
+constexpr std::uint64_t kSeed = 2024;
+
+struct Options {
+  std::vector<Index> sizes{1000, 4500, 20000, 100000};
+  std::vector<moebius::DeformMode> modes{moebius::DeformMode::Amap,
+                                         moebius::DeformMode::MetricConformal,
+                                         moebius::DeformMode::IntersectionAngle};
+  int repeat = 3;
+  std::string shared = "../shared";
+  Index maxFacesExact = 20000;  // negative: no limit
+  std::string generator = "delaunay";
+  int maxIterations = 200;
+  int timeoutSeconds = 1800;
+  bool woody = true;
+};
+
+struct MeshSpec {
+  std::string name;
+  bool isWoody = false;
+  Index faces = 0;  // requested, for generated meshes
+};
+
+// What a child reports through its pipe; plain data so it can be written in one go.
+struct CaseResult {
+  bool ok = false;
+  char error[240] = {};
+  Index vertices = 0, faces = 0;
+  double loadSeconds = 0.0;    // read the OBJ and pins, or generate the mesh and pins
+  double meshSeconds = 0.0;    // PolygonMesh construction (topology and validation)
+  double deformSeconds = 0.0;  // DeformResult::seconds
+  int iterations = 0;
+  bool converged = false;
+  double maxMetricConformal = 0.0;
+  double maxIntersectionAngle = 0.0;
+  double maxPinError = 0.0;
+  Index flippedFaces = -1;
+  long rssBeforeDeformKiB = 0;
+};
+
+struct Measurement {
+  CaseResult result;
+  long peakKiB = 0;
+  std::string failure;  // empty when the child reported a result
+};
+
+const char* modeName(moebius::DeformMode mode) {
+  switch (mode) {
+    case moebius::DeformMode::Amap:
+      return "amap";
+    case moebius::DeformMode::MetricConformal:
+      return "mc";
+    case moebius::DeformMode::IntersectionAngle:
+      return "iap";
+  }
+  return "?";
+}
+
+std::vector<std::string> splitList(const std::string& text) {
+  std::vector<std::string> items;
+  std::stringstream in(text);
+  std::string item;
+  while (std::getline(in, item, ',')) {
+    if (!item.empty()) items.push_back(item);
+  }
+  return items;
+}
+
+[[noreturn]] void usageError(const std::string& message) {
+  std::fprintf(stderr,
+               "bench_planar: %s\n"
+               "usage: bench_planar [--sizes 1000,4500,20000,100000] [--modes amap,mc,iap]\n"
+               "       [--repeat N] [--shared DIR] [--max-faces-exact N (-1: no limit)]\n"
+               "       [--generator delaunay|disc] [--max-iters N] [--timeout SECONDS] "
+               "[--no-woody]\n",
+               message.c_str());
+  std::exit(2);
+}
+
+Options parseOptions(int argc, char** argv) {
+  Options options;
+  for (int a = 1; a < argc; ++a) {
+    const std::string arg = argv[a];
+    auto value = [&]() -> std::string {
+      if (a + 1 >= argc) usageError(arg + " needs a value");
+      return argv[++a];
+    };
+    try {
+      if (arg == "--sizes") {
+        options.sizes.clear();
+        for (const std::string& s : splitList(value())) options.sizes.push_back(std::stoll(s));
+      } else if (arg == "--modes") {
+        options.modes.clear();
+        for (const std::string& m : splitList(value())) {
+          if (m == "amap") {
+            options.modes.push_back(moebius::DeformMode::Amap);
+          } else if (m == "mc") {
+            options.modes.push_back(moebius::DeformMode::MetricConformal);
+          } else if (m == "iap") {
+            options.modes.push_back(moebius::DeformMode::IntersectionAngle);
+          } else {
+            usageError("unknown mode " + m);
+          }
+        }
+      } else if (arg == "--repeat") {
+        options.repeat = std::stoi(value());
+      } else if (arg == "--shared") {
+        options.shared = value();
+      } else if (arg == "--max-faces-exact") {
+        options.maxFacesExact = std::stoll(value());
+      } else if (arg == "--generator") {
+        options.generator = value();
+        if (options.generator != "delaunay" && options.generator != "disc") {
+          usageError("unknown generator " + options.generator);
+        }
+      } else if (arg == "--max-iters") {
+        options.maxIterations = std::stoi(value());
+      } else if (arg == "--timeout") {
+        options.timeoutSeconds = std::stoi(value());
+      } else if (arg == "--no-woody") {
+        options.woody = false;
+      } else {
+        usageError("unknown argument " + arg);
+      }
+    } catch (const std::logic_error&) {
+      usageError("bad value for " + arg);
+    }
+  }
+  if (options.repeat < 1) usageError("--repeat must be at least 1");
+  return options;
+}
+
+// Value in KiB of a "Key:   123 kB" line of /proc/self/status, 0 when absent.
+long procStatusKiB(const char* key) {
+  std::ifstream status("/proc/self/status");
+  std::string line;
+  const size_t length = std::strlen(key);
+  while (std::getline(status, line)) {
+    if (line.compare(0, length, key) == 0 && line.size() > length && line[length] == ':') {
+      return std::atol(line.c_str() + length + 1);
+    }
+  }
+  return 0;
+}
+
+struct CaseInput {
+  moebius::Positions positions;
+  moebius::PolygonList faces;
+  std::vector<moebius::Pin> pins;
+};
+
+// The vertices nearest to the 4 corners of a square, one per corner and distinct.
+std::vector<Index> nearestToCorners(const moebius::Positions& positions, double cx, double cy,
+                                    double halfSide) {
+  const double corners[4][2] = {{-1, -1}, {1, -1}, {1, 1}, {-1, 1}};
+  std::vector<Index> chosen;
+  for (const auto& corner : corners) {
+    const double px = cx + corner[0] * halfSide, py = cy + corner[1] * halfSide;
+    Index best = -1;
+    double bestDistance = INFINITY;
+    for (Index v = 0; v < positions.rows(); ++v) {
+      if (std::find(chosen.begin(), chosen.end(), v) != chosen.end()) continue;
+      const double d = std::hypot(positions(v, 0) - px, positions(v, 1) - py);
+      if (d < bestDistance) {
+        bestDistance = d;
+        best = v;
+      }
+    }
+    chosen.push_back(best);
+  }
+  return chosen;
+}
+
+// Anchors: 4 vertices around 10% of the width, kept. Handle: 4 vertices around 90% of the
+// width, rotated by 20 degrees about their centre and moved up by 20% of the height. The groups
+// span a fixed fraction of the size, so the deformation is the same at every resolution.
+std::vector<moebius::Pin> generatedPins(const moebius::Positions& positions) {
+  const Eigen::Vector3d lo = positions.colwise().minCoeff(), hi = positions.colwise().maxCoeff();
+  const double width = hi.x() - lo.x(), height = hi.y() - lo.y();
+  const double halfSide = 0.03 * std::hypot(width, height);
+  const double midY = lo.y() + 0.5 * height;
+  std::vector<moebius::Pin> pins;
+  for (Index v : nearestToCorners(positions, lo.x() + 0.1 * width, midY, halfSide)) {
+    pins.push_back({v, positions.row(v).transpose()});
+  }
+  const std::vector<Index> handle =
+      nearestToCorners(positions, lo.x() + 0.9 * width, midY, halfSide);
+  Eigen::Vector3d centre = Eigen::Vector3d::Zero();
+  for (Index v : handle) centre += positions.row(v).transpose() / 4.0;
+  const double angle = 20.0 * kPi / 180.0;
+  for (Index v : handle) {
+    const Eigen::Vector3d d = positions.row(v).transpose() - centre;
+    const Eigen::Vector3d target(centre.x() + std::cos(angle) * d.x() - std::sin(angle) * d.y(),
+                                 centre.y() + 0.2 * height + std::sin(angle) * d.x() +
+                                     std::cos(angle) * d.y(),
+                                 positions(v, 2));
+    pins.push_back({v, target});
+  }
+  return pins;
+}
+
+CaseInput loadCase(const MeshSpec& spec, const Options& options) {
+  CaseInput input;
+  if (spec.isWoody) {
+    moebius::ObjMesh obj = moebius::readObj(options.shared + "/meshes/woody.obj");
+    input.positions = std::move(obj.positions);
+    input.faces = std::move(obj.faces);
+    input.pins = moebius::readPins(options.shared + "/cases/woody_pull.csv");
+    return input;
+  }
+  moebius::GeneratedMesh mesh;
+  if (options.generator == "disc") {
+    // disc(R) has 6 R^2 triangles.
+    const Index rings =
+        std::max<Index>(2, std::llround(std::sqrt(static_cast<double>(spec.faces) / 6.0)));
+    mesh = moebius::disc(rings);
+  } else {
+    // n interior points plus the 4 corners give 2 n + 2 triangles.
+    mesh = moebius::randomDelaunay(std::max<Index>(1, (spec.faces - 2) / 2), kSeed);
+  }
+  input.positions = std::move(mesh.positions);
+  input.faces = std::move(mesh.faces);
+  input.pins = generatedPins(input.positions);
+  return input;
+}
+
+CaseResult runCase(const MeshSpec& spec, moebius::DeformMode mode, const Options& options) {
+  CaseResult result;
+  const auto loadStart = Clock::now();
+  const CaseInput input = loadCase(spec, options);
+  const auto meshStart = Clock::now();
+  const moebius::PolygonMesh mesh(input.positions, input.faces);
+  const auto meshEnd = Clock::now();
+  result.loadSeconds = std::chrono::duration<double>(meshStart - loadStart).count();
+  result.meshSeconds = std::chrono::duration<double>(meshEnd - meshStart).count();
+  result.vertices = mesh.numVertices();
+  result.faces = mesh.numFaces();
+
+  moebius::DeformOptions deformOptions;
+  deformOptions.mode = mode;
+  deformOptions.dimension = moebius::Dimension::Planar;
+  deformOptions.maxIterations = options.maxIterations;
+  result.rssBeforeDeformKiB = procStatusKiB("VmRSS");
+  const moebius::DeformResult deformed = moebius::deform(mesh, input.pins, deformOptions);
+  result.deformSeconds = deformed.seconds;
+  result.iterations = deformed.iterations;
+  result.converged = deformed.converged;
+  result.maxPinError = deformed.maxPinError;
+
+  const moebius::DeformationMeasures measures =
+      moebius::measureDeformation(mesh, deformed.positions);
+  result.maxMetricConformal =
+      measures.metricConformal.size() ? measures.metricConformal.maxCoeff() : 0.0;
+  result.maxIntersectionAngle =
+      measures.intersectionAngle.size() ? measures.intersectionAngle.maxCoeff() : 0.0;
+  result.flippedFaces = measures.flippedFaces;
+  result.ok = true;
+  return result;
+}
+
+void writeAll(int fd, const void* data, size_t size) {
+  const char* bytes = static_cast<const char*>(data);
+  while (size > 0) {
+    const ssize_t written = write(fd, bytes, size);
+    if (written <= 0) return;
+    bytes += written;
+    size -= static_cast<size_t>(written);
+  }
+}
+
+Measurement measureInChild(const MeshSpec& spec, moebius::DeformMode mode,
+                           const Options& options) {
+  Measurement measurement;
+  int fds[2];
+  if (pipe(fds) != 0) {
+    measurement.failure = "pipe failed";
+    return measurement;
+  }
+  std::fflush(nullptr);
+  const pid_t pid = fork();
+  if (pid < 0) {
+    measurement.failure = "fork failed";
+    return measurement;
+  }
+  if (pid == 0) {
+    close(fds[0]);
+    // The default SIGALRM action ends a runaway case; the parent reports it as a timeout.
+    alarm(static_cast<unsigned>(options.timeoutSeconds));
+    CaseResult result;
+    try {
+      result = runCase(spec, mode, options);
+    } catch (const std::exception& error) {
+      result.ok = false;
+      std::snprintf(result.error, sizeof result.error, "%s", error.what());
+    }
+    writeAll(fds[1], &result, sizeof result);
+    close(fds[1]);
+    _exit(0);
+  }
+  close(fds[1]);
+  CaseResult result;
+  size_t got = 0;
+  char* bytes = reinterpret_cast<char*>(&result);
+  while (got < sizeof result) {
+    const ssize_t n = read(fds[0], bytes + got, sizeof result - got);
+    if (n <= 0) break;
+    got += static_cast<size_t>(n);
+  }
+  close(fds[0]);
+  int status = 0;
+  struct rusage usage {};
+  wait4(pid, &status, 0, &usage);
+  measurement.peakKiB = usage.ru_maxrss;
+  if (got != sizeof result) {
+    if (WIFSIGNALED(status)) {
+      measurement.failure = WTERMSIG(status) == SIGALRM
+                                ? "timeout after " + std::to_string(options.timeoutSeconds) + " s"
+                                : "killed by signal " + std::to_string(WTERMSIG(status));
+    } else {
+      measurement.failure = "child exited without a result";
+    }
+    return measurement;
+  }
+  measurement.result = result;
+  if (!result.ok) measurement.failure = std::string("error: ") + result.error;
+  return measurement;
+}
+
+double median(std::vector<double> values) {
+  std::sort(values.begin(), values.end());
+  const size_t n = values.size();
+  return n % 2 ? values[n / 2] : 0.5 * (values[n / 2 - 1] + values[n / 2]);
+}
+
+std::string fixed(const char* pattern, double value) {
+  char buffer[64];
+  std::snprintf(buffer, sizeof buffer, pattern, value);
+  return buffer;
+}
+
+std::string cpuModel() {
+  std::ifstream cpuinfo("/proc/cpuinfo");
+  std::string line;
+  while (std::getline(cpuinfo, line)) {
+    if (line.rfind("model name", 0) == 0) {
+      const size_t colon = line.find(':');
+      return colon == std::string::npos ? line : line.substr(colon + 2);
+    }
+  }
+  return "unknown";
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const Options options = parseOptions(argc, argv);
+
+  std::vector<MeshSpec> specs;
+  std::vector<std::string> notes;
+  if (options.woody) {
+    const std::string obj = options.shared + "/meshes/woody.obj";
+    const std::string pins = options.shared + "/cases/woody_pull.csv";
+    if (std::ifstream(obj).good() && std::ifstream(pins).good()) {
+      specs.push_back({"woody_pull", true, 0});
+    } else {
+      notes.push_back("woody skipped: " + obj + " or " + pins + " not found");
+      std::fprintf(stderr, "bench_planar: %s\n", notes.back().c_str());
+    }
+  }
+  for (Index faces : options.sizes) {
+    specs.push_back({options.generator + "_" + std::to_string(faces), false, faces});
+  }
+
+  std::string command = "bench_planar";
+  for (int a = 1; a < argc; ++a) command += std::string(" ") + argv[a];
+  const std::time_t now = std::time(nullptr);
+  char date[64];
+  std::strftime(date, sizeof date, "%Y-%m-%d %H:%M %Z", std::localtime(&now));
+  const char* threads = std::getenv("OMP_NUM_THREADS");
+  std::printf("command: `%s`  \n", command.c_str());
+  std::printf("date: %s; cpu: %s; hardware threads: %u; OMP_NUM_THREADS=%s; repeats: %d\n\n",
+              date, cpuModel().c_str(), std::thread::hardware_concurrency(),
+              threads ? threads : "(unset)", options.repeat);
+  std::printf(
+      "| mesh | V | F | mode | iters | conv | load s | mesh s | deform s best | deform s median "
+      "| ms/iter | max MC err | max IAP err | pin err | flipped | RSS before deform MiB | peak RSS MiB |\n"
+      "|---|---:|---:|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+  std::fflush(stdout);
+
+  for (const MeshSpec& spec : specs) {
+    for (moebius::DeformMode mode : options.modes) {
+      const bool exact = mode != moebius::DeformMode::Amap;
+      if (exact && !spec.isWoody && options.maxFacesExact >= 0 &&
+          spec.faces > options.maxFacesExact) {
+        std::printf("| %s | | ~%lld | %s | skipped: F > --max-faces-exact %lld | | | | | | | | | "
+                    "| | | |\n",
+                    spec.name.c_str(), static_cast<long long>(spec.faces), modeName(mode),
+                    static_cast<long long>(options.maxFacesExact));
+        std::fflush(stdout);
+        continue;
+      }
+      std::vector<Measurement> runs;
+      std::string failure;
+      for (int r = 0; r < options.repeat && failure.empty(); ++r) {
+        std::fprintf(stderr, "bench_planar: %s %s run %d/%d\n", spec.name.c_str(),
+                     modeName(mode), r + 1, options.repeat);
+        runs.push_back(measureInChild(spec, mode, options));
+        failure = runs.back().failure;
+      }
+      if (!failure.empty()) {
+        const Measurement& last = runs.back();
+        std::printf("| %s | %lld | %lld | %s | failed: %s | | | | | | | | | | | | %.0f |\n",
+                    spec.name.c_str(), static_cast<long long>(last.result.vertices),
+                    static_cast<long long>(last.result.faces), modeName(mode), failure.c_str(),
+                    last.peakKiB / 1024.0);
+        std::fflush(stdout);
+        continue;
+      }
+      std::vector<double> load, build, deform;
+      long peakKiB = 0;
+      bool iterationsVary = false;
+      for (const Measurement& m : runs) {
+        load.push_back(m.result.loadSeconds);
+        build.push_back(m.result.meshSeconds);
+        deform.push_back(m.result.deformSeconds);
+        peakKiB = std::max(peakKiB, m.peakKiB);
+        iterationsVary |= m.result.iterations != runs.front().result.iterations;
+      }
+      const CaseResult& first = runs.front().result;
+      const double deformMedian = median(deform);
+      std::printf(
+          "| %s | %lld | %lld | %s | %d%s | %s | %s | %s | %s | %s | %s | %s | %s | %s | %lld | "
+          "%.0f | %.0f |\n",
+          spec.name.c_str(), static_cast<long long>(first.vertices),
+          static_cast<long long>(first.faces), modeName(mode), first.iterations,
+          iterationsVary ? " (varies)" : "", first.converged ? "yes" : "no",
+          fixed("%.4f", median(load)).c_str(), fixed("%.4f", median(build)).c_str(),
+          fixed("%.4f", *std::min_element(deform.begin(), deform.end())).c_str(),
+          fixed("%.4f", deformMedian).c_str(),
+          fixed("%.2f", 1000.0 * deformMedian / std::max(1, first.iterations)).c_str(),
+          fixed("%.2e", first.maxMetricConformal).c_str(),
+          fixed("%.2e", first.maxIntersectionAngle).c_str(),
+          fixed("%.1e", first.maxPinError).c_str(), static_cast<long long>(first.flippedFaces),
+          first.rssBeforeDeformKiB / 1024.0, peakKiB / 1024.0);
+      std::fflush(stdout);
+    }
+  }
+  std::printf(
+      "\nload s: read OBJ + pins or generate mesh + pins; mesh s: PolygonMesh construction; "
+      "deform s: DeformResult::seconds (median and best of the repeats); ms/iter: median deform "
+      "s / iterations; errors from measureDeformation (MC: max |lcr_w/lcr_z - 1|, IAP: max "
+      "angle change in rad); peak RSS: largest ru_maxrss of the forked child over the repeats "
+      "(whole process: program, input mesh, solve).\n");
+  for (const std::string& note : notes) std::printf("\nnote: %s\n", note.c_str());
+  return 0;
+}

@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# The project's test command: installs what it needs, builds from scratch, runs every suite.
+#   bash tools/test.sh            (BUILD_DIR=build by default)
+set -euo pipefail
+root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+cd "$root"
+build_dir=${BUILD_DIR:-build}
+
+bash tools/install_deps.sh
+
+rm -rf "$build_dir"
+cmake -S . -B "$build_dir" -DCMAKE_BUILD_TYPE=Release
+cmake --build "$build_dir" -j"$(nproc)"
+
+echo "== GoogleTest (native library)"
+ctest --test-dir "$build_dir" --output-on-failure -j"$(nproc)"
+
+echo "== pytest (Python API and CLI)"
+MOEBIUS_BUILD_DIR="$root/$build_dir" python3 -m pytest tests/python -q
+
+if [ -x tests/blender/run.sh ]; then
+  echo "== Blender add-on (headless)"
+  MOEBIUS_BUILD_DIR="$root/$build_dir" tests/blender/run.sh
+fi
