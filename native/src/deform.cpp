@@ -3,11 +3,12 @@
 #include <Eigen/Eigenvalues>
 #include <chrono>
 #include <cmath>
+#include <limits>
 #include <map>
 #include <optional>
 #include <sstream>
 
-#include "deform_planar.h"
+#include "deform_internal.h"
 
 namespace moebius {
 namespace {
@@ -40,11 +41,30 @@ struct PlanarFrame {
   double distance(const Vector3& p) const { return std::abs((p - origin).dot(normal)); }
 };
 
+// Twice the RMS distance of the referenced vertices to their centroid: a size that, unlike the
+// bounding box, follows rotations, so results are invariant to any similarity of the input.
+double invariantScale(const PolygonMesh& mesh) {
+  const Positions& P = mesh.positions();
+  Vector3 centroid = Vector3::Zero();
+  Index count = 0;
+  for (Index v = 0; v < mesh.numVertices(); ++v) {
+    if (!mesh.isReferenced(v)) continue;
+    centroid += P.row(v).transpose();
+    ++count;
+  }
+  centroid /= static_cast<double>(count);
+  double sum = 0.0;
+  for (Index v = 0; v < mesh.numVertices(); ++v) {
+    if (mesh.isReferenced(v)) sum += (P.row(v).transpose() - centroid).squaredNorm();
+  }
+  return 2.0 * std::sqrt(sum / static_cast<double>(count));
+}
+
 // The plane of the referenced vertices, or nothing with the farthest vertex when not planar.
 std::optional<PlanarFrame> fitPlane(const PolygonMesh& mesh, Index* farthest = nullptr) {
   const Positions& P = mesh.positions();
   PlanarFrame frame;
-  frame.scale = mesh.boundingBoxDiagonal();
+  frame.scale = invariantScale(mesh);
   Vector3 centroid = Vector3::Zero();
   Index count = 0;
   for (Index v = 0; v < mesh.numVertices(); ++v) {
@@ -161,6 +181,76 @@ std::vector<Pin> validatePins(const PolygonMesh& mesh, const std::vector<Pin>& p
 
 bool isPlanar(const PolygonMesh& mesh) { return fitPlane(mesh).has_value(); }
 
+namespace {
+
+// Which vertices move: the region (rings around the pins and/or listed vertices), minus
+// components with fewer than two pins, which move rigidly instead.
+detail::VertexRoles vertexRoles(const PolygonMesh& mesh, const std::vector<Pin>& pins,
+                                const DeformOptions& options) {
+  const Index V = mesh.numVertices();
+  detail::VertexRoles roles;
+  roles.pinned.assign(V, 0);
+  roles.frozen.assign(V, 0);
+  for (const Pin& pin : pins) roles.pinned[pin.vertex] = 1;
+  for (Index v = 0; v < V; ++v) roles.frozen[v] = !mesh.isReferenced(v);
+
+  const bool restricted = options.regionRings >= 0 || !options.regionVertices.empty();
+  if (restricted) {
+    std::vector<char> inside(V, 0);
+    for (size_t r = 0; r < options.regionVertices.size(); ++r) {
+      const Index v = options.regionVertices[r];
+      if (v < 0 || v >= V) {
+        throw InvalidArgumentError("region vertex " + std::to_string(r) + " (" +
+                                   std::to_string(v) + ") is out of range (the mesh has " +
+                                   std::to_string(V) + " vertices)");
+      }
+      inside[v] = 1;
+    }
+    if (options.regionRings >= 0) {
+      // Breadth-first over extended edges (a polygon's vertices are one ring apart).
+      std::vector<std::vector<Index>> adjacent(V);
+      for (const VertexPair& p : mesh.extendedEdges()) {
+        adjacent[p.i].push_back(p.k);
+        adjacent[p.k].push_back(p.i);
+      }
+      std::vector<Index> frontier;
+      std::vector<char> seen(V, 0);
+      for (const Pin& pin : pins) {
+        if (!seen[pin.vertex]) frontier.push_back(pin.vertex);
+        seen[pin.vertex] = 1;
+      }
+      for (int ring = 0; ring <= options.regionRings && !frontier.empty(); ++ring) {
+        std::vector<Index> next;
+        for (Index v : frontier) {
+          inside[v] = 1;
+          for (Index u : adjacent[v]) {
+            if (!seen[u]) {
+              seen[u] = 1;
+              next.push_back(u);
+            }
+          }
+        }
+        frontier.swap(next);
+      }
+    }
+    for (size_t p = 0; p < pins.size(); ++p) {
+      const Pin& pin = pins[p];
+      if (!inside[pin.vertex] && (pin.target - mesh.positions().row(pin.vertex).transpose())
+                                         .norm() > 0.0) {
+        throw InvalidPinsError("pin " + std::to_string(p) + ": vertex " +
+                               std::to_string(pin.vertex) +
+                               " is outside the region but has to move; add it to the region");
+      }
+    }
+    for (Index v = 0; v < V; ++v) {
+      if (!inside[v]) roles.frozen[v] = 1;
+    }
+  }
+  return roles;
+}
+
+}  // namespace
+
 DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
                     const DeformOptions& options) {
   const auto start = std::chrono::steady_clock::now();
@@ -183,9 +273,9 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
       if (frame->distance(pins[p].target) > kPlanarTolerance * frame->scale) {
         if (options.dimension == Dimension::Planar) {
           throw InvalidPinsError("pin " + std::to_string(p) + ": the target of vertex " +
-                                     std::to_string(pins[p].vertex) +
-                                     " is off the mesh plane; a planar solve needs every target "
-                                     "in that plane");
+                                 std::to_string(pins[p].vertex) +
+                                 " is off the mesh plane; a planar solve needs every target "
+                                 "in that plane");
         }
         frame.reset();
       }
@@ -194,62 +284,104 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
     throw InvalidArgumentError("the mesh is not planar (vertex " + std::to_string(farthest) +
                                " is off its best-fit plane); use dimension auto or 3");
   }
-  if (!frame || options.dimension == Dimension::Space) {
-    throw UnsupportedError("3D not supported yet: the mesh or a pin target is not planar");
-  }
-  if (options.mode == DeformMode::IntersectionAngle && !frame) {
-    throw InvalidArgumentError("intersection-angle mode is planar only");
+  const bool planar = frame.has_value() && options.dimension != Dimension::Space;
+  if (!planar && options.mode == DeformMode::IntersectionAngle) {
+    throw InvalidArgumentError(
+        "intersection-angle mode is planar only: in space it leaves at most one degree of freedom "
+        "per edge beyond a single Möbius map (paper section 5.2); use amap or mc");
   }
 
   const Index V = mesh.numVertices();
-  std::vector<Complex> z(V), targets(V);
-  std::vector<char> isPinned(V, 0);
-  for (Index v = 0; v < V; ++v) z[v] = frame->toComplex(mesh.positions().row(v).transpose());
-  for (const Pin& pin : pins) {
-    targets[pin.vertex] = frame->toComplex(pin.target);
-    isPinned[pin.vertex] = 1;
+  detail::VertexRoles roles = vertexRoles(mesh, pins, options);
+  // Normalised coordinates: centred on the bounding box, of unit size (invariantScale).
+  const double scale = invariantScale(mesh);
+  Vector3 lower = Vector3::Constant(std::numeric_limits<double>::infinity());
+  Vector3 upper = -lower;
+  for (Index v = 0; v < V; ++v) {
+    if (!mesh.isReferenced(v)) continue;
+    lower = lower.cwiseMin(mesh.positions().row(v).transpose());
+    upper = upper.cwiseMax(mesh.positions().row(v).transpose());
   }
+  const Vector3 centre = 0.5 * (lower + upper);
+  std::vector<Vector3> rest(V), targets(V);
+  for (Index v = 0; v < V; ++v) {
+    rest[v] = mesh.isReferenced(v) ? Vector3((mesh.positions().row(v).transpose() - centre) / scale)
+                                   : Vector3::Zero();
+    targets[v] = rest[v];
+  }
+  for (const Pin& pin : pins) targets[pin.vertex] = (pin.target - centre) / scale;
   // A component with no pin keeps its place and one with a single pin translates: any
   // similarity about that pin has zero energy, so the solve would pick one arbitrarily.
   std::vector<Index> componentPins(mesh.numComponents(), 0);
-  std::vector<Complex> componentShift(mesh.numComponents(), 0.0);
+  std::vector<Vector3> componentShift(mesh.numComponents(), Vector3::Zero());
   for (const Pin& pin : pins) {
     const Index c = mesh.vertexComponent(pin.vertex);
     ++componentPins[c];
-    componentShift[c] = targets[pin.vertex] - z[pin.vertex];
+    componentShift[c] = targets[pin.vertex] - rest[pin.vertex];
   }
   for (Index v = 0; v < V; ++v) {
     const Index c = mesh.vertexComponent(v);
-    if (c < 0 || componentPins[c] > 1 || isPinned[v]) continue;
-    targets[v] = z[v] + componentShift[c];
-    isPinned[v] = 1;
+    if (c < 0 || componentPins[c] > 1) continue;
+    targets[v] = rest[v] + componentShift[c];
+    roles.frozen[v] = 1;
   }
-  const double alphaInversion = options.alphaInversion >= 0.0 ? options.alphaInversion : 0.1;
-  detail::PlanarSolve solve = detail::solvePlanar(mesh, z, targets, isPinned, options,
-                                                  alphaInversion);
 
+  const double alphaInversion =
+      options.alphaInversion >= 0.0 ? options.alphaInversion : (planar ? 0.1 : 0.5);
   DeformResult result;
-  result.dimension = Dimension::Planar;
   result.positions = mesh.positions();
-  for (Index v = 0; v < V; ++v) {
-    if (mesh.isReferenced(v)) result.positions.row(v) = frame->toPoint(solve.positions[v]);
+  detail::StagedSolve stages;
+  std::vector<Vector3> solved(V);
+  if (planar) {
+    std::vector<Complex> z(V), w(V);
+    const PlanarFrame& f = *frame;
+    auto toComplex = [&](const Vector3& normalised) { return f.toComplex(centre + scale * normalised); };
+    for (Index v = 0; v < V; ++v) {
+      z[v] = toComplex(rest[v]);
+      w[v] = toComplex(targets[v]);
+    }
+    detail::PlanarSolve solve = detail::solvePlanar(mesh, z, w, roles, options, alphaInversion);
+    for (Index v = 0; v < V; ++v) {
+      if (mesh.isReferenced(v)) result.positions.row(v) = f.toPoint(solve.positions[v]);
+    }
+    stages = solve;
+    result.dimension = Dimension::Planar;
+  } else {
+    detail::SpaceSolve solve = detail::solveSpace(mesh, rest, targets, roles, options,
+                                                  alphaInversion);
+    for (Index v = 0; v < V; ++v) {
+      if (mesh.isReferenced(v)) result.positions.row(v) = (centre + scale * solve.positions[v]).transpose();
+    }
+    stages = solve;
+    result.dimension = Dimension::Space;
+    result.system = solve.system;
   }
-  // A pinned vertex sits on its target exactly, not up to the frame's round-off.
+  // Frozen vertices sit exactly at rest (plus their component's shift), pins exactly on target,
+  // not up to the round-off of the normalisation.
+  for (Index v = 0; v < V; ++v) {
+    if (mesh.isReferenced(v) && roles.frozen[v]) {
+      const Index c = mesh.vertexComponent(v);
+      const bool shifted = componentPins[c] == 1;
+      result.positions.row(v) = mesh.positions().row(v);
+      if (shifted) result.positions.row(v) += (scale * componentShift[c]).transpose();
+    }
+  }
   for (const Pin& pin : pins) result.positions.row(pin.vertex) = pin.target.transpose();
-  const SolveReport& last = options.mode == DeformMode::Amap ? solve.amap : solve.exact;
-  result.converged = solve.converged;
-  result.cancelled = solve.cancelled;
-  result.iterations = solve.amap.iterations + solve.exact.iterations;
+  const SolveReport& last = stages.second.iterations > 0 ? stages.second : stages.first;
+  result.converged = stages.converged;
+  result.cancelled = stages.cancelled;
+  result.iterations = stages.first.iterations + stages.second.iterations;
   result.energy = last.energy;
   result.maxConstraintError = last.maxConstraintError;
-  result.history = solve.amap.history;
-  for (IterationReport it : solve.exact.history) {
-    it.iteration += solve.amap.iterations;
+  result.history = stages.first.history;
+  for (IterationReport it : stages.second.history) {
+    it.iteration += stages.first.iterations;
     result.history.push_back(it);
   }
   double pinError = 0.0;
   for (const Pin& pin : pins) {
-    pinError = std::max(pinError, (result.positions.row(pin.vertex).transpose() - pin.target).norm());
+    pinError =
+        std::max(pinError, (result.positions.row(pin.vertex).transpose() - pin.target).norm());
   }
   result.maxPinError = pinError;
   result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();

@@ -1,4 +1,4 @@
-#include "deform_planar.h"
+#include "deform_internal.h"
 
 #include <cmath>
 
@@ -34,8 +34,8 @@ inline void putResidual(double* residual, Complex r) {
 // AMAP energy per extended edge: Y_i z_ik Y_k - (w_k - w_i).
 class AmapResiduals final : public ResidualSet {
  public:
-  AmapResiduals(const std::vector<VertexPair>& pairs, const std::vector<Complex>& z, EdNodes n)
-      : pairs_(pairs), z_(z), n_(n) {}
+  AmapResiduals(std::vector<VertexPair> pairs, const std::vector<Complex>& z, EdNodes n)
+      : pairs_(std::move(pairs)), z_(z), n_(n) {}
   Index numBlocks() const override { return static_cast<Index>(pairs_.size()); }
   int residualsPerBlock() const override { return 2; }
   int nodesPerBlock() const override { return 4; }
@@ -60,7 +60,7 @@ class AmapResiduals final : public ResidualSet {
   }
 
  private:
-  const std::vector<VertexPair>& pairs_;
+  std::vector<VertexPair> pairs_;
   const std::vector<Complex>& z_;
   EdNodes n_;
 };
@@ -68,8 +68,8 @@ class AmapResiduals final : public ResidualSet {
 // Inversion control per extended edge: alpha_inv (Y_k - Y_i), zero when the face's map has c = 0.
 class InversionResiduals final : public ResidualSet {
  public:
-  InversionResiduals(const std::vector<VertexPair>& pairs, double weight, EdNodes n)
-      : pairs_(pairs), weight_(weight), n_(n) {}
+  InversionResiduals(std::vector<VertexPair> pairs, double weight, EdNodes n)
+      : pairs_(std::move(pairs)), weight_(weight), n_(n) {}
   Index numBlocks() const override { return static_cast<Index>(pairs_.size()); }
   int residualsPerBlock() const override { return 2; }
   int nodesPerBlock() const override { return 2; }
@@ -86,7 +86,7 @@ class InversionResiduals final : public ResidualSet {
   }
 
  private:
-  const std::vector<VertexPair>& pairs_;
+  std::vector<VertexPair> pairs_;
   double weight_;
   EdNodes n_;
 };
@@ -94,9 +94,8 @@ class InversionResiduals final : public ResidualSet {
 // Edge-deviation compatibility, hard: (Y_i z_ik Y_k - e_ik (w_k - w_i)) / |z_ik| = 0.
 class DeviationConstraints final : public ResidualSet {
  public:
-  DeviationConstraints(const std::vector<VertexPair>& pairs, const std::vector<Complex>& z,
-                       EdNodes n)
-      : pairs_(pairs), z_(z), n_(n) {}
+  DeviationConstraints(std::vector<VertexPair> pairs, const std::vector<Complex>& z, EdNodes n)
+      : pairs_(std::move(pairs)), z_(z), n_(n) {}
   Index numBlocks() const override { return static_cast<Index>(pairs_.size()); }
   int residualsPerBlock() const override { return 2; }
   int nodesPerBlock() const override { return 5; }
@@ -125,7 +124,7 @@ class DeviationConstraints final : public ResidualSet {
   }
 
  private:
-  const std::vector<VertexPair>& pairs_;
+  std::vector<VertexPair> pairs_;
   const std::vector<Complex>& z_;
   EdNodes n_;
 };
@@ -199,10 +198,12 @@ class CrossRatioConstraints final : public ResidualSet {
 };
 
 std::vector<CrossRatioConstraints::Run> polygonRuns(const PolygonMesh& mesh,
-                                                    const std::vector<Complex>& z) {
+                                                    const std::vector<Complex>& z,
+                                                    const VertexRoles& roles) {
   std::vector<CrossRatioConstraints::Run> runs;
   for (Index f = 0; f < mesh.numFaces(); ++f) {
     const Index degree = mesh.faceDegree(f);
+    if (faceFrozen(mesh, f, roles)) continue;
     // A polygon has degree - 3 independent cross-ratios beyond its Möbius map.
     for (Index start = 0; start + 3 < degree; ++start) {
       CrossRatioConstraints::Run run;
@@ -217,48 +218,30 @@ std::vector<CrossRatioConstraints::Run> polygonRuns(const PolygonMesh& mesh,
   return runs;
 }
 
-GaussNewtonOptions solverOptions(const DeformOptions& options, int maxIterations) {
-  GaussNewtonOptions gn;
-  gn.maxIterations = maxIterations;
-  gn.constraintTolerance = options.tolerance;
-  return gn;
-}
-
-void fixNodes(VariableLayout& layout, const PolygonMesh& mesh, const std::vector<char>& isPinned,
+void fixNodes(VariableLayout& layout, const PolygonMesh& mesh, const VertexRoles& roles,
               EdNodes n) {
   for (Index v = 0; v < mesh.numVertices(); ++v) {
-    if (isPinned[v]) layout.fix(n.w(v));
-    // Unused vertices have no residuals; fixing keeps the system definite without beta.
-    if (!mesh.isReferenced(v)) {
-      layout.fix(n.y(v));
-      layout.fix(n.w(v));
-    }
+    if (roles.fixedPosition(v)) layout.fix(n.w(v));
+    if (roles.frozen[v]) layout.fix(n.y(v));
   }
-}
-
-ProgressCallback offsetProgress(const ProgressCallback& progress, int offset) {
-  if (!progress) return {};
-  return [progress, offset](const IterationReport& report) {
-    IterationReport shifted = report;
-    shifted.iteration += offset;
-    return progress(shifted);
-  };
 }
 
 }  // namespace
 
 LeastSquaresProblem makePlanarProblem(const PolygonMesh& mesh, const std::vector<Complex>& z,
-                                      const std::vector<char>& isPinned, DeformMode exactMode,
+                                      const VertexRoles& roles, DeformMode exactMode,
                                       double alphaInversion) {
   const Index V = mesh.numVertices();
   const EdNodes nodes{V};
-  const std::vector<VertexPair>& pairs = mesh.extendedEdges();
+  const std::vector<VertexPair> pairs = activePairs(mesh, roles);
   const bool deviations = exactMode != DeformMode::Amap;
   LeastSquaresProblem problem;
   problem.layout.addNodes(2 * V + (deviations ? static_cast<Index>(pairs.size()) : 0), 2);
-  fixNodes(problem.layout, mesh, isPinned, nodes);
+  fixNodes(problem.layout, mesh, roles, nodes);
   problem.energies.push_back(std::make_unique<AmapResiduals>(pairs, z, nodes));
-  if (alphaInversion > 0.0) {
+  // The exact stages refine the AMAP result with the AMAP energy alone: inversion control works
+  // against the scale changes MC needs and makes the constrained problem stall.
+  if (alphaInversion > 0.0 && !deviations) {
     problem.energies.push_back(std::make_unique<InversionResiduals>(pairs, alphaInversion, nodes));
   }
   if (deviations) {
@@ -266,7 +249,7 @@ LeastSquaresProblem makePlanarProblem(const PolygonMesh& mesh, const std::vector
     problem.constraints.push_back(std::make_unique<DeviationShapeConstraints>(
         static_cast<Index>(pairs.size()), exactMode, nodes));
   }
-  std::vector<CrossRatioConstraints::Run> runs = polygonRuns(mesh, z);
+  std::vector<CrossRatioConstraints::Run> runs = polygonRuns(mesh, z, roles);
   if (!runs.empty()) {
     problem.constraints.push_back(
         std::make_unique<CrossRatioConstraints>(std::move(runs), nodes));
@@ -275,19 +258,19 @@ LeastSquaresProblem makePlanarProblem(const PolygonMesh& mesh, const std::vector
 }
 
 PlanarSolve solvePlanar(const PolygonMesh& mesh, const std::vector<Complex>& z,
-                        const std::vector<Complex>& targets, const std::vector<char>& isPinned,
+                        const std::vector<Complex>& targets, const VertexRoles& roles,
                         const DeformOptions& options, double alphaInversion) {
   const Index V = mesh.numVertices();
   const EdNodes nodes{V};
-  const std::vector<VertexPair>& pairs = mesh.extendedEdges();
+  const std::vector<VertexPair> pairs = activePairs(mesh, roles);
   PlanarSolve result;
 
   // Stage 1: AMAP from the identity (Y = 1, w = rest, pins at their targets).
   const LeastSquaresProblem amap =
-      makePlanarProblem(mesh, z, isPinned, DeformMode::Amap, alphaInversion);
+      makePlanarProblem(mesh, z, roles, DeformMode::Amap, alphaInversion);
   Vector x(amap.layout.numVariables());
   for (Index v = 0; v < V; ++v) {
-    const Complex w = isPinned[v] ? targets[v] : z[v];
+    const Complex w = roles.fixedPosition(v) ? targets[v] : z[v];
     x[2 * nodes.y(v)] = 1.0;
     x[2 * nodes.y(v) + 1] = 0.0;
     x[2 * nodes.w(v)] = w.real();
@@ -295,16 +278,16 @@ PlanarSolve solvePlanar(const PolygonMesh& mesh, const std::vector<Complex>& z,
   }
   {
     ConstrainedGaussNewton solver(amap, solverOptions(options, options.maxIterations));
-    result.amap = solver.solve(x, options.progress);
+    result.first = solver.solve(x, options.progress);
   }
-  result.converged = result.amap.converged;
-  result.cancelled = result.amap.cancelled;
+  result.converged = result.first.converged;
+  result.cancelled = result.first.cancelled;
 
   if (options.mode != DeformMode::Amap && !result.cancelled) {
     // Stage 2: exact MC or IAP from the AMAP result, with e_ik = Y_i z_ik Y_k / (w_k - w_i).
-    const int remaining = options.maxIterations - result.amap.iterations;
+    const int remaining = options.maxIterations - result.first.iterations;
     const LeastSquaresProblem exact =
-        makePlanarProblem(mesh, z, isPinned, options.mode, alphaInversion);
+        makePlanarProblem(mesh, z, roles, options.mode, alphaInversion);
     Vector xe(exact.layout.numVariables());
     xe.head(x.size()) = x;
     for (size_t p = 0; p < pairs.size(); ++p) {
@@ -318,9 +301,9 @@ PlanarSolve solvePlanar(const PolygonMesh& mesh, const std::vector<Complex>& z,
     result.converged = false;
     if (remaining > 0) {
       ConstrainedGaussNewton solver(exact, solverOptions(options, remaining));
-      result.exact = solver.solve(xe, offsetProgress(options.progress, result.amap.iterations));
-      result.converged = result.exact.converged;
-      result.cancelled = result.exact.cancelled;
+      result.second = solver.solve(xe, offsetProgress(options.progress, result.first.iterations));
+      result.converged = result.second.converged;
+      result.cancelled = result.second.cancelled;
     }
     x = xe.head(x.size());
   }

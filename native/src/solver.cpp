@@ -1,6 +1,9 @@
 #include "moebius/solver.h"
 
 #include <Eigen/SparseCholesky>
+#ifdef MOEBIUS_HAVE_CHOLMOD
+#include <Eigen/CholmodSupport>
+#endif
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -35,6 +38,24 @@ class EigenCholesky final : public SparseCholesky {
 };
 
 constexpr size_t kStallWindow = 10;
+constexpr int kFactorizationRetries = 6;
+
+#ifdef MOEBIUS_HAVE_CHOLMOD
+// CHOLMOD's supernodal LL^T: dense BLAS kernels on the supernodes, much faster on 3D meshes.
+class CholmodCholesky final : public SparseCholesky {
+ public:
+  void analyzePattern(const SparseMatrix& lower) override { llt_.analyzePattern(lower); }
+  bool factorize(const SparseMatrix& lower) override {
+    llt_.factorize(lower);
+    return llt_.info() == Eigen::Success;
+  }
+  Vector solve(const Vector& rhs) const override { return llt_.solve(rhs); }
+  const char* name() const override { return "cholmod-supernodal-llt"; }
+
+ private:
+  Eigen::CholmodSupernodalLLT<SparseMatrix, Eigen::Lower> llt_;
+};
+#endif
 
 double secondsSince(std::chrono::steady_clock::time_point start) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
@@ -43,7 +64,18 @@ double secondsSince(std::chrono::steady_clock::time_point start) {
 }  // namespace
 
 std::unique_ptr<SparseCholesky> makeEigenCholesky() { return std::make_unique<EigenCholesky>(); }
-std::unique_ptr<SparseCholesky> makeDefaultCholesky() { return makeEigenCholesky(); }
+std::unique_ptr<SparseCholesky> makeCholmodCholesky() {
+#ifdef MOEBIUS_HAVE_CHOLMOD
+  return std::make_unique<CholmodCholesky>();
+#else
+  return nullptr;
+#endif
+}
+
+std::unique_ptr<SparseCholesky> makeDefaultCholesky() {
+  if (auto cholmod = makeCholmodCholesky()) return cholmod;
+  return makeEigenCholesky();
+}
 
 // Per residual set: the nodes of every block, and for every ordered pair of block positions the
 // offset of the row node inside the column node's list of the lower-triangular pattern.
@@ -200,7 +232,8 @@ void ConstrainedGaussNewton::Impl::build() {
       }
     }
   }
-  cholesky->analyzePattern(normal);
+  // Nothing to factorise when every variable is fixed (back ends reject empty matrices).
+  if (numFree > 0) cholesky->analyzePattern(normal);
   setupSeconds = secondsSince(start);
 }
 
@@ -368,15 +401,32 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
 
   Vector gradient, trial;
   const double beta2 = options_.beta * options_.beta;
+  // Extra damping, Levenberg-Marquardt style: grows when the line search had to cut the step
+  // hard (the linear model was poor) and shrinks back when full steps work again.
+  double damping = 0.0;
   for (int iteration = 1; iteration <= options_.maxIterations; ++iteration) {
+    if (impl_->numFree == 0) {
+      report.converged = constraintLInf <= tolerance;
+      break;
+    }
     if (constraintLInf <= tolerance && !hasEnergy) {
       report.converged = true;
       break;
     }
     impl_->assemble(x, alpha, gradient);
     double* values = impl_->normal.valuePtr();
-    for (Index c = 0; c < impl_->numFree; ++c) values[impl_->diagonalIndex[c]] += beta2;
-    if (!impl_->cholesky->factorize(impl_->normal)) {
+    for (Index c = 0; c < impl_->numFree; ++c) {
+      values[impl_->diagonalIndex[c]] += beta2 + damping;
+    }
+    // Round-off can make a barely definite normal matrix fail; more damping makes it definite.
+    bool factorized = impl_->cholesky->factorize(impl_->normal);
+    for (int retry = 0; !factorized && retry < kFactorizationRetries; ++retry) {
+      const double extra = std::max(damping * 9.0, options_.dampingStart * 1e4);
+      for (Index c = 0; c < impl_->numFree; ++c) values[impl_->diagonalIndex[c]] += extra;
+      damping += extra;
+      factorized = impl_->cholesky->factorize(impl_->normal);
+    }
+    if (!factorized) {
       report.factorizationFailed = true;
       break;
     }
@@ -420,6 +470,12 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       }
       eta *= 0.5;
     }
+    if (!accepted || eta < options_.dampingTrigger) {
+      damping = damping > 0.0 ? damping * 10.0 : options_.dampingStart;
+    } else if (eta == 1.0) {
+      damping = damping > options_.dampingStart ? damping * 0.1 : 0.0;
+    }
+    it.damping = damping;
     const double previousEnergy = energy;
     if (accepted) {
       if (usedCorrection) it.stepLInf = (trial - x).lpNorm<Eigen::Infinity>();

@@ -5,7 +5,7 @@
 #include <Eigen/Geometry>
 #include <random>
 
-#include "../../native/src/deform_planar.h"
+#include "../../native/src/deform_internal.h"
 #include "moebius/deform.h"
 #include "moebius/generate.h"
 #include "moebius/measures.h"
@@ -90,12 +90,14 @@ TEST(DeformPlanarTest, AnalyticJacobiansMatchFiniteDifferences) {
   const PolygonMesh mesh(quads.positions, quads.faces);
   std::vector<Complex> z(mesh.numVertices());
   for (Index v = 0; v < mesh.numVertices(); ++v) z[v] = planar(quads.positions, v);
-  std::vector<char> pinned(mesh.numVertices(), 0);
+  detail::VertexRoles roles;
+  roles.pinned.assign(mesh.numVertices(), 0);
+  roles.frozen.assign(mesh.numVertices(), 0);
   std::mt19937 random(3);
   std::uniform_real_distribution<double> jitter(-0.5, 0.5);
   for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal,
                           DeformMode::IntersectionAngle}) {
-    const LeastSquaresProblem problem = detail::makePlanarProblem(mesh, z, pinned, mode, 0.3);
+    const LeastSquaresProblem problem = detail::makePlanarProblem(mesh, z, roles, mode, 0.3);
     Vector x(problem.layout.numVariables());
     for (Index i = 0; i < x.size(); ++i) x[i] = 1.0 + jitter(random);
     for (const auto& set : problem.energies) {
@@ -392,7 +394,12 @@ TEST(DeformPlanarTest, BadPinsAndOptionsGetTheirOwnErrors) {
   DeformOptions planar;
   planar.dimension = Dimension::Planar;
   EXPECT_THROW(deform(mesh, {{0, Vector3(0, 0, 0.5)}}, planar), InvalidPinsError);
-  EXPECT_THROW(deform(mesh, {{0, Vector3(0, 0, 0.5)}}), UnsupportedError);
+  // With dimension auto an off-plane target makes it a space solve: one pin translates.
+  const DeformResult lifted = deform(mesh, {{0, Vector3(0, 0, 0.5)}});
+  EXPECT_EQ(lifted.dimension, Dimension::Space);
+  Positions expectedLift = positions;
+  expectedLift.topRows(grid.positions.rows()).col(2).array() += 0.5;
+  EXPECT_LT(maxDistance(lifted.positions, expectedLift), 1e-12);
   DeformOptions badIterations;
   badIterations.maxIterations = 0;
   EXPECT_THROW(deform(mesh, {{0, here}}, badIterations), InvalidArgumentError);

@@ -100,6 +100,19 @@ TEST(SolverTest, MultiRealNodesAssembleTheFullNormalMatrix) {
   EXPECT_NEAR((v - expected).lpNorm<Eigen::Infinity>(), 0.0, 1e-8);
 }
 
+TEST(SolverTest, EverythingFixedSolvesWithoutAFactorisation) {
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(2, 1);
+  problem.layout.fix(0);
+  problem.layout.fix(1);
+  problem.energies.push_back(std::make_unique<DistanceResiduals>(Vector::Constant(2, 5.0)));
+  ConstrainedGaussNewton solver(problem);
+  Vector x = Vector::Constant(2, 1.0);
+  const SolveReport report = solver.solve(x);
+  EXPECT_TRUE(report.converged);
+  EXPECT_EQ(x, Vector::Constant(2, 1.0));
+}
+
 TEST(SolverTest, FixedNodesAreNeverChanged) {
   LeastSquaresProblem problem;
   problem.layout.addNodes(3, 1);

@@ -21,6 +21,13 @@ enum class Dimension {
   Space,   ///< quaternionic solve (3D)
 };
 
+/// Unknowns of a space (3D) solve.
+enum class SpaceSystem {
+  Auto,             ///< ED for triangle meshes, CV when the mesh has larger faces
+  CornerVariables,  ///< CV: a quaternion per face corner, compatibility as hard constraints
+  EdgeDeviation,    ///< ED: a quaternion per vertex (triangle meshes only; the fast path)
+};
+
 struct DeformOptions {
   DeformMode mode = DeformMode::Amap;
   Dimension dimension = Dimension::Auto;
@@ -29,6 +36,12 @@ struct DeformOptions {
   int maxIterations = 200;
   /// Constraint tolerance, relative (residuals are made dimensionless).
   double tolerance = 1e-10;
+  SpaceSystem system = SpaceSystem::Auto;
+  /// Region solve: only vertices within this many edge rings of a pin move (-1: whole mesh).
+  int regionRings = -1;
+  /// Region solve: only these vertices move (empty: no restriction). With regionRings too, a
+  /// vertex moves when it is in either. Vertices outside stay exactly at rest.
+  std::vector<Index> regionVertices;
   ProgressCallback progress;
 };
 
@@ -37,6 +50,7 @@ struct DeformResult {
   bool converged = false;
   bool cancelled = false;
   Dimension dimension = Dimension::Planar;  ///< the one used
+  SpaceSystem system = SpaceSystem::Auto;   ///< the one used in space (Auto when planar)
   int iterations = 0;                       ///< over all stages
   double seconds = 0.0;
   double energy = 0.0;              ///< AMAP energy of the result (normalised units)
@@ -56,8 +70,13 @@ bool isPlanar(const PolygonMesh& mesh);
 ///
 /// Planar meshes are solved in the complex plane with the ED system (vertex reciprocals Y,
 /// positions w, edge deviations e for exact MC/IAP); polygon faces keep their cross-ratios, so
-/// each moves by one Möbius map. A component without pins stays where it is; one with a single
-/// pin translates. Throws InvalidPinsError, InvalidArgumentError or UnsupportedError.
+/// each moves by one Möbius map. Other meshes are solved with quaternions (paper section 5): the
+/// CV system (a reciprocal per face corner, compatibility of every vertex pair of a face as hard
+/// constraints, so every polygon moves by one Möbius map) or, for triangle meshes, the ED
+/// system (a reciprocal per vertex). Exact MC keeps the modulus of the reciprocals equal around
+/// every vertex (CV) or the edge deviations unit (ED); IAP is planar only (paper 5.2).
+/// A component without pins stays where it is; one with a single pin translates.
+/// Throws InvalidPinsError, InvalidArgumentError or UnsupportedError.
 DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& pins,
                     const DeformOptions& options = {});
 

@@ -83,7 +83,9 @@ class SparseCholesky {
 
 /// Eigen's simplicial LDL^T with AMD ordering.
 std::unique_ptr<SparseCholesky> makeEigenCholesky();
-/// The fastest available back end on this build.
+/// CHOLMOD's supernodal LL^T, or null when the build has no CHOLMOD.
+std::unique_ptr<SparseCholesky> makeCholmodCholesky();
+/// The fastest available back end on this build (CHOLMOD when present, else Eigen).
 std::unique_ptr<SparseCholesky> makeDefaultCholesky();
 
 struct GaussNewtonOptions {
@@ -99,6 +101,10 @@ struct GaussNewtonOptions {
   /// ...or an L-infinity step below this.
   double stepTolerance = 1e-9;
   double minStep = 1e-8;             ///< the line search gives up below this eta
+  /// A step cut below this eta (or none) multiplies an extra diagonal damping by 10 for the next
+  /// iterations, starting from dampingStart; full steps divide it by 10 until it vanishes.
+  double dampingTrigger = 1.0 / 16.0;
+  double dampingStart = 1e-8;
 };
 
 /// State after one iteration, passed to the progress callback.
@@ -113,6 +119,7 @@ struct IterationReport {
   double eta = 0.0;              ///< accepted step length, 0 when the line search failed
   double stepLInf = 0.0;         ///< L-infinity of the accepted step
   bool corrected = false;        ///< the full step took a second-order correction
+  double damping = 0.0;          ///< extra diagonal damping for the next iteration
 };
 
 /// Returns false to cancel the solve.

@@ -1,0 +1,68 @@
+// Internal pieces of the deformation shared by the planar and the space solvers.
+#pragma once
+
+#include <vector>
+
+#include "moebius/deform.h"
+#include "moebius/solver.h"
+
+namespace moebius::detail {
+
+/// What each vertex may do in a solve: pinned vertices keep their target position, frozen ones
+/// (outside the region, unused, or alone in an unpinned component) keep everything at rest.
+struct VertexRoles {
+  std::vector<char> pinned;
+  std::vector<char> frozen;
+  bool fixedPosition(Index v) const { return pinned[v] || frozen[v]; }
+};
+
+GaussNewtonOptions solverOptions(const DeformOptions& options, int maxIterations);
+/// The extended edges with at least one vertex that is not frozen.
+std::vector<VertexPair> activePairs(const PolygonMesh& mesh, const VertexRoles& roles);
+/// True when every vertex of face f is frozen, so the face takes no part in the solve.
+bool faceFrozen(const PolygonMesh& mesh, Index f, const VertexRoles& roles);
+/// Shifts the iteration numbers a later stage reports by the iterations of the earlier ones.
+ProgressCallback offsetProgress(const ProgressCallback& progress, int offset);
+
+/// Result of a solve in normalised coordinates.
+struct StagedSolve {
+  SolveReport first;   ///< AMAP
+  SolveReport second;  ///< the exact MC or IAP stage (empty for AMAP)
+  bool converged = false;
+  bool cancelled = false;
+};
+
+/// Solves the planar problem: z are the rest positions and `targets` hold the positions of the
+/// pinned or frozen vertices (both normalised, #V complex).
+struct PlanarSolve : StagedSolve {
+  std::vector<Complex> positions;
+};
+
+/// The planar least-squares problem: AMAP (+ inversion) energies, polygon cross-ratio
+/// constraints and, with `exactMode` MC or IAP, edge deviations e with their constraints.
+/// Fixed positions and frozen vertices are fixed nodes; blocks touching only frozen vertices
+/// are left out.
+LeastSquaresProblem makePlanarProblem(const PolygonMesh& mesh, const std::vector<Complex>& z,
+                                      const VertexRoles& roles, DeformMode exactMode,
+                                      double alphaInversion);
+
+PlanarSolve solvePlanar(const PolygonMesh& mesh, const std::vector<Complex>& z,
+                        const std::vector<Complex>& targets, const VertexRoles& roles,
+                        const DeformOptions& options, double alphaInversion);
+
+/// The same in space: q and targets are normalised 3D positions.
+struct SpaceSolve : StagedSolve {
+  std::vector<Vector3> positions;
+  SpaceSystem system = SpaceSystem::CornerVariables;  ///< the one used
+};
+
+/// The quaternionic problem in the corner-variable (CV) or the vertex-reciprocal (ED) system.
+LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<Vector3>& q,
+                                     const VertexRoles& roles, SpaceSystem system,
+                                     DeformMode exactMode, double alphaInversion);
+
+SpaceSolve solveSpace(const PolygonMesh& mesh, const std::vector<Vector3>& q,
+                      const std::vector<Vector3>& targets, const VertexRoles& roles,
+                      const DeformOptions& options, double alphaInversion);
+
+}  // namespace moebius::detail

@@ -1,0 +1,374 @@
+// Quaternionic deformation (paper sections 5 and 6) in the CV and the ED systems.
+#include <cmath>
+
+#include "deform_internal.h"
+#include "moebius/algebra.h"
+
+namespace moebius::detail {
+namespace {
+
+inline Quaternion quaternionAt(const Vector& x, Index offset) {
+  return {x[offset], x[offset + 1], x[offset + 2], x[offset + 3]};
+}
+inline Vector3 pointAt(const Vector& x, Index offset) {
+  return {x[offset], x[offset + 1], x[offset + 2]};
+}
+inline void putQuaternion(double* residual, const Quaternion& q) {
+  residual[0] = q.r();
+  residual[1] = q.x();
+  residual[2] = q.y();
+  residual[3] = q.z();
+}
+// Writes a rows x cols block into a row-major Jacobian with K columns.
+template <typename Block>
+inline void putBlock(double* jacobian, int K, int column, const Block& block) {
+  for (int r = 0; r < block.rows(); ++r) {
+    for (int c = 0; c < block.cols(); ++c) jacobian[r * K + column + c] = block(r, c);
+  }
+}
+// d(0, w) / dw: the 4x3 embedding of a 3D vector as an imaginary quaternion.
+inline Eigen::Matrix<double, 4, 3> imaginaryEmbedding() {
+  Eigen::Matrix<double, 4, 3> m = Eigen::Matrix<double, 4, 3>::Zero();
+  m.bottomRows<3>().setIdentity();
+  return m;
+}
+
+// Node numbering shared by both systems: a quaternion node per reciprocal (face corner in CV,
+// vertex in ED), then a 3-real position node per vertex, then (ED exact MC) a quaternion edge
+// deviation per extended edge. Offsets into x follow from the sizes.
+struct SpaceNodes {
+  Index numReciprocals;
+  Index numVertices;
+  Index reciprocal(Index r) const { return r; }
+  Index w(Index v) const { return numReciprocals + v; }
+  Index e(Index p) const { return numReciprocals + numVertices + p; }
+  Index reciprocalOffset(Index r) const { return 4 * r; }
+  Index wOffset(Index v) const { return 4 * numReciprocals + 3 * v; }
+  Index eOffset(Index p) const { return 4 * numReciprocals + 3 * numVertices + 4 * p; }
+};
+
+// Edge map between two reciprocals A (at i) and B (at k): conj(A) q_ik B - (0, w_k - w_i), in
+// CV a hard constraint scaled by 1 / |q_ik|, in ED the AMAP energy (unscaled).
+struct EdgeMapBlock {
+  Index a, b;  // reciprocal indices
+  Index i, k;  // vertices
+};
+
+class EdgeMapResiduals final : public ResidualSet {
+ public:
+  EdgeMapResiduals(std::vector<EdgeMapBlock> blocks, const std::vector<Vector3>& q, SpaceNodes n,
+                   bool relative)
+      : blocks_(std::move(blocks)), q_(q), n_(n), relative_(relative) {}
+  Index numBlocks() const override { return static_cast<Index>(blocks_.size()); }
+  int residualsPerBlock() const override { return 4; }
+  int nodesPerBlock() const override { return 4; }
+  void blockNodes(Index b, Index* nodes) const override {
+    const EdgeMapBlock& m = blocks_[b];
+    nodes[0] = n_.reciprocal(m.a);
+    nodes[1] = n_.reciprocal(m.b);
+    nodes[2] = n_.w(m.i);
+    nodes[3] = n_.w(m.k);
+  }
+  void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
+    const EdgeMapBlock& m = blocks_[b];
+    const Vector3 edge = q_[m.k] - q_[m.i];
+    const double scale = relative_ ? 1.0 / edge.norm() : 1.0;
+    const Quaternion qik = Quaternion::imaginary(edge);
+    const Quaternion A = quaternionAt(x, n_.reciprocalOffset(m.a));
+    const Quaternion B = quaternionAt(x, n_.reciprocalOffset(m.b));
+    const Vector3 w = pointAt(x, n_.wOffset(m.k)) - pointAt(x, n_.wOffset(m.i));
+    putQuaternion(residual, (A.conj() * qik * B - Quaternion::imaginary(w)) * scale);
+    if (!jacobian) return;
+    putBlock(jacobian, 14, 0, (qik * B).rightMatrix() * conjugationMatrix() * scale);
+    putBlock(jacobian, 14, 4, (A.conj() * qik).leftMatrix() * scale);
+    putBlock(jacobian, 14, 8, imaginaryEmbedding() * scale);
+    putBlock(jacobian, 14, 11, -imaginaryEmbedding() * scale);
+  }
+
+ private:
+  std::vector<EdgeMapBlock> blocks_;
+  const std::vector<Vector3>& q_;
+  SpaceNodes n_;
+  bool relative_;
+};
+
+// weight (X_b - X_a) for pairs of reciprocals: CV AMAP (corners of one vertex in neighbouring
+// faces), CV inversion (corners of one face) and ED inversion (vertices of one edge).
+class ReciprocalDifferences final : public ResidualSet {
+ public:
+  ReciprocalDifferences(std::vector<std::pair<Index, Index>> pairs, double weight, SpaceNodes n)
+      : pairs_(std::move(pairs)), weight_(weight), n_(n) {}
+  Index numBlocks() const override { return static_cast<Index>(pairs_.size()); }
+  int residualsPerBlock() const override { return 4; }
+  int nodesPerBlock() const override { return 2; }
+  void blockNodes(Index b, Index* nodes) const override {
+    nodes[0] = n_.reciprocal(pairs_[b].first);
+    nodes[1] = n_.reciprocal(pairs_[b].second);
+  }
+  void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
+    const Quaternion A = quaternionAt(x, n_.reciprocalOffset(pairs_[b].first));
+    const Quaternion B = quaternionAt(x, n_.reciprocalOffset(pairs_[b].second));
+    putQuaternion(residual, (B - A) * weight_);
+    if (!jacobian) return;
+    putBlock(jacobian, 8, 0, -weight_ * Eigen::Matrix4d::Identity());
+    putBlock(jacobian, 8, 4, weight_ * Eigen::Matrix4d::Identity());
+  }
+
+ private:
+  std::vector<std::pair<Index, Index>> pairs_;
+  double weight_;
+  SpaceNodes n_;
+};
+
+// CV exact MC: |X_b|^2 - |X_a|^2 = 0 for corners of one vertex in neighbouring faces.
+class EqualModulusConstraints final : public ResidualSet {
+ public:
+  EqualModulusConstraints(std::vector<std::pair<Index, Index>> pairs, SpaceNodes n)
+      : pairs_(std::move(pairs)), n_(n) {}
+  Index numBlocks() const override { return static_cast<Index>(pairs_.size()); }
+  int residualsPerBlock() const override { return 1; }
+  int nodesPerBlock() const override { return 2; }
+  void blockNodes(Index b, Index* nodes) const override {
+    nodes[0] = n_.reciprocal(pairs_[b].first);
+    nodes[1] = n_.reciprocal(pairs_[b].second);
+  }
+  void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
+    const Vector4 A = quaternionAt(x, n_.reciprocalOffset(pairs_[b].first)).coeffs();
+    const Vector4 B = quaternionAt(x, n_.reciprocalOffset(pairs_[b].second)).coeffs();
+    residual[0] = B.squaredNorm() - A.squaredNorm();
+    if (!jacobian) return;
+    for (int c = 0; c < 4; ++c) {
+      jacobian[c] = -2.0 * A[c];
+      jacobian[4 + c] = 2.0 * B[c];
+    }
+  }
+
+ private:
+  std::vector<std::pair<Index, Index>> pairs_;
+  SpaceNodes n_;
+};
+
+// ED exact MC: conj(Y_i) q_ik Y_k - e_ik (0, w_k - w_i) = 0 (scaled by 1 / |q_ik|) and
+// |e_ik|^2 - 1 = 0, so every edge scales by |Y_i| |Y_k| (the conformal factors).
+class SpaceDeviationConstraints final : public ResidualSet {
+ public:
+  SpaceDeviationConstraints(std::vector<VertexPair> pairs, const std::vector<Vector3>& q,
+                            SpaceNodes n)
+      : pairs_(std::move(pairs)), q_(q), n_(n) {}
+  Index numBlocks() const override { return static_cast<Index>(pairs_.size()); }
+  int residualsPerBlock() const override { return 4; }
+  int nodesPerBlock() const override { return 5; }
+  void blockNodes(Index b, Index* nodes) const override {
+    nodes[0] = n_.reciprocal(pairs_[b].i);
+    nodes[1] = n_.reciprocal(pairs_[b].k);
+    nodes[2] = n_.w(pairs_[b].i);
+    nodes[3] = n_.w(pairs_[b].k);
+    nodes[4] = n_.e(b);
+  }
+  void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
+    const VertexPair& p = pairs_[b];
+    const Vector3 edge = q_[p.k] - q_[p.i];
+    const double scale = 1.0 / edge.norm();
+    const Quaternion qik = Quaternion::imaginary(edge);
+    const Quaternion A = quaternionAt(x, n_.reciprocalOffset(p.i));
+    const Quaternion B = quaternionAt(x, n_.reciprocalOffset(p.k));
+    const Quaternion W =
+        Quaternion::imaginary(pointAt(x, n_.wOffset(p.k)) - pointAt(x, n_.wOffset(p.i)));
+    const Quaternion e = quaternionAt(x, n_.eOffset(b));
+    putQuaternion(residual, (A.conj() * qik * B - e * W) * scale);
+    if (!jacobian) return;
+    putBlock(jacobian, 18, 0, (qik * B).rightMatrix() * conjugationMatrix() * scale);
+    putBlock(jacobian, 18, 4, (A.conj() * qik).leftMatrix() * scale);
+    const Eigen::Matrix<double, 4, 3> dw = e.leftMatrix() * imaginaryEmbedding() * scale;
+    putBlock(jacobian, 18, 8, dw);
+    putBlock(jacobian, 18, 11, -dw);
+    putBlock(jacobian, 18, 14, -W.rightMatrix() * scale);
+  }
+
+ private:
+  std::vector<VertexPair> pairs_;
+  const std::vector<Vector3>& q_;
+  SpaceNodes n_;
+};
+
+class UnitDeviationConstraints final : public ResidualSet {
+ public:
+  UnitDeviationConstraints(Index count, SpaceNodes n) : count_(count), n_(n) {}
+  Index numBlocks() const override { return count_; }
+  int residualsPerBlock() const override { return 1; }
+  int nodesPerBlock() const override { return 1; }
+  void blockNodes(Index b, Index* nodes) const override { nodes[0] = n_.e(b); }
+  void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
+    const Vector4 e = quaternionAt(x, n_.eOffset(b)).coeffs();
+    residual[0] = e.squaredNorm() - 1.0;
+    if (jacobian) {
+      for (int c = 0; c < 4; ++c) jacobian[c] = 2.0 * e[c];
+    }
+  }
+
+ private:
+  Index count_;
+  SpaceNodes n_;
+};
+
+// The corner (half-edge) of vertex v in the face of half-edge h's face, found around the face.
+Index cornerOf(const PolygonMesh& mesh, Index faceHalfedge, Index v) {
+  Index h = faceHalfedge;
+  do {
+    if (mesh.tail(h) == v) return h;
+    h = mesh.next(h);
+  } while (h != faceHalfedge);
+  return -1;
+}
+
+SpaceSystem chooseSystem(const PolygonMesh& mesh, SpaceSystem requested) {
+  if (requested == SpaceSystem::EdgeDeviation && !mesh.isTriangleMesh()) {
+    throw InvalidArgumentError(
+        "the ED system handles triangle meshes only (its polygon cross-ratio conditions are not "
+        "quadratic); use the CV system for faces with more than 3 vertices");
+  }
+  if (requested != SpaceSystem::Auto) return requested;
+  return mesh.isTriangleMesh() ? SpaceSystem::EdgeDeviation : SpaceSystem::CornerVariables;
+}
+
+}  // namespace
+
+LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<Vector3>& q,
+                                     const VertexRoles& roles, SpaceSystem system,
+                                     DeformMode exactMode, double alphaInversion) {
+  const Index V = mesh.numVertices();
+  const bool cv = system == SpaceSystem::CornerVariables;
+  const std::vector<VertexPair> pairs = activePairs(mesh, roles);
+  const bool edDeviations = !cv && exactMode == DeformMode::MetricConformal;
+  const SpaceNodes nodes{cv ? mesh.numHalfedges() : V, V};
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(nodes.numReciprocals, 4);
+  problem.layout.addNodes(V, 3);
+  if (edDeviations) problem.layout.addNodes(static_cast<Index>(pairs.size()), 4);
+  for (Index v = 0; v < V; ++v) {
+    if (roles.fixedPosition(v)) problem.layout.fix(nodes.w(v));
+    if (!cv && roles.frozen[v]) problem.layout.fix(nodes.reciprocal(v));
+  }
+
+  if (!cv) {
+    std::vector<EdgeMapBlock> maps;
+    std::vector<std::pair<Index, Index>> inversion;
+    for (const VertexPair& p : pairs) {
+      maps.push_back({p.i, p.k, p.i, p.k});
+      inversion.emplace_back(p.i, p.k);
+    }
+    if (edDeviations) {
+      problem.constraints.push_back(std::make_unique<SpaceDeviationConstraints>(pairs, q, nodes));
+      problem.constraints.push_back(
+          std::make_unique<UnitDeviationConstraints>(static_cast<Index>(pairs.size()), nodes));
+    }
+    problem.energies.push_back(
+        std::make_unique<EdgeMapResiduals>(std::move(maps), q, nodes, false));
+    // As in the plane, the exact stage refines AMAP with the AMAP energy alone.
+    if (alphaInversion > 0.0 && !edDeviations) {
+      problem.energies.push_back(
+          std::make_unique<ReciprocalDifferences>(std::move(inversion), alphaInversion, nodes));
+    }
+    return problem;
+  }
+
+  // CV: corners of frozen vertices keep X = 1; compatibility of every vertex pair of a face.
+  for (Index h = 0; h < mesh.numHalfedges(); ++h) {
+    if (roles.frozen[mesh.tail(h)]) problem.layout.fix(nodes.reciprocal(h));
+  }
+  std::vector<EdgeMapBlock> compatibility;
+  std::vector<std::pair<Index, Index>> inversion, neighbours;
+  for (Index f = 0; f < mesh.numFaces(); ++f) {
+    if (faceFrozen(mesh, f, roles)) continue;
+    const Index first = mesh.faces().offsets[f];
+    const Index degree = mesh.faceDegree(f);
+    for (Index a = 0; a < degree; ++a) {
+      for (Index b = a + 1; b < degree; ++b) {
+        compatibility.push_back(
+            {first + a, first + b, mesh.faceVertex(f, a), mesh.faceVertex(f, b)});
+      }
+      inversion.emplace_back(first + a, first + (a + 1) % degree);
+    }
+  }
+  for (const Flap& flap : mesh.interiorFlaps()) {
+    const Index hf = cornerOf(mesh, mesh.faces().offsets[flap.f], flap.i);
+    const Index hg = cornerOf(mesh, mesh.faces().offsets[flap.g], flap.i);
+    const Index kf = cornerOf(mesh, mesh.faces().offsets[flap.f], flap.k);
+    const Index kg = cornerOf(mesh, mesh.faces().offsets[flap.g], flap.k);
+    if (!roles.frozen[flap.i]) neighbours.emplace_back(hf, hg);
+    if (!roles.frozen[flap.k]) neighbours.emplace_back(kf, kg);
+  }
+  problem.constraints.push_back(
+      std::make_unique<EdgeMapResiduals>(std::move(compatibility), q, nodes, true));
+  if (exactMode == DeformMode::MetricConformal) {
+    problem.constraints.push_back(std::make_unique<EqualModulusConstraints>(neighbours, nodes));
+  }
+  problem.energies.push_back(std::make_unique<ReciprocalDifferences>(neighbours, 1.0, nodes));
+  if (alphaInversion > 0.0) {
+    problem.energies.push_back(
+        std::make_unique<ReciprocalDifferences>(std::move(inversion), alphaInversion, nodes));
+  }
+  return problem;
+}
+
+SpaceSolve solveSpace(const PolygonMesh& mesh, const std::vector<Vector3>& q,
+                      const std::vector<Vector3>& targets, const VertexRoles& roles,
+                      const DeformOptions& options, double alphaInversion) {
+  const Index V = mesh.numVertices();
+  const SpaceSystem system = chooseSystem(mesh, options.system);
+  const bool cv = system == SpaceSystem::CornerVariables;
+  const SpaceNodes nodes{cv ? mesh.numHalfedges() : V, V};
+  SpaceSolve result;
+  result.system = system;
+
+  // CV solves AMAP and MC in one go from the identity (compatibility is a hard constraint
+  // either way); ED runs AMAP first and then exact MC from it, as in the plane.
+  const DeformMode firstMode = cv ? options.mode : DeformMode::Amap;
+  const LeastSquaresProblem first =
+      makeSpaceProblem(mesh, q, roles, system, firstMode, alphaInversion);
+  Vector x = Vector::Zero(first.layout.numVariables());
+  for (Index r = 0; r < nodes.numReciprocals; ++r) x[nodes.reciprocalOffset(r)] = 1.0;
+  for (Index v = 0; v < V; ++v) {
+    x.segment<3>(nodes.wOffset(v)) = roles.fixedPosition(v) ? targets[v] : q[v];
+  }
+  {
+    ConstrainedGaussNewton solver(first, solverOptions(options, options.maxIterations));
+    result.first = solver.solve(x, options.progress);
+  }
+  result.converged = result.first.converged;
+  result.cancelled = result.first.cancelled;
+
+  if (!cv && options.mode == DeformMode::MetricConformal && !result.cancelled) {
+    const std::vector<VertexPair> pairs = activePairs(mesh, roles);
+    const LeastSquaresProblem exact =
+        makeSpaceProblem(mesh, q, roles, system, options.mode, alphaInversion);
+    Vector xe(exact.layout.numVariables());
+    xe.head(x.size()) = x;
+    for (size_t p = 0; p < pairs.size(); ++p) {
+      const Index i = pairs[p].i, k = pairs[p].k;
+      const Quaternion image = quaternionAt(x, nodes.reciprocalOffset(i)).conj() *
+                               Quaternion::imaginary(q[k] - q[i]) *
+                               quaternionAt(x, nodes.reciprocalOffset(k));
+      const Quaternion W =
+          Quaternion::imaginary(pointAt(x, nodes.wOffset(k)) - pointAt(x, nodes.wOffset(i)));
+      // e W = image, so e = image W^-1; a collapsed edge starts from e = 1.
+      const Quaternion e = W.squaredNorm() > 0.0 ? image * W.inverse() : Quaternion::identity();
+      xe.segment<4>(nodes.eOffset(static_cast<Index>(p))) = e.coeffs();
+    }
+    const int remaining = options.maxIterations - result.first.iterations;
+    result.converged = false;
+    if (remaining > 0) {
+      ConstrainedGaussNewton solver(exact, solverOptions(options, remaining));
+      result.second = solver.solve(xe, offsetProgress(options.progress, result.first.iterations));
+      result.converged = result.second.converged;
+      result.cancelled = result.second.cancelled;
+    }
+    x = xe.head(x.size());
+  }
+
+  result.positions.resize(V);
+  for (Index v = 0; v < V; ++v) result.positions[v] = pointAt(x, nodes.wOffset(v));
+  return result;
+}
+
+}  // namespace moebius::detail

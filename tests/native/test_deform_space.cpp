@@ -1,0 +1,382 @@
+// Quaternionic (3D) deformation against the exact oracles of the implementation notes.
+#include <gtest/gtest.h>
+
+#include <Eigen/Geometry>
+#include <random>
+
+#include "../../native/src/deform_internal.h"
+#include "moebius/algebra.h"
+#include "moebius/deform.h"
+#include "moebius/generate.h"
+#include "moebius/measures.h"
+#include "test_support.h"
+
+namespace moebius {
+namespace {
+
+double maxDistance(const Positions& a, const Positions& b) {
+  return (a - b).rowwise().norm().maxCoeff();
+}
+
+DeformOptions spaceOptions(DeformMode mode, SpaceSystem system, double alphaInversion = -1.0) {
+  DeformOptions options;
+  options.mode = mode;
+  options.system = system;
+  options.alphaInversion = alphaInversion;
+  return options;
+}
+
+std::string systemName(SpaceSystem system) {
+  return system == SpaceSystem::CornerVariables ? "cv" : "ed";
+}
+
+// Applies f to every row.
+template <typename Map>
+Positions mapped(const Positions& p, Map f) {
+  Positions out(p.rows(), 3);
+  for (Index v = 0; v < p.rows(); ++v) out.row(v) = f(Vector3(p.row(v).transpose())).transpose();
+  return out;
+}
+
+// Four well-spread vertices: extremes along x and y and the farthest from their midpoint.
+std::vector<Index> spreadVertices(const Positions& p) {
+  Index minX = 0, maxX = 0, minY = 0, maxZ = 0;
+  for (Index v = 0; v < p.rows(); ++v) {
+    if (p(v, 0) < p(minX, 0)) minX = v;
+    if (p(v, 0) > p(maxX, 0)) maxX = v;
+    if (p(v, 1) < p(minY, 1)) minY = v;
+    if (p(v, 2) > p(maxZ, 2)) maxZ = v;
+  }
+  return {minX, maxX, minY, maxZ};
+}
+
+std::vector<Pin> pinsAt(const std::vector<Index>& vertices, const Positions& targets) {
+  std::vector<Pin> pins;
+  for (Index v : vertices) pins.push_back({v, targets.row(v).transpose()});
+  return pins;
+}
+
+Vector3 invert(const Vector3& p, const Vector3& centre, double radius) {
+  const Vector3 d = p - centre;
+  return centre + radius * radius * d / d.squaredNorm();
+}
+
+GeneratedMesh loadOrGenerate(const std::string& name) {
+  const ObjMesh obj = readObj(testing::sharedMesh(name));
+  return {obj.positions, obj.faces};
+}
+
+TEST(DeformSpaceTest, AnalyticJacobiansMatchFiniteDifferences) {
+  for (const GeneratedMesh& generated : {uvSphere(3, 5), circularQuadBand(3, 5)}) {
+    const PolygonMesh mesh(generated.positions, generated.faces);
+    std::vector<Vector3> q(mesh.numVertices());
+    for (Index v = 0; v < mesh.numVertices(); ++v) q[v] = generated.positions.row(v).transpose();
+    detail::VertexRoles roles;
+    roles.pinned.assign(mesh.numVertices(), 0);
+    roles.frozen.assign(mesh.numVertices(), 0);
+    std::mt19937 random(11);
+    std::uniform_real_distribution<double> jitter(-0.5, 0.5);
+    for (SpaceSystem system : {SpaceSystem::CornerVariables, SpaceSystem::EdgeDeviation}) {
+      if (system == SpaceSystem::EdgeDeviation && !mesh.isTriangleMesh()) continue;
+      for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal}) {
+        const LeastSquaresProblem problem =
+            detail::makeSpaceProblem(mesh, q, roles, system, mode, 0.4);
+        Vector x(problem.layout.numVariables());
+        for (Index i = 0; i < x.size(); ++i) x[i] = 1.0 + jitter(random);
+        for (const auto& set : problem.energies) {
+          EXPECT_LT(jacobianError(*set, problem.layout, x), 1e-7) << systemName(system);
+        }
+        for (const auto& set : problem.constraints) {
+          EXPECT_LT(jacobianError(*set, problem.layout, x), 1e-7) << systemName(system);
+        }
+      }
+    }
+  }
+}
+
+TEST(DeformSpaceTest, SimilarityPinsGiveTheSimilarity) {
+  const Eigen::Matrix3d rotation =
+      Eigen::AngleAxisd(0.8, Vector3(0.3, -1.0, 0.5).normalized()).toRotationMatrix();
+  const double scale = 1.4;
+  const Vector3 shift(0.3, -0.2, 1.1);
+  std::vector<std::pair<std::string, GeneratedMesh>> meshes{
+      {"sphere", uvSphere(8, 12)}, {"band", circularQuadBand(5, 12)}};
+  if (testing::haveShared()) meshes.push_back({"suzanne", loadOrGenerate("suzanne.obj")});
+  for (const auto& [name, generated] : meshes) {
+    const PolygonMesh mesh(generated.positions, generated.faces);
+    const Positions expected = mapped(generated.positions, [&](const Vector3& p) {
+      return Vector3(scale * rotation * p + shift);
+    });
+    // Four spread pins on every component (Blender's Suzanne has separate eyes).
+    std::vector<Pin> pins;
+    for (Index c = 0; c < mesh.numComponents(); ++c) {
+      std::vector<Index> members;
+      for (Index v = 0; v < mesh.numVertices(); ++v) {
+        if (mesh.vertexComponent(v) == c) members.push_back(v);
+      }
+      Positions part(members.size(), 3);
+      for (size_t m = 0; m < members.size(); ++m) part.row(m) = generated.positions.row(members[m]);
+      for (Index local : spreadVertices(part)) {
+        pins.push_back({members[local], expected.row(members[local]).transpose()});
+      }
+    }
+    for (SpaceSystem system : {SpaceSystem::CornerVariables, SpaceSystem::EdgeDeviation}) {
+      if (system == SpaceSystem::EdgeDeviation && !mesh.isTriangleMesh()) continue;
+      for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal}) {
+        const DeformResult result = deform(mesh, pins, spaceOptions(mode, system));
+        ASSERT_TRUE(result.converged) << name << " " << systemName(system);
+        EXPECT_EQ(result.dimension, Dimension::Space);
+        EXPECT_EQ(result.system, system);
+        EXPECT_LT(maxDistance(result.positions, expected),
+                  1e-8 * scale * mesh.boundingBoxDiagonal())
+            << name << " " << systemName(system) << " mode " << static_cast<int>(mode);
+      }
+    }
+  }
+}
+
+// Two inversions in spheres and a similarity: an orientation-preserving Möbius map.
+Vector3 orientationPreservingMoebius(const Vector3& p) {
+  const Vector3 once = invert(p, Vector3(2.1, 0.4, -0.3), 1.7);
+  const Vector3 twice = invert(once, Vector3(-0.5, 2.4, 0.9), 2.2);
+  return 0.8 * twice + Vector3(0.1, 0.2, -0.4);
+}
+
+TEST(DeformSpaceTest, MoebiusPinsGiveTheMoebiusMapOnSpot) {
+  MOEBIUS_REQUIRE_SHARED();
+  const GeneratedMesh spot = loadOrGenerate("spot.obj");
+  const PolygonMesh mesh(spot.positions, spot.faces);
+  const Positions expected = mapped(spot.positions, orientationPreservingMoebius);
+  std::vector<Index> vertices = spreadVertices(spot.positions);
+  vertices.push_back(spot.positions.rows() / 2);
+  const std::vector<Pin> pins = pinsAt(vertices, expected);
+  Vector3 lower = expected.colwise().minCoeff(), upper = expected.colwise().maxCoeff();
+  const double size = (upper - lower).norm();
+  for (SpaceSystem system : {SpaceSystem::EdgeDeviation, SpaceSystem::CornerVariables}) {
+    const DeformResult result = deform(mesh, pins, spaceOptions(DeformMode::Amap, system, 0.0));
+    ASSERT_TRUE(result.converged) << systemName(system);
+    EXPECT_LT(maxDistance(result.positions, expected), 1e-6 * size) << systemName(system);
+  }
+}
+
+TEST(DeformSpaceTest, GeneratedMoebiusPinsGiveTheMoebiusMap) {
+  const GeneratedMesh sphere = uvSphere(10, 16);
+  const PolygonMesh mesh(sphere.positions, sphere.faces);
+  const Positions expected = mapped(sphere.positions, orientationPreservingMoebius);
+  const std::vector<Pin> pins = pinsAt({0, 7, 40, 95, 130}, expected);
+  const double size = (expected.colwise().maxCoeff() - expected.colwise().minCoeff()).norm();
+  for (SpaceSystem system : {SpaceSystem::EdgeDeviation, SpaceSystem::CornerVariables}) {
+    const DeformResult result = deform(mesh, pins, spaceOptions(DeformMode::Amap, system, 0.0));
+    ASSERT_TRUE(result.converged);
+    EXPECT_LT(maxDistance(result.positions, expected), 1e-6 * size) << systemName(system);
+  }
+}
+
+TEST(DeformSpaceTest, SingleInversionIsNotClaimedAsAMoebiusImage) {
+  // One inversion reverses orientation: one reciprocal per vertex (or corner) cannot write it,
+  // so AMAP meets the pins but keeps a clearly non-zero energy and does not return the image.
+  const GeneratedMesh sphere = uvSphere(10, 16);
+  const PolygonMesh mesh(sphere.positions, sphere.faces);
+  const Positions inverted = mapped(sphere.positions, [](const Vector3& p) {
+    return invert(p, Vector3(2.5, 0.3, 0.2), 2.0);
+  });
+  const std::vector<Pin> pins = pinsAt({0, 7, 40, 95, 130}, inverted);
+  const double size = (inverted.colwise().maxCoeff() - inverted.colwise().minCoeff()).norm();
+  for (SpaceSystem system : {SpaceSystem::EdgeDeviation, SpaceSystem::CornerVariables}) {
+    const DeformResult result = deform(mesh, pins, spaceOptions(DeformMode::Amap, system, 0.0));
+    EXPECT_TRUE(result.positions.allFinite());
+    EXPECT_LT(maxPinError(result.positions, pins), 1e-9 * size);
+    EXPECT_GT(result.energy, 1e-6) << systemName(system);
+    EXPECT_GT(maxDistance(result.positions, inverted), 1e-3 * size) << systemName(system);
+  }
+}
+
+class SharedMetricConformalTest
+    : public ::testing::TestWithParam<std::tuple<std::string, std::string, SpaceSystem>> {};
+
+TEST_P(SharedMetricConformalTest, EveryInteriorEdgeKeepsItsLengthCrossRatio) {
+  MOEBIUS_REQUIRE_SHARED();
+  const auto& [meshName, caseName, system] = GetParam();
+  const GeneratedMesh loaded = loadOrGenerate(meshName);
+  const PolygonMesh mesh(loaded.positions, loaded.faces);
+  const std::vector<Pin> pins = readPins(testing::sharedCase(caseName));
+  // The pins alone can break MC: targets rounded to 6 digits change the length cross-ratio of
+  // flaps whose four vertices are all pinned (cow_twist: 4.45e-8). That floor is the best any
+  // solver can reach, so the tolerance sits just above it and the error must meet it.
+  const DeformationMeasures pinnedOnly = measureDeformation(mesh, [&] {
+    Positions p = mesh.positions();
+    for (const Pin& pin : pins) p.row(pin.vertex) = pin.target.transpose();
+    return p;
+  }());
+  double floor = 0.0;
+  const auto& flaps = mesh.interiorFlaps();
+  std::vector<char> pinned(mesh.numVertices(), 0);
+  for (const Pin& pin : pins) pinned[pin.vertex] = 1;
+  for (size_t e = 0; e < flaps.size(); ++e) {
+    const Flap& f = flaps[e];
+    if (pinned[f.i] && pinned[f.j] && pinned[f.k] && pinned[f.l]) {
+      floor = std::max(floor, pinnedOnly.metricConformal[static_cast<Index>(e)]);
+    }
+  }
+  DeformOptions options = spaceOptions(DeformMode::MetricConformal, system);
+  options.tolerance = std::max(options.tolerance, 1.5 * floor);
+  const DeformResult result = deform(mesh, pins, options);
+  ASSERT_TRUE(result.converged);
+  const DeformationMeasures measures = measureDeformation(mesh, result.positions);
+  EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7);
+  EXPECT_LE(measures.metricConformal.maxCoeff(), std::max(1e-9, 1.01 * floor));
+  EXPECT_LT(maxPinError(result.positions, pins), 1e-9 * mesh.boundingBoxDiagonal());
+  EXPECT_GT(measures.quasiconformal.maxCoeff(), 1.01);  // a real deformation
+}
+
+INSTANTIATE_TEST_SUITE_P(
+    SpotAndCow, SharedMetricConformalTest,
+    ::testing::Values(std::make_tuple("spot.obj", "spot_pull.csv", SpaceSystem::EdgeDeviation),
+                      std::make_tuple("spot.obj", "spot_pull.csv", SpaceSystem::CornerVariables),
+                      std::make_tuple("cow.obj", "cow_twist.csv", SpaceSystem::EdgeDeviation),
+                      std::make_tuple("cow.obj", "cow_twist.csv",
+                                      SpaceSystem::CornerVariables)));
+
+// Pins: the vertices nearest two low points stay, the two nearest the top move sideways.
+std::vector<Pin> bandPull(const Positions& p) {
+  auto nearest = [&](const Vector3& at) {
+    Index best = 0;
+    for (Index v = 0; v < p.rows(); ++v) {
+      if ((p.row(v).transpose() - at).norm() < (p.row(best).transpose() - at).norm()) best = v;
+    }
+    return best;
+  };
+  const Vector3 lower = p.colwise().minCoeff(), upper = p.colwise().maxCoeff();
+  std::vector<Pin> pins;
+  for (const Vector3& at : {lower, Vector3(upper.x(), lower.y(), lower.z())}) {
+    const Index v = nearest(at);
+    pins.push_back({v, p.row(v).transpose()});
+  }
+  const Vector3 move = 0.15 * (upper - lower).norm() * Vector3(0.6, 0.8, 0.0);
+  for (const Vector3& at : {upper, Vector3(lower.x(), upper.y(), upper.z())}) {
+    const Index v = nearest(at);
+    pins.push_back({v, p.row(v).transpose() + move});
+  }
+  return pins;
+}
+
+TEST(DeformSpaceTest, CircularQuadMeshStaysCircular) {
+  const GeneratedMesh band = circularQuadBand(8, 24);
+  const PolygonMesh mesh(band.positions, band.faces);
+  ASSERT_LT(faceConcyclicity(mesh, band.positions).maxCoeff(), 1e-12);
+  const std::vector<Pin> pins = bandPull(band.positions);
+  for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal}) {
+    const DeformResult result = deform(mesh, pins, spaceOptions(mode, SpaceSystem::Auto));
+    ASSERT_TRUE(result.converged) << static_cast<int>(mode);
+    EXPECT_EQ(result.system, SpaceSystem::CornerVariables);
+    const DeformationMeasures measures = measureDeformation(mesh, result.positions);
+    EXPECT_LT(measures.concyclicity.maxCoeff(), 1e-8);
+    EXPECT_LT(measures.polygonCrossRatio.maxCoeff(), 1e-7);
+    EXPECT_GT(measures.quasiconformal.maxCoeff(), 1.01);
+    if (mode == DeformMode::MetricConformal) {
+      EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7);
+    }
+  }
+}
+
+TEST(DeformSpaceTest, BeastPullKeepsEveryPolygonsCrossRatiosInARegion) {
+  MOEBIUS_REQUIRE_SHARED();
+  const GeneratedMesh beast = loadOrGenerate("beast.obj");
+  const PolygonMesh mesh(beast.positions, beast.faces);
+  const std::vector<Pin> pins = readPins(testing::sharedCase("beast_pull.csv"));
+  // The head moves by 8 % of the size: the region must be wide enough to absorb that.
+  for (DeformMode mode : {DeformMode::Amap}) {
+    DeformOptions options = spaceOptions(mode, SpaceSystem::Auto);
+    options.regionRings = 30;
+    const DeformResult result = deform(mesh, pins, options);
+    ASSERT_TRUE(result.converged);
+    const DeformationMeasures measures = measureDeformation(mesh, result.positions);
+    EXPECT_LT(measures.polygonCrossRatio.maxCoeff(), 1e-7);
+    EXPECT_LT(maxPinError(result.positions, pins), 1e-9 * mesh.boundingBoxDiagonal());
+    EXPECT_GT(maxDistance(result.positions, beast.positions), 1e-3 * mesh.boundingBoxDiagonal());
+  }
+}
+
+TEST(DeformSpaceTest, RegionSolveLeavesTheRestExactlyInPlace) {
+  const GeneratedMesh sphere = uvSphere(16, 24);
+  const PolygonMesh mesh(sphere.positions, sphere.faces);
+  const Index handle = 100;
+  const std::vector<Pin> pins{{handle, sphere.positions.row(handle).transpose() +
+                                           Vector3(0.1, 0.05, 0.0)},
+                              {handle + 1, sphere.positions.row(handle + 1).transpose()},
+                              {handle + 24, sphere.positions.row(handle + 24).transpose()}};
+  for (SpaceSystem system : {SpaceSystem::EdgeDeviation, SpaceSystem::CornerVariables}) {
+    DeformOptions options = spaceOptions(DeformMode::Amap, system);
+    options.regionRings = 3;
+    const DeformResult result = deform(mesh, pins, options);
+    ASSERT_TRUE(result.converged);
+    Index moved = 0, outside = 0;
+    std::vector<char> inside(mesh.numVertices(), 0);
+    // Vertices within 3 rings of a pin, recomputed here by breadth-first search over edges.
+    std::vector<Index> frontier{handle, handle + 1, handle + 24};
+    for (Index v : frontier) inside[v] = 1;
+    for (int ring = 0; ring < 3; ++ring) {
+      std::vector<Index> next;
+      for (const VertexPair& p : mesh.extendedEdges()) {
+        for (auto [a, b] : {std::pair{p.i, p.k}, std::pair{p.k, p.i}}) {
+          if (inside[a] == ring + 1 && !inside[b]) {
+            inside[b] = static_cast<char>(ring + 2);
+            next.push_back(b);
+          }
+        }
+      }
+    }
+    for (Index v = 0; v < mesh.numVertices(); ++v) {
+      const bool same = result.positions.row(v) == sphere.positions.row(v);
+      if (!inside[v]) {
+        ++outside;
+        EXPECT_TRUE(same) << "vertex " << v << " outside the region moved";
+      } else if (!same) {
+        ++moved;
+      }
+    }
+    EXPECT_GT(outside, 0);
+    EXPECT_GT(moved, 5);
+  }
+}
+
+TEST(DeformSpaceTest, ResultsFollowAGlobalSimilarityOfTheInput) {
+  MOEBIUS_REQUIRE_SHARED();
+  const GeneratedMesh spot = loadOrGenerate("spot.obj");
+  const std::vector<Pin> pins = readPins(testing::sharedCase("spot_pull.csv"));
+  const Eigen::Matrix3d rotation =
+      Eigen::AngleAxisd(-1.1, Vector3(1.0, 0.2, 0.4).normalized()).toRotationMatrix();
+  auto similarity = [&](const Vector3& p) { return Vector3(250.0 * rotation * p + Vector3(3, 1, 2)); };
+  const PolygonMesh mesh(spot.positions, spot.faces);
+  const PolygonMesh moved(mapped(spot.positions, similarity), spot.faces);
+  std::vector<Pin> movedPins = pins;
+  for (Pin& pin : movedPins) pin.target = similarity(pin.target);
+  for (SpaceSystem system : {SpaceSystem::EdgeDeviation, SpaceSystem::CornerVariables}) {
+    const DeformResult a = deform(mesh, pins, spaceOptions(DeformMode::Amap, system));
+    const DeformResult b = deform(moved, movedPins, spaceOptions(DeformMode::Amap, system));
+    ASSERT_TRUE(a.converged && b.converged);
+    EXPECT_LT(maxDistance(mapped(a.positions, similarity), b.positions),
+              1e-8 * moved.boundingBoxDiagonal())
+        << systemName(system);
+  }
+}
+
+TEST(DeformSpaceTest, SpaceOnlyErrors) {
+  const GeneratedMesh band = circularQuadBand(4, 8);
+  const PolygonMesh mesh(band.positions, band.faces);
+  const std::vector<Pin> pins{{0, band.positions.row(0).transpose()}};
+  EXPECT_THROW(deform(mesh, pins, spaceOptions(DeformMode::Amap, SpaceSystem::EdgeDeviation)),
+               InvalidArgumentError);
+  EXPECT_THROW(deform(mesh, pins, spaceOptions(DeformMode::IntersectionAngle, SpaceSystem::Auto)),
+               InvalidArgumentError);
+  DeformOptions region;
+  region.regionVertices = {0, 1, 999};
+  EXPECT_THROW(deform(mesh, pins, region), InvalidArgumentError);
+  DeformOptions outside;
+  outside.regionVertices = {5, 6};
+  const std::vector<Pin> moving{{0, band.positions.row(0).transpose() + Vector3(0.1, 0, 0)}};
+  EXPECT_THROW(deform(mesh, moving, outside), InvalidPinsError);
+}
+
+}  // namespace
+}  // namespace moebius
