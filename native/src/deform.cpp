@@ -41,21 +41,27 @@ struct PlanarFrame {
   double distance(const Vector3& p) const { return std::abs((p - origin).dot(normal)); }
 };
 
-// Twice the RMS distance of the referenced vertices to their centroid: a size that, unlike the
-// bounding box, follows rotations, so results are invariant to any similarity of the input.
-double invariantScale(const PolygonMesh& mesh) {
-  const Positions& P = mesh.positions();
+Vector3 referencedCentroid(const PolygonMesh& mesh) {
   Vector3 centroid = Vector3::Zero();
   Index count = 0;
   for (Index v = 0; v < mesh.numVertices(); ++v) {
     if (!mesh.isReferenced(v)) continue;
-    centroid += P.row(v).transpose();
+    centroid += mesh.positions().row(v).transpose();
     ++count;
   }
-  centroid /= static_cast<double>(count);
+  return centroid / static_cast<double>(count);
+}
+
+// Twice the RMS distance of the referenced vertices to their centroid: a size that, unlike the
+// bounding box, follows rotations, so results are invariant to any similarity of the input.
+double invariantScale(const PolygonMesh& mesh) {
+  const Vector3 centroid = referencedCentroid(mesh);
   double sum = 0.0;
+  Index count = 0;
   for (Index v = 0; v < mesh.numVertices(); ++v) {
-    if (mesh.isReferenced(v)) sum += (P.row(v).transpose() - centroid).squaredNorm();
+    if (!mesh.isReferenced(v)) continue;
+    sum += (mesh.positions().row(v).transpose() - centroid).squaredNorm();
+    ++count;
   }
   return 2.0 * std::sqrt(sum / static_cast<double>(count));
 }
@@ -65,14 +71,7 @@ std::optional<PlanarFrame> fitPlane(const PolygonMesh& mesh, Index* farthest = n
   const Positions& P = mesh.positions();
   PlanarFrame frame;
   frame.scale = invariantScale(mesh);
-  Vector3 centroid = Vector3::Zero();
-  Index count = 0;
-  for (Index v = 0; v < mesh.numVertices(); ++v) {
-    if (!mesh.isReferenced(v)) continue;
-    centroid += P.row(v).transpose();
-    ++count;
-  }
-  centroid /= static_cast<double>(count);
+  const Vector3 centroid = referencedCentroid(mesh);
   frame.origin = centroid;
 
   // A mesh in a coordinate plane (the usual case) uses that plane exactly.

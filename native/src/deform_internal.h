@@ -32,6 +32,10 @@ struct StagedSolve {
   bool cancelled = false;
 };
 
+/// Runs the exact stage from x with the iterations the first stage left and records it.
+void solveSecondStage(const LeastSquaresProblem& problem, Vector& x, const DeformOptions& options,
+                      StagedSolve& result);
+
 /// Solves the planar problem: z are the rest positions and `targets` hold the positions of the
 /// pinned or frozen vertices (both normalised, #V complex).
 struct PlanarSolve : StagedSolve {

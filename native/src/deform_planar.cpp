@@ -285,7 +285,6 @@ PlanarSolve solvePlanar(const PolygonMesh& mesh, const std::vector<Complex>& z,
 
   if (options.mode != DeformMode::Amap && !result.cancelled) {
     // Stage 2: exact MC or IAP from the AMAP result, with e_ik = Y_i z_ik Y_k / (w_k - w_i).
-    const int remaining = options.maxIterations - result.first.iterations;
     const LeastSquaresProblem exact =
         makePlanarProblem(mesh, z, roles, options.mode, alphaInversion);
     Vector xe(exact.layout.numVariables());
@@ -298,13 +297,7 @@ PlanarSolve solvePlanar(const PolygonMesh& mesh, const std::vector<Complex>& z,
       xe[2 * nodes.e(static_cast<Index>(p))] = e.real();
       xe[2 * nodes.e(static_cast<Index>(p)) + 1] = e.imag();
     }
-    result.converged = false;
-    if (remaining > 0) {
-      ConstrainedGaussNewton solver(exact, solverOptions(options, remaining));
-      result.second = solver.solve(xe, offsetProgress(options.progress, result.first.iterations));
-      result.converged = result.second.converged;
-      result.cancelled = result.second.cancelled;
-    }
+    solveSecondStage(exact, xe, options, result);
     x = xe.head(x.size());
   }
 

@@ -355,14 +355,7 @@ SpaceSolve solveSpace(const PolygonMesh& mesh, const std::vector<Vector3>& q,
       const Quaternion e = W.squaredNorm() > 0.0 ? image * W.inverse() : Quaternion::identity();
       xe.segment<4>(nodes.eOffset(static_cast<Index>(p))) = e.coeffs();
     }
-    const int remaining = options.maxIterations - result.first.iterations;
-    result.converged = false;
-    if (remaining > 0) {
-      ConstrainedGaussNewton solver(exact, solverOptions(options, remaining));
-      result.second = solver.solve(xe, offsetProgress(options.progress, result.first.iterations));
-      result.converged = result.second.converged;
-      result.cancelled = result.second.cancelled;
-    }
+    solveSecondStage(exact, xe, options, result);
     x = xe.head(x.size());
   }
 
