@@ -58,6 +58,7 @@ std::string usage() {
          "\n"
          "usage:\n"
          "  moebius deform REST.obj PINS.csv -o OUT.obj [--mode amap|mc|iap] [--dim auto|2|3]\n"
+         "          [--system auto|cv|ed] [--region-rings K] [--region FILE]\n"
          "          [--alpha-inv A] [--max-iters N] [--tolerance T] [--report REPORT.json]\n"
          "  moebius interpolate A.obj B.obj -o OUT.obj --t T [--mc]      (T may be <0 or >1)\n"
          "  moebius measure REST.obj DEFORMED.obj [--json]\n"
@@ -71,6 +72,16 @@ std::string usage() {
          "                      (length cross-ratios kept); iap: exact intersection angles (2D)\n"
          "  --dim DIM           auto: planar meshes in the plane, others in space (default);\n"
          "                      2: planar solve (the mesh must be planar); 3: space solve\n"
+         "  --system SYSTEM     unknowns of a space (3D) solve; planar solves ignore it.\n"
+         "                      ed: a quaternion per vertex (triangle meshes only, fast);\n"
+         "                      cv: a quaternion per face corner (any polygons); auto: ed for\n"
+         "                      triangle meshes, cv otherwise (default)\n"
+         "  --region-rings K    only vertices within K >= 0 edge rings of a pin move; the rest\n"
+         "                      stay exactly where they are (default: the whole mesh moves)\n"
+         "  --region FILE       only the vertices listed in FILE move (0-based indices separated\n"
+         "                      by blanks or newlines, # starts a comment); with --region-rings\n"
+         "                      too, a vertex moves when either allows it. A pin outside the\n"
+         "                      region must keep its rest position\n"
          "  --alpha-inv A       inversion control, A >= 0 (default 0.1 planar, 0.5 space)\n"
          "  --max-iters N       iteration limit, N >= 1 (default " +
          std::to_string(defaults.maxIterations) +
@@ -79,8 +90,10 @@ std::string usage() {
          format("%g", defaults.tolerance) +
          ")\n"
          "  --report FILE       write a JSON report: iterations, seconds, converged, energy,\n"
-         "                      max_constraint_error, max_pin_error and the per-iteration\n"
-         "                      history. It is written even when the solver does not converge\n"
+         "                      max_constraint_error, max_pin_error, dimension, system (null\n"
+         "                      for 2D), region_rings and region (null when not given) and\n"
+         "                      the per-iteration history.\n"
+         "                      It is written even when the solver does not converge\n"
          "                      (with \"converged\": false), so pipelines can inspect the run.\n"
          "  PINS.csv holds one pin a line, 'index x y z': 0-based vertex index in OBJ order and\n"
          "  target position; blank lines and lines starting with # are skipped.\n"
@@ -189,16 +202,17 @@ double parseFiniteNumber(const std::string& option, const std::string& text) {
   return value;
 }
 
-int parsePositiveInteger(const std::string& option, const std::string& text) {
+/// A whole number from `minimum` to INT_MAX, digits only (no sign, blanks or exponent).
+int parseInteger(const std::string& option, const std::string& text, int minimum) {
   const char* begin = text.c_str();
   char* end = nullptr;
   errno = 0;
   const bool digitStart = !text.empty() && std::isdigit(static_cast<unsigned char>(text[0]));
   const long long value = digitStart ? std::strtoll(begin, &end, 10) : 0;
-  if (!digitStart || end != begin + text.size() || errno == ERANGE || value < 1 ||
+  if (!digitStart || end != begin + text.size() || errno == ERANGE || value < minimum ||
       value > INT_MAX) {
-    throw UsageError(option + " needs a whole number from 1 to " + std::to_string(INT_MAX) +
-                     ", got '" + text + "'");
+    throw UsageError(option + " needs a whole number from " + std::to_string(minimum) + " to " +
+                     std::to_string(INT_MAX) + ", got '" + text + "'");
   }
   return static_cast<int>(value);
 }
@@ -223,6 +237,101 @@ void requireOutputDirectory(const std::string& path) {
     throw moebius::Error(path + ": cannot write the file, directory '" + parent.string() +
                          "' does not exist");
   }
+}
+
+/// The token in quotes for an error message, with unprintable bytes escaped and long tokens cut.
+std::string quotedToken(const std::string& token) {
+  constexpr std::size_t kMaxShownBytes = 40;
+  std::string quoted = "'";
+  for (std::size_t i = 0; i < token.size() && i < kMaxShownBytes; ++i) {
+    const auto byte = static_cast<unsigned char>(token[i]);
+    if (byte >= 0x20 && byte < 0x7f) {
+      quoted += static_cast<char>(byte);
+    } else {
+      char escaped[8];
+      std::snprintf(escaped, sizeof escaped, "\\x%02x", byte);
+      quoted += escaped;
+    }
+  }
+  if (token.size() > kMaxShownBytes) quoted += "...";
+  return quoted + "'";
+}
+
+/// A vertex index of a --region file and the line it was read from (1-based).
+struct RegionEntry {
+  Index vertex = 0;
+  long long line = 0;
+};
+
+/// One 0-based vertex index: digits only, so "-1", "2.0" and "1,2" are rejected.
+Index parseRegionIndex(const std::string& token, const std::string& path, long long line) {
+  const bool digitsOnly = std::all_of(token.begin(), token.end(), [](char c) {
+    return std::isdigit(static_cast<unsigned char>(c)) != 0;
+  });
+  errno = 0;
+  const long long value = digitsOnly ? std::strtoll(token.c_str(), nullptr, 10) : -1;
+  if (!digitsOnly || errno == ERANGE) {
+    throw moebius::ParseError(path + ":" + std::to_string(line) +
+                              ": expected a vertex index (a whole number >= 0), found " +
+                              quotedToken(token) + "; separate indices by blanks or newlines");
+  }
+  return static_cast<Index>(value);
+}
+
+/// Reads a --region file: 0-based vertex indices separated by blanks or newlines, '#' starting
+/// a comment to the end of its line. Throws ParseError "FILE:LINE: what is wrong".
+std::vector<RegionEntry> readRegion(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) {
+    throw moebius::ParseError(path + ": cannot open file (" + std::strerror(errno) + ")");
+  }
+  constexpr const char* kByteOrderMark = "\xEF\xBB\xBF";
+  const auto isBlank = [](char c) { return std::isspace(static_cast<unsigned char>(c)) != 0; };
+  std::vector<RegionEntry> entries;
+  std::string text;
+  long long line = 0;
+  while (std::getline(in, text)) {
+    ++line;
+    if (line == 1 && text.compare(0, 3, kByteOrderMark) == 0) text.erase(0, 3);
+    const std::size_t comment = text.find('#');
+    if (comment != std::string::npos) text.erase(comment);
+    std::size_t position = 0;
+    while (position < text.size()) {
+      while (position < text.size() && isBlank(text[position])) ++position;
+      std::size_t end = position;
+      while (end < text.size() && !isBlank(text[end])) ++end;
+      if (end > position) {
+        entries.push_back(
+            {parseRegionIndex(text.substr(position, end - position), path, line), line});
+      }
+      position = end;
+    }
+  }
+  if (in.bad()) {
+    throw moebius::ParseError(path + ": cannot read file (" + std::strerror(errno) + ")");
+  }
+  return entries;
+}
+
+/// The vertices of a --region file, each checked against the mesh (the error names its line).
+std::vector<Index> regionVertices(const std::vector<RegionEntry>& entries, const std::string& path,
+                                  const moebius::PolygonMesh& mesh, bool withRings) {
+  if (entries.empty() && !withRings) {
+    throw moebius::ParseError(path +
+                              ": lists no vertex index, so nothing could move; give at least one "
+                              "index or leave out --region");
+  }
+  std::vector<Index> vertices;
+  vertices.reserve(entries.size());
+  for (const RegionEntry& entry : entries) {
+    if (entry.vertex >= mesh.numVertices()) {
+      throw moebius::ParseError(path + ":" + std::to_string(entry.line) + ": vertex " +
+                                std::to_string(entry.vertex) + " is out of range (the mesh has " +
+                                std::to_string(mesh.numVertices()) + " vertices)");
+    }
+    vertices.push_back(entry.vertex);
+  }
+  return vertices;
 }
 
 /// Builds the mesh of an OBJ, naming the file in the library's message.
@@ -378,8 +487,28 @@ moebius::Dimension parseDimension(const std::string& text) {
   throw UsageError("--dim must be auto, 2 or 3, got '" + text + "'");
 }
 
+moebius::SpaceSystem parseSystem(const std::string& text) {
+  if (text == "auto") return moebius::SpaceSystem::Auto;
+  if (text == "cv") return moebius::SpaceSystem::CornerVariables;
+  if (text == "ed") return moebius::SpaceSystem::EdgeDeviation;
+  throw UsageError("--system must be auto, cv or ed, got '" + text + "'");
+}
+
+/// The --system spelling of the system a space solve used.
+const char* systemName(moebius::SpaceSystem system) {
+  switch (system) {
+    case moebius::SpaceSystem::CornerVariables:
+      return "cv";
+    case moebius::SpaceSystem::EdgeDeviation:
+      return "ed";
+    case moebius::SpaceSystem::Auto:
+      break;
+  }
+  return "auto";
+}
+
 struct DeformRequest {
-  std::string restPath, pinsPath, outputPath, reportPath;
+  std::string restPath, pinsPath, outputPath, reportPath, regionPath;
   moebius::DeformOptions options;
 };
 
@@ -394,6 +523,13 @@ DeformRequest parseDeformRequest(const CommandLine& line) {
   if (const std::string* dim = line.value("--dim")) {
     request.options.dimension = parseDimension(*dim);
   }
+  if (const std::string* system = line.value("--system")) {
+    request.options.system = parseSystem(*system);
+  }
+  if (const std::string* rings = line.value("--region-rings")) {
+    request.options.regionRings = parseInteger("--region-rings", *rings, 0);
+  }
+  if (const std::string* region = line.value("--region")) request.regionPath = *region;
   if (const std::string* alpha = line.value("--alpha-inv")) {
     request.options.alphaInversion = parseFiniteNumber("--alpha-inv", *alpha);
     if (request.options.alphaInversion < 0.0) {
@@ -401,7 +537,7 @@ DeformRequest parseDeformRequest(const CommandLine& line) {
     }
   }
   if (const std::string* iterations = line.value("--max-iters")) {
-    request.options.maxIterations = parsePositiveInteger("--max-iters", *iterations);
+    request.options.maxIterations = parseInteger("--max-iters", *iterations, 1);
   }
   if (const std::string* tolerance = line.value("--tolerance")) {
     request.options.tolerance = parseFiniteNumber("--tolerance", *tolerance);
@@ -428,13 +564,19 @@ std::string deformReport(const DeformRequest& request, const moebius::PolygonMes
   }
   history += result.history.empty() ? "]" : "\n  ]";
   const moebius::DeformOptions& options = request.options;
+  const bool space = result.dimension == moebius::Dimension::Space;
   JsonObject report;
   report.string("moebius_version", kVersion)
       .string("rest", request.restPath)
       .string("pins", request.pinsPath)
       .string("output", request.outputPath)
       .string("mode", modeName(options.mode))
-      .string("dimension", result.dimension == moebius::Dimension::Space ? "3d" : "2d")
+      .string("dimension", space ? "3d" : "2d")
+      // null: a planar solve has no system.
+      .raw("system", space ? jsonString(systemName(result.system)) : "null")
+      // null: the whole mesh may move.
+      .raw("region_rings", options.regionRings < 0 ? "null" : std::to_string(options.regionRings))
+      .raw("region", request.regionPath.empty() ? "null" : jsonString(request.regionPath))
       .integer("vertices", mesh.numVertices())
       .integer("faces", mesh.numFaces())
       .integer("pin_count", static_cast<long long>(pinCount))
@@ -455,22 +597,29 @@ std::string deformReport(const DeformRequest& request, const moebius::PolygonMes
 }
 
 int runDeform(const std::vector<std::string>& args) {
-  const CommandLine line = parseCommandLine(
-      "deform", args,
-      {"-o", "--mode", "--dim", "--alpha-inv", "--max-iters", "--tolerance", "--report"}, {});
+  const CommandLine line =
+      parseCommandLine("deform", args,
+                       {"-o", "--mode", "--dim", "--system", "--region-rings", "--region",
+                        "--alpha-inv", "--max-iters", "--tolerance", "--report"},
+                       {});
   if (line.help) {
     std::fputs(usage().c_str(), stdout);
     return kExitSuccess;
   }
-  const DeformRequest request = parseDeformRequest(line);
+  DeformRequest request = parseDeformRequest(line);
   requireInputFile(request.restPath);
   requireInputFile(request.pinsPath);
+  if (!request.regionPath.empty()) requireInputFile(request.regionPath);
   requireOutputDirectory(request.outputPath);
   if (!request.reportPath.empty()) requireOutputDirectory(request.reportPath);
 
   const moebius::ObjMesh obj = moebius::readObj(request.restPath);
   const moebius::PolygonMesh mesh = buildMesh(obj, request.restPath);
   const std::vector<moebius::Pin> pins = moebius::readPins(request.pinsPath);
+  if (!request.regionPath.empty()) {
+    request.options.regionVertices = regionVertices(
+        readRegion(request.regionPath), request.regionPath, mesh, request.options.regionRings >= 0);
+  }
   moebius::DeformResult result;
   // The library names the pin, vertex or mesh problem; the prefix names the file it came from.
   try {
@@ -506,12 +655,19 @@ int runDeform(const std::vector<std::string>& args) {
     if (writeReport) std::remove(request.reportPath.c_str());
     throw;
   }
-  const std::string dimension = result.dimension == moebius::Dimension::Space ? "3D" : "2D";
+  // "(2D, amap)" or "(3D, mc, ED system)": a space solve names the system it used.
+  std::string solveKind = result.dimension == moebius::Dimension::Space ? "3D, " : "2D, ";
+  solveKind += modeName(request.options.mode);
+  if (result.dimension == moebius::Dimension::Space) {
+    std::string system = systemName(result.system);
+    std::transform(system.begin(), system.end(), system.begin(),
+                   [](unsigned char c) { return static_cast<char>(std::toupper(c)); });
+    solveKind += ", " + system + " system";
+  }
   std::printf(
-      "deformed %lld vertices (%s, %s) in %s, %.3f s; max pin error %s, "
-      "max constraint error %s\n",
-      static_cast<long long>(mesh.numVertices()), dimension.c_str(), modeName(request.options.mode),
-      iterations.c_str(), result.seconds, format("%.3g", result.maxPinError).c_str(),
+      "deformed %lld vertices (%s) in %s, %.3f s; max pin error %s, max constraint error %s\n",
+      static_cast<long long>(mesh.numVertices()), solveKind.c_str(), iterations.c_str(),
+      result.seconds, format("%.3g", result.maxPinError).c_str(),
       format("%.3g", result.maxConstraintError).c_str());
   return kExitSuccess;
 }

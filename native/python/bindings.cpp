@@ -148,6 +148,28 @@ moebius::Dimension parseDimension(const std::string& dimension) {
                                       "'");
 }
 
+moebius::SpaceSystem parseSystem(const std::string& system) {
+  if (system == "auto") return moebius::SpaceSystem::Auto;
+  if (system == "cv") return moebius::SpaceSystem::CornerVariables;
+  if (system == "ed") return moebius::SpaceSystem::EdgeDeviation;
+  throw moebius::InvalidArgumentError("system must be one of 'auto', 'cv', 'ed', got '" + system +
+                                      "'");
+}
+
+/// "cv" or "ed" for a space solve, None for a planar one (it has no system).
+py::object systemName(const moebius::DeformResult& result) {
+  if (result.dimension != moebius::Dimension::Space) return py::none();
+  switch (result.system) {
+    case moebius::SpaceSystem::CornerVariables:
+      return py::str("cv");
+    case moebius::SpaceSystem::EdgeDeviation:
+      return py::str("ed");
+    case moebius::SpaceSystem::Auto:
+      break;
+  }
+  return py::str("auto");
+}
+
 const char* dimensionName(moebius::Dimension dimension) {
   switch (dimension) {
     case moebius::Dimension::Planar:
@@ -169,7 +191,8 @@ py::dict reportToDict(const moebius::IterationReport& report) {
 
 py::dict deformMesh(const PolygonMesh& mesh, const IndexArray& pinVertices, PositionsRef pinTargets,
                     const std::string& mode, const std::string& dimension, double alphaInversion,
-                    int maxIterations, double tolerance, const py::object& progress) {
+                    int maxIterations, double tolerance, const py::object& progress,
+                    const std::string& system, int regionRings, const IndexArray& region) {
   const std::vector<Pin> pins = makePins(pinVertices, pinTargets);
   moebius::DeformOptions options;
   options.mode = parseMode(mode);
@@ -177,6 +200,14 @@ py::dict deformMesh(const PolygonMesh& mesh, const IndexArray& pinVertices, Posi
   options.alphaInversion = alphaInversion;
   options.maxIterations = maxIterations;
   options.tolerance = tolerance;
+  options.system = parseSystem(system);
+  if (regionRings < -1) {
+    throw moebius::InvalidArgumentError(
+        "region_rings must be -1 (the whole mesh) or a whole number >= 0, got " +
+        std::to_string(regionRings));
+  }
+  options.regionRings = regionRings;
+  options.regionVertices = toVector(region, "region");
 
   // An exception from the callback (or Ctrl-C) cancels the solve and is re-raised afterwards.
   std::exception_ptr callbackError;
@@ -211,7 +242,7 @@ py::dict deformMesh(const PolygonMesh& mesh, const IndexArray& pinVertices, Posi
   }
   return py::dict("vertices"_a = py::cast(std::move(result.positions)),
                   "converged"_a = result.converged, "cancelled"_a = result.cancelled,
-                  "dimension"_a = dimensionName(result.dimension),
+                  "dimension"_a = dimensionName(result.dimension), "system"_a = systemName(result),
                   "iterations"_a = result.iterations, "seconds"_a = result.seconds,
                   "energy"_a = result.energy, "max_constraint_error"_a = result.maxConstraintError,
                   "max_pin_error"_a = result.maxPinError, "history"_a = std::move(history));
@@ -232,6 +263,13 @@ py::dict measureMesh(const PolygonMesh& mesh, PositionsRef deformed) {
                   "concyclicity"_a = py::cast(std::move(measures.concyclicity)),
                   "polygon_cross_ratio"_a = py::cast(std::move(measures.polygonCrossRatio)),
                   "flipped_faces"_a = flipped);
+}
+
+py::array_t<Index> vertexFans(const PolygonMesh& mesh) {
+  py::array_t<Index> out(static_cast<py::ssize_t>(mesh.numVertices()));
+  Index* data = out.mutable_data();
+  for (Index v = 0; v < mesh.numVertices(); ++v) data[v] = mesh.vertexFans(v);
+  return out;
 }
 
 py::array_t<Index> interiorEdges(const PolygonMesh& mesh) {
@@ -324,6 +362,9 @@ PYBIND11_MODULE(_native, m) {
       .def_property_readonly("interior_edges", &interiorEdges,
                              "(#I, 2) int64 array of the (i, k) vertex pairs of interior edges, in "
                              "measure order.")
+      .def_property_readonly("vertex_fans", &vertexFans,
+                             "(n,) int64 number of face fans around each vertex: 1 for a manifold "
+                             "vertex, more for a pinched one, 0 for an unreferenced one.")
       .def("is_planar", &moebius::isPlanar, "True when every referenced vertex lies in one plane.")
       .def("__repr__", [](const PolygonMesh& mesh) {
         return "<moebius._native.Mesh with " + std::to_string(mesh.numVertices()) +
@@ -332,10 +373,13 @@ PYBIND11_MODULE(_native, m) {
 
   m.def("deform", &deformMesh, "mesh"_a, "pin_vertices"_a, "pin_targets"_a, "mode"_a = "amap",
         "dimension"_a = "auto", "alpha_inv"_a = -1.0, "max_iters"_a = 200, "tolerance"_a = 1e-10,
-        "progress"_a = py::none(),
+        "progress"_a = py::none(), "system"_a = "auto", "region_rings"_a = -1,
+        "region"_a = IndexArray(0),
         "Deforms `mesh` with (k,) int64 pins and (k, 3) float64 targets; returns a dict of the "
-        "result. The GIL is released during the solve; `progress(report)` is called with it "
-        "held and cancels when it returns a false value other than None or raises.");
+        "result. `system` is 'auto', 'cv' or 'ed' (space solves); `region_rings` >= 0 and the "
+        "(r,) int64 `region` restrict which vertices move (-1 and empty: no restriction). The "
+        "GIL is released during the solve; `progress(report)` is called with it held and "
+        "cancels when it returns a false value other than None or raises.");
   m.def(
       "validate_pins",
       [](const PolygonMesh& mesh, const IndexArray& vertices, PositionsRef targets) {

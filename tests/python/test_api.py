@@ -59,6 +59,42 @@ def similarity_2d(vertices: np.ndarray) -> np.ndarray:
     return planar_points(1.3 * np.exp(0.4j) * complex_of(vertices) + (0.5 - 0.2j))
 
 
+def similarity_3d(vertices: np.ndarray) -> np.ndarray:
+    """A fixed rotation (0.7 rad about (1, 2, 2) / 3), scale 0.8 and translation in space."""
+    axis = np.array([1.0, 2.0, 2.0]) / 3.0
+    cross = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    angle = 0.7
+    rotation = np.eye(3) + np.sin(angle) * cross + (1 - np.cos(angle)) * cross @ cross
+    return 0.8 * vertices @ rotation.T + [0.3, -1.0, 2.0]
+
+
+def cube() -> tuple[np.ndarray, list[list[int]]]:
+    """Unit cube: 8 vertices, 6 outward quads."""
+    vertices = np.array([[x, y, z] for z in (0, 1) for y in (0, 1) for x in (0, 1)], float)
+    quads = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]]
+    return vertices, quads
+
+
+def ring_distances(vertex_count: int, faces: np.ndarray, sources) -> np.ndarray:
+    """Fewest face-neighbour steps from any source to each vertex (-1: unreachable)."""
+    neighbours = [set() for _ in range(vertex_count)]
+    for face in faces:
+        for v in face:
+            neighbours[v].update(int(u) for u in face if u != v)
+    distance = np.full(vertex_count, -1)
+    frontier = sorted(set(int(v) for v in sources))
+    distance[frontier] = 0
+    while frontier:
+        following = []
+        for v in frontier:
+            for u in neighbours[v]:
+                if distance[u] < 0:
+                    distance[u] = distance[v] + 1
+                    following.append(u)
+        frontier = following
+    return distance
+
+
 @pytest.fixture()
 def grid():
     return moebius.generate.triangle_grid(6, 5, 2.0, 1.0)
@@ -69,6 +105,21 @@ def grid_pins(grid):
     vertices, _ = grid
     pins = np.array([0, 6, len(vertices) - 1])
     return pins, similarity_2d(vertices)[pins]
+
+
+@pytest.fixture()
+def sphere():
+    return moebius.generate.uv_sphere(8, 12)
+
+
+@pytest.fixture()
+def sphere_pull(sphere):
+    """The north pole (vertex 0) pulled sideways and up, three equator vertices held."""
+    vertices, _ = sphere
+    pins = np.array([0, 40, 44, 48])
+    targets = vertices[pins].copy()
+    targets[0] += [0.2, 0.0, 0.3]
+    return pins, targets
 
 
 @pytest.fixture(scope="module")
@@ -190,6 +241,22 @@ def test_bad_faces(grid, grid_pins, faces, match):
         ("tolerance", 0.0, r"^tolerance"),
         ("tolerance", float("inf"), r"^tolerance"),
         ("progress", 5, r"^progress must be callable"),
+        ("system", "fast", r"^system must be one of 'auto', 'cv', 'ed', got 'fast'"),
+        ("system", 3, r"^system must be one of"),
+        ("system", None, r"^system must be one of"),
+        ("region_rings", -1, r"^region_rings must be an integer in \[0, "),
+        ("region_rings", -5, r"^region_rings"),
+        ("region_rings", 1.5, r"^region_rings must be an integer"),
+        ("region_rings", True, r"^region_rings"),
+        ("region_rings", "2", r"^region_rings"),
+        ("region", [1.5, 2.0], r"^region must be integers, got float64"),
+        ("region", [True, False], r"^region must be integers, got bool"),
+        ("region", ["0", "1"], r"^region must be integers"),
+        ("region", [[0, 1]], r"^region must be a 1-D sequence .*shape \(1, 2\)"),
+        ("region", 5, r"^region must be a 1-D sequence .*shape \(\)"),
+        ("region", [0, 1, 2, 3, 4, 5, 6, -1], r"^region\[7\] is -1; vertex indices must be >= 0"),
+        ("region", [0, 1, 2, 3, 4, 5, 6, 1000], r"^region vertex 7 \(1000\) is out of range"),
+        ("region", [], r"^region is empty"),
     ],
 )
 def test_bad_options(grid, grid_pins, option, value, match):
@@ -369,21 +436,142 @@ def test_similarity_oracle_on_a_grid():
     assert error < 1e-6 * bbox_diagonal(vertices)
 
 
-def test_similarity_oracle_in_space():
-    vertices, faces = moebius.generate.uv_sphere(8, 12)
-    axis = np.array([1.0, 2.0, 2.0]) / 3.0
-    cross = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    angle = 0.7
-    rotation = np.eye(3) + np.sin(angle) * cross + (1 - np.cos(angle)) * cross @ cross
-    expected = 0.8 * vertices @ rotation.T + [0.3, -1.0, 2.0]
-    pins = np.array([0, 20, 45])
-    try:
-        result = moebius.deform(vertices, faces, pins, expected[pins])
-    except moebius.UnsupportedError as error:
-        pytest.skip(f"the native library has no 3D solve yet: {error}")
-    assert result.dimension == "3d"
+@pytest.mark.parametrize("system", ["cv", "ed"])
+def test_similarity_oracle_in_space(sphere, system):
+    vertices, faces = sphere
+    expected = similarity_3d(vertices)
+    # Four pins no plane holds: both poles, a vertex of the second ring and one of the equator.
+    pins = np.array([0, 20, 45, len(vertices) - 1])
+    result = moebius.deform(vertices, faces, pins, expected[pins], system=system)
+    assert result.converged and result.dimension == "3d"
+    assert result.system == system and result.report["system"] == system
     error = np.abs(result.vertices - expected).max()
     assert error < 1e-6 * bbox_diagonal(vertices)
+
+
+@pytest.mark.parametrize("system", ["auto", "cv"])
+def test_similarity_oracle_on_a_quad_cube(system):
+    vertices, quads = cube()
+    expected = similarity_3d(vertices)
+    pins = [0, 3, 5, 6]
+    result = moebius.deform(vertices, quads, pins, expected[pins], system=system.upper())
+    assert result.converged and result.dimension == "3d" and result.system == "cv"
+    assert np.abs(result.vertices - expected).max() < 1e-6 * bbox_diagonal(vertices)
+
+
+def test_auto_system_follows_the_faces(sphere, sphere_pull, grid, grid_pins):
+    assert moebius.deform(*sphere, *sphere_pull).system == "ed"
+    vertices, quads = cube()
+    assert moebius.deform(vertices, quads, [0, 7], vertices[[0, 7]] * 1.5).system == "cv"
+    planar = moebius.deform(*grid, *grid_pins, system="cv")
+    assert planar.dimension == "2d" and planar.system is None
+
+
+@pytest.mark.parametrize("system", ["cv", "ed"])
+def test_space_metric_conformal_on_a_sphere(sphere, sphere_pull, system):
+    vertices, faces = sphere
+    pins, targets = sphere_pull
+    result = moebius.deform(vertices, faces, pins, targets, mode="mc", system=system)
+    assert result.converged and result.system == system
+    assert moebius.measure(vertices, result.vertices, faces)["mc_max"] < 1e-7
+    assert result.max_pin_error < 1e-9 * bbox_diagonal(vertices)
+
+
+def test_mc_mode_on_spot(shared_dir):
+    spot = shared_dir / "meshes" / "spot.obj"
+    pull = shared_dir / "cases" / "spot_pull.csv"
+    if not (spot.is_file() and pull.is_file()):
+        pytest.skip("spot.obj or spot_pull.csv not found in ../shared")
+    mesh = moebius.read_obj(spot)
+    pins, targets = moebius.read_pins(pull)
+    result = moebius.deform(mesh.vertices, mesh.faces, pins, targets, mode="mc")
+    assert result.converged and result.dimension == "3d" and result.system == "ed"
+    assert moebius.measure(mesh.vertices, result.vertices, mesh.faces)["mc_max"] < 1e-7
+
+
+def test_edge_deviation_system_needs_triangles():
+    vertices, quads = cube()
+    with pytest.raises(moebius.InvalidArgumentError, match=r"ED system handles triangle meshes"):
+        moebius.deform(vertices, quads, [0, 7], vertices[[0, 7]] * 1.5, system="ed")
+
+
+def test_intersection_angle_mode_is_planar_only(sphere, sphere_pull):
+    with pytest.raises(moebius.InvalidArgumentError, match=r"planar only"):
+        moebius.deform(*sphere, *sphere_pull, mode="iap")
+
+
+@pytest.mark.parametrize("case", ["ed on quads", "iap in space"])
+def test_space_error_messages_match_the_cli(tmp_path, cli_path, case):
+    if case == "ed on quads":
+        vertices, faces = cube()
+        pins, targets, options = [0, 7], (vertices[[0, 7]] * 1.5).tolist(), {"system": "ed"}
+    else:
+        vertices, faces = moebius.generate.uv_sphere(6, 8)
+        pins, targets, options = [0, 9], (vertices[[0, 9]] * 1.2).tolist(), {"mode": "iap"}
+    with pytest.raises(ValueError) as raised:
+        moebius.deform(vertices, faces, pins, targets, **options)
+    obj, csv = write_case(tmp_path, vertices, faces, pins, targets)
+    flags = [f"--{name}={value}" for name, value in options.items()]
+    run = subprocess.run(
+        [cli_path, "deform", obj, csv, "-o", tmp_path / "out.obj", *flags],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode == 2
+    assert str(raised.value) in run.stderr
+    assert not (tmp_path / "out.obj").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# region solves
+
+
+@pytest.mark.parametrize("system", ["cv", "ed"])
+def test_region_rings_leave_far_vertices_exactly_unchanged(sphere, sphere_pull, system):
+    vertices, faces = sphere
+    pins, targets = sphere_pull
+    result = moebius.deform(vertices, faces, pins, targets, system=system, region_rings=2)
+    distance = ring_distances(len(vertices), faces, pins)
+    far, near = distance > 2, (distance > 0) & (distance <= 2)
+    assert far.any() and near.any()
+    assert np.array_equal(result.vertices[far], vertices[far])
+    assert not np.array_equal(result.vertices[near], vertices[near])
+    np.testing.assert_array_equal(result.vertices[pins], targets)
+
+
+def test_region_vertices_limit_the_moving_vertices(sphere, sphere_pull):
+    vertices, faces = sphere
+    pins, targets = sphere_pull
+    # The north pole and its first three rings; the held pins on the equator stay outside.
+    cap = np.arange(1 + 3 * 12)
+    result = moebius.deform(vertices, faces, pins, targets, region=cap)
+    outside = np.setdiff1d(np.arange(len(vertices)), cap)
+    assert np.array_equal(result.vertices[outside], vertices[outside])
+    moved = np.setdiff1d(cap, pins)
+    assert not np.array_equal(result.vertices[moved], vertices[moved])
+
+
+def test_region_and_rings_combine(sphere, sphere_pull):
+    vertices, faces = sphere
+    pins, targets = sphere_pull
+    extra = np.array([80, 81])
+    result = moebius.deform(vertices, faces, pins, targets, region_rings=1, region=extra)
+    moving = (ring_distances(len(vertices), faces, pins) <= 1) | np.isin(
+        np.arange(len(vertices)), extra
+    )
+    assert np.array_equal(result.vertices[~moving], vertices[~moving])
+    # An empty list adds nothing to the rings.
+    rings_only = moebius.deform(vertices, faces, pins, targets, region_rings=1, region=[])
+    ring_result = moebius.deform(vertices, faces, pins, targets, region_rings=1)
+    np.testing.assert_array_equal(rings_only.vertices, ring_result.vertices)
+
+
+def test_pin_outside_the_region_must_stay(sphere, sphere_pull):
+    vertices, faces = sphere
+    pins, targets = sphere_pull
+    with pytest.raises(moebius.InvalidPinsError, match=r"pin 0: vertex 0 is outside the region"):
+        moebius.deform(vertices, faces, pins, targets, region=[40, 41, 42])
 
 
 def test_woody_moebius_oracle(shared_dir, woody):
@@ -431,7 +619,7 @@ def test_result_fields_and_report(grid, grid_pins):
     result = moebius.deform(vertices, faces, *grid_pins, mode="AMAP")
     assert isinstance(result, moebius.DeformResult)
     assert result.converged and not result.cancelled
-    assert result.mode == "amap" and result.dimension == "2d"
+    assert result.mode == "amap" and result.dimension == "2d" and result.system is None
     assert result.iterations >= 1 and result.seconds >= 0
     assert result.max_constraint_error <= 1e-10 and result.max_pin_error < 1e-9
     assert set(result.report) == {
@@ -444,7 +632,9 @@ def test_result_fields_and_report(grid, grid_pins):
         "max_pin_error",
         "mode",
         "dimension",
+        "system",
     }
+    assert result.report["system"] is None
     assert result.history
     for entry in result.history:
         assert {"iteration", "energy", "constraint_error", "alpha", "eta"} <= set(entry)
@@ -594,8 +784,16 @@ def test_mesh_topology(grid):
     assert mesh.num_vertices - mesh.num_edges + mesh.num_faces == 1
     assert len(mesh.interior_edges) == mesh.num_edges - 2 * (6 + 5)
     assert moebius.is_planar(vertices, faces)
+    assert np.array_equal(mesh.vertex_fans, np.ones(len(vertices), dtype=np.int64))
     sphere, sphere_faces = moebius.generate.uv_sphere(6, 8)
     assert not moebius.is_planar(sphere, sphere_faces)
+
+
+def test_vertex_fans_count_pinched_and_unused_vertices():
+    # Two triangles touching at vertex 0 only; vertex 5 is used by no face.
+    vertices = planar_points(np.array([0, 1, 1j, -1, -1j, 5]))
+    mesh = moebius.Mesh(vertices, [[0, 1, 2], [0, 3, 4]])
+    assert mesh.vertex_fans.tolist() == [2, 1, 1, 1, 1, 0]
 
 
 def test_max_pin_error_and_validate_pins(grid, grid_pins):

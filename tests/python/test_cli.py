@@ -1,13 +1,14 @@
 """Tests of the `moebius` command-line tool, run as a subprocess.
 
 The binary is MOEBIUS_CLI if set, else <repo>/build/bin/moebius. Most inputs are small planar
-grids written into tmp_path; the real meshes come from <repo>/../shared.
+grids, UV spheres and cubes written into tmp_path; the real meshes come from <repo>/../shared.
 """
 
 import json
 import math
 import os
 import subprocess
+from collections import deque
 from pathlib import Path
 
 import pytest
@@ -17,6 +18,8 @@ CLI = Path(os.environ.get("MOEBIUS_CLI", REPO / "build" / "bin" / "moebius"))
 SHARED = REPO.parent / "shared"
 WOODY = SHARED / "meshes" / "woody.obj"
 WOODY_PULL = SHARED / "cases" / "woody_pull.csv"
+SPOT = SHARED / "meshes" / "spot.obj"
+SPOT_PULL = SHARED / "cases" / "spot_pull.csv"
 
 if not CLI.is_file():
     pytest.skip(
@@ -27,6 +30,11 @@ if not CLI.is_file():
 needs_shared = pytest.mark.skipif(
     not (WOODY.is_file() and WOODY_PULL.is_file()),
     reason=f"shared test data not found under {SHARED}",
+)
+
+needs_spot = pytest.mark.skipif(
+    not (SPOT.is_file() and SPOT_PULL.is_file()),
+    reason=f"spot.obj or spot_pull.csv not found under {SHARED}",
 )
 
 GRID_CELLS = 6
@@ -114,6 +122,101 @@ def face_indices(faces):
     return result
 
 
+def uv_sphere(stacks, slices):
+    """Unit sphere: vertex 0 the north pole, `stacks - 1` rings of `slices`, the south pole last.
+
+    Returns (vertices, triangles) with outward, consistently oriented triangles.
+    """
+    vertices = [(0.0, 0.0, 1.0)]
+    for ring in range(1, stacks):
+        polar = math.pi * ring / stacks
+        for step in range(slices):
+            azimuth = 2 * math.pi * step / slices
+            vertices.append(
+                (
+                    math.sin(polar) * math.cos(azimuth),
+                    math.sin(polar) * math.sin(azimuth),
+                    math.cos(polar),
+                )
+            )
+    south = len(vertices)
+    vertices.append((0.0, 0.0, -1.0))
+
+    def ring_vertex(ring, step):
+        return 1 + (ring - 1) * slices + step % slices
+
+    triangles = [(0, ring_vertex(1, s), ring_vertex(1, s + 1)) for s in range(slices)]
+    for ring in range(1, stacks - 1):
+        for s in range(slices):
+            a, b = ring_vertex(ring, s), ring_vertex(ring + 1, s)
+            c, d = ring_vertex(ring + 1, s + 1), ring_vertex(ring, s + 1)
+            triangles += [(a, b, c), (a, c, d)]
+    last = stacks - 1
+    triangles += [(ring_vertex(last, s + 1), ring_vertex(last, s), south) for s in range(slices)]
+    return vertices, triangles
+
+
+def cube():
+    """Unit cube: 8 vertices, 6 outward quads."""
+    vertices = [(float(x), float(y), float(z)) for z in (0, 1) for y in (0, 1) for x in (0, 1)]
+    quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
+    return vertices, quads
+
+
+def similarity_3d(point):
+    """A fixed rotation (0.7 rad about (1, 2, 2) / 3), scale 1.3 and translation."""
+    axis = (1 / 3, 2 / 3, 2 / 3)
+    cos, sin = math.cos(0.7), math.sin(0.7)
+    along = sum(a * p for a, p in zip(axis, point, strict=True))
+    cross = (
+        axis[1] * point[2] - axis[2] * point[1],
+        axis[2] * point[0] - axis[0] * point[2],
+        axis[0] * point[1] - axis[1] * point[0],
+    )
+    shift = (0.3, -1.0, 2.0)
+    return tuple(
+        1.3 * (p * cos + c * sin + a * along * (1 - cos)) + t
+        for p, c, a, t in zip(point, cross, axis, shift, strict=True)
+    )
+
+
+def ring_distances(vertex_count, faces, sources):
+    """Fewest face-neighbour steps from any source to each vertex (None: unreachable)."""
+    neighbours = [set() for _ in range(vertex_count)]
+    for face in faces:
+        for v in face:
+            neighbours[v].update(u for u in face if u != v)
+    distance = [None] * vertex_count
+    queue = deque(sources)
+    for source in sources:
+        distance[source] = 0
+    while queue:
+        v = queue.popleft()
+        for u in neighbours[v]:
+            if distance[u] is None:
+                distance[u] = distance[v] + 1
+                queue.append(u)
+    return distance
+
+
+SPHERE_STACKS, SPHERE_SLICES = 10, 16
+
+
+@pytest.fixture
+def sphere(tmp_path):
+    return write_obj(tmp_path / "sphere.obj", *uv_sphere(SPHERE_STACKS, SPHERE_SLICES))
+
+
+@pytest.fixture
+def sphere_pull(tmp_path):
+    """North pole pulled sideways and up, three equator vertices held."""
+    vertices, _ = uv_sphere(SPHERE_STACKS, SPHERE_SLICES)
+    middle = 1 + (SPHERE_STACKS // 2 - 1) * SPHERE_SLICES
+    held = [middle, middle + SPHERE_SLICES // 3, middle + 2 * SPHERE_SLICES // 3]
+    pins = [(0, (0.2, 0.0, 1.3))] + [(v, vertices[v]) for v in held]
+    return write_pins(tmp_path / "sphere_pins.csv", pins)
+
+
 @pytest.fixture
 def grid(tmp_path):
     return write_grid(tmp_path / "grid.obj")
@@ -159,6 +262,12 @@ def test_command_help_exits_zero():
     result = run("deform", "--help")
     assert result.returncode == 0
     assert "--max-iters" in result.stdout
+
+
+def test_help_documents_the_space_options():
+    text = run("deform", "--help").stdout
+    for fragment in ("--system auto|cv|ed", "--region-rings K", "--region FILE", "triangle"):
+        assert fragment in text, fragment
 
 
 def test_no_arguments_exits_two_with_usage():
@@ -283,6 +392,12 @@ def test_extra_positional_argument(tmp_path, grid, grid_pins):
         ("--alpha-inv", "-0.1"),
         ("--alpha-inv", "inf"),
         ("--alpha-inv", ""),
+        ("--system", "fast"),
+        ("--system", "ED"),
+        ("--region-rings", "-1"),
+        ("--region-rings", "1.5"),
+        ("--region-rings", "two"),
+        ("--region-rings", ""),
     ],
 )
 def test_bad_option_value(tmp_path, grid, grid_pins, option, value):
@@ -378,6 +493,8 @@ def test_report_has_required_keys(tmp_path, grid, grid_pins):
     assert report["converged"] is True
     assert report["mode"] == "mc"
     assert report["dimension"] == "2d"
+    assert report["system"] is None
+    assert report["region_rings"] is None
     assert report["vertices"] == GRID_VERTICES
     assert report["faces"] == GRID_FACES
     assert report["history"]
@@ -424,6 +541,177 @@ def test_not_converged_exits_three_and_writes_only_the_report(tmp_path):
     report = json.loads(report_path.read_text())
     assert report["converged"] is False
     assert report["iterations"] <= 1
+
+
+# --- space (3D) deformations -------------------------------------------------------------------
+
+
+def similarity_pins(path, vertices, pinned):
+    return write_pins(path, [(v, similarity_3d(vertices[v])) for v in pinned])
+
+
+@pytest.mark.parametrize("system", ["cv", "ed"])
+def test_space_similarity_pins_give_the_similarity(tmp_path, sphere, system):
+    vertices, _ = uv_sphere(SPHERE_STACKS, SPHERE_SLICES)
+    # Both poles and two equator vertices a quarter turn apart: no plane holds them.
+    equator = 1 + (SPHERE_STACKS // 2 - 1) * SPHERE_SLICES
+    pinned = [0, len(vertices) - 1, equator, equator + SPHERE_SLICES // 4]
+    pins = similarity_pins(tmp_path / "pins.csv", vertices, pinned)
+    out = tmp_path / "out.obj"
+    report_path = tmp_path / "report.json"
+    result = run("deform", sphere, pins, "-o", out, "--system", system, "--report", report_path)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith(
+        f"deformed {len(vertices)} vertices (3D, amap, {system.upper()} system)"
+    )
+    report = json.loads(report_path.read_text())
+    assert report["dimension"] == "3d" and report["system"] == system
+    assert report["region_rings"] is None
+    deformed, _, _ = read_obj(out)
+    for vertex, expected in zip(deformed, map(similarity_3d, vertices), strict=True):
+        assert vertex == pytest.approx(expected, abs=1e-6)
+
+
+@pytest.mark.parametrize("system", ["auto", "cv"])
+def test_quad_cube_is_solved_with_corner_variables(tmp_path, system):
+    vertices, quads = cube()
+    mesh = write_obj(tmp_path / "cube.obj", vertices, quads)
+    pins = similarity_pins(tmp_path / "pins.csv", vertices, [0, 3, 5, 6])
+    out = tmp_path / "out.obj"
+    report_path = tmp_path / "report.json"
+    result = run("deform", mesh, pins, "-o", out, "--system", system, "--report", report_path)
+    assert result.returncode == 0, result.stderr
+    assert "(3D, amap, CV system)" in result.stdout
+    assert json.loads(report_path.read_text())["system"] == "cv"
+    deformed, _, faces = read_obj(out)
+    assert [len(face) for face in faces] == [4] * 6
+    for vertex, expected in zip(deformed, map(similarity_3d, vertices), strict=True):
+        assert vertex == pytest.approx(expected, abs=1e-6)
+
+
+def test_edge_deviation_system_needs_triangles(tmp_path):
+    vertices, quads = cube()
+    mesh = write_obj(tmp_path / "cube.obj", vertices, quads)
+    pins = similarity_pins(tmp_path / "pins.csv", vertices, [0, 3, 5, 6])
+    out = tmp_path / "out.obj"
+    result = run("deform", mesh, pins, "-o", out, "--system", "ed")
+    assert_bad_input(result, "cube.obj", "ED system", "triangle meshes only", output=out)
+
+
+def test_intersection_angle_mode_is_planar_only(tmp_path, sphere, sphere_pull):
+    out = tmp_path / "out.obj"
+    result = run("deform", sphere, sphere_pull, "-o", out, "--mode", "iap")
+    assert_bad_input(result, "sphere.obj", "planar only", output=out)
+
+
+def test_system_is_ignored_by_planar_solves(tmp_path, grid, grid_pins):
+    out = tmp_path / "out.obj"
+    report_path = tmp_path / "report.json"
+    result = run("deform", grid, grid_pins, "-o", out, "--system", "cv", "--report", report_path)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith(f"deformed {GRID_VERTICES} vertices (2D, amap) in")
+    assert json.loads(report_path.read_text())["system"] is None
+
+
+@pytest.mark.parametrize("system", ["cv", "ed"])
+def test_space_metric_conformal_on_a_sphere(tmp_path, sphere, sphere_pull, system):
+    out = tmp_path / "out.obj"
+    result = run("deform", sphere, sphere_pull, "-o", out, "--mode", "mc", "--system", system)
+    assert result.returncode == 0, result.stderr
+    measures = json.loads(run("measure", sphere, out, "--json").stdout)
+    assert measures["mc_max"] < 1e-7
+    assert measures["flipped_faces"] is None
+
+
+@needs_spot
+def test_spot_metric_conformal(tmp_path):
+    out = tmp_path / "spot_mc.obj"
+    report_path = tmp_path / "report.json"
+    result = run("deform", SPOT, SPOT_PULL, "-o", out, "--mode", "mc", "--report", report_path)
+    assert result.returncode == 0, result.stderr
+    assert "(3D, mc, ED system)" in result.stdout
+    report = json.loads(report_path.read_text())
+    assert report["dimension"] == "3d" and report["system"] == "ed"
+    assert report["max_pin_error"] < 1e-9
+    measured = run("measure", SPOT, out, "--json")
+    assert measured.returncode == 0, measured.stderr
+    assert json.loads(measured.stdout)["mc_max"] < 1e-7
+
+
+# --- region solves -----------------------------------------------------------------------------
+
+
+def test_region_rings_leave_far_vertices_exactly_unchanged(tmp_path, sphere, sphere_pull):
+    rest, _, _ = read_obj(sphere)
+    _, triangles = uv_sphere(SPHERE_STACKS, SPHERE_SLICES)
+    pinned = [int(line.split()[0]) for line in sphere_pull.read_text().splitlines()[1:]]
+    out = tmp_path / "out.obj"
+    report_path = tmp_path / "report.json"
+    result = run("deform", sphere, sphere_pull, "-o", out, "--region-rings", "2",
+                 "--report", report_path)  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert json.loads(report_path.read_text())["region_rings"] == 2
+    deformed, _, _ = read_obj(out)
+    distance = ring_distances(len(rest), triangles, pinned)
+    far = [v for v in range(len(rest)) if distance[v] > 2]
+    near = [v for v in range(len(rest)) if 0 < distance[v] <= 2]
+    assert far and near
+    # Shortest round-trip printing both ways: an unmoved vertex reads back bit for bit.
+    assert all(deformed[v] == rest[v] for v in far)
+    assert any(deformed[v] != rest[v] for v in near)
+
+
+def test_region_file_limits_the_moving_vertices(tmp_path, sphere, sphere_pull):
+    rest, _, _ = read_obj(sphere)
+    # The pole cap: the north pole and its first three rings, listed with comments.
+    cap = list(range(1 + 3 * SPHERE_SLICES))
+    pinned = [int(line.split()[0]) for line in sphere_pull.read_text().splitlines()[1:]]
+    region = tmp_path / "region.txt"
+    region.write_text(
+        "# the moving cap\n"
+        + "\n".join(" ".join(map(str, cap[i : i + 5])) for i in range(0, len(cap), 5))
+        + "  # end of the cap\n"
+    )
+    out = tmp_path / "out.obj"
+    result = run("deform", sphere, sphere_pull, "-o", out, "--region", region)
+    assert result.returncode == 0, result.stderr
+    deformed, _, _ = read_obj(out)
+    assert all(deformed[v] == rest[v] for v in range(len(rest)) if v not in cap)
+    assert any(deformed[v] != rest[v] for v in cap if v not in pinned)
+
+
+def test_pin_outside_the_region_must_stay(tmp_path, sphere, sphere_pull):
+    region = tmp_path / "region.txt"
+    region.write_text("40 41 42\n")
+    out = tmp_path / "out.obj"
+    result = run("deform", sphere, sphere_pull, "-o", out, "--region", region)
+    assert_bad_input(result, "sphere_pins.csv", "vertex 0", "outside the region", output=out)
+
+
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [
+        ("0 1 2\n# a comment\n3 x 5\n", "region.txt:3"),
+        ("4\n-1\n", "region.txt:2"),
+        ("0 1\n\n2 1.5\n", "region.txt:3"),
+        ("0,1,2\n", "region.txt:1"),
+        ("0\n1\n99999 # too large\n", "region.txt:3"),
+        ("99999999999999999999999\n", "region.txt:1"),
+        ("# only a comment\n\n", "no vertex index"),
+    ],
+)
+def test_bad_region_file(tmp_path, sphere, sphere_pull, text, fragment):
+    region = tmp_path / "region.txt"
+    region.write_text(text)
+    out = tmp_path / "out.obj"
+    result = run("deform", sphere, sphere_pull, "-o", out, "--region", region)
+    assert_bad_input(result, fragment, output=out)
+
+
+def test_missing_region_file(tmp_path, sphere, sphere_pull):
+    out = tmp_path / "out.obj"
+    result = run("deform", sphere, sphere_pull, "-o", out, "--region", tmp_path / "none.txt")
+    assert_bad_input(result, "none.txt", output=out)
 
 
 # --- measure -----------------------------------------------------------------------------------

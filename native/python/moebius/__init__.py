@@ -38,7 +38,7 @@ from ._errors import (
     ParseError,
     UnsupportedError,
 )
-from ._validate import MODES, Polygons
+from ._validate import MODES, SYSTEMS, Polygons
 
 __version__ = "0.1.0"
 
@@ -55,6 +55,7 @@ __all__ = [
     "ObjData",
     "ParseError",
     "Polygons",
+    "SYSTEMS",
     "UnsupportedError",
     "__version__",
     "deform",

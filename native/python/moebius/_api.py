@@ -19,6 +19,8 @@ from ._validate import (
     as_pins,
     as_positions,
     as_real,
+    as_region,
+    as_system,
     faces_from_flat,
 )
 
@@ -82,6 +84,11 @@ class Mesh:
         return faces_from_flat(*self._native.faces)
 
     @property
+    def vertex_fans(self) -> np.ndarray:
+        """(n,) int64 face fans around each vertex: 1 manifold, more pinched, 0 unreferenced."""
+        return self._native.vertex_fans
+
+    @property
     def interior_edges(self) -> np.ndarray:
         """(#I, 2) int64 array of the (i, k) vertex pairs of the interior edges."""
         return self._native.interior_edges
@@ -110,6 +117,8 @@ class DeformResult:
         dimension: "2d" (complex-plane solve) or "3d" (quaternionic solve).
         mode: "amap", "mc" or "iap".
         history: one dict a iteration: iteration, energy, constraint_error, alpha, eta, ...
+        system: the unknowns of a 3D solve, "cv" (corner variables) or "ed" (edge
+            deviations); None for a 2D solve.
     """
 
     vertices: np.ndarray
@@ -123,6 +132,7 @@ class DeformResult:
     dimension: str
     mode: str
     history: list[dict] = dataclasses.field(default_factory=list)
+    system: str | None = None
 
     @property
     def report(self) -> dict:
@@ -137,6 +147,7 @@ class DeformResult:
             "max_pin_error": self.max_pin_error,
             "mode": self.mode,
             "dimension": self.dimension,
+            "system": self.system,
         }
 
     def __repr__(self) -> str:
@@ -144,7 +155,8 @@ class DeformResult:
             f"DeformResult(converged={self.converged}, cancelled={self.cancelled}, "
             f"iterations={self.iterations}, max_constraint_error={self.max_constraint_error:.3g}, "
             f"max_pin_error={self.max_pin_error:.3g}, dimension={self.dimension!r}, "
-            f"mode={self.mode!r}, vertices=<{self.vertices.shape[0]} x 3>)"
+            f"system={self.system!r}, mode={self.mode!r}, "
+            f"vertices=<{self.vertices.shape[0]} x 3>)"
         )
 
 
@@ -160,6 +172,9 @@ def deform(
     tolerance: float = 1e-10,
     progress: ProgressCallback | None = None,
     check: bool = True,
+    system: str = "auto",
+    region_rings: int | None = None,
+    region: Any = None,
 ) -> DeformResult:
     """Deforms a mesh with piecewise Möbius transformations so that the pins reach the targets.
 
@@ -181,13 +196,23 @@ def deform(
             constraint_error, alpha, eta, ...); returning False (any false value but None)
             cancels, an exception it raises cancels and propagates.
         check: raise on a failed or cancelled solve; False returns the result instead.
+        system: unknowns of a 3D solve (2D solves ignore it): "ed" (a quaternion per vertex,
+            triangle meshes only, fast), "cv" (a quaternion per face corner, any polygons) or
+            "auto" (ed for triangle meshes, else cv).
+        region_rings: only vertices within this many edge rings (>= 0) of a pin move; the
+            others stay exactly at rest. None: the whole mesh may move.
+        region: (r,) integer array-like of the vertices that may move; with region_rings
+            too, a vertex moves when either allows it. A pin outside the region must keep
+            its rest position. None: no restriction.
 
     Returns:
         DeformResult with (n, 3) float64 `vertices`.
 
     Raises:
-        InvalidMeshError, InvalidPinsError, InvalidArgumentError: bad input (all ValueError).
-        UnsupportedError: the library cannot solve this input yet (e.g. a 3D solve).
+        InvalidMeshError, InvalidPinsError, InvalidArgumentError: bad input (all ValueError),
+            also mode="iap" in 3D, system="ed" on a mesh with faces larger than triangles, a
+            region vertex out of range and a pin outside the region that has to move.
+        UnsupportedError: the library cannot solve this input yet.
         ConvergenceError: not converged (check=True); the result is in `.result`.
         CancelledError: the callback cancelled (check=True); the result is in `.result`.
     """
@@ -199,6 +224,9 @@ def deform(
     alpha = -1.0 if alpha_inv is None else as_real(alpha_inv, "alpha_inv")
     iterations = as_int(max_iters, "max_iters")
     tol = as_real(tolerance, "tolerance", strict=True)
+    space_system = as_system(system)
+    rings = -1 if region_rings is None else as_int(region_rings, "region_rings", minimum=0)
+    region_array = as_region(region, rings)
     if progress is not None and not callable(progress):
         raise InvalidArgumentError(
             f"progress must be callable or None, got {type(progress).__name__}"
@@ -206,7 +234,18 @@ def deform(
 
     mesh = _native.Mesh(positions, indices, offsets)
     raw = _native.deform(
-        mesh, pin_array, target_array, mode, dimension, alpha, iterations, tol, progress
+        mesh,
+        pin_array,
+        target_array,
+        mode,
+        dimension,
+        alpha,
+        iterations,
+        tol,
+        progress,
+        system=space_system,
+        region_rings=rings,
+        region=region_array,
     )
     result = DeformResult(mode=mode, **raw)
     # The same wording as the command-line tool's exit-3 message.

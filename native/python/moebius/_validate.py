@@ -22,6 +22,7 @@ _INT_KINDS = "iu"
 _INT64_MAX = np.iinfo(np.int64).max
 
 MODES = ("amap", "mc", "iap")
+SYSTEMS = ("auto", "cv", "ed")
 _DIMS = {"auto": "auto", "2d": "2d", "3d": "3d", "2": "2d", "3": "3d", 2: "2d", 3: "3d"}
 
 
@@ -206,6 +207,43 @@ def as_dim(dim: Any) -> str:
     if isinstance(dim, bool) or not isinstance(key, (str, numbers.Integral)) or key not in _DIMS:
         raise InvalidArgumentError(f"dim must be one of 'auto', '2d', '3d', 2, 3, got {dim!r}")
     return _DIMS[key]
+
+
+def as_system(system: Any) -> str:
+    """Returns the space-solve system 'auto', 'cv' or 'ed'."""
+    if not isinstance(system, str) or system.lower() not in SYSTEMS:
+        raise InvalidArgumentError(f"system must be one of 'auto', 'cv', 'ed', got {system!r}")
+    return system.lower()
+
+
+def as_region(region: Any, region_rings: int) -> np.ndarray:
+    """Returns region vertex indices as a (r,) int64 array (empty for None: no restriction).
+
+    An empty region restricts nothing, so it is refused unless `region_rings` (>= 0) defines the
+    region: an empty selection must not silently let the whole mesh move.
+    """
+    if region is None:
+        return np.zeros(0, dtype=np.int64)
+    array = _as_array(region, "region", InvalidArgumentError)
+    if array.ndim != 1:
+        raise InvalidArgumentError(
+            f"region must be a 1-D sequence of vertex indices, got shape {array.shape}"
+        )
+    if array.size == 0:
+        if region_rings < 0:
+            raise InvalidArgumentError(
+                "region is empty, so nothing could move; give at least one vertex index, "
+                "region_rings, or None for the whole mesh"
+            )
+        return np.zeros(0, dtype=np.int64)
+    indices = _as_indices(array, "region", InvalidArgumentError)
+    negative = np.flatnonzero(indices < 0)
+    if negative.size:
+        first = int(negative[0])
+        raise InvalidArgumentError(
+            f"region[{first}] is {int(indices[first])}; vertex indices must be >= 0"
+        )
+    return indices
 
 
 def as_real(value: Any, name: str, minimum: float = 0.0, strict: bool = False) -> float:
