@@ -24,19 +24,16 @@
 #include <vector>
 
 #include "moebius/deform.h"
-#include "moebius/generate.h"
-#include "moebius/io.h"
 #include "moebius/measures.h"
 #include "moebius/mesh.h"
 #include "moebius/types.h"
+#include "planar_cases.h"
 
 namespace {
 
 using moebius::Index;
 using Clock = std::chrono::steady_clock;
-
-constexpr double kPi = 3.14159265358979323846;
-constexpr std::uint64_t kSeed = 2024;
+using moebius_bench::CaseInput;
 
 struct Options {
   std::vector<Index> sizes{1000, 4500, 20000, 100000};
@@ -46,7 +43,7 @@ struct Options {
   int repeat = 3;
   std::string shared = "../shared";
   Index maxFacesExact = 20000;  // negative: no limit
-  std::string generator = "delaunay";
+  std::string generator = "disc";
   int maxIterations = 200;
   int timeoutSeconds = 1800;
   bool woody = true;
@@ -108,7 +105,7 @@ std::vector<std::string> splitList(const std::string& text) {
                "bench_planar: %s\n"
                "usage: bench_planar [--sizes 1000,4500,20000,100000] [--modes amap,mc,iap]\n"
                "       [--repeat N] [--shared DIR] [--max-faces-exact N (-1: no limit)]\n"
-               "       [--generator delaunay|disc] [--max-iters N] [--timeout SECONDS] "
+               "       [--generator disc|delaunay] [--max-iters N] [--timeout SECONDS] "
                "[--no-woody]\n",
                message.c_str());
   std::exit(2);
@@ -180,85 +177,9 @@ long procStatusKiB(const char* key) {
   return 0;
 }
 
-struct CaseInput {
-  moebius::Positions positions;
-  moebius::PolygonList faces;
-  std::vector<moebius::Pin> pins;
-};
-
-// The vertices nearest to the 4 corners of a square, one per corner and distinct.
-std::vector<Index> nearestToCorners(const moebius::Positions& positions, double cx, double cy,
-                                    double halfSide) {
-  const double corners[4][2] = {{-1, -1}, {1, -1}, {1, 1}, {-1, 1}};
-  std::vector<Index> chosen;
-  for (const auto& corner : corners) {
-    const double px = cx + corner[0] * halfSide, py = cy + corner[1] * halfSide;
-    Index best = -1;
-    double bestDistance = INFINITY;
-    for (Index v = 0; v < positions.rows(); ++v) {
-      if (std::find(chosen.begin(), chosen.end(), v) != chosen.end()) continue;
-      const double d = std::hypot(positions(v, 0) - px, positions(v, 1) - py);
-      if (d < bestDistance) {
-        bestDistance = d;
-        best = v;
-      }
-    }
-    chosen.push_back(best);
-  }
-  return chosen;
-}
-
-// Anchors: 4 vertices around 10% of the width, kept. Handle: 4 vertices around 90% of the
-// width, rotated by 20 degrees about their centre and moved up by 20% of the height. The groups
-// span a fixed fraction of the size, so the deformation is the same at every resolution.
-std::vector<moebius::Pin> generatedPins(const moebius::Positions& positions) {
-  const Eigen::Vector3d lo = positions.colwise().minCoeff(), hi = positions.colwise().maxCoeff();
-  const double width = hi.x() - lo.x(), height = hi.y() - lo.y();
-  const double halfSide = 0.03 * std::hypot(width, height);
-  const double midY = lo.y() + 0.5 * height;
-  std::vector<moebius::Pin> pins;
-  for (Index v : nearestToCorners(positions, lo.x() + 0.1 * width, midY, halfSide)) {
-    pins.push_back({v, positions.row(v).transpose()});
-  }
-  const std::vector<Index> handle =
-      nearestToCorners(positions, lo.x() + 0.9 * width, midY, halfSide);
-  Eigen::Vector3d centre = Eigen::Vector3d::Zero();
-  for (Index v : handle) centre += positions.row(v).transpose() / 4.0;
-  const double angle = 20.0 * kPi / 180.0;
-  for (Index v : handle) {
-    const Eigen::Vector3d d = positions.row(v).transpose() - centre;
-    const Eigen::Vector3d target(centre.x() + std::cos(angle) * d.x() - std::sin(angle) * d.y(),
-                                 centre.y() + 0.2 * height + std::sin(angle) * d.x() +
-                                     std::cos(angle) * d.y(),
-                                 positions(v, 2));
-    pins.push_back({v, target});
-  }
-  return pins;
-}
-
 CaseInput loadCase(const MeshSpec& spec, const Options& options) {
-  CaseInput input;
-  if (spec.isWoody) {
-    moebius::ObjMesh obj = moebius::readObj(options.shared + "/meshes/woody.obj");
-    input.positions = std::move(obj.positions);
-    input.faces = std::move(obj.faces);
-    input.pins = moebius::readPins(options.shared + "/cases/woody_pull.csv");
-    return input;
-  }
-  moebius::GeneratedMesh mesh;
-  if (options.generator == "disc") {
-    // disc(R) has 6 R^2 triangles.
-    const Index rings =
-        std::max<Index>(2, std::llround(std::sqrt(static_cast<double>(spec.faces) / 6.0)));
-    mesh = moebius::disc(rings);
-  } else {
-    // n interior points plus the 4 corners give 2 n + 2 triangles.
-    mesh = moebius::randomDelaunay(std::max<Index>(1, (spec.faces - 2) / 2), kSeed);
-  }
-  input.positions = std::move(mesh.positions);
-  input.faces = std::move(mesh.faces);
-  input.pins = generatedPins(input.positions);
-  return input;
+  return spec.isWoody ? moebius_bench::woodyCase(options.shared)
+                      : moebius_bench::generatedCase(options.generator, spec.faces);
 }
 
 CaseResult runCase(const MeshSpec& spec, moebius::DeformMode mode, const Options& options) {
@@ -305,8 +226,7 @@ void writeAll(int fd, const void* data, size_t size) {
   }
 }
 
-Measurement measureInChild(const MeshSpec& spec, moebius::DeformMode mode,
-                           const Options& options) {
+Measurement measureInChild(const MeshSpec& spec, moebius::DeformMode mode, const Options& options) {
   Measurement measurement;
   int fds[2];
   if (pipe(fds) != 0) {
@@ -415,12 +335,13 @@ int main(int argc, char** argv) {
   std::strftime(date, sizeof date, "%Y-%m-%d %H:%M %Z", std::localtime(&now));
   const char* threads = std::getenv("OMP_NUM_THREADS");
   std::printf("command: `%s`  \n", command.c_str());
-  std::printf("date: %s; cpu: %s; hardware threads: %u; OMP_NUM_THREADS=%s; repeats: %d\n\n",
-              date, cpuModel().c_str(), std::thread::hardware_concurrency(),
+  std::printf("date: %s; cpu: %s; hardware threads: %u; OMP_NUM_THREADS=%s; repeats: %d\n\n", date,
+              cpuModel().c_str(), std::thread::hardware_concurrency(),
               threads ? threads : "(unset)", options.repeat);
   std::printf(
       "| mesh | V | F | mode | iters | conv | load s | mesh s | deform s best | deform s median "
-      "| ms/iter | max MC err | max IAP err | pin err | flipped | RSS before deform MiB | peak RSS MiB |\n"
+      "| ms/iter | max MC err | max IAP err | pin err | flipped | RSS before deform MiB | peak RSS "
+      "MiB |\n"
       "|---|---:|---:|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
   std::fflush(stdout);
 
@@ -429,18 +350,19 @@ int main(int argc, char** argv) {
       const bool exact = mode != moebius::DeformMode::Amap;
       if (exact && !spec.isWoody && options.maxFacesExact >= 0 &&
           spec.faces > options.maxFacesExact) {
-        std::printf("| %s | | ~%lld | %s | skipped: F > --max-faces-exact %lld | | | | | | | | | "
-                    "| | | |\n",
-                    spec.name.c_str(), static_cast<long long>(spec.faces), modeName(mode),
-                    static_cast<long long>(options.maxFacesExact));
+        std::printf(
+            "| %s | | ~%lld | %s | skipped: F > --max-faces-exact %lld | | | | | | | | | "
+            "| | | |\n",
+            spec.name.c_str(), static_cast<long long>(spec.faces), modeName(mode),
+            static_cast<long long>(options.maxFacesExact));
         std::fflush(stdout);
         continue;
       }
       std::vector<Measurement> runs;
       std::string failure;
       for (int r = 0; r < options.repeat && failure.empty(); ++r) {
-        std::fprintf(stderr, "bench_planar: %s %s run %d/%d\n", spec.name.c_str(),
-                     modeName(mode), r + 1, options.repeat);
+        std::fprintf(stderr, "bench_planar: %s %s run %d/%d\n", spec.name.c_str(), modeName(mode),
+                     r + 1, options.repeat);
         runs.push_back(measureInChild(spec, mode, options));
         failure = runs.back().failure;
       }

@@ -13,7 +13,8 @@
 namespace moebius {
 namespace {
 
-constexpr double kPlanarTolerance = 1e-9;  // relative to the bounding-box diagonal
+constexpr double kPlanarTolerance = 1e-9;  // relative to the mesh size
+constexpr double kCollapsedEdge = 1e-10;    // relative to the edge's rest length
 
 std::string formatPoint(const Vector3& p) {
   std::ostringstream out;
@@ -367,7 +368,17 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
   }
   for (const Pin& pin : pins) result.positions.row(pin.vertex) = pin.target.transpose();
   const SolveReport& last = stages.second.iterations > 0 ? stages.second : stages.first;
-  result.converged = stages.converged;
+  // A vertex reciprocal at zero collapses its edges yet satisfies every constraint; such a
+  // shape must not be reported as a solution.
+  for (const VertexPair& p : mesh.extendedEdges()) {
+    const double rest = (mesh.positions().row(p.k) - mesh.positions().row(p.i)).norm();
+    const double now = (result.positions.row(p.k) - result.positions.row(p.i)).norm();
+    if (!(now > kCollapsedEdge * rest)) {
+      result.degenerate = true;
+      break;
+    }
+  }
+  result.converged = stages.converged && !result.degenerate;
   result.cancelled = stages.cancelled;
   result.iterations = stages.first.iterations + stages.second.iterations;
   result.energy = last.energy;

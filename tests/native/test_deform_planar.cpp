@@ -360,6 +360,20 @@ TEST(DeformPlanarTest, IterationLimitAndCancelReportHonestly) {
   EXPECT_EQ(calls, 3);
 }
 
+TEST(DeformPlanarTest, CollapsedEdgesAreNeverReportedAsConverged) {
+  // Two neighbours pinned to one point: every constraint can hold, but the shape is degenerate.
+  const GeneratedMesh grid = triangleGrid(6, 6);
+  const PolygonMesh mesh(grid.positions, grid.faces);
+  const Vector3 point = grid.positions.row(15).transpose();
+  const std::vector<Pin> pins{{15, point}, {16, point}, {0, grid.positions.row(0).transpose()}};
+  for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal}) {
+    const DeformResult result = deform(mesh, pins, withMode(mode));
+    EXPECT_TRUE(result.degenerate);
+    EXPECT_FALSE(result.converged);
+    EXPECT_TRUE(result.positions.allFinite());
+  }
+}
+
 std::string deformError(const PolygonMesh& mesh, const std::vector<Pin>& pins,
                         const DeformOptions& options = {}) {
   try {

@@ -49,6 +49,9 @@ struct DeformResult {
   Positions positions;  ///< #V by 3 deformed positions (unreferenced vertices unchanged)
   bool converged = false;
   bool cancelled = false;
+  /// Some edge collapsed to (relatively) zero length: the constraints may hold on a degenerate
+  /// shape, so the result does not count as converged.
+  bool degenerate = false;
   Dimension dimension = Dimension::Planar;  ///< the one used
   SpaceSystem system = SpaceSystem::Auto;   ///< the one used in space (Auto when planar)
   int iterations = 0;                       ///< over all stages
