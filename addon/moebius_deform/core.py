@@ -1,0 +1,372 @@
+"""The add-on's logic without Blender: numpy arrays in, numpy arrays out.
+
+Operators read mesh data in bulk, call these functions and write the results back; everything
+here is unit-testable with plain Python (tests/blender/test_core.py). The maths is the `moebius`
+library's; this module only chooses what to ask it and shapes the answers for Blender.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import math
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+
+from ._library import moebius
+
+PIN_WEIGHT = 0.5
+"""A vertex is pinned when its weight in any pin group is at least this."""
+
+REST_ATTRIBUTE = "moebius_rest"
+"""Point-domain float-vector attribute holding the rest shape of a mesh without shape keys."""
+
+MAX_STEPS = 999
+"""Most in-between steps (the keys are numbered with three digits)."""
+
+MODES = {"AMAP": "amap", "MC": "mc", "IAP": "iap"}
+DIMENSIONS = {"AUTO": "auto", "PLANAR": "2d", "SURFACE": "3d"}
+
+Interpolate = Callable[[np.ndarray, np.ndarray, Any, float, bool], np.ndarray]
+"""(from positions, to positions, faces, t, exact MC) -> (n, 3) positions at t."""
+
+
+class AddonError(Exception):
+    """A setup problem the add-on finds itself; the message is written for the artist."""
+
+
+class InterpolationUnavailableError(AddonError):
+    """The moebius library of this build has no interpolation yet."""
+
+
+def polygons(loop_vertices: Any, loop_starts: Any, loop_totals: Any) -> moebius.Polygons:
+    """Faces in the library's flat form from Blender's loop arrays.
+
+    Args:
+        loop_vertices: (#loops,) vertex index of every loop (mesh.loops 'vertex_index').
+        loop_starts: (#faces,) first loop of every face (mesh.polygons 'loop_start').
+        loop_totals: (#faces,) loop count of every face (mesh.polygons 'loop_total').
+    """
+    loop_vertices = np.asarray(loop_vertices, dtype=np.int64)
+    starts = np.asarray(loop_starts, dtype=np.int64)
+    totals = np.asarray(loop_totals, dtype=np.int64)
+    offsets = np.zeros(totals.size + 1, dtype=np.int64)
+    np.cumsum(totals, out=offsets[1:])
+    if np.array_equal(starts, offsets[:-1]):
+        return moebius.Polygons(loop_vertices[: offsets[-1]], offsets)
+    gather = np.repeat(starts - offsets[:-1], totals) + np.arange(offsets[-1])
+    return moebius.Polygons(loop_vertices[gather], offsets)
+
+
+def pinned_vertices(
+    memberships: Mapping[str, tuple[Any, Any]], threshold: float = PIN_WEIGHT
+) -> np.ndarray:
+    """The pinned vertices: those with weight >= threshold in any of the pin groups.
+
+    Args:
+        memberships: group name -> (vertex indices, weights) of the group's members.
+        threshold: the smallest weight that pins.
+
+    Returns:
+        Sorted (k,) int64 array of vertex indices.
+
+    Raises:
+        AddonError: no pin groups, or no vertex weighted enough in any of them.
+    """
+    if not memberships:
+        raise AddonError("no pin groups: add a vertex group to the Pins list")
+    chosen = [
+        np.asarray(vertices, dtype=np.int64)[np.asarray(weights, dtype=np.float64) >= threshold]
+        for vertices, weights in memberships.values()
+    ]
+    pins = np.unique(np.concatenate(chosen)) if chosen else np.zeros(0, dtype=np.int64)
+    if pins.size == 0:
+        names = ", ".join(f"'{name}'" for name in memberships)
+        raise AddonError(
+            f"no pinned vertices: no vertex of the pin groups {names} has a weight of at least "
+            f"{threshold:g}"
+        )
+    return pins
+
+
+def ring_mask(num_vertices: int, faces: moebius.Polygons, seeds: Any, rings: int) -> np.ndarray:
+    """The vertices at most `rings` edges away from the seed vertices.
+
+    Returns:
+        (num_vertices,) bool array.
+    """
+    indices = np.asarray(faces.indices, dtype=np.int64)
+    offsets = np.asarray(faces.offsets, dtype=np.int64)
+    following = np.arange(1, indices.size + 1)
+    following[offsets[1:] - 1] = offsets[:-1]
+    ends = indices[following]
+    mask = np.zeros(num_vertices, dtype=bool)
+    mask[np.asarray(seeds, dtype=np.int64)] = True
+    for _ in range(rings):
+        grown = mask.copy()
+        grown[ends[mask[indices]]] = True
+        grown[indices[mask[ends]]] = True
+        if np.array_equal(grown, mask):
+            break
+        mask = grown
+    return mask
+
+
+def region_option(num_vertices: int, faces: moebius.Polygons, pins: Any, rings: int) -> dict:
+    """The moebius.deform keyword that limits a solve to `rings` edge rings around the pins.
+
+    A library that takes `region_rings` gets the ring count; one that only takes `region` gets
+    the vertices of `ring_mask`.
+
+    Raises:
+        AddonError: the library's deform takes neither.
+    """
+    parameters = inspect.signature(moebius.deform).parameters
+    if "region_rings" in parameters:
+        return {"region_rings": rings}
+    if "region" in parameters:
+        return {"region": np.flatnonzero(ring_mask(num_vertices, faces, pins, rings))}
+    raise AddonError(
+        "deforming only rings around the pins is not supported by this build of the moebius "
+        "library: set Region to Whole Mesh"
+    )
+
+
+def region_supported() -> bool:
+    """True when moebius.deform can limit a solve to a region."""
+    parameters = inspect.signature(moebius.deform).parameters
+    return "region_rings" in parameters or "region" in parameters
+
+
+def solve(
+    rest: np.ndarray,
+    faces: Any,
+    pins: np.ndarray,
+    targets: np.ndarray,
+    *,
+    mode: str = "AMAP",
+    dimension: str = "AUTO",
+    alpha_inv: float | None = None,
+    max_iters: int = 200,
+    tolerance: float = 1e-10,
+    rings: int | None = None,
+    progress: Callable[[dict], Any] | None = None,
+) -> moebius.DeformResult:
+    """Solves a deformation with the add-on's setting names.
+
+    Args:
+        rest: (n, 3) rest positions.
+        faces: faces as moebius.deform takes them (e.g. from `polygons`).
+        pins: (k,) pinned vertex indices.
+        targets: (k, 3) their target positions.
+        mode: "AMAP", "MC" or "IAP".
+        dimension: "AUTO", "PLANAR" or "SURFACE".
+        alpha_inv: inversion-control weight, None for the library's default.
+        max_iters: iteration limit.
+        tolerance: relative constraint tolerance.
+        rings: None deforms the whole mesh; k deforms only the vertices within k edge rings
+            of a pin (see `region_option`).
+        progress: the library's per-iteration callback.
+
+    Raises:
+        AddonError: a region is asked for and the library cannot take one.
+        moebius.MoebiusError: whatever the library rejects (bad mesh, no convergence, ...).
+    """
+    options = {} if rings is None else region_option(len(rest), faces, pins, rings)
+    return moebius.deform(
+        rest,
+        faces,
+        pins,
+        targets,
+        mode=MODES[mode],
+        dim=DIMENSIONS[dimension],
+        alpha_inv=alpha_inv,
+        max_iters=max_iters,
+        tolerance=tolerance,
+        progress=progress,
+        **options,
+    )
+
+
+@dataclasses.dataclass
+class Analysis:
+    """Conformal errors of a deformation, laid out for Blender attributes."""
+
+    quasiconformal: np.ndarray
+    """(#faces,) singular-value ratio of each face's affine map minus 1 (0 = similar)."""
+    mc_error: np.ndarray
+    """(#vertices,) largest |lcr_w / lcr_z - 1| over the interior edges at each vertex."""
+    iap_error: np.ndarray
+    """(#vertices,) largest intersection-angle change over the interior edges at each vertex."""
+
+
+def edge_max_to_vertices(num_vertices: int, edges: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Per-vertex maximum of per-edge values (0 where a vertex has no edge)."""
+    out = np.zeros(num_vertices, dtype=np.float64)
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    np.maximum.at(out, edges[:, 0], values)
+    np.maximum.at(out, edges[:, 1], values)
+    return out
+
+
+def analyze(rest: np.ndarray, deformed: np.ndarray, faces: Any) -> Analysis:
+    """Measures a deformation with moebius.measure.
+
+    Raises:
+        moebius.MoebiusError: the mesh is unusable.
+    """
+    measures = moebius.measure(rest, deformed, faces)
+    edges = measures["interior_edges"]
+    count = len(rest)
+    return Analysis(
+        quasiconformal=np.asarray(measures["quasiconformal"], dtype=np.float64) - 1.0,
+        mc_error=edge_max_to_vertices(count, edges, measures["mc_error"]),
+        iap_error=edge_max_to_vertices(count, edges, measures["iap_error"]),
+    )
+
+
+def face_to_corners(values: np.ndarray, faces: moebius.Polygons) -> np.ndarray:
+    """Repeats per-face values over each face's corners (loops), in loop order."""
+    return np.repeat(np.asarray(values), np.diff(np.asarray(faces.offsets)))
+
+
+_HEAT_STOPS = np.array([0.0, 0.5, 1.0])
+_HEAT_COLORS = np.array([[0.05, 0.15, 0.8], [0.95, 0.85, 0.1], [0.85, 0.05, 0.05]])
+
+
+def heat_colors(values: np.ndarray, full_scale: float) -> np.ndarray:
+    """RGBA colours, blue at 0 through yellow to red at `full_scale` and above.
+
+    Returns:
+        (len(values), 4) float32 array, alpha 1.
+    """
+    if not (full_scale > 0 and math.isfinite(full_scale)):
+        raise AddonError(f"the full-scale error must be a positive number, got {full_scale!r}")
+    ratio = np.asarray(values, dtype=np.float64) / full_scale
+    scaled = np.clip(np.nan_to_num(ratio, nan=1.0), 0.0, 1.0)
+    colors = np.ones((scaled.size, 4), dtype=np.float32)
+    for channel in range(3):
+        colors[:, channel] = np.interp(scaled, _HEAT_STOPS, _HEAT_COLORS[:, channel])
+    return colors
+
+
+def interpolation_available() -> bool:
+    """True when the moebius library has `interpolate`."""
+    return callable(getattr(moebius, "interpolate", None))
+
+
+def library_interpolator() -> Interpolate:
+    """The library's interpolation of two poses, as an `Interpolate` callable.
+
+    It calls `moebius.interpolate(from_co, to_co, faces, t, mc=exact_mc)`, which returns the
+    (n, 3) positions at t (t may lie outside [0, 1]) or a result whose `.vertices` are.
+
+    Raises:
+        InterpolationUnavailableError: the library has no interpolation yet.
+    """
+    interpolate = getattr(moebius, "interpolate", None)
+    if interpolate is None:
+        raise InterpolationUnavailableError(
+            "interpolation is not available in this build of the moebius library"
+        )
+
+    def run(from_co: np.ndarray, to_co: np.ndarray, faces: Any, t: float, exact_mc: bool):
+        result = interpolate(from_co, to_co, faces, t, mc=exact_mc)
+        return np.asarray(getattr(result, "vertices", result), dtype=np.float64)
+
+    return run
+
+
+@dataclasses.dataclass(frozen=True)
+class Sample:
+    """One in-between shape: its number, its interpolation parameter and its frame."""
+
+    index: int
+    t: float
+    frame: float
+
+
+def sample_plan(
+    steps: int, t0: float, t1: float, frame_start: float, frame_end: float
+) -> list[Sample]:
+    """steps + 1 evenly spaced samples from (t0, frame_start) to (t1, frame_end).
+
+    Raises:
+        AddonError: steps outside [1, MAX_STEPS], an empty or non-finite t range, or a frame range
+            whose end is not after its start.
+    """
+    if not 1 <= steps <= MAX_STEPS:
+        raise AddonError(f"the number of steps must be from 1 to {MAX_STEPS}, got {steps}")
+    if not (math.isfinite(t0) and math.isfinite(t1)) or t0 == t1:
+        raise AddonError(f"the t range must hold two different numbers, got {t0:g} to {t1:g}")
+    if not frame_end > frame_start:
+        raise AddonError(
+            f"the frame range must end after it starts, got {frame_start:g} to {frame_end:g}"
+        )
+    return [
+        Sample(
+            index=j,
+            t=t0 + (t1 - t0) * j / steps,
+            frame=frame_start + (frame_end - frame_start) * j / steps,
+        )
+        for j in range(steps + 1)
+    ]
+
+
+def inbetween_shapes(
+    from_co: np.ndarray,
+    to_co: np.ndarray,
+    faces: Any,
+    plan: list[Sample],
+    exact_mc: bool,
+    interpolate: Interpolate,
+) -> list[np.ndarray]:
+    """The shape at every sample of the plan, from `interpolate` (e.g. library_interpolator()).
+
+    Raises:
+        moebius.MoebiusError: the interpolation rejects the input.
+    """
+    return [interpolate(from_co, to_co, faces, sample.t, exact_mc) for sample in plan]
+
+
+def keyframes(plan: list[Sample]) -> list[list[tuple[float, float]]]:
+    """(frame, value) keyframes of each in-between key's value, in frame order.
+
+    Key j is 1 at its own frame and 0 at its neighbours' frames, so with linear keyframes the
+    blend between two consecutive frames sums to 1 and every sample frame shows its shape alone.
+    Before the first and after the last frame the end shapes hold.
+    """
+    points = []
+    for sample in plan:
+        keys = [(sample.frame, 1.0)]
+        if sample.index > 0:
+            keys.insert(0, (plan[sample.index - 1].frame, 0.0))
+        if sample.index < len(plan) - 1:
+            keys.append((plan[sample.index + 1].frame, 0.0))
+        points.append(keys)
+    return points
+
+
+_NAME_BYTES = 63
+
+
+def inbetween_prefix(from_name: str, to_name: str) -> str:
+    """The name prefix of the in-between keys of one pair of shape keys."""
+    prefix = f"{from_name}>{to_name} "
+    while len(prefix.encode()) > _NAME_BYTES - 3:
+        prefix = prefix[:-2] + " "
+    return prefix
+
+
+def inbetween_name(from_name: str, to_name: str, index: int) -> str:
+    """The shape-key name of in-between number `index` (fits Blender's 63-byte names)."""
+    return f"{inbetween_prefix(from_name, to_name)}{index:03d}"
+
+
+def is_inbetween(name: str, from_name: str, to_name: str) -> bool:
+    """True when `name` is one of the in-between keys of from_name -> to_name."""
+    prefix = inbetween_prefix(from_name, to_name)
+    suffix = name[len(prefix) :]
+    return name.startswith(prefix) and len(suffix) == 3 and suffix.isdigit()

@@ -1,0 +1,348 @@
+"""Operators `bpy.ops.moebius.*`: read data in bulk, call core, write back, report."""
+
+from __future__ import annotations
+
+import bpy
+import numpy as np
+
+from . import blender_data, core
+from ._library import moebius
+
+
+class _MeshOperator:
+    """Runs `run` on the active mesh object in Object Mode and reports its outcome.
+
+    A setup problem or a library error is reported as an error and cancels before anything is
+    written, so a failed operator changes nothing.
+    """
+
+    bl_options = {"REGISTER", "UNDO"}
+    needs_object_mode = True
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.object
+        if obj is None or obj.type != "MESH" or obj.mode not in {"OBJECT", "EDIT"}:
+            cls.poll_message_set("Select a mesh object in Object or Edit Mode")
+            return False
+        return True
+
+    def execute(self, context):
+        obj = context.object
+        try:
+            if self.needs_object_mode:
+                with blender_data.object_mode(obj):
+                    message = self.run(context, obj)
+            else:
+                message = self.run(context, obj)
+        except (core.AddonError, moebius.MoebiusError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self.report({"INFO"}, message)
+        return {"FINISHED"}
+
+    def run(self, context, obj) -> str:
+        raise NotImplementedError
+
+
+class MOEBIUS_OT_pin_group_add(_MeshOperator, bpy.types.Operator):
+    """Add the active vertex group to the pin groups"""
+
+    bl_idname = "moebius.pin_group_add"
+    bl_label = "Add Pin Group"
+    needs_object_mode = False
+
+    def run(self, context, obj):
+        group = obj.vertex_groups.active
+        if group is None:
+            raise core.AddonError(f"'{obj.name}' has no active vertex group to add")
+        settings = obj.moebius
+        if group.name in settings.pin_groups:
+            raise core.AddonError(f"'{group.name}' is already a pin group")
+        item = settings.pin_groups.add()
+        item.name = group.name
+        settings.active_pin_group = len(settings.pin_groups) - 1
+        return f"Pinned the vertices of '{group.name}'"
+
+
+class MOEBIUS_OT_pin_group_new(_MeshOperator, bpy.types.Operator):
+    """Make a vertex group of the selected vertices and add it to the pin groups"""
+
+    bl_idname = "moebius.pin_group_new"
+    bl_label = "New Pin Group From Selection"
+
+    def run(self, context, obj):
+        selected = blender_data.selected_vertices(obj.data)
+        if selected.size == 0:
+            raise core.AddonError("no vertex is selected: select the vertices to pin")
+        group = obj.vertex_groups.new(name="Pins")
+        group.add(selected.tolist(), 1.0, "REPLACE")
+        obj.vertex_groups.active_index = group.index
+        settings = obj.moebius
+        item = settings.pin_groups.add()
+        item.name = group.name
+        settings.active_pin_group = len(settings.pin_groups) - 1
+        return f"Pinned {selected.size} vertices as '{group.name}'"
+
+
+class MOEBIUS_OT_pin_group_remove(_MeshOperator, bpy.types.Operator):
+    """Remove the active pin group from the list (the vertex group stays)"""
+
+    bl_idname = "moebius.pin_group_remove"
+    bl_label = "Remove Pin Group"
+    needs_object_mode = False
+
+    def run(self, context, obj):
+        settings = obj.moebius
+        index = settings.active_pin_group
+        if not 0 <= index < len(settings.pin_groups):
+            raise core.AddonError("no pin group is selected in the list")
+        name = settings.pin_groups[index].name
+        settings.pin_groups.remove(index)
+        settings.active_pin_group = min(index, len(settings.pin_groups) - 1)
+        return f"'{name}' no longer pins"
+
+
+class MOEBIUS_OT_add_target(_MeshOperator, bpy.types.Operator):
+    """Add a target shape key to move the pins in (and the Basis rest shape if missing)"""
+
+    bl_idname = "moebius.add_target"
+    bl_label = "Add Target"
+
+    def run(self, context, obj):
+        mesh = obj.data
+        rest = None
+        if mesh.shape_keys is None:
+            stored = mesh.attributes.get(core.REST_ATTRIBUTE)
+            if stored is not None:
+                rest = blender_data.read_vectors(stored.data, "vector")
+            obj.shape_key_add(name="Basis", from_mix=False)
+        target = obj.shape_key_add(name="Target", from_mix=False)
+        target.value = 1.0
+        if rest is not None:
+            # The stored rest becomes the Basis; the moved mesh becomes the target.
+            blender_data.write_vectors(mesh.shape_keys.reference_key.data, rest)
+            blender_data.write_vectors(mesh.vertices, rest)
+            mesh.attributes.remove(mesh.attributes[core.REST_ATTRIBUTE])
+        mesh.update()
+        obj.active_shape_key_index = mesh.shape_keys.key_blocks.find(target.name)
+        obj.moebius.target_key = target.name
+        return f"Move the pins in shape key '{target.name}', then Deform"
+
+
+class MOEBIUS_OT_store_rest(_MeshOperator, bpy.types.Operator):
+    """Store the current shape as the rest shape of a mesh without shape keys"""
+
+    bl_idname = "moebius.store_rest"
+    bl_label = "Store Rest"
+
+    def run(self, context, obj):
+        mesh = obj.data
+        if mesh.shape_keys is not None:
+            raise core.AddonError(f"'{obj.name}' has shape keys: its rest shape is the Basis key")
+        attribute = blender_data.replace_attribute(
+            mesh, core.REST_ATTRIBUTE, "FLOAT_VECTOR", "POINT"
+        )
+        positions = blender_data.read_vectors(mesh.vertices)
+        blender_data.write_vectors(attribute.data, positions, "vector")
+        return f"Stored the rest shape of '{obj.name}': move the pins, then Deform"
+
+
+class MOEBIUS_OT_reset_target(_MeshOperator, bpy.types.Operator):
+    """Set the target (the target shape key, or the mesh) back to the rest shape"""
+
+    bl_idname = "moebius.reset_target"
+    bl_label = "Reset to Rest"
+
+    def run(self, context, obj):
+        shapes = blender_data.resolve_shapes(obj)
+        shapes.write(shapes.rest)
+        obj.data.update()
+        return f"Reset {shapes.label} to the rest shape"
+
+
+class MOEBIUS_OT_deform(_MeshOperator, bpy.types.Operator):
+    """Solve the deformation that takes the pinned vertices to their target positions"""
+
+    bl_idname = "moebius.deform"
+    bl_label = "Deform"
+
+    def run(self, context, obj):
+        settings = obj.moebius
+        memberships = blender_data.group_memberships(
+            obj, [group.name for group in settings.pin_groups]
+        )
+        pins = core.pinned_vertices(memberships)
+        shapes = blender_data.resolve_shapes(obj)
+        faces = blender_data.mesh_faces(obj.data)
+        with blender_data.progress(context.window_manager, settings.max_iters) as callback:
+            result = core.solve(
+                shapes.rest,
+                faces,
+                pins,
+                shapes.target[pins],
+                mode=settings.mode,
+                dimension=settings.dimension,
+                alpha_inv=settings.alpha_inv if settings.inversion == "CUSTOM" else None,
+                max_iters=settings.max_iters,
+                tolerance=settings.tolerance,
+                rings=settings.rings if settings.region == "RINGS" else None,
+                progress=callback,
+            )
+        shapes.write(result.vertices)
+        obj.data.update()
+        return (
+            f"Deformed {shapes.label} of '{obj.name}' ({result.mode.upper()}, "
+            f"{result.dimension}): {result.iterations} iterations, "
+            f"max pin error {result.max_pin_error:.2g}"
+        )
+
+
+class MOEBIUS_OT_interpolate(_MeshOperator, bpy.types.Operator):
+    """Make in-between shape keys from one shape key to another and keyframe them"""
+
+    bl_idname = "moebius.interpolate"
+    bl_label = "Interpolate"
+
+    def run(self, context, obj):
+        interpolate = core.library_interpolator()
+        settings = obj.moebius
+        key = obj.data.shape_keys
+        if key is None:
+            raise core.AddonError(f"'{obj.name}' has no shape keys to interpolate between")
+        if not key.use_relative:
+            raise core.AddonError("the shape keys are absolute: turn on Relative to interpolate")
+        ends = []
+        for label, name in (("From", settings.interp_from), ("To", settings.interp_to)):
+            block = key.key_blocks.get(name)
+            if block is None:
+                raise core.AddonError(f"the {label} shape key '{name}' does not exist")
+            ends.append(block)
+        if ends[0] == ends[1]:
+            raise core.AddonError("From and To are the same shape key")
+        plan = core.sample_plan(
+            settings.interp_steps,
+            settings.interp_t0,
+            settings.interp_t1,
+            settings.interp_frame_start,
+            settings.interp_frame_end,
+        )
+        shapes = core.inbetween_shapes(
+            blender_data.read_vectors(ends[0].data),
+            blender_data.read_vectors(ends[1].data),
+            blender_data.mesh_faces(obj.data),
+            plan,
+            settings.interp_exact_mc,
+            interpolate,
+        )
+        names = self.write_keys(obj, ends[0].name, ends[1].name, shapes)
+        self.keyframe(key, names, core.keyframes(plan))
+        return (
+            f"Made {len(names)} in-between shape keys '{names[0]}' to '{names[-1]}' over frames "
+            f"{settings.interp_frame_start} to {settings.interp_frame_end}"
+        )
+
+    @staticmethod
+    def write_keys(obj, from_name, to_name, shapes):
+        """Replaces the pair's earlier in-betweens with new keys; other keys' values go to 0."""
+        key = obj.data.shape_keys
+        active = obj.active_shape_key.name if obj.active_shape_key else ""
+        curves = blender_data.fcurves(key)
+        for block in [b for b in key.key_blocks if core.is_inbetween(b.name, from_name, to_name)]:
+            if curves is not None:
+                curve = curves.find(blender_data.key_value_path(block))
+                if curve is not None:
+                    curves.remove(curve)
+            obj.shape_key_remove(block)
+        for block in key.key_blocks:
+            block.value = 0.0
+        names = []
+        for index, shape in enumerate(shapes):
+            block = obj.shape_key_add(
+                name=core.inbetween_name(from_name, to_name, index), from_mix=False
+            )
+            block.relative_key = key.reference_key
+            blender_data.write_vectors(block.data, shape)
+            names.append(block.name)
+        obj.active_shape_key_index = max(key.key_blocks.find(active), 0)
+        obj.data.update()
+        return names
+
+    @staticmethod
+    def keyframe(key, names, points):
+        for name, keys in zip(names, points, strict=True):
+            block = key.key_blocks[name]
+            for frame, value in keys:
+                block.value = value
+                block.keyframe_insert("value", frame=frame)
+        curves = blender_data.fcurves(key)
+        for name in names:
+            curve = curves.find(blender_data.key_value_path(key.key_blocks[name]))
+            for point in curve.keyframe_points:
+                point.interpolation = "LINEAR"
+
+
+class MOEBIUS_OT_analyze(_MeshOperator, bpy.types.Operator):
+    """Write the conformal errors of the target against the rest as color attributes"""
+
+    bl_idname = "moebius.analyze"
+    bl_label = "Analyze"
+
+    ATTRIBUTES = {
+        "QUASICONFORMAL": ("moebius_quasiconformal", "FACE", "CORNER"),
+        "MC": ("moebius_mc_error", "POINT", "POINT"),
+        "IAP": ("moebius_iap_error", "POINT", "POINT"),
+    }
+
+    def run(self, context, obj):
+        settings = obj.moebius
+        mesh = obj.data
+        shapes = blender_data.resolve_shapes(obj)
+        faces = blender_data.mesh_faces(mesh)
+        analysis = core.analyze(shapes.rest, shapes.target, faces)
+        values = {
+            "QUASICONFORMAL": analysis.quasiconformal,
+            "MC": analysis.mc_error,
+            "IAP": analysis.iap_error,
+        }
+        colors = {
+            measure: core.heat_colors(
+                core.face_to_corners(data, faces) if measure == "QUASICONFORMAL" else data,
+                settings.analysis_scale,
+            )
+            for measure, data in values.items()
+        }
+        for measure, (name, domain, color_domain) in self.ATTRIBUTES.items():
+            raw = blender_data.replace_attribute(mesh, name, "FLOAT", domain)
+            raw.data.foreach_set("value", values[measure].astype(np.float32))
+            color = blender_data.replace_attribute(
+                mesh, f"{name}_color", "FLOAT_COLOR", color_domain
+            )
+            color.data.foreach_set("color", colors[measure].reshape(-1))
+        shown = mesh.color_attributes[f"{self.ATTRIBUTES[settings.analysis_measure][0]}_color"]
+        mesh.color_attributes.active_color = shown
+        mesh.update()
+        for window in context.window_manager.windows:
+            for area in window.screen.areas:
+                for space in area.spaces:
+                    if space.type == "VIEW_3D":
+                        # Shown as "Attribute" in the viewport's shading popover.
+                        space.shading.color_type = "VERTEX"
+        peaks = {measure: np.max(data, initial=0.0) for measure, data in values.items()}
+        return (
+            f"Analysis of {shapes.label}: quasiconformal max {1 + peaks['QUASICONFORMAL']:.4g}, "
+            f"MC max {peaks['MC']:.3g}, IAP max {peaks['IAP']:.3g}"
+        )
+
+
+CLASSES = (
+    MOEBIUS_OT_pin_group_add,
+    MOEBIUS_OT_pin_group_new,
+    MOEBIUS_OT_pin_group_remove,
+    MOEBIUS_OT_add_target,
+    MOEBIUS_OT_store_rest,
+    MOEBIUS_OT_reset_target,
+    MOEBIUS_OT_deform,
+    MOEBIUS_OT_interpolate,
+    MOEBIUS_OT_analyze,
+)

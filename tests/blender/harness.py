@@ -1,0 +1,239 @@
+"""Shared helpers of the add-on tests, for both runners.
+
+The same test modules run in Blender 3.4 (`blender -b -P run_blender.py`, a small runner) and in
+PyPI's bpy (pytest, conftest.py). Tests are plain functions that assert and raise
+unittest.SkipTest to skip, so they need no pytest features.
+
+Paths: the build is $MOEBIUS_BUILD_DIR (else <repo>/build); the zips are in its dist/.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import tempfile
+import unittest
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[2]
+BUILD_DIR = Path(os.environ.get("MOEBIUS_BUILD_DIR", REPO / "build")).resolve()
+DIST_DIR = BUILD_DIR / "dist"
+SAMPLES = REPO / "blend_samples"
+ADDON_SOURCE = REPO / "addon"
+
+F32 = 2e-6
+"""Absolute tolerance for positions stored in Blender (float32, coordinates of size ~1)."""
+
+
+def have_bpy() -> bool:
+    try:
+        import bpy  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def legacy_zip() -> Path:
+    path = DIST_DIR / "moebius_deform.zip"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing: build the project first")
+    return path
+
+
+def extension_zip() -> Path:
+    found = sorted(DIST_DIR.glob("moebius_deform-*-*.zip"))
+    if len(found) != 1:
+        raise FileNotFoundError(f"expected one extension zip in {DIST_DIR}, found {found}")
+    return found[0]
+
+
+def install_addon() -> None:
+    """Installs and enables the add-on from the build's zip: the extension in Blender 4.2+,
+    the legacy add-on before."""
+    import bpy
+
+    if bpy.app.version >= (4, 2, 0):
+        bpy.ops.extensions.package_install_files(
+            filepath=str(extension_zip()), repo="user_default", enable_on_install=True
+        )
+    else:
+        bpy.ops.preferences.addon_install(filepath=str(legacy_zip()), overwrite=True)
+        bpy.ops.preferences.addon_enable(module="moebius_deform")
+    if not hasattr(bpy.types, "MOEBIUS_OT_deform"):
+        raise RuntimeError("the add-on did not register its operators")
+
+
+def addon():
+    """The installed add-on's package module."""
+    import bpy
+
+    return sys.modules[bpy.types.MOEBIUS_OT_deform.__module__.rpartition(".")[0]]
+
+
+def core():
+    """The add-on's core module: the installed one under Blender, else the checkout's."""
+    if have_bpy():
+        return addon().core
+    for path in (BUILD_DIR / "python", ADDON_SOURCE):
+        if str(path) not in sys.path:
+            sys.path.insert(0, str(path))
+    from moebius_deform import core as checkout_core
+
+    return checkout_core
+
+
+def library():
+    """The `moebius` package the add-on runs on."""
+    return core().moebius
+
+
+@contextlib.contextmanager
+def patched(owner, name: str, value):
+    original = getattr(owner, name)
+    setattr(owner, name, value)
+    try:
+        yield
+    finally:
+        setattr(owner, name, original)
+
+
+def linear_blend(from_co, to_co, faces, t, exact_mc):
+    """Test-only stand-in for the library's interpolation."""
+    return (1.0 - t) * np.asarray(from_co) + t * np.asarray(to_co)
+
+
+def skip_unless_3d() -> None:
+    """Skips when the library cannot solve 3D yet (UnsupportedError on a small sphere)."""
+    moebius = library()
+    vertices, faces = moebius.generate.uv_sphere(4, 6)
+    try:
+        moebius.deform(vertices, faces, [0], vertices[:1])
+    except moebius.UnsupportedError as exc:
+        raise unittest.SkipTest(f"the library raises UnsupportedError: {exc}") from None
+
+
+def temp_dir() -> Path:
+    return Path(tempfile.mkdtemp(prefix="moebius-addon-test-"))
+
+
+# --- Blender data ------------------------------------------------------------------------------
+
+
+def open_sample(name: str, obj_name: str):
+    """Opens blend_samples/NAME and makes OBJ_NAME the only selected, active object."""
+    import bpy
+
+    bpy.ops.wm.open_mainfile(filepath=str(SAMPLES / name))
+    return activate(bpy.data.objects[obj_name])
+
+
+def activate(obj):
+    import bpy
+
+    if bpy.context.object is not None and bpy.context.object.mode != "OBJECT":
+        bpy.ops.object.mode_set(mode="OBJECT")
+    for other in bpy.context.view_layer.objects:
+        other.select_set(False)
+    bpy.context.view_layer.objects.active = obj
+    obj.select_set(True)
+    return obj
+
+
+def new_scene() -> None:
+    import bpy
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+
+
+def mesh_object(name: str, vertices, faces):
+    """A new mesh object in the current scene, active and selected."""
+    import bpy
+
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata(np.asarray(vertices).tolist(), [], np.asarray(faces).tolist())
+    mesh.update()
+    obj = bpy.data.objects.new(name, mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    return activate(obj)
+
+
+def co(collection) -> np.ndarray:
+    """(n, 3) float64 positions of vertices or shape-key points."""
+    buffer = np.empty(len(collection) * 3, dtype=np.float32)
+    collection.foreach_get("co", buffer)
+    return buffer.reshape(-1, 3).astype(np.float64)
+
+
+def set_co(collection, values) -> None:
+    collection.foreach_set("co", np.asarray(values, dtype=np.float32).reshape(-1))
+
+
+def key_co(obj, name: str) -> np.ndarray:
+    return co(obj.data.shape_keys.key_blocks[name].data)
+
+
+def faces_of(obj):
+    return addon().blender_data.mesh_faces(obj.data)
+
+
+def pins_of(obj) -> np.ndarray:
+    data = addon().blender_data
+    names = [group.name for group in obj.moebius.pin_groups]
+    return core().pinned_vertices(data.group_memberships(obj, names))
+
+
+def evaluated_co(obj) -> np.ndarray:
+    import bpy
+
+    evaluated = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    mesh = evaluated.to_mesh()
+    try:
+        return co(mesh.vertices)
+    finally:
+        evaluated.to_mesh_clear()
+
+
+def snapshot(obj) -> dict:
+    """Everything an operator could change on an object, to compare before and after."""
+    mesh = obj.data
+    state = {
+        "mesh": co(mesh.vertices),
+        "attributes": sorted(a.name for a in mesh.attributes if not a.name.startswith(".")),
+        "vertex_groups": [group.name for group in obj.vertex_groups],
+        "pin_groups": [group.name for group in obj.moebius.pin_groups],
+        "mode": obj.mode,
+        "keys": None,
+    }
+    if mesh.shape_keys is not None:
+        state["keys"] = [
+            (block.name, block.value, co(block.data)) for block in mesh.shape_keys.key_blocks
+        ]
+        state["animated"] = mesh.shape_keys.animation_data is not None
+    return state
+
+
+def assert_unchanged(before: dict, after: dict) -> None:
+    assert before.keys() == after.keys(), (before.keys(), after.keys())
+    for name in before:
+        if name == "keys" and before[name] is not None:
+            assert [k[:2] for k in before[name]] == [k[:2] for k in after[name]]
+            for (key, _, a), (_, _, b) in zip(before[name], after[name], strict=True):
+                assert np.array_equal(a, b), f"shape key {key} changed"
+        elif isinstance(before[name], np.ndarray):
+            assert np.array_equal(before[name], after[name]), f"{name} changed"
+        else:
+            assert before[name] == after[name], (name, before[name], after[name])
+
+
+def expect_error(operator, fragment: str, *args, **kwargs) -> str:
+    """Runs a bpy.ops operator that must report an error containing `fragment`."""
+    try:
+        operator(*args, **kwargs)
+    except RuntimeError as exc:
+        message = str(exc)
+        assert fragment in message, f"expected {fragment!r} in {message!r}"
+        return message
+    raise AssertionError(f"{operator} did not report an error (expected {fragment!r})")

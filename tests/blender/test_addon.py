@@ -1,0 +1,631 @@
+"""The installed add-on's operators and panels on the sample scenes (Blender 3.4 and bpy 4.2+)."""
+
+from __future__ import annotations
+
+import contextlib
+import unittest
+from pathlib import Path
+
+import bpy
+import harness
+import numpy as np
+from harness import F32
+
+GINGERBREAD_PINS = ("Head", "LeftHand", "RightHand", "LeftFoot", "RightFoot")
+
+
+def _gingerbread():
+    return harness.open_sample("gingerbread.blend", "Gingerbread")
+
+
+def _grid_object(name="Grid", cells=6):
+    harness.new_scene()
+    vertices, faces = harness.library().generate.triangle_grid(cells, cells)
+    return harness.mesh_object(name, vertices, faces)
+
+
+def _pin_group(obj, name, indices, weight=1.0):
+    obj.vertex_groups.new(name=name).add([int(i) for i in indices], weight, "REPLACE")
+    obj.moebius.pin_groups.add().name = name
+
+
+def _solve_like_the_operator(obj):
+    """The float64 solve the deform operator makes from the object's current data."""
+    data = harness.addon().blender_data
+    settings = obj.moebius
+    shapes = data.resolve_shapes(obj)
+    pins = harness.pins_of(obj)
+    return harness.core().solve(
+        shapes.rest,
+        harness.faces_of(obj),
+        pins,
+        shapes.target[pins],
+        mode=settings.mode,
+        dimension=settings.dimension,
+        max_iters=settings.max_iters,
+        tolerance=settings.tolerance,
+    )
+
+
+# --- installation ------------------------------------------------------------------------------
+
+
+def test_installed_from_the_zip_with_its_native_module():
+    package = harness.addon()
+    moebius = harness.library()
+    if bpy.app.version >= (4, 2, 0):
+        assert package.__name__.startswith("bl_ext."), package.__name__
+        assert moebius.__name__ == "moebius"
+        assert "extensions" in Path(moebius.__file__).parts
+    else:
+        assert package.__name__ == "moebius_deform"
+        assert moebius.__name__ == "moebius_deform.moebius"
+        assert Path(moebius.__file__).parent.parent == Path(package.__file__).parent
+    assert harness.REPO not in Path(package.__file__).resolve().parents
+    for idname in ("deform", "interpolate", "analyze", "add_target", "store_rest"):
+        assert hasattr(bpy.types, f"MOEBIUS_OT_{idname}")
+    assert hasattr(bpy.types, "MOEBIUS_PT_deform") and hasattr(bpy.types.Object, "moebius")
+
+
+def test_disable_and_enable_mirror_each_other():
+    module = harness.addon().__name__
+    bpy.ops.preferences.addon_disable(module=module)
+    try:
+        assert not hasattr(bpy.types, "MOEBIUS_OT_deform")
+        assert not hasattr(bpy.types, "MOEBIUS_PT_deform")
+        assert not hasattr(bpy.types.Object, "moebius")
+    finally:
+        bpy.ops.preferences.addon_enable(module=module)
+    assert hasattr(bpy.types, "MOEBIUS_OT_deform")
+    obj = _gingerbread()
+    assert [group.name for group in obj.moebius.pin_groups] == list(GINGERBREAD_PINS)
+
+
+# --- deform ------------------------------------------------------------------------------------
+
+
+def test_samples_are_set_up_for_deform():
+    obj = _gingerbread()
+    settings = obj.moebius
+    assert settings.target_key == "Wave" and settings.mode == "AMAP"
+    assert obj.active_shape_key.name == "Wave" and obj.active_shape_key.value == 1.0
+    pins = harness.pins_of(obj)
+    basis, wave = harness.key_co(obj, "Basis"), harness.key_co(obj, "Wave")
+    moved = np.flatnonzero(np.abs(wave - basis).max(axis=1) > 0)
+    assert set(moved) <= set(pins.tolist()) and moved.size > 0
+    assert np.ptp(basis[:, 2]) == 0
+
+
+def test_deform_meets_the_pins_and_keeps_the_basis_in_every_mode():
+    for mode in ("AMAP", "MC", "IAP"):
+        obj = _gingerbread()
+        obj.moebius.mode = mode
+        basis = harness.key_co(obj, "Basis")
+        targets = harness.key_co(obj, "Wave")
+        pins = harness.pins_of(obj)
+        expected = _solve_like_the_operator(obj)
+        assert bpy.ops.moebius.deform() == {"FINISHED"}
+        result = harness.key_co(obj, "Wave")
+        assert np.array_equal(harness.key_co(obj, "Basis"), basis), mode
+        assert np.array_equal(harness.co(obj.data.vertices), basis), mode
+        assert np.abs(result[pins] - targets[pins]).max() < F32, mode
+        assert np.abs(result - expected.vertices).max() < F32, mode
+        free = np.setdiff1d(np.arange(len(basis)), pins)
+        assert np.abs(result[free] - targets[free]).max() > 0.01, mode
+        measures = harness.library().measure(basis, expected.vertices, harness.faces_of(obj))
+        if mode == "MC":
+            assert measures["mc_max"] < 1e-7, measures["mc_max"]
+        if mode == "IAP":
+            assert measures["iap_max"] < 1e-7, measures["iap_max"]
+        stored = harness.library().measure(basis, result, harness.faces_of(obj))
+        assert stored["flipped_faces"] == 0
+
+
+def test_deform_keeps_circular_quads_circular():
+    obj = harness.open_sample("circular_quads.blend", "PolarNet")
+    basis = harness.key_co(obj, "Basis")
+    targets = harness.key_co(obj, "Squeeze")
+    pins = harness.pins_of(obj)
+    assert bpy.ops.moebius.deform() == {"FINISHED"}
+    result = harness.key_co(obj, "Squeeze")
+    assert np.abs(result[pins] - targets[pins]).max() < F32
+    faces = harness.faces_of(obj)
+    assert np.diff(faces.offsets).max() == 4
+    measures = harness.library().measure(basis, result, faces)
+    assert measures["concyclicity_max"] < 1e-4, measures["concyclicity_max"]
+    assert np.array_equal(harness.key_co(obj, "Basis"), basis)
+
+
+def test_deform_in_edit_mode_restores_edit_mode():
+    obj = _gingerbread()
+    targets = harness.key_co(obj, "Wave")
+    pins = harness.pins_of(obj)
+    bpy.ops.object.mode_set(mode="EDIT")
+    assert bpy.ops.moebius.deform() == {"FINISHED"}
+    assert obj.mode == "EDIT"
+    bpy.ops.object.mode_set(mode="OBJECT")
+    result = harness.key_co(obj, "Wave")
+    assert np.abs(result[pins] - targets[pins]).max() < F32
+    assert np.abs(result - targets).max() > 0.01
+
+
+def test_deform_sees_pins_moved_in_edit_mode():
+    import bmesh
+
+    obj = _gingerbread()
+    pin = int(harness.pins_of(obj)[0])
+    target = harness.key_co(obj, "Wave")[pin] + [0.05, 0.0, 0.0]
+    bpy.ops.object.mode_set(mode="EDIT")
+    edit = bmesh.from_edit_mesh(obj.data)
+    edit.verts.ensure_lookup_table()
+    edit.verts[pin].co.x += 0.05
+    bmesh.update_edit_mesh(obj.data)
+    assert bpy.ops.moebius.deform() == {"FINISHED"}
+    bpy.ops.object.mode_set(mode="OBJECT")
+    assert np.abs(harness.key_co(obj, "Wave")[pin] - target).max() < F32
+
+
+def test_in_place_deform_keeps_the_stored_rest():
+    obj = _grid_object()
+    rest = harness.co(obj.data.vertices)
+    _pin_group(obj, "Corners", [0, 6, 48])
+    harness.expect_error(bpy.ops.moebius.deform, "no rest shape")
+    assert bpy.ops.moebius.store_rest() == {"FINISHED"}
+    moved = rest.copy()
+    moved[48] += [0.3, 0.1, 0.0]
+    harness.set_co(obj.data.vertices, moved)
+    assert bpy.ops.moebius.deform() == {"FINISHED"}
+    first = harness.co(obj.data.vertices)
+    stored = obj.data.attributes[harness.core().REST_ATTRIBUTE]
+    buffer = np.empty(len(rest) * 3, dtype=np.float32)
+    stored.data.foreach_get("vector", buffer)
+    assert np.array_equal(buffer.reshape(-1, 3), rest.astype(np.float32))
+    assert np.abs(first[[0, 6, 48]] - moved[[0, 6, 48]]).max() < F32
+    assert np.abs(first - moved).max() > 0.01
+    again = first.copy()
+    again[48] += [0.1, 0.0, 0.0]
+    harness.set_co(obj.data.vertices, again)
+    assert bpy.ops.moebius.deform() == {"FINISHED"}
+    vertices, faces = harness.library().generate.triangle_grid(6, 6)
+    fresh = harness.core().solve(rest, faces, np.array([0, 6, 48]), again[[0, 6, 48]])
+    assert np.abs(harness.co(obj.data.vertices) - fresh.vertices).max() < 1e-5
+    assert bpy.ops.moebius.reset_target() == {"FINISHED"}
+    assert np.array_equal(harness.co(obj.data.vertices), rest)
+
+
+def test_add_target_makes_the_basis_and_keeps_a_stored_rest():
+    obj = _grid_object()
+    rest = harness.co(obj.data.vertices)
+    assert bpy.ops.moebius.store_rest() == {"FINISHED"}
+    moved = rest.copy()
+    moved[48] += [0.2, 0.0, 0.0]
+    harness.set_co(obj.data.vertices, moved)
+    assert bpy.ops.moebius.add_target() == {"FINISHED"}
+    keys = obj.data.shape_keys.key_blocks
+    assert [k.name for k in keys] == ["Basis", "Target"]
+    assert obj.moebius.target_key == "Target" and obj.active_shape_key.name == "Target"
+    assert keys["Target"].value == 1.0
+    assert np.array_equal(harness.key_co(obj, "Basis"), rest)
+    assert np.array_equal(harness.key_co(obj, "Target"), moved.astype(np.float32))
+    assert harness.core().REST_ATTRIBUTE not in obj.data.attributes
+    harness.expect_error(bpy.ops.moebius.store_rest, "has shape keys")
+    assert bpy.ops.moebius.add_target() == {"FINISHED"}
+    assert len(keys) == 3 and obj.moebius.target_key == keys[2].name
+
+
+def test_pin_group_operators():
+    obj = _grid_object()
+    obj.vertex_groups.new(name="Left")
+    assert bpy.ops.moebius.pin_group_add() == {"FINISHED"}
+    harness.expect_error(bpy.ops.moebius.pin_group_add, "already a pin group")
+    mesh = obj.data
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.mesh.select_all(action="DESELECT")
+    bpy.ops.object.mode_set(mode="OBJECT")
+    selection = np.zeros(len(mesh.vertices), dtype=bool)
+    harness.expect_error(bpy.ops.moebius.pin_group_new, "no vertex is selected")
+    selection[[3, 4]] = True
+    mesh.vertices.foreach_set("select", selection)
+    bpy.ops.object.mode_set(mode="EDIT")
+    assert bpy.ops.moebius.pin_group_new() == {"FINISHED"}
+    assert obj.mode == "EDIT"
+    bpy.ops.object.mode_set(mode="OBJECT")
+    names = [group.name for group in obj.moebius.pin_groups]
+    assert names == ["Left", "Pins"]
+    assert harness.pins_of(obj).tolist() == [3, 4]
+    obj.moebius.active_pin_group = 0
+    assert bpy.ops.moebius.pin_group_remove() == {"FINISHED"}
+    assert [group.name for group in obj.moebius.pin_groups] == ["Pins"]
+    assert "Left" in obj.vertex_groups
+
+
+def test_weights_below_one_half_do_not_pin():
+    obj = _grid_object()
+    _pin_group(obj, "Strong", [0, 48], weight=0.5)
+    _pin_group(obj, "Weak", [6, 42], weight=0.49)
+    assert harness.pins_of(obj).tolist() == [0, 48]
+
+
+def test_bad_setups_report_an_error_and_change_nothing():
+    def clear_pins(obj):
+        obj.moebius.pin_groups.clear()
+
+    def missing_group(obj):
+        obj.moebius.pin_groups.add().name = "Nowhere"
+
+    def weak_pins(obj):
+        clear_pins(obj)
+        _pin_group(obj, "Weak", [0, 1], weight=0.2)
+
+    def basis_target(obj):
+        obj.moebius.target_key = "Basis"
+
+    def missing_target(obj):
+        obj.moebius.target_key = "Gone"
+
+    def no_convergence(obj):
+        obj.moebius.mode = "MC"
+        obj.moebius.max_iters = 2
+
+    def rings(obj):
+        obj.moebius.region = "RINGS"
+
+    def lifted_pin(obj):
+        block = obj.data.shape_keys.key_blocks["Wave"]
+        block.data[int(harness.pins_of(obj)[0])].co.z += 0.1
+
+    cases = [
+        (clear_pins, "no pin groups"),
+        (missing_group, "'Nowhere' is not a vertex group"),
+        (weak_pins, "no pinned vertices"),
+        (basis_target, "is the Basis"),
+        (missing_target, "'Gone' does not exist"),
+        (no_convergence, "did not converge"),
+    ]
+    if not harness.core().region_supported():
+        cases.append((rings, "not supported by this build"))
+    try:
+        harness.skip_unless_3d()
+    except unittest.SkipTest:
+        cases.append((lifted_pin, "3D not supported yet"))
+    for setup, fragment in cases:
+        for mode in ("OBJECT", "EDIT"):
+            obj = _gingerbread()
+            setup(obj)
+            bpy.ops.object.mode_set(mode=mode)
+            before = harness.snapshot(obj)
+            harness.expect_error(bpy.ops.moebius.deform, fragment)
+            assert obj.mode == mode
+            harness.assert_unchanged(before, harness.snapshot(obj))
+            bpy.ops.object.mode_set(mode="OBJECT")
+
+
+def test_non_manifold_and_keyless_meshes_are_refused():
+    harness.new_scene()
+    vertices = [(0, 0, 0), (1, 0, 0), (0, 1, 0), (0, -1, 0), (-1, 0.5, 0)]
+    obj = harness.mesh_object("Fan", vertices, [(0, 1, 2), (0, 3, 1), (0, 1, 4)])
+    _pin_group(obj, "Pins", [2, 3])
+    before = harness.snapshot(obj)
+    harness.expect_error(bpy.ops.moebius.deform, "no rest shape")
+    harness.assert_unchanged(before, harness.snapshot(obj))
+    harness.expect_error(bpy.ops.moebius.reset_target, "no rest shape")
+    assert bpy.ops.moebius.add_target() == {"FINISHED"}
+    before = harness.snapshot(obj)
+    harness.expect_error(bpy.ops.moebius.deform, "non-manifold")
+    harness.expect_error(bpy.ops.moebius.analyze, "non-manifold")
+    harness.assert_unchanged(before, harness.snapshot(obj))
+
+
+def test_operators_poll_for_a_mesh_in_object_or_edit_mode():
+    harness.new_scene()
+    assert not bpy.ops.moebius.deform.poll()
+    empty = bpy.data.objects.new("Empty", None)
+    bpy.context.scene.collection.objects.link(empty)
+    harness.activate(empty)
+    assert not bpy.ops.moebius.deform.poll() and not bpy.ops.moebius.analyze.poll()
+    obj = _grid_object()
+    assert bpy.ops.moebius.deform.poll()
+    bpy.ops.object.mode_set(mode="SCULPT")
+    assert not bpy.ops.moebius.deform.poll()
+    bpy.ops.object.mode_set(mode="OBJECT")
+    assert obj.mode == "OBJECT"
+
+
+def test_surface_samples_deform_when_the_library_solves_3d():
+    harness.skip_unless_3d()
+    for sample, name, key in (
+        ("character.blend", "Blob", "Perk"),
+        ("circular_quads.blend", "Vase", "Flare"),
+    ):
+        obj = harness.open_sample(sample, name)
+        basis = harness.key_co(obj, "Basis")
+        targets = harness.key_co(obj, key)
+        pins = harness.pins_of(obj)
+        assert bpy.ops.moebius.deform() == {"FINISHED"}
+        result = harness.key_co(obj, key)
+        assert np.abs(result[pins] - targets[pins]).max() < F32 * 10
+        assert np.array_equal(harness.key_co(obj, "Basis"), basis)
+
+
+def test_undo_restores_the_target_in_one_step():
+    obj = _gingerbread()
+    before = harness.key_co(obj, "Wave")
+    bpy.ops.ed.undo_push(message="before deform")
+    assert bpy.ops.moebius.deform("EXEC_DEFAULT", True) == {"FINISHED"}
+    obj = bpy.data.objects["Gingerbread"]
+    assert np.abs(harness.key_co(obj, "Wave") - before).max() > 0.01
+    bpy.ops.ed.undo()
+    obj = bpy.data.objects["Gingerbread"]
+    assert np.array_equal(harness.key_co(obj, "Wave"), before)
+
+
+def test_progress_is_fed_by_the_solver():
+    data = harness.addon().blender_data
+    updates = []
+    original = data.progress
+
+    @contextlib.contextmanager
+    def recording(window_manager, total):
+        with original(window_manager, total) as callback:
+
+            def record(info):
+                updates.append((total, info["iteration"]))
+                return callback(info)
+
+            yield record
+
+    _gingerbread()
+    with harness.patched(data, "progress", recording):
+        assert bpy.ops.moebius.deform() == {"FINISHED"}
+    assert updates and updates[0] == (200, 1)
+    assert [iteration for _, iteration in updates] == list(range(1, len(updates) + 1))
+
+
+# --- interpolation -----------------------------------------------------------------------------
+
+
+def _poses():
+    return harness.open_sample("poses.blend", "Strip")
+
+
+def test_interpolation_reports_when_unavailable_and_changes_nothing():
+    if harness.core().interpolation_available():
+        raise unittest.SkipTest("the library has interpolation")
+    obj = _poses()
+    before = harness.snapshot(obj)
+    harness.expect_error(
+        bpy.ops.moebius.interpolate, "interpolation is not available in this build"
+    )
+    harness.assert_unchanged(before, harness.snapshot(obj))
+
+
+def _check_inbetweens(obj, interpolate):
+    """In-between keys, their keyframes and the played mesh match the interpolation."""
+    core = harness.core()
+    settings = obj.moebius
+    plan = core.sample_plan(
+        settings.interp_steps,
+        settings.interp_t0,
+        settings.interp_t1,
+        settings.interp_frame_start,
+        settings.interp_frame_end,
+    )
+    keys = obj.data.shape_keys
+    names = [k.name for k in keys.key_blocks if core.is_inbetween(k.name, "PoseA", "PoseB")]
+    assert names == [core.inbetween_name("PoseA", "PoseB", s.index) for s in plan]
+    pose_a, pose_b = harness.key_co(obj, "PoseA"), harness.key_co(obj, "PoseB")
+    faces = harness.faces_of(obj)
+    curves = harness.addon().blender_data.fcurves(keys)
+    for name, sample, points in zip(names, plan, core.keyframes(plan), strict=True):
+        block = keys.key_blocks[name]
+        assert block.relative_key == keys.reference_key
+        expected = interpolate(pose_a, pose_b, faces, sample.t, settings.interp_exact_mc)
+        assert np.abs(harness.co(block.data) - expected).max() < F32 * 5
+        curve = curves.find(f'key_blocks["{name}"].value')
+        assert curve is not None, name
+        assert [tuple(p.co) for p in curve.keyframe_points] == points
+        assert {p.interpolation for p in curve.keyframe_points} == {"LINEAR"}
+    for other in ("PoseA", "PoseB", "Lift"):
+        assert keys.key_blocks[other].value == 0.0
+    middle = plan[len(plan) // 2]
+    assert middle.frame == int(middle.frame)
+    bpy.context.scene.frame_set(int(middle.frame))
+    expected = interpolate(pose_a, pose_b, faces, middle.t, settings.interp_exact_mc)
+    assert np.abs(harness.evaluated_co(obj) - expected).max() < F32 * 5
+    return plan, names
+
+
+def test_interpolation_keys_and_keyframes_with_a_stand_in():
+    core = harness.core()
+    obj = _poses()
+    settings = obj.moebius
+    with harness.patched(core, "library_interpolator", lambda: harness.linear_blend):
+        assert bpy.ops.moebius.interpolate() == {"FINISHED"}
+        plan, names = _check_inbetweens(obj, harness.linear_blend)
+        assert len(names) == 9 and plan[4].frame == 25 and plan[4].t == 0.5
+        between = (plan[4].frame + plan[5].frame) / 2
+        bpy.context.scene.frame_set(int(between))
+        t = (plan[4].t + plan[5].t) / 2
+        expected = harness.linear_blend(
+            harness.key_co(obj, "PoseA"), harness.key_co(obj, "PoseB"), None, t, False
+        )
+        assert np.abs(harness.evaluated_co(obj) - expected).max() < F32 * 5
+        settings.interp_steps = 4
+        settings.interp_t0, settings.interp_t1 = -0.5, 1.5
+        settings.interp_frame_start, settings.interp_frame_end = 11, 51
+        bpy.ops.object.mode_set(mode="EDIT")
+        assert bpy.ops.moebius.interpolate() == {"FINISHED"}
+        assert obj.mode == "EDIT"
+        bpy.ops.object.mode_set(mode="OBJECT")
+        plan, names = _check_inbetweens(obj, harness.linear_blend)
+        assert len(names) == 5 and [s.t for s in plan] == [-0.5, 0.0, 0.5, 1.0, 1.5]
+        curves = harness.addon().blender_data.fcurves(obj.data.shape_keys)
+        assert len(curves) == 5
+
+
+def test_interpolation_bad_setups_change_nothing():
+    core = harness.core()
+
+    def missing_from(settings):
+        settings.interp_from = "Nope"
+
+    def same_keys(settings):
+        settings.interp_to = settings.interp_from
+
+    def empty_range(settings):
+        settings.interp_t1 = settings.interp_t0
+
+    def backwards_frames(settings):
+        settings.interp_frame_end = settings.interp_frame_start
+
+    cases = [
+        (missing_from, "'Nope' does not exist"),
+        (same_keys, "same shape key"),
+        (empty_range, "t range"),
+        (backwards_frames, "frame range"),
+    ]
+    with harness.patched(core, "library_interpolator", lambda: harness.linear_blend):
+        for setup, fragment in cases:
+            obj = _poses()
+            setup(obj.moebius)
+            before = harness.snapshot(obj)
+            harness.expect_error(bpy.ops.moebius.interpolate, fragment)
+            harness.assert_unchanged(before, harness.snapshot(obj))
+        harness.new_scene()
+        obj = harness.mesh_object("Plain", [(0, 0, 0), (1, 0, 0), (0, 1, 0)], [(0, 1, 2)])
+        harness.expect_error(bpy.ops.moebius.interpolate, "has no shape keys")
+
+
+def test_interpolation_with_the_library():
+    core = harness.core()
+    if not core.interpolation_available():
+        raise unittest.SkipTest("the library has no interpolation yet")
+    for exact_mc in (False, True):
+        obj = _poses()
+        obj.moebius.interp_exact_mc = exact_mc
+        assert bpy.ops.moebius.interpolate() == {"FINISHED"}
+        _check_inbetweens(obj, core.library_interpolator())
+
+
+# --- analysis ----------------------------------------------------------------------------------
+
+
+def test_analysis_writes_color_attributes():
+    obj = _gingerbread()
+    obj.moebius.mode = "MC"
+    assert bpy.ops.moebius.deform() == {"FINISHED"}
+    obj.moebius.analysis_measure = "MC"
+    assert bpy.ops.moebius.analyze() == {"FINISHED"}
+    mesh = obj.data
+    expected = {
+        "moebius_quasiconformal": ("FACE", "FLOAT", len(mesh.polygons)),
+        "moebius_mc_error": ("POINT", "FLOAT", len(mesh.vertices)),
+        "moebius_iap_error": ("POINT", "FLOAT", len(mesh.vertices)),
+        "moebius_quasiconformal_color": ("CORNER", "FLOAT_COLOR", len(mesh.loops)),
+        "moebius_mc_error_color": ("POINT", "FLOAT_COLOR", len(mesh.vertices)),
+        "moebius_iap_error_color": ("POINT", "FLOAT_COLOR", len(mesh.vertices)),
+    }
+    values = {}
+    for name, (domain, data_type, count) in expected.items():
+        attribute = mesh.attributes[name]
+        assert (attribute.domain, attribute.data_type, len(attribute.data)) == (
+            domain,
+            data_type,
+            count,
+        ), name
+        width = 4 if data_type == "FLOAT_COLOR" else 1
+        buffer = np.empty(count * width, dtype=np.float32)
+        attribute.data.foreach_get("color" if width == 4 else "value", buffer)
+        values[name] = buffer.reshape(count, width)
+    assert mesh.color_attributes.active_color.name == "moebius_mc_error_color"
+    assert values["moebius_mc_error"].max() < 1e-4
+    assert values["moebius_iap_error"].max() > 1e-3
+    assert values["moebius_quasiconformal"].min() >= -1e-6
+    assert values["moebius_quasiconformal"].max() > 0.01
+    for name in expected:
+        if name.endswith("_color"):
+            assert values[name].min() >= 0 and values[name].max() <= 1
+    corners = harness.core().face_to_corners(
+        values["moebius_quasiconformal"][:, 0], harness.faces_of(obj)
+    )
+    colors = harness.core().heat_colors(corners, obj.moebius.analysis_scale)
+    assert np.abs(values["moebius_quasiconformal_color"] - colors).max() < 1e-6
+    for window in bpy.context.window_manager.windows:
+        for area in window.screen.areas:
+            for space in area.spaces:
+                if space.type == "VIEW_3D":
+                    assert space.shading.color_type == "VERTEX"
+    obj.moebius.analysis_measure = "IAP"
+    assert bpy.ops.moebius.analyze() == {"FINISHED"}
+    assert mesh.color_attributes.active_color.name == "moebius_iap_error_color"
+    assert len([a for a in mesh.attributes if a.name.startswith("moebius_")]) == 6
+
+
+# --- panels ------------------------------------------------------------------------------------
+
+
+class _Layout:
+    """Stands in for UILayout: checks every property, operator and icon a panel names."""
+
+    icons = set(bpy.types.UILayout.bl_rna.functions["prop"].parameters["icon"].enum_items.keys())
+
+    def __init__(self, calls):
+        self.calls = calls
+
+    def _icon(self, kwargs):
+        assert kwargs.get("icon", "NONE") in self.icons, kwargs["icon"]
+
+    def row(self, **kwargs):
+        return _Layout(self.calls)
+
+    column = box = row
+
+    def label(self, text="", **kwargs):
+        self._icon(kwargs)
+        self.calls.append(("label", text))
+
+    def prop(self, data, name, **kwargs):
+        self._icon(kwargs)
+        assert name in data.bl_rna.properties, name
+        self.calls.append(("prop", name))
+
+    def prop_search(self, data, name, search_data, search_name, **kwargs):
+        self._icon(kwargs)
+        assert name in data.bl_rna.properties and search_name in search_data.bl_rna.properties
+        self.calls.append(("prop", name))
+
+    def operator(self, idname, **kwargs):
+        self._icon(kwargs)
+        group, _, name = idname.partition(".")
+        assert hasattr(bpy.types, f"{group.upper()}_OT_{name}"), idname
+        self.calls.append(("operator", idname))
+
+    def template_list(self, list_type, list_id, data, name, active_data, active_name, **kwargs):
+        assert hasattr(bpy.types, list_type)
+        assert name in data.bl_rna.properties and active_name in active_data.bl_rna.properties
+        self.calls.append(("list", name))
+
+
+def _draw(panel):
+    calls = []
+    panel.draw(type("Panel", (), {"layout": _Layout(calls)})(), bpy.context)
+    return calls
+
+
+def test_panels_draw_for_every_setup():
+    panels = [bpy.types.MOEBIUS_PT_deform, bpy.types.MOEBIUS_PT_advanced]
+    panels += [bpy.types.MOEBIUS_PT_interpolate, bpy.types.MOEBIUS_PT_analysis]
+    for panel in panels:
+        assert panel.bl_category == "Möbius" and panel.bl_region_type == "UI"
+    obj = _gingerbread()
+    obj.moebius.inversion = "CUSTOM"
+    obj.moebius.region = "RINGS"
+    calls = [call for panel in panels for call in _draw(panel)]
+    assert ("list", "pin_groups") in calls and ("operator", "moebius.deform") in calls
+    assert ("prop", "alpha_inv") in calls and ("prop", "rings") in calls
+    assert ("operator", "moebius.interpolate") in calls and ("operator", "moebius.analyze") in calls
+    _grid_object()
+    calls = _draw(bpy.types.MOEBIUS_PT_deform) + _draw(bpy.types.MOEBIUS_PT_interpolate)
+    assert ("operator", "moebius.store_rest") in calls
+    assert bpy.ops.moebius.store_rest() == {"FINISHED"}
+    assert ("operator", "moebius.reset_target") in _draw(bpy.types.MOEBIUS_PT_deform)

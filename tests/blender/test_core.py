@@ -1,0 +1,196 @@
+"""The add-on's bpy-free core: runs in Blender, in bpy and in plain Python."""
+
+from __future__ import annotations
+
+import harness
+import numpy as np
+
+core = harness.core()
+moebius = core.moebius
+
+
+def _raises(error, function, *args, fragment="", **kwargs):
+    try:
+        function(*args, **kwargs)
+    except error as exc:
+        assert fragment in str(exc), (fragment, str(exc))
+        return
+    raise AssertionError(f"{function.__name__} did not raise {error.__name__}")
+
+
+def test_polygons_follow_loop_starts():
+    loops = np.array([0, 1, 2, 3, 2, 1, 9, 9])
+    faces = core.polygons(loops, [0, 3], [3, 3])
+    assert faces.indices.tolist() == [0, 1, 2, 3, 2, 1]
+    assert faces.offsets.tolist() == [0, 3, 6]
+    shuffled = core.polygons(np.array([3, 2, 1, 0, 1, 2, 4]), [3, 0], [4, 3])
+    assert shuffled.indices.tolist() == [0, 1, 2, 4, 3, 2, 1]
+    assert shuffled.offsets.tolist() == [0, 4, 7]
+
+
+def test_pinned_vertices_use_the_weight_threshold():
+    pins = core.pinned_vertices({"A": ([4, 1, 7], [1.0, 0.49, 0.5]), "B": ([4, 2], [0.9, 0.2])})
+    assert pins.tolist() == [4, 7]
+    _raises(core.AddonError, core.pinned_vertices, {}, fragment="no pin groups")
+    _raises(
+        core.AddonError,
+        core.pinned_vertices,
+        {"Low": ([0, 1], [0.1, 0.3])},
+        fragment="no pinned vertices",
+    )
+
+
+def test_ring_mask_grows_by_edge_rings():
+    vertices, faces = moebius.generate.quad_grid(6, 1)
+    flat = core.polygons(np.asarray(faces).ravel(), np.arange(6) * 4, np.full(6, 4))
+    mask = core.ring_mask(len(vertices), flat, [0], 0)
+    assert np.flatnonzero(mask).tolist() == [0]
+    one = core.ring_mask(len(vertices), flat, [0], 1)
+    assert np.flatnonzero(one).tolist() == [0, 1, 7]
+    two = core.ring_mask(len(vertices), flat, [0], 2)
+    assert np.flatnonzero(two).tolist() == [0, 1, 2, 7, 8]
+    assert np.flatnonzero(core.ring_mask(len(vertices), flat, [13], 1)).tolist() == [6, 12, 13]
+    assert core.ring_mask(len(vertices), flat, [0], 100).all()
+
+
+def test_solve_maps_the_setting_names():
+    vertices, faces = moebius.generate.triangle_grid(6, 6)
+    pins = np.array([0, 48])
+    targets = vertices[pins] + [[0.0, 0.0, 0.0], [0.3, 0.2, 0.0]]
+    seen = []
+    result = core.solve(vertices, faces, pins, targets, mode="MC", progress=seen.append)
+    assert result.mode == "mc" and result.dimension == "2d"
+    assert seen and seen[-1]["iteration"] == result.iterations
+    assert np.allclose(result.vertices[pins], targets, atol=1e-9)
+    assert moebius.measure(vertices, result.vertices, faces)["mc_max"] < 1e-7
+    _raises(
+        moebius.ConvergenceError,
+        core.solve,
+        vertices,
+        faces,
+        pins,
+        targets,
+        mode="MC",
+        max_iters=1,
+    )
+
+
+def test_solve_region_is_passed_through_or_reported():
+    vertices, faces = moebius.generate.triangle_grid(4, 4)
+    pins = np.array([0, 24])
+    if core.region_supported():
+        moved = vertices[pins] + [[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]
+        result = core.solve(vertices, faces, pins, moved, rings=1)
+        assert np.allclose(result.vertices[pins], moved)
+        flat = core.polygons(
+            np.asarray(faces).ravel(), np.arange(len(faces)) * 3, np.full(len(faces), 3)
+        )
+        outside = ~core.ring_mask(len(vertices), flat, pins, 1)
+        assert np.array_equal(result.vertices[outside], vertices[outside])
+    else:
+        _raises(
+            core.AddonError,
+            core.solve,
+            vertices,
+            faces,
+            pins,
+            vertices[pins],
+            rings=2,
+            fragment="not supported by this build",
+        )
+
+
+def test_analysis_of_a_similarity_is_zero_and_of_a_shear_is_not():
+    vertices, faces = moebius.generate.triangle_grid(4, 4)
+    similar = core.analyze(vertices, 2.0 * vertices + 1.0, faces)
+    assert similar.quasiconformal.shape == (len(faces),)
+    assert similar.mc_error.shape == similar.iap_error.shape == (len(vertices),)
+    assert np.abs(similar.quasiconformal).max() < 1e-9
+    assert similar.mc_error.max() < 1e-9 and similar.iap_error.max() < 1e-9
+    sheared = vertices.copy()
+    sheared[:, 0] += 0.5 * sheared[:, 1]
+    shear = core.analyze(vertices, sheared, faces)
+    assert shear.quasiconformal.min() > 0.1 and shear.mc_error.max() > 0.01
+
+
+def test_edge_values_go_to_the_vertex_maximum():
+    result = core.edge_max_to_vertices(4, np.array([[0, 1], [1, 2]]), np.array([0.5, 0.25]))
+    assert result.tolist() == [0.5, 0.5, 0.25, 0.0]
+
+
+def test_face_values_repeat_over_corners():
+    faces = moebius.Polygons(np.arange(7), np.array([0, 3, 7]))
+    assert core.face_to_corners(np.array([1.0, 2.0]), faces).tolist() == [1, 1, 1, 2, 2, 2, 2]
+
+
+def test_heat_colors_span_blue_to_red():
+    colors = core.heat_colors(np.array([0.0, 0.05, 0.1, 5.0, np.nan]), 0.1)
+    assert colors.shape == (5, 4) and colors.dtype == np.float32
+    assert np.all(colors[:, 3] == 1)
+    assert colors[0, 2] > colors[0, 0] and colors[2, 0] > colors[2, 2]
+    assert np.array_equal(colors[2], colors[3]) and np.array_equal(colors[2], colors[4])
+    _raises(core.AddonError, core.heat_colors, np.zeros(1), 0.0, fragment="full-scale")
+
+
+def test_interpolator_reports_when_the_library_has_none():
+    if core.interpolation_available():
+        interpolate = core.library_interpolator()
+        vertices, faces = moebius.generate.triangle_grid(3, 3)
+        assert np.allclose(interpolate(vertices, vertices, faces, 0.5, False), vertices)
+    else:
+        _raises(
+            core.InterpolationUnavailableError,
+            core.library_interpolator,
+            fragment="interpolation is not available in this build",
+        )
+
+
+def test_sample_plan_spaces_t_and_frames():
+    plan = core.sample_plan(4, -0.5, 1.5, 1, 9)
+    assert [s.index for s in plan] == [0, 1, 2, 3, 4]
+    assert [s.t for s in plan] == [-0.5, 0.0, 0.5, 1.0, 1.5]
+    assert [s.frame for s in plan] == [1, 3, 5, 7, 9]
+    _raises(core.AddonError, core.sample_plan, 0, 0, 1, 1, 9, fragment="steps")
+    _raises(core.AddonError, core.sample_plan, 1000, 0, 1, 1, 9, fragment="steps")
+    _raises(core.AddonError, core.sample_plan, 2, 1, 1, 1, 9, fragment="t range")
+    _raises(core.AddonError, core.sample_plan, 2, 0, 1, 9, 9, fragment="frame range")
+
+
+def test_inbetween_shapes_use_the_given_interpolation():
+    vertices, faces = moebius.generate.triangle_grid(2, 2)
+    moved = vertices + [1.0, 0.0, 0.0]
+    plan = core.sample_plan(2, 0.0, 2.0, 1, 3)
+    shapes = core.inbetween_shapes(vertices, moved, faces, plan, False, harness.linear_blend)
+    assert [float(shape[0, 0] - vertices[0, 0]) for shape in shapes] == [0.0, 1.0, 2.0]
+
+
+def _played_weights(points, frame):
+    """What Blender plays: linear between keyframes, constant outside."""
+    frames, values = zip(*points, strict=True)
+    return float(np.interp(frame, frames, values))
+
+
+def test_keyframes_play_one_sample_at_its_frame_and_blend_between():
+    plan = core.sample_plan(3, 0.0, 1.0, 10, 40)
+    points = core.keyframes(plan)
+    assert points[0] == [(10, 1.0), (20, 0.0)]
+    assert points[1] == [(10, 0.0), (20, 1.0), (30, 0.0)]
+    assert points[3] == [(30, 0.0), (40, 1.0)]
+    for frame in (0, 10, 14, 20, 27.5, 40, 60):
+        weights = np.array([_played_weights(p, frame) for p in points])
+        assert abs(weights.sum() - 1.0) < 1e-12
+        t = float(weights @ [s.t for s in plan])
+        assert abs(t - np.clip((frame - 10) / 30, 0, 1)) < 1e-12
+    for sample in plan:
+        weights = [_played_weights(p, sample.frame) for p in points]
+        assert weights == [1.0 if j == sample.index else 0.0 for j in range(len(plan))]
+
+
+def test_inbetween_names_fit_and_are_recognised():
+    name = core.inbetween_name("PoseA", "PoseB", 7)
+    assert name == "PoseA>PoseB 007"
+    assert core.is_inbetween(name, "PoseA", "PoseB")
+    assert not core.is_inbetween(name, "PoseA", "PoseC")
+    assert not core.is_inbetween("PoseA>PoseB 7", "PoseA", "PoseB")
+    long_name = core.inbetween_name("Ä" * 40, "B" * 40, 999)
+    assert len(long_name.encode()) <= 63 and core.is_inbetween(long_name, "Ä" * 40, "B" * 40)
