@@ -1,11 +1,7 @@
-// Where the time of a planar AMAP deformation goes: rebuilds the AMAP stage of deform() (ED
-// energies Y_i z_ik Y_k - (w_k - w_i) and inversion control per extended edge, pinned w fixed)
-// with the public solver API, solves it through the library's default Cholesky back end wrapped
-// in timers, checks the result against deform(), then times every available back end on the
-// first normal matrix.
-//
-// The library's own planar problem is internal (native/src), so it is mirrored here rather
-// than included: the benchmark keeps building while the internals move.
+// Where the time of a planar AMAP deformation goes: builds the AMAP stage of deform() with the
+// library's own (internal) planar problem, solves it through the default Cholesky back end
+// wrapped in timers, checks the result against deform(), then times every available back end
+// on the first normal matrix.
 #include <Eigen/SparseCholesky>
 #include <algorithm>
 #include <chrono>
@@ -17,6 +13,7 @@
 #include <unsupported/Eigen/SparseExtra>
 #include <vector>
 
+#include "../native/src/deform_internal.h"
 #include "moebius/deform.h"
 #include "moebius/mesh.h"
 #include "moebius/solver.h"
@@ -35,75 +32,6 @@ double since(Clock::time_point start) {
 }
 
 inline Complex complexAt(const Vector& x, Index node) { return {x[2 * node], x[2 * node + 1]}; }
-
-// Row-major 2x2 real block of multiplication by a, at `column` of a Jacobian with K columns.
-inline void putComplex(double* jacobian, int K, int column, Complex a) {
-  jacobian[column] = a.real();
-  jacobian[column + 1] = -a.imag();
-  jacobian[K + column] = a.imag();
-  jacobian[K + column + 1] = a.real();
-}
-
-// Nodes: Y of vertex v is node v, w is node V + v; one complex number each.
-class AmapResiduals final : public moebius::ResidualSet {
- public:
-  AmapResiduals(const std::vector<moebius::VertexPair>& pairs, const std::vector<Complex>& z,
-                Index V)
-      : pairs_(pairs), z_(z), V_(V) {}
-  Index numBlocks() const override { return static_cast<Index>(pairs_.size()); }
-  int residualsPerBlock() const override { return 2; }
-  int nodesPerBlock() const override { return 4; }
-  void blockNodes(Index b, Index* nodes) const override {
-    nodes[0] = pairs_[b].i;
-    nodes[1] = pairs_[b].k;
-    nodes[2] = V_ + pairs_[b].i;
-    nodes[3] = V_ + pairs_[b].k;
-  }
-  void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
-    const Index i = pairs_[b].i, k = pairs_[b].k;
-    const Complex zik = z_[k] - z_[i];
-    const Complex yi = complexAt(x, i), yk = complexAt(x, k);
-    const Complex r = yi * zik * yk - (complexAt(x, V_ + k) - complexAt(x, V_ + i));
-    residual[0] = r.real();
-    residual[1] = r.imag();
-    if (!jacobian) return;
-    putComplex(jacobian, 8, 0, zik * yk);
-    putComplex(jacobian, 8, 2, yi * zik);
-    putComplex(jacobian, 8, 4, 1.0);
-    putComplex(jacobian, 8, 6, -1.0);
-  }
-
- private:
-  const std::vector<moebius::VertexPair>& pairs_;
-  const std::vector<Complex>& z_;
-  Index V_;
-};
-
-// Inversion control alpha_inv (Y_k - Y_i) per extended edge.
-class InversionResiduals final : public moebius::ResidualSet {
- public:
-  InversionResiduals(const std::vector<moebius::VertexPair>& pairs, double weight)
-      : pairs_(pairs), weight_(weight) {}
-  Index numBlocks() const override { return static_cast<Index>(pairs_.size()); }
-  int residualsPerBlock() const override { return 2; }
-  int nodesPerBlock() const override { return 2; }
-  void blockNodes(Index b, Index* nodes) const override {
-    nodes[0] = pairs_[b].i;
-    nodes[1] = pairs_[b].k;
-  }
-  void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
-    const Complex r = weight_ * (complexAt(x, pairs_[b].k) - complexAt(x, pairs_[b].i));
-    residual[0] = r.real();
-    residual[1] = r.imag();
-    if (!jacobian) return;
-    putComplex(jacobian, 4, 0, -weight_);
-    putComplex(jacobian, 4, 2, weight_);
-  }
-
- private:
-  const std::vector<moebius::VertexPair>& pairs_;
-  double weight_;
-};
 
 struct CholeskyStats {
   std::string backEnd;
@@ -281,23 +209,22 @@ int main(int argc, char** argv) {
   for (Index v = 0; v < V; ++v) z[v] = toComplex(mesh.positions()(v, 0), mesh.positions()(v, 1));
 
   start = Clock::now();
-  moebius::LeastSquaresProblem amap;
-  amap.layout.addNodes(2 * V, 2);
-  const auto& pairs = mesh.extendedEdges();
-  amap.energies.push_back(std::make_unique<AmapResiduals>(pairs, z, V));
-  amap.energies.push_back(std::make_unique<InversionResiduals>(pairs, 0.1));
+  moebius::detail::VertexRoles roles;
+  roles.pinned.assign(V, 0);
+  roles.frozen.assign(V, 0);
+  std::vector<Complex> targets = z;
+  for (const moebius::Pin& pin : input.pins) {
+    roles.pinned[pin.vertex] = 1;
+    targets[pin.vertex] = toComplex(pin.target.x(), pin.target.y());
+  }
+  const moebius::LeastSquaresProblem amap =
+      moebius::detail::makePlanarProblem(mesh, z, roles, moebius::DeformMode::Amap, 0.1);
   Vector x(amap.layout.numVariables());
   for (Index v = 0; v < V; ++v) {
     x[2 * v] = 1.0;
     x[2 * v + 1] = 0.0;
-    x[2 * (V + v)] = z[v].real();
-    x[2 * (V + v) + 1] = z[v].imag();
-  }
-  for (const moebius::Pin& pin : input.pins) {
-    const Complex w = toComplex(pin.target.x(), pin.target.y());
-    amap.layout.fix(V + pin.vertex);
-    x[2 * (V + pin.vertex)] = w.real();
-    x[2 * (V + pin.vertex) + 1] = w.imag();
+    x[2 * (V + v)] = targets[v].real();
+    x[2 * (V + v) + 1] = targets[v].imag();
   }
   const double problemSeconds = since(start);
   StageProfile stage = runStage("amap", amap, options, options.maxIterations, x);
