@@ -298,6 +298,13 @@ PlanarSolve solvePlanar(const PolygonMesh& mesh, const std::vector<Complex>& z,
       xe[2 * nodes.e(static_cast<Index>(p)) + 1] = e.imag();
     }
     solveSecondStage(exact, xe, options, result);
+    if (options.mode == DeformMode::IntersectionAngle) {
+      // A real but negative deviation turns an intersection angle into its supplement while
+      // Im(e) = 0 still holds: such a solution keeps the constraints, not the angles.
+      for (size_t p = 0; p < pairs.size(); ++p) {
+        if (!(xe[2 * nodes.e(static_cast<Index>(p))] > 0.0)) result.converged = false;
+      }
+    }
     x = xe.head(x.size());
   }
 
