@@ -2,8 +2,6 @@
 
 #include <Eigen/SparseCholesky>
 #ifdef MOEBIUS_HAVE_CHOLMOD
-#include <dlfcn.h>
-
 #include <Eigen/CholmodSupport>
 #endif
 #include <algorithm>
@@ -46,14 +44,6 @@ constexpr int kFactorizationRetries = 6;
 // CHOLMOD's supernodal LL^T: dense BLAS kernels on the supernodes, much faster on 3D meshes.
 class CholmodCholesky final : public SparseCholesky {
  public:
-  CholmodCholesky() {
-    // OpenBLAS threads spin and yield on the small supernodes of mesh matrices: measured as
-    // most of the run time on 2 cores, so BLAS runs single-threaded (if OpenBLAS is the BLAS).
-    using SetThreads = void (*)(int);
-    if (auto set = reinterpret_cast<SetThreads>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads"))) {
-      set(1);
-    }
-  }
   void analyzePattern(const SparseMatrix& lower) override { llt_.analyzePattern(lower); }
   bool factorize(const SparseMatrix& lower) override {
     llt_.factorize(lower);
