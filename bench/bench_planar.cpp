@@ -23,6 +23,7 @@
 #include <thread>
 #include <vector>
 
+#include "bench_support.h"
 #include "moebius/deform.h"
 #include "moebius/measures.h"
 #include "moebius/mesh.h"
@@ -30,6 +31,13 @@
 #include "planar_cases.h"
 
 namespace {
+
+using moebius_bench::cpuModel;
+using moebius_bench::fixed;
+using moebius_bench::median;
+using moebius_bench::procStatusKiB;
+using moebius_bench::splitList;
+using moebius_bench::writeAll;
 
 using moebius::Index;
 using Clock = std::chrono::steady_clock;
@@ -88,16 +96,6 @@ const char* modeName(moebius::DeformMode mode) {
       return "iap";
   }
   return "?";
-}
-
-std::vector<std::string> splitList(const std::string& text) {
-  std::vector<std::string> items;
-  std::stringstream in(text);
-  std::string item;
-  while (std::getline(in, item, ',')) {
-    if (!item.empty()) items.push_back(item);
-  }
-  return items;
 }
 
 [[noreturn]] void usageError(const std::string& message) {
@@ -164,19 +162,6 @@ Options parseOptions(int argc, char** argv) {
   return options;
 }
 
-// Value in KiB of a "Key:   123 kB" line of /proc/self/status, 0 when absent.
-long procStatusKiB(const char* key) {
-  std::ifstream status("/proc/self/status");
-  std::string line;
-  const size_t length = std::strlen(key);
-  while (std::getline(status, line)) {
-    if (line.compare(0, length, key) == 0 && line.size() > length && line[length] == ':') {
-      return std::atol(line.c_str() + length + 1);
-    }
-  }
-  return 0;
-}
-
 CaseInput loadCase(const MeshSpec& spec, const Options& options) {
   return spec.isWoody ? moebius_bench::woodyCase(options.shared)
                       : moebius_bench::generatedCase(options.generator, spec.faces);
@@ -214,16 +199,6 @@ CaseResult runCase(const MeshSpec& spec, moebius::DeformMode mode, const Options
   result.flippedFaces = measures.flippedFaces;
   result.ok = true;
   return result;
-}
-
-void writeAll(int fd, const void* data, size_t size) {
-  const char* bytes = static_cast<const char*>(data);
-  while (size > 0) {
-    const ssize_t written = write(fd, bytes, size);
-    if (written <= 0) return;
-    bytes += written;
-    size -= static_cast<size_t>(written);
-  }
 }
 
 Measurement measureInChild(const MeshSpec& spec, moebius::DeformMode mode, const Options& options) {
@@ -281,30 +256,6 @@ Measurement measureInChild(const MeshSpec& spec, moebius::DeformMode mode, const
   measurement.result = result;
   if (!result.ok) measurement.failure = std::string("error: ") + result.error;
   return measurement;
-}
-
-double median(std::vector<double> values) {
-  std::sort(values.begin(), values.end());
-  const size_t n = values.size();
-  return n % 2 ? values[n / 2] : 0.5 * (values[n / 2 - 1] + values[n / 2]);
-}
-
-std::string fixed(const char* pattern, double value) {
-  char buffer[64];
-  std::snprintf(buffer, sizeof buffer, pattern, value);
-  return buffer;
-}
-
-std::string cpuModel() {
-  std::ifstream cpuinfo("/proc/cpuinfo");
-  std::string line;
-  while (std::getline(cpuinfo, line)) {
-    if (line.rfind("model name", 0) == 0) {
-      const size_t colon = line.find(':');
-      return colon == std::string::npos ? line : line.substr(colon + 2);
-    }
-  }
-  return "unknown";
 }
 
 }  // namespace

@@ -30,6 +30,7 @@
 #include <thread>
 #include <vector>
 
+#include "bench_support.h"
 #include "moebius/deform.h"
 #include "moebius/generate.h"
 #include "moebius/io.h"
@@ -38,6 +39,13 @@
 #include "moebius/types.h"
 
 namespace {
+
+using moebius_bench::cpuModel;
+using moebius_bench::fixed;
+using moebius_bench::median;
+using moebius_bench::procStatusKiB;
+using moebius_bench::splitList;
+using moebius_bench::writeAll;
 
 using moebius::DeformMode;
 using moebius::Index;
@@ -60,7 +68,7 @@ enum class Source { File, Cheburashka, Sphere };
 struct MeshSpec {
   std::string name;
   Source source = Source::File;
-  std::string obj, pins;  // Source::File: file names under shared/meshes and shared/cases
+  std::string obj, pins;         // Source::File: file names under shared/meshes and shared/cases
   Index stacks = 0, slices = 0;  // Source::Sphere
 };
 
@@ -138,8 +146,9 @@ CaseInput loadCase(const MeshSpec& spec, const std::string& shared) {
   moebius::ObjMesh obj = moebius::readObj(shared + "/meshes/" + spec.obj);
   input.positions = std::move(obj.positions);
   input.faces = std::move(obj.faces);
-  input.pins = spec.source == Source::Cheburashka ? cheburashkaPins(input.positions)
-                                                  : moebius::readPins(shared + "/cases/" + spec.pins);
+  input.pins = spec.source == Source::Cheburashka
+                   ? cheburashkaPins(input.positions)
+                   : moebius::readPins(shared + "/cases/" + spec.pins);
   return input;
 }
 
@@ -251,8 +260,7 @@ std::vector<Case> defaultCases(int timeoutSeconds, int beastTimeoutSeconds) {
   add(s50, SpaceSystem::CornerVariables, DeformMode::MetricConformal);
   add(s200, SpaceSystem::EdgeDeviation, DeformMode::MetricConformal);
   add(s200, SpaceSystem::CornerVariables, DeformMode::Amap);
-  add(beast, SpaceSystem::CornerVariables, DeformMode::MetricConformal, -1, beastTimeoutSeconds,
-      1);
+  add(beast, SpaceSystem::CornerVariables, DeformMode::MetricConformal, -1, beastTimeoutSeconds, 1);
   return cases;
 }
 
@@ -267,21 +275,11 @@ struct Options {
   int timeoutSeconds = 300;
   int beastTimeoutSeconds = 900;
   double budgetMinutes = 60.0;
-  double memoryLimitGiB = 12.0;  // RLIMIT_AS of each child (0: none), to spare the shared machine
+  double memoryLimitGiB = 12.0;   // RLIMIT_AS of each child (0: none), to spare the shared machine
   std::vector<std::string> only;  // substrings of case labels (whole labels with --exact)
   bool exact = false;
   bool list = false;
 };
-
-std::vector<std::string> splitList(const std::string& text) {
-  std::vector<std::string> items;
-  std::stringstream in(text);
-  std::string item;
-  while (std::getline(in, item, ',')) {
-    if (!item.empty()) items.push_back(item);
-  }
-  return items;
-}
 
 [[noreturn]] void usageError(const std::string& message) {
   std::fprintf(stderr,
@@ -350,11 +348,11 @@ struct CaseResult {
   bool cancelled = false;  // stopped by the wall-clock limit
   char error[240] = {};
   Index vertices = 0, faces = 0, freeVertices = 0;
-  double loadSeconds = 0.0;       // read the OBJ and pins, or generate the mesh and pins
-  double meshSeconds = 0.0;       // PolygonMesh construction (topology and validation)
-  double deformSeconds = 0.0;     // DeformResult::seconds
-  double firstIterSeconds = 0.0;  // deform() start to the end of iteration 1 (setup + 1 iteration)
-  double medianIterSeconds = 0.0; // median time between later iteration callbacks
+  double loadSeconds = 0.0;        // read the OBJ and pins, or generate the mesh and pins
+  double meshSeconds = 0.0;        // PolygonMesh construction (topology and validation)
+  double deformSeconds = 0.0;      // DeformResult::seconds
+  double firstIterSeconds = 0.0;   // deform() start to the end of iteration 1 (setup + 1 iteration)
+  double medianIterSeconds = 0.0;  // median time between later iteration callbacks
   int iterations = 0;
   bool converged = false;
   int systemUsed = 0;
@@ -370,26 +368,6 @@ struct Measurement {
   double wallSeconds = 0.0;
   std::string failure;  // empty when the child reported a finished solve
 };
-
-// Value in KiB of a "Key:   123 kB" line of /proc/self/status, 0 when absent.
-long procStatusKiB(const char* key) {
-  std::ifstream status("/proc/self/status");
-  std::string line;
-  const size_t length = std::strlen(key);
-  while (std::getline(status, line)) {
-    if (line.compare(0, length, key) == 0 && line.size() > length && line[length] == ':') {
-      return std::atol(line.c_str() + length + 1);
-    }
-  }
-  return 0;
-}
-
-double median(std::vector<double> values) {
-  if (values.empty()) return 0.0;
-  std::sort(values.begin(), values.end());
-  const size_t n = values.size();
-  return n % 2 ? values[n / 2] : 0.5 * (values[n / 2 - 1] + values[n / 2]);
-}
 
 CaseResult runCase(const Case& c, const Options& options, int limitSeconds) {
   CaseResult result;
@@ -444,16 +422,6 @@ CaseResult runCase(const Case& c, const Options& options, int limitSeconds) {
   return result;
 }
 
-void writeAll(int fd, const void* data, size_t size) {
-  const char* bytes = static_cast<const char*>(data);
-  while (size > 0) {
-    const ssize_t written = write(fd, bytes, size);
-    if (written <= 0) return;
-    bytes += written;
-    size -= static_cast<size_t>(written);
-  }
-}
-
 Measurement measureInChild(const Case& c, const Options& options, int limitSeconds) {
   Measurement measurement;
   int fds[2];
@@ -475,7 +443,9 @@ Measurement measureInChild(const Case& c, const Options& options, int limitSecon
     dup2(STDERR_FILENO, STDOUT_FILENO);
     if (options.memoryLimitGiB > 0.0) {
       const rlim_t bytes = static_cast<rlim_t>(options.memoryLimitGiB * 1024.0 * 1024.0 * 1024.0);
-      struct rlimit limit {bytes, bytes};
+      struct rlimit limit {
+        bytes, bytes
+      };
       setrlimit(RLIMIT_AS, &limit);
     }
     // The soft limit is the progress callback; SIGALRM (default action: terminate) is the hard
@@ -505,14 +475,15 @@ Measurement measureInChild(const Case& c, const Options& options, int limitSecon
     fd_set readable;
     FD_ZERO(&readable);
     FD_SET(fds[0], &readable);
-    struct timeval tick {1, 0};
+    struct timeval tick {
+      1, 0
+    };
     const int ready = select(fds[0] + 1, &readable, nullptr, nullptr, &tick);
     if (ready > 0) {
       const ssize_t n = read(fds[0], bytes + got, sizeof result - got);
       if (n <= 0) break;
       got += static_cast<size_t>(n);
-    } else if (!killed &&
-               std::chrono::duration<double>(Clock::now() - start).count() > killAfter) {
+    } else if (!killed && std::chrono::duration<double>(Clock::now() - start).count() > killAfter) {
       kill(pid, SIGKILL);
       killed = true;
     }
@@ -544,24 +515,6 @@ Measurement measureInChild(const Case& c, const Options& options, int limitSecon
 
 // ---------------------------------------------------------------------------------------------
 // Report
-
-std::string fixed(const char* pattern, double value) {
-  char buffer[64];
-  std::snprintf(buffer, sizeof buffer, pattern, value);
-  return buffer;
-}
-
-std::string cpuModel() {
-  std::ifstream cpuinfo("/proc/cpuinfo");
-  std::string line;
-  while (std::getline(cpuinfo, line)) {
-    if (line.rfind("model name", 0) == 0) {
-      const size_t colon = line.find(':');
-      return colon == std::string::npos ? line : line.substr(colon + 2);
-    }
-  }
-  return "unknown";
-}
 
 std::string regionText(const Case& c) {
   return c.regionRings >= 0 ? std::to_string(c.regionRings) + " rings" : "full";
@@ -601,9 +554,8 @@ int main(int argc, char** argv) {
   std::printf(
       "date: %s; cpu: %s; hardware threads: %u; OMP_NUM_THREADS=%s; repeats: up to %d (runs "
       "slower than %.0f s once); budget %.0f min\n\n",
-      date, cpuModel().c_str(), std::thread::hardware_concurrency(),
-      threads ? threads : "(unset)", options.repeat, options.repeatBelowSeconds,
-      options.budgetMinutes);
+      date, cpuModel().c_str(), std::thread::hardware_concurrency(), threads ? threads : "(unset)",
+      options.repeat, options.repeatBelowSeconds, options.budgetMinutes);
   std::printf(
       "| case | V | F | system | mode | region | moved V | iters | conv | runs | mesh s | "
       "deform s best | deform s median | 1st iter s | s/iter | max MC err | max constraint | "
@@ -631,16 +583,15 @@ int main(int argc, char** argv) {
                     remaining < 3.0 * done.back().wallSeconds + 60.0)) {
         break;
       }
-      const int limit = static_cast<int>(std::max(1.0, std::min<double>(c.timeoutSeconds,
-                                                                         remaining - 30.0)));
+      const int limit =
+          static_cast<int>(std::max(1.0, std::min<double>(c.timeoutSeconds, remaining - 30.0)));
       std::fprintf(stderr, "bench_space: %s run %d/%d (limit %d s, %.0f s of budget left)\n",
                    label.c_str(), r + 1, runs, limit, remaining);
       done.push_back(measureInChild(c, options, limit));
       failure = done.back().failure;
       std::fprintf(stderr, "bench_space:   %.1f s wall, %d iterations, peak %.0f MiB%s%s\n",
                    done.back().wallSeconds, done.back().result.iterations,
-                   done.back().peakKiB / 1024.0, failure.empty() ? "" : ", ",
-                   failure.c_str());
+                   done.back().peakKiB / 1024.0, failure.empty() ? "" : ", ", failure.c_str());
     }
     if (!failure.empty()) {
       const Measurement empty;
