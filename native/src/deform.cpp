@@ -9,136 +9,23 @@
 #include <sstream>
 
 #include "deform_internal.h"
+#include "plane_frame.h"
 
 namespace moebius {
 namespace {
 
-constexpr double kPlanarTolerance = 1e-9;  // relative to the mesh size
-constexpr double kCollapsedEdge = 1e-10;    // relative to the edge's rest length
+using detail::fitPlane;
+using detail::invariantScale;
+using detail::kPlanarTolerance;
+using detail::PlanarFrame;
+
+constexpr double kCollapsedEdge = 1e-10;  // relative to the edge's rest length
 
 std::string formatPoint(const Vector3& p) {
   std::ostringstream out;
   out.precision(9);
   out << "(" << p.x() << ", " << p.y() << ", " << p.z() << ")";
   return out.str();
-}
-
-// An orthonormal frame of the mesh plane; points map to complex numbers (p - origin) / scale.
-struct PlanarFrame {
-  Vector3 origin, u, v, normal;
-  double scale = 1.0;
-  int exactAxis = -1;  // a coordinate constant over the mesh keeps its exact value on output
-  double axisValue = 0.0;
-
-  Complex toComplex(const Vector3& p) const {
-    const Vector3 d = (p - origin) / scale;
-    return {d.dot(u), d.dot(v)};
-  }
-  Vector3 toPoint(Complex w) const {
-    Vector3 p = origin + scale * (w.real() * u + w.imag() * v);
-    if (exactAxis >= 0) p[exactAxis] = axisValue;
-    return p;
-  }
-  double distance(const Vector3& p) const { return std::abs((p - origin).dot(normal)); }
-};
-
-Vector3 referencedCentroid(const PolygonMesh& mesh) {
-  Vector3 centroid = Vector3::Zero();
-  Index count = 0;
-  for (Index v = 0; v < mesh.numVertices(); ++v) {
-    if (!mesh.isReferenced(v)) continue;
-    centroid += mesh.positions().row(v).transpose();
-    ++count;
-  }
-  return centroid / static_cast<double>(count);
-}
-
-// Twice the RMS distance of the referenced vertices to their centroid: a size that, unlike the
-// bounding box, follows rotations, so results are invariant to any similarity of the input.
-double invariantScale(const PolygonMesh& mesh) {
-  const Vector3 centroid = referencedCentroid(mesh);
-  double sum = 0.0;
-  Index count = 0;
-  for (Index v = 0; v < mesh.numVertices(); ++v) {
-    if (!mesh.isReferenced(v)) continue;
-    sum += (mesh.positions().row(v).transpose() - centroid).squaredNorm();
-    ++count;
-  }
-  return 2.0 * std::sqrt(sum / static_cast<double>(count));
-}
-
-// The plane of the referenced vertices, or nothing with the farthest vertex when not planar.
-std::optional<PlanarFrame> fitPlane(const PolygonMesh& mesh, Index* farthest = nullptr) {
-  const Positions& P = mesh.positions();
-  PlanarFrame frame;
-  frame.scale = invariantScale(mesh);
-  const Vector3 centroid = referencedCentroid(mesh);
-  frame.origin = centroid;
-
-  // A mesh in a coordinate plane (the usual case) uses that plane exactly.
-  for (int axis = 2; axis >= 0; --axis) {
-    bool constant = true;
-    double value = 0.0;
-    bool first = true;
-    for (Index v = 0; v < mesh.numVertices() && constant; ++v) {
-      if (!mesh.isReferenced(v)) continue;
-      if (first) {
-        value = P(v, axis);
-        first = false;
-      } else if (P(v, axis) != value) {
-        constant = false;
-      }
-    }
-    if (constant) {
-      frame.exactAxis = axis;
-      frame.axisValue = value;
-      frame.normal = Vector3::Unit(axis);
-      frame.u = Vector3::Unit((axis + 1) % 3);
-      frame.v = Vector3::Unit((axis + 2) % 3);
-      frame.origin[axis] = value;
-      break;
-    }
-  }
-  if (frame.exactAxis < 0) {
-    Eigen::Matrix3d covariance = Eigen::Matrix3d::Zero();
-    for (Index v = 0; v < mesh.numVertices(); ++v) {
-      if (!mesh.isReferenced(v)) continue;
-      const Vector3 d = P.row(v).transpose() - centroid;
-      covariance += d * d.transpose();
-    }
-    Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eigen(covariance);
-    frame.normal = eigen.eigenvectors().col(0);
-    frame.u = eigen.eigenvectors().col(2);
-    frame.v = frame.normal.cross(frame.u);
-  }
-  double worst = 0.0;
-  Index worstVertex = -1;
-  for (Index v = 0; v < mesh.numVertices(); ++v) {
-    if (!mesh.isReferenced(v)) continue;
-    const double d = frame.distance(P.row(v).transpose());
-    if (d > worst) {
-      worst = d;
-      worstVertex = v;
-    }
-  }
-  if (farthest) *farthest = worstVertex;
-  if (worst > kPlanarTolerance * frame.scale) return std::nullopt;
-
-  // Faces run counter-clockwise in the complex plane, so Möbius maps keep their orientation.
-  double signedArea = 0.0;
-  for (Index f = 0; f < mesh.numFaces(); ++f) {
-    const Index degree = mesh.faceDegree(f);
-    for (Index c = 0; c < degree; ++c) {
-      const Complex a = frame.toComplex(P.row(mesh.faceVertex(f, c)).transpose());
-      const Complex b = frame.toComplex(P.row(mesh.faceVertex(f, (c + 1) % degree)).transpose());
-      signedArea += a.real() * b.imag() - a.imag() * b.real();
-    }
-  }
-  if (signedArea < 0.0) {
-    frame.v = -frame.v;
-    frame.normal = -frame.normal;
-  }
-  return frame;
 }
 
 }  // namespace
@@ -200,9 +87,9 @@ detail::VertexRoles vertexRoles(const PolygonMesh& mesh, const std::vector<Pin>&
     for (size_t r = 0; r < options.regionVertices.size(); ++r) {
       const Index v = options.regionVertices[r];
       if (v < 0 || v >= V) {
-        throw InvalidArgumentError("region vertex " + std::to_string(r) + " (" +
-                                   std::to_string(v) + ") is out of range (the mesh has " +
-                                   std::to_string(V) + " vertices)");
+        throw InvalidArgumentError("region vertex " + std::to_string(r) + " (" + std::to_string(v) +
+                                   ") is out of range (the mesh has " + std::to_string(V) +
+                                   " vertices)");
       }
       inside[v] = 1;
     }
@@ -235,8 +122,8 @@ detail::VertexRoles vertexRoles(const PolygonMesh& mesh, const std::vector<Pin>&
     }
     for (size_t p = 0; p < pins.size(); ++p) {
       const Pin& pin = pins[p];
-      if (!inside[pin.vertex] && (pin.target - mesh.positions().row(pin.vertex).transpose())
-                                         .norm() > 0.0) {
+      if (!inside[pin.vertex] &&
+          (pin.target - mesh.positions().row(pin.vertex).transpose()).norm() > 0.0) {
         throw InvalidPinsError("pin " + std::to_string(p) + ": vertex " +
                                std::to_string(pin.vertex) +
                                " is outside the region but has to move; add it to the region");
@@ -335,7 +222,9 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
   if (planar) {
     std::vector<Complex> z(V), w(V);
     const PlanarFrame& f = *frame;
-    auto toComplex = [&](const Vector3& normalised) { return f.toComplex(centre + scale * normalised); };
+    auto toComplex = [&](const Vector3& normalised) {
+      return f.toComplex(centre + scale * normalised);
+    };
     for (Index v = 0; v < V; ++v) {
       z[v] = toComplex(rest[v]);
       w[v] = toComplex(targets[v]);
@@ -347,10 +236,11 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
     stages = solve;
     result.dimension = Dimension::Planar;
   } else {
-    detail::SpaceSolve solve = detail::solveSpace(mesh, rest, targets, roles, options,
-                                                  alphaInversion);
+    detail::SpaceSolve solve =
+        detail::solveSpace(mesh, rest, targets, roles, options, alphaInversion);
     for (Index v = 0; v < V; ++v) {
-      if (mesh.isReferenced(v)) result.positions.row(v) = (centre + scale * solve.positions[v]).transpose();
+      if (mesh.isReferenced(v))
+        result.positions.row(v) = (centre + scale * solve.positions[v]).transpose();
     }
     stages = solve;
     result.dimension = Dimension::Space;

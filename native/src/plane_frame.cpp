@@ -1,0 +1,106 @@
+#include "plane_frame.h"
+
+#include <Eigen/Eigenvalues>
+
+namespace moebius::detail {
+
+Vector3 referencedCentroid(const PolygonMesh& mesh) {
+  Vector3 centroid = Vector3::Zero();
+  Index count = 0;
+  for (Index v = 0; v < mesh.numVertices(); ++v) {
+    if (!mesh.isReferenced(v)) continue;
+    centroid += mesh.positions().row(v).transpose();
+    ++count;
+  }
+  return centroid / static_cast<double>(count);
+}
+
+// Twice the RMS distance of the referenced vertices to their centroid: a size that, unlike the
+// bounding box, follows rotations, so results are invariant to any similarity of the input.
+double invariantScale(const PolygonMesh& mesh) {
+  const Vector3 centroid = referencedCentroid(mesh);
+  double sum = 0.0;
+  Index count = 0;
+  for (Index v = 0; v < mesh.numVertices(); ++v) {
+    if (!mesh.isReferenced(v)) continue;
+    sum += (mesh.positions().row(v).transpose() - centroid).squaredNorm();
+    ++count;
+  }
+  return 2.0 * std::sqrt(sum / static_cast<double>(count));
+}
+
+// The plane of the referenced vertices, or nothing with the farthest vertex when not planar.
+std::optional<PlanarFrame> fitPlane(const PolygonMesh& mesh, Index* farthest) {
+  const Positions& P = mesh.positions();
+  PlanarFrame frame;
+  frame.scale = invariantScale(mesh);
+  const Vector3 centroid = referencedCentroid(mesh);
+  frame.origin = centroid;
+
+  // A mesh in a coordinate plane (the usual case) uses that plane exactly.
+  for (int axis = 2; axis >= 0; --axis) {
+    bool constant = true;
+    double value = 0.0;
+    bool first = true;
+    for (Index v = 0; v < mesh.numVertices() && constant; ++v) {
+      if (!mesh.isReferenced(v)) continue;
+      if (first) {
+        value = P(v, axis);
+        first = false;
+      } else if (P(v, axis) != value) {
+        constant = false;
+      }
+    }
+    if (constant) {
+      frame.exactAxis = axis;
+      frame.axisValue = value;
+      frame.normal = Vector3::Unit(axis);
+      frame.u = Vector3::Unit((axis + 1) % 3);
+      frame.v = Vector3::Unit((axis + 2) % 3);
+      frame.origin[axis] = value;
+      break;
+    }
+  }
+  if (frame.exactAxis < 0) {
+    Eigen::Matrix3d covariance = Eigen::Matrix3d::Zero();
+    for (Index v = 0; v < mesh.numVertices(); ++v) {
+      if (!mesh.isReferenced(v)) continue;
+      const Vector3 d = P.row(v).transpose() - centroid;
+      covariance += d * d.transpose();
+    }
+    Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eigen(covariance);
+    frame.normal = eigen.eigenvectors().col(0);
+    frame.u = eigen.eigenvectors().col(2);
+    frame.v = frame.normal.cross(frame.u);
+  }
+  double worst = 0.0;
+  Index worstVertex = -1;
+  for (Index v = 0; v < mesh.numVertices(); ++v) {
+    if (!mesh.isReferenced(v)) continue;
+    const double d = frame.distance(P.row(v).transpose());
+    if (d > worst) {
+      worst = d;
+      worstVertex = v;
+    }
+  }
+  if (farthest) *farthest = worstVertex;
+  if (worst > kPlanarTolerance * frame.scale) return std::nullopt;
+
+  // Faces run counter-clockwise in the complex plane, so Möbius maps keep their orientation.
+  double signedArea = 0.0;
+  for (Index f = 0; f < mesh.numFaces(); ++f) {
+    const Index degree = mesh.faceDegree(f);
+    for (Index c = 0; c < degree; ++c) {
+      const Complex a = frame.toComplex(P.row(mesh.faceVertex(f, c)).transpose());
+      const Complex b = frame.toComplex(P.row(mesh.faceVertex(f, (c + 1) % degree)).transpose());
+      signedArea += a.real() * b.imag() - a.imag() * b.real();
+    }
+  }
+  if (signedArea < 0.0) {
+    frame.v = -frame.v;
+    frame.normal = -frame.normal;
+  }
+  return frame;
+}
+
+}  // namespace moebius::detail
