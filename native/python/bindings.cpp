@@ -12,12 +12,14 @@
 #include <cstdint>
 #include <exception>
 #include <memory>
+#include <mutex>
 #include <string>
 #include <utility>
 #include <vector>
 
 #include "moebius/deform.h"
 #include "moebius/generate.h"
+#include "moebius/interpolate.h"
 #include "moebius/io.h"
 #include "moebius/measures.h"
 #include "moebius/mesh.h"
@@ -67,6 +69,9 @@ void setError(const char* className, PyObject* fallback, const char* message) {
 void translateException(std::exception_ptr error) {
   try {
     if (error) std::rethrow_exception(error);
+  } catch (const moebius::IncompatibleMeshesError& e) {
+    // Before InvalidMeshError, its base: the Python class subclasses InvalidMeshError too.
+    setError("IncompatibleMeshesError", PyExc_ValueError, e.what());
   } catch (const moebius::InvalidMeshError& e) {
     setError("InvalidMeshError", PyExc_ValueError, e.what());
   } catch (const moebius::InvalidPinsError& e) {
@@ -189,6 +194,51 @@ py::dict reportToDict(const moebius::IterationReport& report) {
                   "merit"_a = report.merit, "step"_a = report.stepLInf);
 }
 
+/// The library's progress callback for a Python `progress` (or None); it takes the GIL, so
+/// the solve runs without it. Ctrl-C, a false answer or an exception from `progress` cancel
+/// the solve; rethrow() re-raises that exception afterwards, with the GIL held again.
+class ProgressBridge {
+ public:
+  explicit ProgressBridge(const py::object& progress) : progress_(progress) {}
+
+  moebius::ProgressCallback callback() {
+    return [this](const moebius::IterationReport& report) -> bool {
+      py::gil_scoped_acquire gil;
+      if (error_) return false;
+      try {
+        if (PyErr_CheckSignals() != 0) throw py::error_already_set();
+        if (progress_.is_none()) return true;
+        const py::object answer = progress_(reportToDict(report));
+        if (answer.is_none()) return true;
+        const int keepGoing = PyObject_IsTrue(answer.ptr());
+        if (keepGoing < 0) throw py::error_already_set();
+        cancelled_ = cancelled_ || keepGoing == 0;
+        return keepGoing != 0;
+      } catch (...) {
+        error_ = std::current_exception();
+        return false;
+      }
+    };
+  }
+
+  void rethrow() const {
+    if (error_) std::rethrow_exception(error_);
+  }
+  /// The callback answered with a false value (not None).
+  bool cancelled() const { return cancelled_; }
+
+ private:
+  const py::object& progress_;
+  std::exception_ptr error_;
+  bool cancelled_ = false;
+};
+
+void checkProgress(const py::object& progress) {
+  if (!progress.is_none() && PyCallable_Check(progress.ptr()) == 0) {
+    throw moebius::InvalidArgumentError("progress must be callable or None");
+  }
+}
+
 py::dict deformMesh(const PolygonMesh& mesh, const IndexArray& pinVertices, PositionsRef pinTargets,
                     const std::string& mode, const std::string& dimension, double alphaInversion,
                     int maxIterations, double tolerance, const py::object& progress,
@@ -210,31 +260,15 @@ py::dict deformMesh(const PolygonMesh& mesh, const IndexArray& pinVertices, Posi
   options.regionVertices = toVector(region, "region");
 
   // An exception from the callback (or Ctrl-C) cancels the solve and is re-raised afterwards.
-  std::exception_ptr callbackError;
-  const bool hasProgress = !progress.is_none();
-  options.progress = [&](const moebius::IterationReport& report) -> bool {
-    py::gil_scoped_acquire gil;
-    if (callbackError) return false;
-    try {
-      if (PyErr_CheckSignals() != 0) throw py::error_already_set();
-      if (!hasProgress) return true;
-      const py::object answer = progress(reportToDict(report));
-      if (answer.is_none()) return true;
-      const int keepGoing = PyObject_IsTrue(answer.ptr());
-      if (keepGoing < 0) throw py::error_already_set();
-      return keepGoing != 0;
-    } catch (...) {
-      callbackError = std::current_exception();
-      return false;
-    }
-  };
+  ProgressBridge bridge(progress);
+  options.progress = bridge.callback();
 
   moebius::DeformResult result;
   {
     py::gil_scoped_release release;
     result = moebius::deform(mesh, pins, options);
   }
-  if (callbackError) std::rethrow_exception(callbackError);
+  bridge.rethrow();
 
   py::list history;
   for (const moebius::IterationReport& report : result.history) {
@@ -246,6 +280,70 @@ py::dict deformMesh(const PolygonMesh& mesh, const IndexArray& pinVertices, Posi
                   "iterations"_a = result.iterations, "seconds"_a = result.seconds,
                   "energy"_a = result.energy, "max_constraint_error"_a = result.maxConstraintError,
                   "max_pin_error"_a = result.maxPinError, "history"_a = std::move(history));
+}
+
+moebius::InterpolationOptions interpolationOptions(bool metricConformal,
+                                                   const std::string& dimension, int maxIterations,
+                                                   double tolerance) {
+  moebius::InterpolationOptions options;
+  options.metricConformal = metricConformal;
+  options.dimension = parseDimension(dimension);
+  options.maxIterations = maxIterations;
+  options.tolerance = tolerance;
+  return options;
+}
+
+/// An Interpolator with a lock: at(t) runs without the GIL, and one object is not thread-safe.
+struct PyInterpolator {
+  std::unique_ptr<moebius::Interpolator> interpolator;
+  std::mutex mutex;
+};
+
+py::dict interpolationToDict(moebius::InterpolationResult&& result, bool cancelled) {
+  return py::dict("vertices"_a = py::cast(std::move(result.positions)), "t"_a = result.t,
+                  "converged"_a = result.converged && !cancelled, "cancelled"_a = cancelled,
+                  "iterations"_a = result.iterations, "seconds"_a = result.seconds,
+                  "energy"_a = result.energy, "max_constraint_error"_a = result.maxConstraintError);
+}
+
+std::unique_ptr<PyInterpolator> makeInterpolator(const PolygonMesh& mesh, PositionsRef to,
+                                                 bool metricConformal, const std::string& dimension,
+                                                 int maxIterations, double tolerance) {
+  const moebius::InterpolationOptions options =
+      interpolationOptions(metricConformal, dimension, maxIterations, tolerance);
+  const Positions positions = to;
+  auto out = std::make_unique<PyInterpolator>();
+  py::gil_scoped_release release;
+  out->interpolator = std::make_unique<moebius::Interpolator>(mesh, positions, options);
+  return out;
+}
+
+py::dict interpolatorAt(PyInterpolator& self, double t, const py::object& progress) {
+  checkProgress(progress);
+  ProgressBridge bridge(progress);
+  const moebius::ProgressCallback callback = bridge.callback();
+  moebius::InterpolationResult result;
+  {
+    py::gil_scoped_release release;
+    // Locked without the GIL: a thread waiting here must not block the one running.
+    const std::lock_guard<std::mutex> lock(self.mutex);
+    result = self.interpolator->at(t, callback);
+  }
+  bridge.rethrow();
+  return interpolationToDict(std::move(result), bridge.cancelled());
+}
+
+py::dict interpolateMesh(const PolygonMesh& mesh, PositionsRef to, double t, bool metricConformal,
+                         const std::string& dimension, int maxIterations, double tolerance) {
+  const moebius::InterpolationOptions options =
+      interpolationOptions(metricConformal, dimension, maxIterations, tolerance);
+  const Positions positions = to;
+  moebius::InterpolationResult result;
+  {
+    py::gil_scoped_release release;
+    result = moebius::interpolate(mesh, positions, t, options);
+  }
+  return interpolationToDict(std::move(result), false);
 }
 
 py::dict measureMesh(const PolygonMesh& mesh, PositionsRef deformed) {
@@ -380,6 +478,40 @@ PYBIND11_MODULE(_native, m) {
         "(r,) int64 `region` restrict which vertices move (-1 and empty: no restriction). The "
         "GIL is released during the solve; `progress(report)` is called with it held and "
         "cancels when it returns a false value other than None or raises.");
+  py::class_<PyInterpolator>(m, "Interpolator",
+                             "Interpolation between two poses of one mesh (moebius::Interpolator); "
+                             "the extraction happens once, in the constructor.")
+      .def(py::init(&makeInterpolator), "mesh"_a, "to_positions"_a, "mc"_a = false,
+           "dimension"_a = "auto", "max_iters"_a = 200, "tolerance"_a = 1e-10,
+           // The mesh stays alive as long as the interpolator.
+           py::keep_alive<1, 2>(),
+           "Extracts the Möbius errors taking `mesh` (M0) to the (n, 3) float64 positions M1 "
+           "with the GIL released; raises IncompatibleMeshesError naming the face, edge or "
+           "vertex when the poses are not related by a piecewise Möbius map.")
+      .def("at", &interpolatorAt, "t"_a, "progress"_a = py::none(),
+           "The pose at t (t < 0 and t > 1 extrapolate) as a dict; the GIL is released during "
+           "the solve and `progress(report)` is called as for deform.")
+      .def_property_readonly(
+          "dimension",
+          [](const PyInterpolator& self) { return dimensionName(self.interpolator->dimension()); },
+          "'2d' or '3d'.")
+      .def_property_readonly(
+          "error_modulus",
+          [](const PyInterpolator& self) { return self.interpolator->errorModulus(); },
+          "(#I,) |Gamma| of the Möbius error of each interior edge (mesh.interior_edges order).")
+      .def_property_readonly(
+          "error_angle", [](const PyInterpolator& self) { return self.interpolator->errorAngle(); },
+          "(#I,) arg(Gamma) in [0, pi] of the Möbius error of each interior edge.")
+      .def_property_readonly(
+          "extraction_seconds",
+          [](const PyInterpolator& self) { return self.interpolator->extractionSeconds(); })
+      .def_property_readonly("extraction_iterations", [](const PyInterpolator& self) {
+        return self.interpolator->extractionIterations();
+      });
+  m.def("interpolate", &interpolateMesh, "mesh"_a, "to_positions"_a, "t"_a, "mc"_a = false,
+        "dimension"_a = "auto", "max_iters"_a = 200, "tolerance"_a = 1e-10,
+        "One pose at t between `mesh` and the (n, 3) float64 positions M1, as a dict; the GIL is "
+        "released during extraction and solve.");
   m.def(
       "validate_pins",
       [](const PolygonMesh& mesh, const IndexArray& vertices, PositionsRef targets) {

@@ -3,6 +3,7 @@
     import moebius
     result = moebius.deform(vertices, faces, pins, targets, mode="amap")
     result.vertices  # (n, 3) float64
+    moebius.interpolate(vertices, result.vertices, faces, 0.5).vertices  # the pose half way
 
 Inputs are numpy arrays or sequences: vertices (n, 3) floats (float32 accepted), faces an
 (m, 3) / (m, 4) integer array or a sequence of polygons, pins (k,) integers, targets (k, 3)
@@ -15,9 +16,12 @@ from __future__ import annotations
 from . import generate
 from ._api import (
     DeformResult,
+    InterpolationResult,
+    Interpolator,
     Mesh,
     ObjData,
     deform,
+    interpolate,
     is_planar,
     max_pin_error,
     measure,
@@ -31,6 +35,7 @@ from ._api import (
 from ._errors import (
     CancelledError,
     ConvergenceError,
+    IncompatibleMeshesError,
     InvalidArgumentError,
     InvalidMeshError,
     InvalidPinsError,
@@ -47,6 +52,9 @@ __all__ = [
     "CancelledError",
     "ConvergenceError",
     "DeformResult",
+    "IncompatibleMeshesError",
+    "InterpolationResult",
+    "Interpolator",
     "InvalidArgumentError",
     "InvalidMeshError",
     "InvalidPinsError",
@@ -60,6 +68,7 @@ __all__ = [
     "__version__",
     "deform",
     "generate",
+    "interpolate",
     "is_planar",
     "max_pin_error",
     "measure",

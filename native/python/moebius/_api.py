@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import numbers
 import os
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -12,8 +13,10 @@ import numpy as np
 from . import _native
 from ._errors import CancelledError, ConvergenceError, InvalidArgumentError, InvalidMeshError
 from ._validate import (
+    as_bool,
     as_dim,
     as_faces,
+    as_finite_positions,
     as_int,
     as_mode,
     as_pins,
@@ -21,6 +24,7 @@ from ._validate import (
     as_real,
     as_region,
     as_system,
+    as_time,
     faces_from_flat,
 )
 
@@ -261,6 +265,256 @@ def deform(
     return result
 
 
+@dataclasses.dataclass(repr=False)
+class InterpolationResult:
+    """One pose of `Interpolator.at` or `interpolate`.
+
+    Attributes:
+        vertices: (n, 3) float64 positions at t (unreferenced vertices blend linearly).
+        t: the interpolation parameter (0: from_vertices, 1: to_vertices).
+        converged: the reconstruction met its constraints to the tolerance.
+        iterations: Gauss-Newton iterations of the reconstruction.
+        seconds: wall time of the reconstruction (the extraction is not included).
+        energy: prescription energy of the result (normalised units).
+        max_constraint_error: largest relative constraint residual.
+        cancelled: the progress callback stopped the solve.
+        dimension: "2d" (complex plane) or "3d" (quaternions).
+        mc: exact metric-conformal interpolation.
+    """
+
+    vertices: np.ndarray
+    t: float
+    converged: bool
+    iterations: int
+    seconds: float
+    energy: float
+    max_constraint_error: float
+    cancelled: bool = False
+    dimension: str = "auto"
+    mc: bool = False
+
+    @property
+    def report(self) -> dict:
+        """The solve summary with the keys of the CLI's interpolate REPORT.json."""
+        return {
+            "t": self.t,
+            "iterations": self.iterations,
+            "seconds": self.seconds,
+            "converged": self.converged,
+            "cancelled": self.cancelled,
+            "energy": self.energy,
+            "max_constraint_error": self.max_constraint_error,
+            "mc": self.mc,
+            "dimension": self.dimension,
+        }
+
+    def __repr__(self) -> str:
+        return (
+            f"InterpolationResult(t={self.t:g}, converged={self.converged}, "
+            f"cancelled={self.cancelled}, iterations={self.iterations}, "
+            f"max_constraint_error={self.max_constraint_error:.3g}, "
+            f"dimension={self.dimension!r}, mc={self.mc}, vertices=<{self.vertices.shape[0]} x 3>)"
+        )
+
+
+def _pose_pair(from_vertices: Any, to_vertices: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Both poses as (n, 3) float64 arrays with the same n and finite values."""
+    source = as_finite_positions(from_vertices, "from_vertices")
+    target = as_finite_positions(to_vertices, "to_vertices")
+    if target.shape != source.shape:
+        raise InvalidMeshError(
+            f"to_vertices has {target.shape[0]} vertices but from_vertices has "
+            f"{source.shape[0]}; both poses must have the same vertices in the same order"
+        )
+    return source, target
+
+
+class Interpolator:
+    """Interpolation and extrapolation between two poses of one mesh (paper section 7).
+
+    The Möbius errors taking the first pose to the second are extracted once, here; every
+    `at(t)` then costs one reconstruction solve, so many t share one extraction. An object is
+    safe to share between threads (calls on it run one at a time) and releases the GIL while
+    it solves.
+
+    Args:
+        from_vertices: (n, 3) float array of the pose at t = 0.
+        to_vertices: (n, 3) float array of the pose at t = 1 (same vertices, same faces).
+        faces: as for `deform`.
+        mc: exact metric-conformal interpolation: the length cross-ratio of every interior
+            edge blends geometrically and exactly, lcr_t / lcr_0 = (lcr_1 / lcr_0) ** t.
+        dim: "auto" (planar when both poses lie in the plane of the first), "2d"/2 or "3d"/3.
+        max_iters: iteration limit of each solve (>= 1).
+        tolerance: relative constraint tolerance (> 0).
+
+    Raises:
+        InvalidMeshError: a pose is not an (n, 3) array of finite floats, the poses differ in
+            size, or the mesh is unusable.
+        IncompatibleMeshesError: the poses are not related by a piecewise Möbius map (a
+            polygon face whose cross-ratios differ, a collapsed face, ...); the message names
+            the face, edge or vertex. It is an InvalidMeshError.
+        InvalidArgumentError: an option out of its range.
+    """
+
+    def __init__(
+        self,
+        from_vertices: Any,
+        to_vertices: Any,
+        faces: Any,
+        mc: bool = False,
+        dim: str | int = "auto",
+        max_iters: int = 200,
+        tolerance: float = 1e-10,
+    ) -> None:
+        source, target = _pose_pair(from_vertices, to_vertices)
+        indices, offsets = as_faces(faces)
+        self._mc = as_bool(mc, "mc")
+        dimension = as_dim(dim)
+        iterations = as_int(max_iters, "max_iters")
+        self._tolerance = as_real(tolerance, "tolerance", strict=True)
+        self._mesh = _native.Mesh(source, indices, offsets)
+        self._native = _native.Interpolator(
+            self._mesh, target, self._mc, dimension, iterations, self._tolerance
+        )
+
+    def at(
+        self, t: float, progress: ProgressCallback | None = None, check: bool = True
+    ) -> InterpolationResult:
+        """The pose at t: 0 gives from_vertices, 1 to_vertices, t < 0 or t > 1 extrapolate.
+
+        Args:
+            t: a finite number.
+            progress: called after every iteration of the solve with a dict as for `deform`;
+                returning False (any false value but None) cancels, an exception it raises
+                cancels and propagates.
+            check: raise on a failed or cancelled solve; False returns the result instead.
+
+        Raises:
+            InvalidArgumentError: t is not a finite number.
+            ConvergenceError: not converged (check=True); the result is in `.result`.
+            CancelledError: the callback cancelled (check=True); the result is in `.result`.
+        """
+        time = as_time(t)
+        if progress is not None and not callable(progress):
+            raise InvalidArgumentError(
+                f"progress must be callable or None, got {type(progress).__name__}"
+            )
+        raw = self._native.at(time, progress)
+        result = InterpolationResult(dimension=self.dimension, mc=self._mc, **raw)
+        if check:
+            _check_interpolation(result, self._tolerance)
+        return result
+
+    def __call__(self, t: float) -> np.ndarray:
+        """The (n, 3) float64 positions at t (`at(t).vertices`)."""
+        return self.at(t).vertices
+
+    @property
+    def dimension(self) -> str:
+        """ "2d" (complex-plane interpolation) or "3d" (quaternionic)."""
+        return self._native.dimension
+
+    @property
+    def mc(self) -> bool:
+        """True for exact metric-conformal interpolation."""
+        return self._mc
+
+    @property
+    def interior_edges(self) -> np.ndarray:
+        """(#I, 2) int64 (i, k) vertex pairs of the interior edges: the order of the errors."""
+        return self._mesh.interior_edges
+
+    @property
+    def error_modulus(self) -> np.ndarray:
+        """(#I,) modulus |Gamma| of the Möbius error per interior edge (log: the MC error)."""
+        return self._native.error_modulus
+
+    @property
+    def error_angle(self) -> np.ndarray:
+        """(#I,) angle arg(Gamma) in [0, pi] per interior edge (intersection-angle change)."""
+        return self._native.error_angle
+
+    @property
+    def extraction_seconds(self) -> float:
+        """Wall time of the extraction."""
+        return self._native.extraction_seconds
+
+    @property
+    def extraction_iterations(self) -> int:
+        """Iterations of the extraction (0 in 2D, where it is closed-form)."""
+        return self._native.extraction_iterations
+
+    def __repr__(self) -> str:
+        return (
+            f"<moebius.Interpolator of {self._mesh.num_vertices} vertices, "
+            f"{self.dimension}, mc={self._mc}>"
+        )
+
+
+def _check_interpolation(result: InterpolationResult, tolerance: float) -> None:
+    """Raises what `deform` raises for a cancelled or unconverged solve."""
+    done = f"{result.iterations} iteration" + ("" if result.iterations == 1 else "s")
+    if result.cancelled:
+        raise CancelledError(f"the solve at t={result.t:g} was cancelled after {done}", result)
+    if not result.converged:
+        raise ConvergenceError(
+            f"the reconstruction at t={result.t:g} did not converge in {done} (max constraint "
+            f"error {result.max_constraint_error:.3g}, tolerance {tolerance:g})",
+            result,
+        )
+
+
+def interpolate(
+    from_vertices: Any,
+    to_vertices: Any,
+    faces: Any,
+    t: Any,
+    mc: bool = False,
+    dim: str | int = "auto",
+    max_iters: int = 200,
+    tolerance: float = 1e-10,
+    check: bool = True,
+    progress: ProgressCallback | None = None,
+) -> InterpolationResult | list[InterpolationResult]:
+    """The pose at t between two poses of one mesh, with bounded conformal error.
+
+    Args:
+        from_vertices, to_vertices, faces, mc, dim, max_iters, tolerance: as for
+            `Interpolator`.
+        t: a finite number (t < 0 and t > 1 extrapolate), or a sequence of them: the
+            extraction is then done once for all.
+        check: raise on a failed solve; False returns the result(s) instead.
+        progress: as for `Interpolator.at`, called for every solve.
+
+    Returns:
+        An InterpolationResult for a number t, a list of them (in the order of t) for a
+        sequence.
+
+    Raises:
+        What `Interpolator` and `Interpolator.at` raise.
+    """
+    scalar = isinstance(t, numbers.Real) or (isinstance(t, np.ndarray) and t.ndim == 0)
+    if scalar:
+        times = [as_time(t)]
+    else:
+        if isinstance(t, (str, bytes)):
+            raise InvalidArgumentError(
+                f"t must be a finite number or a sequence of them, got {t!r}"
+            )
+        try:
+            values = list(t)
+        except TypeError:
+            raise InvalidArgumentError(
+                f"t must be a finite number or a sequence of them, got {type(t).__name__}"
+            ) from None
+        times = [as_time(value, f"t[{i}]") for i, value in enumerate(values)]
+    interpolator = Interpolator(
+        from_vertices, to_vertices, faces, mc=mc, dim=dim, max_iters=max_iters, tolerance=tolerance
+    )
+    results = [interpolator.at(time, progress=progress, check=check) for time in times]
+    return results[0] if scalar else results
+
+
 def _summary(values: np.ndarray, empty: float) -> tuple[float, float]:
     if values.size == 0:
         return empty, empty
@@ -435,9 +689,12 @@ def validate_pins(vertices: Any, faces: Any, pins: Any, targets: Any) -> tuple[n
 
 __all__ = [
     "DeformResult",
+    "InterpolationResult",
+    "Interpolator",
     "Mesh",
     "ObjData",
     "deform",
+    "interpolate",
     "is_planar",
     "max_pin_error",
     "measure",

@@ -7,6 +7,7 @@ from typing import Any
 __all__ = [
     "CancelledError",
     "ConvergenceError",
+    "IncompatibleMeshesError",
     "InvalidArgumentError",
     "InvalidMeshError",
     "InvalidPinsError",
@@ -22,6 +23,12 @@ class MoebiusError(Exception):
 
 class InvalidMeshError(MoebiusError, ValueError):
     """The mesh is unusable as given; the message names the face, edge or vertex."""
+
+
+class IncompatibleMeshesError(InvalidMeshError):
+    """Two poses are not related by a piecewise Möbius map (a polygon face whose cross-ratios
+    differ, a collapsed face, an edge whose Möbius error sits on the branch cut near -1); the
+    message names the face, edge or vertex."""
 
 
 class InvalidPinsError(MoebiusError, ValueError):
@@ -56,6 +63,7 @@ class CancelledError(ConvergenceError):
 for _cls in (
     MoebiusError,
     InvalidMeshError,
+    IncompatibleMeshesError,
     InvalidPinsError,
     InvalidArgumentError,
     ParseError,

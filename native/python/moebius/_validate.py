@@ -56,6 +56,20 @@ def as_positions(
     return np.ascontiguousarray(array, dtype=np.float64)
 
 
+def as_finite_positions(
+    value: Any, name: str, error: type[ValueError] = InvalidMeshError
+) -> np.ndarray:
+    """as_positions, and every value finite (the message names the first bad vertex)."""
+    array = as_positions(value, name, error=error)
+    bad = np.flatnonzero(~np.isfinite(array).all(axis=1))
+    if bad.size:
+        vertex = int(bad[0])
+        coordinate = next(float(c) for c in array[vertex] if not math.isfinite(c))
+        kind = "nan" if math.isnan(coordinate) else ("inf" if coordinate > 0 else "-inf")
+        raise error(f"{name}: vertex {vertex} has a non-finite coordinate ({kind})")
+    return array
+
+
 def _as_indices(array: np.ndarray, name: str, error: type[ValueError]) -> np.ndarray:
     """Converts an integer array to C-contiguous int64, rejecting values int64 cannot hold."""
     if array.dtype.kind not in _INT_KINDS:
@@ -255,6 +269,25 @@ def as_real(value: Any, name: str, minimum: float = 0.0, strict: bool = False) -
     if not math.isfinite(number) or number < minimum or (strict and number == minimum):
         raise InvalidArgumentError(f"{name} must be a finite number {bound}, got {value!r}")
     return number
+
+
+def as_time(value: Any, name: str = "t") -> float:
+    """Returns an interpolation parameter: any finite number (numpy scalars accepted)."""
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        value = value.item()
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise InvalidArgumentError(f"{name} must be a finite number, got {value!r}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise InvalidArgumentError(f"{name} must be a finite number, got {value!r}")
+    return number
+
+
+def as_bool(value: Any, name: str) -> bool:
+    """Returns a flag given as a bool (numpy bools accepted, numbers and strings not)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise InvalidArgumentError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
 
 
 def as_int(value: Any, name: str, minimum: int = 1, maximum: int = 2**31 - 1) -> int:
