@@ -15,6 +15,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <memory>
 #include <new>
 #include <set>
 #include <stdexcept>
@@ -23,6 +24,7 @@
 #include <vector>
 
 #include "moebius/deform.h"
+#include "moebius/interpolate.h"
 #include "moebius/io.h"
 #include "moebius/measures.h"
 #include "moebius/mesh.h"
@@ -53,6 +55,7 @@ std::string format(const char* pattern, double value) {
 std::string usage() {
   // The defaults shown are the library's, so the help cannot drift from the code.
   const moebius::DeformOptions defaults;
+  const moebius::InterpolationOptions interpolationDefaults;
   return std::string("moebius ") + kVersion +
          " - deform and measure meshes with piecewise Möbius transformations\n"
          "\n"
@@ -60,7 +63,8 @@ std::string usage() {
          "  moebius deform REST.obj PINS.csv -o OUT.obj [--mode amap|mc|iap] [--dim auto|2|3]\n"
          "          [--system auto|cv|ed] [--region-rings K] [--region FILE]\n"
          "          [--alpha-inv A] [--max-iters N] [--tolerance T] [--report REPORT.json]\n"
-         "  moebius interpolate A.obj B.obj -o OUT.obj --t T [--mc]      (T may be <0 or >1)\n"
+         "  moebius interpolate A.obj B.obj -o OUT.obj --t T[,T...] [--mc] [--dim auto|2|3]\n"
+         "          [--max-iters N] [--tolerance T] [--report REPORT.json]  (T may be <0 or >1)\n"
          "  moebius measure REST.obj DEFORMED.obj [--json]\n"
          "  moebius --help | --version\n"
          "\n"
@@ -99,8 +103,29 @@ std::string usage() {
          "  target position; blank lines and lines starting with # are skipped.\n"
          "\n"
          "interpolate: the shape at time T between A.obj (T = 0) and B.obj (T = 1), which must\n"
-         "have the same vertices and faces; --mc keeps it metric-conformal. Not available in\n"
-         "this build yet: the arguments are checked, then it exits with status 2.\n"
+         "have the same vertices and faces, with bounded conformal distortion; T < 0 and T > 1\n"
+         "extrapolate. OUT.obj keeps the vertex order, the polygon faces and the texture\n"
+         "coordinates of A.obj.\n"
+         "  -o OUT.obj          the interpolated mesh to write; with several T it must hold {t}\n"
+         "                      (replaced by T, as in out_{t}.obj) or {i} (the 0-based position\n"
+         "                      of T in the list)\n"
+         "  --t T[,T...]        the time, or a comma-separated list of times sharing one\n"
+         "                      extraction (--t 0,0.25,0.5 -o out_{i}.obj)\n"
+         "  --mc                exact metric-conformal: the length cross-ratios blend\n"
+         "                      geometrically, lcr_T / lcr_A = (lcr_B / lcr_A)^T\n"
+         "  --dim DIM           auto: planar when both shapes lie in the plane of A (default);\n"
+         "                      2: planar; 3: space\n"
+         "  --max-iters N       iteration limit of each solve, N >= 1 (default " +
+         std::to_string(interpolationDefaults.maxIterations) +
+         ")\n"
+         "  --tolerance T       relative constraint tolerance, T > 0 (default " +
+         format("%g", interpolationDefaults.tolerance) +
+         ")\n"
+         "  --report FILE       write a JSON report: t, iterations, seconds, converged, energy,\n"
+         "                      max_constraint_error (over all T), max_pin_error (null: no\n"
+         "                      pins), dimension, mc, the extraction's seconds and iterations\n"
+         "                      and one entry per T under \"samples\"; written even when a\n"
+         "                      solve does not converge.\n"
          "\n"
          "measure: conformal distortion of DEFORMED.obj against REST.obj (same vertices and\n"
          "faces): quasiconformal, metric-conformal and intersection-angle errors, concyclicity,\n"
@@ -110,7 +135,8 @@ std::string usage() {
          "  0  done\n"
          "  2  bad input or arguments; the message names the file, line or element, and no\n"
          "     output file is written\n"
-         "  3  the solver did not converge; OUT.obj is not written (the --report is)\n";
+         "  3  the solver did not converge; OUT.obj is not written (the --report is); with\n"
+         "     several T none is written\n";
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -676,34 +702,248 @@ int runDeform(const std::vector<std::string>& args) {
 // interpolate
 
 struct InterpolateRequest {
-  std::string firstPath, secondPath, outputPath;
-  double time = 0.0;
-  bool metricConformal = false;
+  std::string firstPath, secondPath, outputPattern, reportPath;
+  std::vector<double> times;
+  std::vector<std::string> outputPaths;  ///< one a time
+  moebius::InterpolationOptions options;
 };
 
-int runInterpolate(const std::vector<std::string>& args) {
-  const CommandLine line = parseCommandLine("interpolate", args, {"-o", "--t"}, {"--mc"});
-  if (line.help) {
-    std::fputs(usage().c_str(), stdout);
-    return kExitSuccess;
+/// The --t list: comma-separated finite numbers.
+std::vector<double> parseTimes(const std::string& text) {
+  std::vector<double> times;
+  std::size_t start = 0;
+  while (true) {
+    const std::size_t comma = text.find(',', start);
+    const std::string item =
+        text.substr(start, comma == std::string::npos ? std::string::npos : comma - start);
+    times.push_back(parseFiniteNumber("--t", item));
+    if (comma == std::string::npos) break;
+    start = comma + 1;
   }
+  return times;
+}
+
+/// `pattern` with every `key` replaced by `value`.
+std::string replaceAll(std::string pattern, const std::string& key, const std::string& value) {
+  for (std::size_t at = pattern.find(key); at != std::string::npos;
+       at = pattern.find(key, at + value.size())) {
+    pattern.replace(at, key.size(), value);
+  }
+  return pattern;
+}
+
+/// The output file of every time: {t} and {i} in the pattern replaced by the time and its
+/// position; several times need one of them, and no two times may share a file.
+std::vector<std::string> outputPaths(const std::string& pattern, const std::vector<double>& times) {
+  const bool hasPlaceholder =
+      pattern.find("{t}") != std::string::npos || pattern.find("{i}") != std::string::npos;
+  if (times.size() > 1 && !hasPlaceholder) {
+    throw UsageError("-o needs {t} or {i} in the file name when --t lists several times (" +
+                     std::to_string(times.size()) + " given), e.g. -o out_{t}.obj");
+  }
+  std::vector<std::string> paths;
+  std::map<std::string, std::size_t> seen;
+  for (std::size_t i = 0; i < times.size(); ++i) {
+    const std::string path =
+        replaceAll(replaceAll(pattern, "{t}", format("%g", times[i])), "{i}", std::to_string(i));
+    const auto [found, inserted] = seen.emplace(path, i);
+    if (!inserted) {
+      throw UsageError("--t values " + std::to_string(found->second) + " (" +
+                       format("%g", times[found->second]) + ") and " + std::to_string(i) + " (" +
+                       format("%g", times[i]) + ") would both write " + path + "; use {i} in -o");
+    }
+    paths.push_back(path);
+  }
+  return paths;
+}
+
+InterpolateRequest parseInterpolateRequest(const CommandLine& line) {
   requirePositionals("interpolate", line, 2, "A.obj and B.obj");
   InterpolateRequest request;
   request.firstPath = line.positionals[0];
   request.secondPath = line.positionals[1];
-  request.outputPath = requireValue("interpolate", line, "-o", "OUT.obj");
-  request.time = parseFiniteNumber("--t", requireValue("interpolate", line, "--t", "T"));
-  request.metricConformal = line.flag("--mc");
+  request.outputPattern = requireValue("interpolate", line, "-o", "OUT.obj");
+  request.times = parseTimes(requireValue("interpolate", line, "--t", "T"));
+  request.outputPaths = outputPaths(request.outputPattern, request.times);
+  request.options.metricConformal = line.flag("--mc");
+  if (const std::string* report = line.value("--report")) request.reportPath = *report;
+  if (const std::string* dim = line.value("--dim")) {
+    request.options.dimension = parseDimension(*dim);
+  }
+  if (const std::string* iterations = line.value("--max-iters")) {
+    request.options.maxIterations = parseInteger("--max-iters", *iterations, 1);
+  }
+  if (const std::string* tolerance = line.value("--tolerance")) {
+    request.options.tolerance = parseFiniteNumber("--tolerance", *tolerance);
+    if (request.options.tolerance <= 0.0) {
+      throw UsageError("--tolerance must be > 0, got '" + *tolerance + "'");
+    }
+  }
+  return request;
+}
+
+/// Largest |log|Gamma|| (the MC error of the pair) and largest angle of the Möbius errors.
+std::pair<double, double> errorPeaks(const moebius::Interpolator& interpolator) {
+  const moebius::Vector modulus = interpolator.errorModulus();
+  const moebius::Vector angle = interpolator.errorAngle();
+  double logModulus = 0.0;
+  for (Index e = 0; e < modulus.size(); ++e) {
+    logModulus = std::max(logModulus, std::abs(std::log(modulus[e])));
+  }
+  return {logModulus, angle.size() == 0 ? 0.0 : angle.maxCoeff()};
+}
+
+std::string interpolateReport(const InterpolateRequest& request, const moebius::PolygonMesh& mesh,
+                              const moebius::Interpolator& interpolator,
+                              const std::vector<moebius::InterpolationResult>& results) {
+  bool converged = true;
+  long long iterations = 0;
+  double seconds = 0.0;
+  double energy = 0.0;
+  double constraintError = 0.0;
+  std::string samples = "[";
+  for (std::size_t s = 0; s < results.size(); ++s) {
+    const moebius::InterpolationResult& result = results[s];
+    converged = converged && result.converged;
+    iterations += result.iterations;
+    seconds += result.seconds;
+    energy = std::max(energy, result.energy);
+    constraintError = std::max(constraintError, result.maxConstraintError);
+    JsonObject entry;
+    entry.number("t", result.t)
+        .string("output", request.outputPaths[s])
+        .boolean("converged", result.converged)
+        .integer("iterations", result.iterations)
+        .number("seconds", result.seconds)
+        .number("energy", result.energy)
+        .number("max_constraint_error", result.maxConstraintError);
+    samples += (s == 0 ? "\n    " : ",\n    ") + entry.render(false);
+  }
+  samples += results.empty() ? "]" : "\n  ]";
+  std::string times;
+  if (request.times.size() == 1) {
+    times = jsonNumber(request.times[0]);
+  } else {
+    times = "[";
+    for (std::size_t s = 0; s < request.times.size(); ++s) {
+      times += (s == 0 ? "" : ", ") + jsonNumber(request.times[s]);
+    }
+    times += "]";
+  }
+  const auto [logModulus, angle] = errorPeaks(interpolator);
+  const moebius::InterpolationOptions& options = request.options;
+  JsonObject report;
+  report.string("moebius_version", kVersion)
+      .string("from", request.firstPath)
+      .string("to", request.secondPath)
+      .string("output", request.outputPattern)
+      .boolean("mc", options.metricConformal)
+      .string("dimension", interpolator.dimension() == moebius::Dimension::Space ? "3d" : "2d")
+      .integer("vertices", mesh.numVertices())
+      .integer("faces", mesh.numFaces())
+      .integer("interior_edges", static_cast<long long>(mesh.interiorFlaps().size()))
+      .raw("t", times)
+      .boolean("converged", converged)
+      .integer("iterations", iterations)
+      .number("seconds", seconds)
+      .number("energy", energy)
+      .number("max_constraint_error", constraintError)
+      // null: interpolation has no pins.
+      .raw("max_pin_error", "null")
+      .number("tolerance", options.tolerance)
+      .integer("max_iterations", options.maxIterations)
+      .number("extraction_seconds", interpolator.extractionSeconds())
+      .integer("extraction_iterations", interpolator.extractionIterations())
+      .number("error_log_modulus_max", logModulus)
+      .number("error_angle_max", angle)
+      .raw("samples", samples);
+  return report.render(true);
+}
+
+int runInterpolate(const std::vector<std::string>& args) {
+  const CommandLine line =
+      parseCommandLine("interpolate", args,
+                       {"-o", "--t", "--dim", "--max-iters", "--tolerance", "--report"}, {"--mc"});
+  if (line.help) {
+    std::fputs(usage().c_str(), stdout);
+    return kExitSuccess;
+  }
+  const InterpolateRequest request = parseInterpolateRequest(line);
   requireInputFile(request.firstPath);
   requireInputFile(request.secondPath);
-  requireOutputDirectory(request.outputPath);
+  for (const std::string& path : request.outputPaths) requireOutputDirectory(path);
+  if (!request.reportPath.empty()) requireOutputDirectory(request.reportPath);
 
   const moebius::ObjMesh first = moebius::readObj(request.firstPath);
   const moebius::ObjMesh second = moebius::readObj(request.secondPath);
   requireSameMesh(first, request.firstPath, second, request.secondPath);
-  buildMesh(first, request.firstPath);
+  const moebius::PolygonMesh mesh = buildMesh(first, request.firstPath);
   buildMesh(second, request.secondPath);
-  throw moebius::UnsupportedError("interpolation is not available in this build yet");
+
+  // The library names the face, edge or vertex; the prefix names the pair of files.
+  const std::string pair = request.firstPath + " -> " + request.secondPath + ": ";
+  std::unique_ptr<moebius::Interpolator> interpolator;
+  std::vector<moebius::InterpolationResult> results;
+  try {
+    interpolator = std::make_unique<moebius::Interpolator>(mesh, second.positions, request.options);
+    for (const double t : request.times) results.push_back(interpolator->at(t));
+  } catch (const moebius::IncompatibleMeshesError& error) {
+    throw moebius::IncompatibleMeshesError(pair + error.what());
+  } catch (const moebius::InvalidMeshError& error) {
+    throw moebius::InvalidMeshError(pair + error.what());
+  } catch (const moebius::InvalidArgumentError& error) {
+    throw moebius::InvalidArgumentError(pair + error.what());
+  } catch (const moebius::UnsupportedError& error) {
+    throw moebius::UnsupportedError(pair + error.what());
+  }
+
+  const bool writeReport = !request.reportPath.empty();
+  if (writeReport) {
+    writeFileAtomically(request.reportPath,
+                        interpolateReport(request, mesh, *interpolator, results));
+  }
+  const auto failed =
+      std::find_if(results.begin(), results.end(),
+                   [](const moebius::InterpolationResult& result) { return !result.converged; });
+  if (failed != results.end()) {
+    const std::string reportNote = writeReport ? "; report in " + request.reportPath : "";
+    const std::string notWritten =
+        results.size() == 1
+            ? request.outputPaths[0] + " was not written"
+            : "none of the " + std::to_string(results.size()) + " output files was written";
+    std::fprintf(
+        stderr,
+        "moebius: error: the solver did not converge at t = %s in %d iteration%s (max "
+        "constraint error %s, tolerance %s); %s%s\n",
+        format("%g", failed->t).c_str(), failed->iterations, failed->iterations == 1 ? "" : "s",
+        format("%.3g", failed->maxConstraintError).c_str(),
+        format("%g", request.options.tolerance).c_str(), notWritten.c_str(), reportNote.c_str());
+    return kExitNotConverged;
+  }
+  std::size_t written = 0;
+  try {
+    for (; written < results.size(); ++written) {
+      moebius::writeObj(request.outputPaths[written], first, results[written].positions);
+    }
+  } catch (...) {
+    // Nothing is written on error: neither the files before the failed one nor the report.
+    for (std::size_t s = 0; s < written; ++s) std::remove(request.outputPaths[s].c_str());
+    if (writeReport) std::remove(request.reportPath.c_str());
+    throw;
+  }
+  std::string kind = interpolator->dimension() == moebius::Dimension::Space ? "3D" : "2D";
+  if (request.options.metricConformal) kind += ", mc";
+  std::printf("interpolated %lld vertices (%s), extraction %.3f s\n",
+              static_cast<long long>(mesh.numVertices()), kind.c_str(),
+              interpolator->extractionSeconds());
+  for (std::size_t s = 0; s < results.size(); ++s) {
+    const moebius::InterpolationResult& result = results[s];
+    std::printf("  t = %s: %d iteration%s, %.3f s, max constraint error %s -> %s\n",
+                format("%g", result.t).c_str(), result.iterations,
+                result.iterations == 1 ? "" : "s", result.seconds,
+                format("%.3g", result.maxConstraintError).c_str(), request.outputPaths[s].c_str());
+  }
+  return kExitSuccess;
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -774,10 +774,162 @@ def test_measure_different_face(tmp_path, grid):
 # --- interpolate -------------------------------------------------------------------------------
 
 
-def test_interpolate_not_available(tmp_path, grid):
+def bbox_diagonal(vertices):
+    lows = [min(v[axis] for v in vertices) for axis in range(3)]
+    highs = [max(v[axis] for v in vertices) for axis in range(3)]
+    return math.dist(lows, highs)
+
+
+def max_deviation(first, second):
+    assert len(first) == len(second)
+    return max(
+        abs(a - b) for p, q in zip(first, second, strict=True) for a, b in zip(p, q, strict=True)
+    )
+
+
+@pytest.fixture
+def grid_pair(tmp_path):
+    """A textured grid and its deformation by the CLI (three corners held, one dragged)."""
+    rest = write_grid(tmp_path / "a.obj", texcoords=True)
+    top_right = GRID_VERTICES - 1
+    pins = write_pins(
+        tmp_path / "pair_pins.csv",
+        [
+            (0, (0.0, 0.0, 0.0)),
+            (GRID_CELLS, (6.0, 0.0, 0.0)),
+            (top_right - GRID_CELLS, (0.0, 6.0, 0.0)),
+            (top_right, (7.0, 6.5, 0.0)),
+        ],
+    )
+    moved = tmp_path / "b.obj"
+    done = run("deform", rest, pins, "-o", moved)
+    assert done.returncode == 0, done.stderr
+    return rest, moved
+
+
+@pytest.fixture
+def sphere_pair(tmp_path, sphere, sphere_pull):
+    moved = tmp_path / "sphere_b.obj"
+    done = run("deform", sphere, sphere_pull, "-o", moved)
+    assert done.returncode == 0, done.stderr
+    return sphere, moved
+
+
+@pytest.mark.parametrize("pair", ["grid_pair", "sphere_pair"])
+def test_interpolate_reproduces_the_end_poses(tmp_path, pair, request):
+    first, second = request.getfixturevalue(pair)
+    a_vertices, a_texcoords, a_faces = read_obj(first)
+    b_vertices = read_obj(second)[0]
+    scale = bbox_diagonal(a_vertices)
+    for t, expected in (("0", a_vertices), ("1", b_vertices)):
+        for mc in ([], ["--mc"]):
+            out = tmp_path / f"out_{t}.obj"
+            done = run("interpolate", first, second, "-o", out, "--t", t, *mc)
+            assert done.returncode == 0, done.stderr
+            vertices, texcoords, faces = read_obj(out)
+            assert max_deviation(vertices, expected) <= 1e-8 * scale, (t, mc)
+            # A's vertex order, faces and texture coordinates.
+            assert texcoords == a_texcoords and faces == a_faces
+
+
+def test_interpolate_keeps_texture_coordinates(tmp_path, grid_pair):
+    out = tmp_path / "half.obj"
+    done = run("interpolate", *grid_pair, "-o", out, "--t", "0.5")
+    assert done.returncode == 0, done.stderr
+    assert "t = 0.5" in done.stdout and str(out) in done.stdout
+    _, a_texcoords, a_faces = read_obj(grid_pair[0])
+    vertices, texcoords, faces = read_obj(out)
+    assert len(vertices) == GRID_VERTICES and len(texcoords) == GRID_VERTICES
+    assert texcoords == a_texcoords
+    assert face_indices(faces) == face_indices(a_faces)
+    assert all(corner[1] is not None for face in face_indices(faces) for corner in face)
+
+
+@pytest.mark.parametrize("t", ["-0.5", "1.5"])
+def test_interpolate_extrapolates(tmp_path, grid_pair, t):
+    out = tmp_path / "far.obj"
+    done = run("interpolate", *grid_pair, "-o", out, "--t", t)
+    assert done.returncode == 0, done.stderr
+    vertices = read_obj(out)[0]
+    assert len(vertices) == GRID_VERTICES
+    assert all(math.isfinite(c) for v in vertices for c in v)
+    for end in grid_pair:
+        assert max_deviation(vertices, read_obj(end)[0]) > 0.01
+
+
+def test_interpolate_several_times_share_one_run(tmp_path, grid_pair):
+    done = run("interpolate", *grid_pair, "-o", tmp_path / "seq_{i}.obj", "--t", "0,0.25,1.5")
+    assert done.returncode == 0, done.stderr
+    for i, t in enumerate(("0", "0.25", "1.5")):
+        single = tmp_path / f"single_{i}.obj"
+        assert run("interpolate", *grid_pair, "-o", single, "--t", t).returncode == 0
+        assert max_deviation(read_obj(tmp_path / f"seq_{i}.obj")[0], read_obj(single)[0]) < 1e-9
+    done = run("interpolate", *grid_pair, "-o", tmp_path / "at_{t}.obj", "--t=-0.5,0.5")
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "at_-0.5.obj").is_file() and (tmp_path / "at_0.5.obj").is_file()
+
+
+def test_interpolate_several_times_need_a_pattern(tmp_path, grid_pair):
     out = tmp_path / "out.obj"
-    result = run("interpolate", grid, grid, "-o", out, "--t", "-0.5", "--mc")
-    assert_bad_input(result, "not available", output=out)
+    result = run("interpolate", *grid_pair, "-o", out, "--t", "0,1")
+    assert_bad_input(result, "{t}", "{i}", output=out)
+    result = run("interpolate", *grid_pair, "-o", tmp_path / "o_{t}.obj", "--t", "1,1.0")
+    assert_bad_input(result, "o_1.obj", "{i}")
+    assert not (tmp_path / "o_1.obj").exists()
+    assert_bad_input(run("interpolate", *grid_pair, "-o", out, "--t", "0.5,"), "--t", output=out)
+
+
+def test_interpolate_report(tmp_path, grid_pair):
+    out, report = tmp_path / "half.obj", tmp_path / "report.json"
+    done = run("interpolate", *grid_pair, "-o", out, "--t", "0.5", "--mc", "--report", report)
+    assert done.returncode == 0, done.stderr
+    data = json.loads(report.read_text())
+    for key in ("iterations", "seconds", "converged", "energy", "max_constraint_error"):
+        assert key in data, key
+    assert "max_pin_error" in data and data["max_pin_error"] is None
+    assert data["converged"] is True and data["t"] == 0.5 and data["mc"] is True
+    assert data["dimension"] == "2d" and data["vertices"] == GRID_VERTICES
+    assert data["faces"] == GRID_FACES and data["extraction_iterations"] == 0
+    assert data["extraction_seconds"] >= 0 and data["max_constraint_error"] <= 1e-10
+    assert data["from"] == str(grid_pair[0]) and data["to"] == str(grid_pair[1])
+    assert data["error_log_modulus_max"] > 0 and data["error_angle_max"] >= 0
+    (sample,) = data["samples"]
+    assert sample["t"] == 0.5 and sample["output"] == str(out) and sample["converged"]
+    assert sample["iterations"] == data["iterations"]
+    several = tmp_path / "several.json"
+    done = run(
+        "interpolate", *grid_pair, "-o", tmp_path / "s{i}.obj", "--t", "0,1", "--report", several
+    )
+    assert done.returncode == 0, done.stderr
+    data = json.loads(several.read_text())
+    assert data["t"] == [0, 1] and [s["t"] for s in data["samples"]] == [0, 1]
+    assert [s["output"] for s in data["samples"]] == [str(tmp_path / f"s{i}.obj") for i in (0, 1)]
+    assert data["iterations"] == sum(s["iterations"] for s in data["samples"])
+
+
+def test_interpolate_space_pair(tmp_path, sphere_pair):
+    report = tmp_path / "report.json"
+    out = tmp_path / "half.obj"
+    done = run("interpolate", *sphere_pair, "-o", out, "--t", "0.5", "--report", report)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(report.read_text())["dimension"] == "3d"
+    assert "3D" in done.stdout
+    result = run("interpolate", *sphere_pair, "-o", out, "--t", "0.5", "--dim", "2")
+    assert result.returncode == 2 and "error" in result.stderr
+
+
+def test_interpolate_not_converged_exits_three(tmp_path, sphere_pair):
+    out, report = tmp_path / "out_{i}.obj", tmp_path / "report.json"
+    arguments = ["--t", "0.25,0.5", "--mc", "--max-iters", "1", "--report", report]
+    done = run("interpolate", *sphere_pair, "-o", out, *arguments)
+    if done.returncode == 0:
+        pytest.skip("one iteration was enough for this pair")
+    assert done.returncode == 3, done.stderr
+    assert "did not converge" in done.stderr
+    assert not list(tmp_path.glob("out_*.obj"))
+    data = json.loads(report.read_text())
+    assert data["converged"] is False
+    assert not all(sample["converged"] for sample in data["samples"])
 
 
 def test_interpolate_bad_time(tmp_path, grid):
@@ -794,5 +946,76 @@ def test_interpolate_checks_the_meshes(tmp_path, grid):
     other = write_obj(tmp_path / "other.obj", grid_vertices()[:-1], grid_triangles()[:-2])
     out = tmp_path / "out.obj"
     result = run("interpolate", grid, other, "-o", out, "--t", "0.5")
-    assert_bad_input(result, "other.obj", output=out)
+    assert_bad_input(result, "other.obj", "vertices", output=out)
     assert "not available" not in result.stderr
+
+
+def test_interpolate_needs_the_same_faces(tmp_path, grid):
+    faces = grid_triangles()
+    faces[5] = (faces[5][0], faces[5][2], faces[5][1])
+    other = write_obj(tmp_path / "other.obj", grid_vertices(), faces)
+    out = tmp_path / "out.obj"
+    assert_bad_input(
+        run("interpolate", grid, other, "-o", out, "--t", "0.5"), "other.obj", "face 5", output=out
+    )
+
+
+@pytest.mark.parametrize("value", ["nan", "inf"])
+def test_interpolate_rejects_non_finite_positions(tmp_path, grid, value):
+    text = (tmp_path / "grid.obj").read_text().replace("v 1.0 0.0 0.0", f"v {value} 0.0 0.0", 1)
+    other = tmp_path / "other.obj"
+    other.write_text(text)
+    out = tmp_path / "out.obj"
+    assert_bad_input(
+        run("interpolate", grid, other, "-o", out, "--t", "0.5"), "other.obj", output=out
+    )
+
+
+def test_interpolate_rejects_a_collapsed_face(tmp_path, grid):
+    vertices = grid_vertices()
+    a, b, c = grid_triangles()[8]
+    vertices[b] = vertices[c] = vertices[a]
+    other = write_obj(tmp_path / "other.obj", vertices, grid_triangles())
+    out = tmp_path / "out.obj"
+    result = run("interpolate", grid, other, "-o", out, "--t", "0.5")
+    assert_bad_input(result, "other.obj", output=out)
+    assert any(word in result.stderr for word in ("face", "edge", "vertex")), result.stderr
+
+
+def test_interpolate_rejects_polygons_that_are_no_moebius_images(tmp_path):
+    side = 4
+    vertices = [(float(i), float(j), 0.0) for j in range(side) for i in range(side)]
+    quads = [
+        (j * side + i, j * side + i + 1, (j + 1) * side + i + 1, (j + 1) * side + i)
+        for j in range(side - 1)
+        for i in range(side - 1)
+    ]
+    first = write_obj(tmp_path / "a.obj", vertices, quads)
+    moved = list(vertices)
+    moved[5] = (1.12, 1.07, 0.0)
+    second = write_obj(tmp_path / "b.obj", moved, quads)
+    out = tmp_path / "out.obj"
+    result = run("interpolate", first, second, "-o", out, "--t", "0.5")
+    assert_bad_input(result, "a.obj", "b.obj", "face", output=out)
+
+
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [("--dim", "4"), ("--max-iters", "0"), ("--tolerance", "0"), ("--tolerance", "nan")],
+)
+def test_interpolate_bad_option_value(tmp_path, grid, option, value):
+    out = tmp_path / "out.obj"
+    result = run("interpolate", grid, grid, "-o", out, "--t", "0.5", option, value)
+    assert_bad_input(result, option, output=out)
+
+
+def test_interpolate_missing_output_directory(tmp_path, grid):
+    out = tmp_path / "missing" / "out.obj"
+    assert_bad_input(run("interpolate", grid, grid, "-o", out, "--t", "0.5"), "missing")
+
+
+def test_help_documents_interpolate():
+    text = run("--help").stdout
+    for fragment in ("interpolate A.obj B.obj", "--t T[,T...]", "{t}", "{i}", "--mc", "T > 1"):
+        assert fragment in text, fragment
+    assert "not available" not in text
