@@ -30,15 +30,15 @@ MODES = {"AMAP": "amap", "MC": "mc", "IAP": "iap"}
 DIMENSIONS = {"AUTO": "auto", "PLANAR": "2d", "SURFACE": "3d"}
 
 Interpolate = Callable[[np.ndarray, np.ndarray, Any, float, bool], np.ndarray]
-"""(from positions, to positions, faces, t, exact MC) -> (n, 3) positions at t."""
+"""(from positions, to positions, faces, t, exact MC) -> (n, 3) positions at t.
+
+One that also has `sampler(from positions, to positions, faces, exact MC)`, returning a
+t -> positions callable, lets `inbetween_shapes` prepare a pair of poses once for all samples
+(`LibraryInterpolation` does: one extraction a plan)."""
 
 
 class AddonError(Exception):
     """A setup problem the add-on finds itself; the message is written for the artist."""
-
-
-class InterpolationUnavailableError(AddonError):
-    """The moebius library of this build has no interpolation yet."""
 
 
 def polygons(loop_vertices: Any, loop_starts: Any, loop_totals: Any) -> moebius.Polygons:
@@ -252,31 +252,57 @@ def heat_colors(values: np.ndarray, full_scale: float) -> np.ndarray:
     return colors
 
 
-def interpolation_available() -> bool:
-    """True when the moebius library has `interpolate`."""
-    return callable(getattr(moebius, "interpolate", None))
+class LibraryInterpolation:
+    """The library's interpolation of two poses, an `Interpolate` with a `sampler`.
 
-
-def library_interpolator() -> Interpolate:
-    """The library's interpolation of two poses, as an `Interpolate` callable.
-
-    It calls `moebius.interpolate(from_co, to_co, faces, t, mc=exact_mc)`, which returns the
-    (n, 3) positions at t (t may lie outside [0, 1]) or a result whose `.vertices` are.
-
-    Raises:
-        InterpolationUnavailableError: the library has no interpolation yet.
+    Calling it interpolates one t; `sampler` builds one moebius.Interpolator (the extraction)
+    that every t of a plan then reuses.
     """
-    interpolate = getattr(moebius, "interpolate", None)
-    if interpolate is None:
-        raise InterpolationUnavailableError(
-            "interpolation is not available in this build of the moebius library"
+
+    def __init__(
+        self, dimension: str = "AUTO", max_iters: int = 200, tolerance: float = 1e-10
+    ) -> None:
+        self.dimension = dimension
+        self.max_iters = max_iters
+        self.tolerance = tolerance
+
+    def sampler(
+        self, from_co: np.ndarray, to_co: np.ndarray, faces: Any, exact_mc: bool
+    ) -> Callable[[float], np.ndarray]:
+        """The (n, 3) positions at any t (t may lie outside [0, 1]) of this pair of poses.
+
+        Raises:
+            moebius.MoebiusError: the library rejects the poses (IncompatibleMeshesError when
+                they are not related by a piecewise Möbius map) or a solve fails.
+        """
+        interpolator = moebius.Interpolator(
+            from_co,
+            to_co,
+            faces,
+            mc=bool(exact_mc),
+            dim=DIMENSIONS[self.dimension],
+            max_iters=self.max_iters,
+            tolerance=self.tolerance,
         )
+        return lambda t: np.asarray(interpolator(t), dtype=np.float64)
 
-    def run(from_co: np.ndarray, to_co: np.ndarray, faces: Any, t: float, exact_mc: bool):
-        result = interpolate(from_co, to_co, faces, t, mc=exact_mc)
-        return np.asarray(getattr(result, "vertices", result), dtype=np.float64)
+    def __call__(
+        self, from_co: np.ndarray, to_co: np.ndarray, faces: Any, t: float, exact_mc: bool
+    ) -> np.ndarray:
+        return self.sampler(from_co, to_co, faces, exact_mc)(t)
 
-    return run
+
+def library_interpolator(
+    dimension: str = "AUTO", max_iters: int = 200, tolerance: float = 1e-10
+) -> LibraryInterpolation:
+    """The library's interpolation with the add-on's setting names.
+
+    Args:
+        dimension: "AUTO", "PLANAR" or "SURFACE".
+        max_iters: iteration limit of each solve.
+        tolerance: relative constraint tolerance.
+    """
+    return LibraryInterpolation(dimension, max_iters, tolerance)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -322,13 +348,33 @@ def inbetween_shapes(
     plan: list[Sample],
     exact_mc: bool,
     interpolate: Interpolate,
+    done: Callable[[int], Any] | None = None,
 ) -> list[np.ndarray]:
     """The shape at every sample of the plan, from `interpolate` (e.g. library_interpolator()).
 
+    An `interpolate` with a `sampler` prepares the pair once (the library's extraction), and
+    every sample reuses it.
+
+    Args:
+        done: called with the number of shapes made so far after each one (progress).
+
     Raises:
-        moebius.MoebiusError: the interpolation rejects the input.
+        moebius.MoebiusError: the interpolation rejects the input or a solve fails.
     """
-    return [interpolate(from_co, to_co, faces, sample.t, exact_mc) for sample in plan]
+    sampler = getattr(interpolate, "sampler", None)
+    if sampler is not None:
+        at = sampler(from_co, to_co, faces, exact_mc)
+    else:
+
+        def at(t: float) -> np.ndarray:
+            return interpolate(from_co, to_co, faces, t, exact_mc)
+
+    shapes = []
+    for sample in plan:
+        shapes.append(np.asarray(at(sample.t), dtype=np.float64))
+        if done is not None:
+            done(len(shapes))
+    return shapes
 
 
 def keyframes(plan: list[Sample]) -> list[list[tuple[float, float]]]:

@@ -205,8 +205,12 @@ class MOEBIUS_OT_interpolate(_MeshOperator, bpy.types.Operator):
     bl_label = "Interpolate"
 
     def run(self, context, obj):
-        interpolate = core.library_interpolator()
         settings = obj.moebius
+        interpolate = core.library_interpolator(
+            dimension=settings.dimension,
+            max_iters=settings.max_iters,
+            tolerance=settings.tolerance,
+        )
         key = obj.data.shape_keys
         if key is None:
             raise core.AddonError(f"'{obj.name}' has no shape keys to interpolate between")
@@ -227,14 +231,21 @@ class MOEBIUS_OT_interpolate(_MeshOperator, bpy.types.Operator):
             settings.interp_frame_start,
             settings.interp_frame_end,
         )
-        shapes = core.inbetween_shapes(
-            blender_data.read_vectors(ends[0].data),
-            blender_data.read_vectors(ends[1].data),
-            blender_data.mesh_faces(obj.data),
-            plan,
-            settings.interp_exact_mc,
-            interpolate,
-        )
+        window_manager = context.window_manager
+        window_manager.progress_begin(0, len(plan))
+        try:
+            # One extraction for the pair, then one solve per sample.
+            shapes = core.inbetween_shapes(
+                blender_data.read_vectors(ends[0].data),
+                blender_data.read_vectors(ends[1].data),
+                blender_data.mesh_faces(obj.data),
+                plan,
+                settings.interp_exact_mc,
+                interpolate,
+                done=window_manager.progress_update,
+            )
+        finally:
+            window_manager.progress_end()
         names = self.write_keys(obj, ends[0].name, ends[1].name, shapes)
         self.keyframe(key, names, core.keyframes(plan))
         return (

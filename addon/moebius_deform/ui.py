@@ -125,8 +125,6 @@ class MOEBIUS_PT_interpolate(_Panel, bpy.types.Panel):
         sub = col.column(align=True)
         sub.prop(settings, "interp_frame_start", text="Frame Start")
         sub.prop(settings, "interp_frame_end", text="End")
-        if not core.interpolation_available():
-            col.label(text="Not available in this build", icon="ERROR")
         layout.operator("moebius.interpolate", icon="KEYFRAME")
 
 

@@ -105,6 +105,11 @@ def linear_blend(from_co, to_co, faces, t, exact_mc):
     return (1.0 - t) * np.asarray(from_co) + t * np.asarray(to_co)
 
 
+def stand_in(**settings):
+    """Replaces core.library_interpolator in tests: the linear blend, whatever the settings."""
+    return linear_blend
+
+
 def skip_unless_3d() -> None:
     """Skips when the library cannot solve 3D yet (UnsupportedError on a small sphere)."""
     moebius = library()

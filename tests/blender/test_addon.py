@@ -388,17 +388,6 @@ def _poses():
     return harness.open_sample("poses.blend", "Strip")
 
 
-def test_interpolation_reports_when_unavailable_and_changes_nothing():
-    if harness.core().interpolation_available():
-        raise unittest.SkipTest("the library has interpolation")
-    obj = _poses()
-    before = harness.snapshot(obj)
-    harness.expect_error(
-        bpy.ops.moebius.interpolate, "interpolation is not available in this build"
-    )
-    harness.assert_unchanged(before, harness.snapshot(obj))
-
-
 def _check_inbetweens(obj, interpolate):
     """In-between keys, their keyframes and the played mesh match the interpolation."""
     core = harness.core()
@@ -439,7 +428,7 @@ def test_interpolation_keys_and_keyframes_with_a_stand_in():
     core = harness.core()
     obj = _poses()
     settings = obj.moebius
-    with harness.patched(core, "library_interpolator", lambda: harness.linear_blend):
+    with harness.patched(core, "library_interpolator", harness.stand_in):
         assert bpy.ops.moebius.interpolate() == {"FINISHED"}
         plan, names = _check_inbetweens(obj, harness.linear_blend)
         assert len(names) == 9 and plan[4].frame == 25 and plan[4].t == 0.5
@@ -484,7 +473,7 @@ def test_interpolation_bad_setups_change_nothing():
         (empty_range, "t range"),
         (backwards_frames, "frame range"),
     ]
-    with harness.patched(core, "library_interpolator", lambda: harness.linear_blend):
+    with harness.patched(core, "library_interpolator", harness.stand_in):
         for setup, fragment in cases:
             obj = _poses()
             setup(obj.moebius)
@@ -496,15 +485,63 @@ def test_interpolation_bad_setups_change_nothing():
         harness.expect_error(bpy.ops.moebius.interpolate, "has no shape keys")
 
 
+def _library_interpolation(settings):
+    """The interpolation the operator makes for these settings."""
+    return harness.core().library_interpolator(
+        dimension=settings.dimension, max_iters=settings.max_iters, tolerance=settings.tolerance
+    )
+
+
 def test_interpolation_with_the_library():
     core = harness.core()
-    if not core.interpolation_available():
-        raise unittest.SkipTest("the library has no interpolation yet")
     for exact_mc in (False, True):
         obj = _poses()
-        obj.moebius.interp_exact_mc = exact_mc
+        settings = obj.moebius
+        settings.interp_exact_mc = exact_mc
+        settings.interp_t0, settings.interp_t1 = -0.25, 1.25
+        settings.interp_steps = 6
         assert bpy.ops.moebius.interpolate() == {"FINISHED"}
-        _check_inbetweens(obj, core.library_interpolator())
+        plan, names = _check_inbetweens(obj, _library_interpolation(settings))
+        assert [s.t for s in plan] == [-0.25, 0.0, 0.25, 0.5, 0.75, 1.0, 1.25]
+        # t = 0 and t = 1 give the end keys back; the extrapolated ends are new shapes.
+        pose_a, pose_b = harness.key_co(obj, "PoseA"), harness.key_co(obj, "PoseB")
+        assert np.abs(harness.key_co(obj, names[1]) - pose_a).max() < F32 * 5
+        assert np.abs(harness.key_co(obj, names[5]) - pose_b).max() < F32 * 5
+        for name in (names[0], names[-1]):
+            shape = harness.key_co(obj, name)
+            assert np.isfinite(shape).all()
+            assert np.abs(shape - pose_a).max() > 0.01 and np.abs(shape - pose_b).max() > 0.01
+        keys = obj.data.shape_keys.key_blocks
+        assert sum(core.is_inbetween(k.name, "PoseA", "PoseB") for k in keys) == 7
+
+
+def test_interpolation_extracts_once_for_all_samples():
+    moebius = harness.library()
+    made = []
+    original = moebius.Interpolator
+
+    def counting(*args, **kwargs):
+        made.append(kwargs)
+        return original(*args, **kwargs)
+
+    obj = _poses()
+    with harness.patched(moebius, "Interpolator", counting):
+        assert bpy.ops.moebius.interpolate() == {"FINISHED"}
+    assert len(made) == 1, made
+    assert made[0]["mc"] is False and made[0]["max_iters"] == obj.moebius.max_iters
+    _check_inbetweens(obj, _library_interpolation(obj.moebius))
+
+
+def test_interpolation_of_incompatible_poses_changes_nothing():
+    obj = _poses()
+    keys = obj.data.shape_keys.key_blocks
+    pose_b = harness.key_co(obj, "PoseB")
+    face = list(obj.data.polygons[0].vertices)
+    pose_b[face] = pose_b[face[0]]
+    harness.set_co(keys["PoseB"].data, pose_b)
+    before = harness.snapshot(obj)
+    harness.expect_error(bpy.ops.moebius.interpolate, "face")
+    harness.assert_unchanged(before, harness.snapshot(obj))
 
 
 # --- analysis ----------------------------------------------------------------------------------

@@ -136,15 +136,20 @@ def test_batch_interpolate_from_the_checkout():
         "--save",
         str(out),
     )
-    if harness.core().interpolation_available():
-        assert done.returncode == 0, done.stderr
-        bpy.ops.wm.open_mainfile(filepath=str(out))
-        keys = bpy.data.objects["Strip"].data.shape_keys.key_blocks
-        assert sum(harness.core().is_inbetween(k.name, "PoseA", "PoseB") for k in keys) == 5
-    else:
-        assert done.returncode == 1
-        assert "interpolation is not available in this build" in done.stderr
-        assert not out.exists()
+    assert done.returncode == 0, done.stderr
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    obj = bpy.data.objects["Strip"]
+    keys = obj.data.shape_keys.key_blocks
+    names = [k.name for k in keys if harness.core().is_inbetween(k.name, "PoseA", "PoseB")]
+    assert len(names) == 5
+    # Steps 0 and 4 of t 0..1 are the end poses; the middle one matches the library.
+    assert np.abs(harness.key_co(obj, names[0]) - harness.key_co(obj, "PoseA")).max() < F32 * 5
+    assert np.abs(harness.key_co(obj, names[4]) - harness.key_co(obj, "PoseB")).max() < F32 * 5
+    faces = harness.faces_of(harness.activate(obj))
+    expected = harness.library().interpolate(
+        harness.key_co(obj, "PoseA"), harness.key_co(obj, "PoseB"), faces, 0.5
+    )
+    assert np.abs(harness.key_co(obj, names[2]) - expected.vertices).max() < F32 * 5
 
 
 def _batch_module():
@@ -177,7 +182,7 @@ def test_batch_interpolate_in_process_with_a_stand_in():
     arguments = ["interpolate", "--object", "Strip", "--from", "PoseA", "--to", "PoseB"]
     arguments += ["--steps", "4", "--t0", "-0.25", "--t1", "1.25", "--frames", "1:17"]
     assert batch.main([*arguments, "--frames", "1-17", "--save", str(out)]) == 1
-    with harness.patched(core, "library_interpolator", lambda: harness.linear_blend):
+    with harness.patched(core, "library_interpolator", harness.stand_in):
         assert batch.main([*arguments, "--mc", "--save", str(out)]) == 0
     bpy.ops.wm.open_mainfile(filepath=str(out))
     obj = bpy.data.objects["Strip"]

@@ -132,17 +132,100 @@ def test_heat_colors_span_blue_to_red():
     _raises(core.AddonError, core.heat_colors, np.zeros(1), 0.0, fragment="full-scale")
 
 
-def test_interpolator_reports_when_the_library_has_none():
-    if core.interpolation_available():
-        interpolate = core.library_interpolator()
-        vertices, faces = moebius.generate.triangle_grid(3, 3)
-        assert np.allclose(interpolate(vertices, vertices, faces, 0.5, False), vertices)
-    else:
-        _raises(
-            core.InterpolationUnavailableError,
-            core.library_interpolator,
-            fragment="interpolation is not available in this build",
+def _bent_pair():
+    """A planar grid and its image under a Möbius map: a pair related face by face."""
+    vertices, faces = moebius.generate.triangle_grid(6, 3, 2.0, 1.0)
+    z = vertices[:, 0] + 1j * vertices[:, 1]
+    w = (z + 0.2j) / (0.15j * z + 1.0)
+    return vertices, np.column_stack([w.real, w.imag, np.zeros(len(w))]), faces
+
+
+def test_library_interpolator_reproduces_the_poses():
+    vertices, moved, faces = _bent_pair()
+    interpolate = core.library_interpolator()
+    scale = float(np.ptp(vertices, axis=0).max())
+    for exact_mc in (False, True):
+        assert np.abs(interpolate(vertices, moved, faces, 0.0, exact_mc) - vertices).max() < (
+            1e-8 * scale
         )
+        assert np.abs(interpolate(vertices, moved, faces, 1.0, exact_mc) - moved).max() < (
+            1e-8 * scale
+        )
+    assert np.allclose(interpolate(vertices, vertices, faces, 0.5, False), vertices)
+    middle = interpolate(vertices, moved, faces, 0.5, False)
+    assert middle.shape == vertices.shape and np.isfinite(middle).all()
+
+
+def test_library_interpolator_takes_the_solver_settings():
+    vertices, moved, faces = _bent_pair()
+    interpolate = core.library_interpolator(dimension="SURFACE", max_iters=50, tolerance=1e-9)
+    assert (interpolate.dimension, interpolate.max_iters, interpolate.tolerance) == (
+        "SURFACE",
+        50,
+        1e-9,
+    )
+    planar = core.library_interpolator(dimension="PLANAR")(vertices, moved, faces, 0.5, False)
+    assert np.abs(planar[:, 2]).max() == 0.0
+    lifted = vertices + [0.0, 0.0, 0.0]
+    lifted[:, 2] = 0.1 * lifted[:, 0] ** 2
+    _raises(
+        moebius.MoebiusError,
+        core.library_interpolator(dimension="PLANAR"),
+        lifted,
+        moved,
+        faces,
+        0.5,
+        False,
+    )
+
+
+def test_inbetween_shapes_extract_once_for_the_plan():
+    vertices, moved, faces = _bent_pair()
+    made = []
+    original = moebius.Interpolator
+
+    def counting(*args, **kwargs):
+        made.append(args)
+        return original(*args, **kwargs)
+
+    plan = core.sample_plan(4, -0.5, 1.5, 1, 9)
+    progress = []
+    with harness.patched(moebius, "Interpolator", counting):
+        shapes = core.inbetween_shapes(
+            vertices, moved, faces, plan, False, core.library_interpolator(), progress.append
+        )
+    assert len(made) == 1 and progress == [1, 2, 3, 4, 5]
+    scale = float(np.ptp(vertices, axis=0).max())
+    assert np.abs(shapes[1] - vertices).max() < 1e-8 * scale
+    assert np.abs(shapes[3] - moved).max() < 1e-8 * scale
+    assert all(np.isfinite(shape).all() for shape in shapes)
+    expected = original(vertices, moved, faces)
+    for shape, sample in zip(shapes, plan, strict=True):
+        assert np.array_equal(shape, expected(sample.t))
+
+
+def test_library_interpolator_reports_incompatible_poses():
+    vertices, moved, faces = _bent_pair()
+    collapsed = moved.copy()
+    collapsed[list(np.asarray(faces)[0])] = collapsed[np.asarray(faces)[0][0]]
+    _raises(
+        moebius.InvalidMeshError,
+        core.library_interpolator(),
+        vertices,
+        collapsed,
+        faces,
+        0.5,
+        False,
+    )
+    _raises(
+        moebius.InvalidMeshError,
+        core.library_interpolator(),
+        vertices,
+        moved[:-1],
+        faces,
+        0.5,
+        False,
+    )
 
 
 def test_sample_plan_spaces_t_and_frames():
