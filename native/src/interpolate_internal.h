@@ -65,6 +65,9 @@ std::vector<PeriodCycle> periodCycles(const PolygonMesh& mesh);
 /// One face per component whose Möbius coefficients stay (c, d) = (0, 1) (the gauge).
 std::vector<Index> gaugeFaces(const PolygonMesh& mesh);
 
+/// Energy-weight factor per iteration of the reconstruction solves.
+constexpr double kReconstructionDecay = 0.1;
+
 /// Options of an unconstrained (energy only) Gauss-Newton solve with a constant weight.
 GaussNewtonOptions leastSquaresOptions(int maxIterations);
 
@@ -85,6 +88,8 @@ class InterpolationEngine {
   virtual Vector errorModulus() const = 0;
   virtual Vector errorAngle() const = 0;
   virtual int extractionIterations() const = 0;
+  /// The reconstruction problem (energies and constraints at the last t solved), for tests.
+  virtual const LeastSquaresProblem& reconstructionProblem() const = 0;
 };
 
 /// z, w: #V normalised complex positions of M0 and M1.

@@ -249,6 +249,7 @@ class PlanarEngine final : public InterpolationEngine {
     for (size_t e = 0; e < gamma_.size(); ++e) a[e] = std::abs(std::arg(gamma_[e]));
     return a;
   }
+  const LeastSquaresProblem& reconstructionProblem() const override { return full_; }
   int extractionIterations() const override { return 0; }
 
  private:
@@ -347,6 +348,10 @@ class PlanarEngine final : public InterpolationEngine {
     GaussNewtonOptions gn;
     gn.maxIterations = options_.maxIterations;
     gn.constraintTolerance = options_.tolerance;
+    // The prescription is a soft target: what matters is the projection onto the constraints,
+    // so the energy weight falls faster than the deformation's halving (same shapes to 3
+    // digits in bench/RESULTS.md, half the iterations).
+    gn.alphaDecay = kReconstructionDecay;
     constrained_ = std::make_unique<ConstrainedGaussNewton>(full_, gn);
   }
 

@@ -368,6 +368,7 @@ class SpaceEngine final : public InterpolationEngine {
     for (size_t e = 0; e < gamma_.size(); ++e) a[e] = quaternionAngle(gamma_[e]);
     return a;
   }
+  const LeastSquaresProblem& reconstructionProblem() const override { return full_; }
   int extractionIterations() const override { return extractionIterations_; }
 
  private:
@@ -586,6 +587,10 @@ class SpaceEngine final : public InterpolationEngine {
     GaussNewtonOptions gn;
     gn.maxIterations = options_.maxIterations;
     gn.constraintTolerance = options_.tolerance;
+    // The prescription is a soft target: what matters is the projection onto the constraints,
+    // so the energy weight falls faster than the deformation's halving (same shapes to 3
+    // digits in bench/RESULTS.md, half the iterations).
+    gn.alphaDecay = kReconstructionDecay;
     constrained_ = std::make_unique<ConstrainedGaussNewton>(full_, gn);
   }
 

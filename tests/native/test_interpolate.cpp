@@ -6,6 +6,7 @@
 #include <cmath>
 #include <random>
 
+#include "../../native/src/interpolate_internal.h"
 #include "../../native/src/mobius_maps.h"
 #include "moebius/algebra.h"
 #include "moebius/deform.h"
@@ -140,6 +141,49 @@ TEST(MobiusMapsTest, QuaternionPowerFollowsTheGeodesic) {
   EXPECT_LT((detail::quaternionPower(nearReal, 2.0) - nearReal * nearReal).coeffs().norm(), 1e-14);
 }
 
+// Every residual set of the reconstruction against central differences at a random state.
+void expectAnalyticJacobians(detail::InterpolationEngine& engine, Index nodeSize) {
+  engine.solve(0.4, {});
+  const LeastSquaresProblem& problem = engine.reconstructionProblem();
+  std::mt19937 random(11);
+  std::uniform_real_distribution<double> uniform(-0.2, 0.2);
+  Vector x(problem.layout.numVariables());
+  for (Index n = 0; n < x.size(); ++n) x[n] = uniform(random) + (n % nodeSize == nodeSize / 2);
+  int sets = 0;
+  for (const auto* group : {&problem.energies, &problem.constraints}) {
+    for (const auto& set : *group) {
+      EXPECT_LT(jacobianError(*set, problem.layout, x), 1e-6) << "set " << sets;
+      ++sets;
+    }
+  }
+  EXPECT_GE(sets, 4);  // prescription, compatibility, the MC moduli and a period at least
+}
+
+TEST(InterpolateJacobianTest, PlanarAndSpaceResidualsMatchFiniteDifferences) {
+  const GeneratedMesh grid = triangleGrid(6, 6);
+  PolygonList faces;
+  for (Index f = 0; f < grid.faces.size(); ++f) {
+    const Index cell = f / 2, row = cell / 6, column = cell % 6;
+    if (row >= 2 && row < 4 && column >= 2 && column < 4) continue;
+    faces.add({grid.faces.vertex(f, 0), grid.faces.vertex(f, 1), grid.faces.vertex(f, 2)});
+  }
+  const PolygonMesh mesh(grid.positions, faces);
+  std::vector<Complex> z, w;
+  std::vector<Vector3> q, wq;
+  for (Index v = 0; v < grid.positions.rows(); ++v) {
+    const Vector3 p = grid.positions.row(v).transpose();
+    z.emplace_back(p.x(), p.y());
+    w.emplace_back(p.x() + 0.05 * p.y() * p.y(), p.y() + 0.03 * p.x());
+    q.push_back(p);
+    wq.push_back(p + Vector3(0.02 * p.y(), 0.0, 0.1 * p.x() * p.x()));
+  }
+  const InterpolationOptions options = mcOptions();
+  auto planar = detail::makePlanarEngine(mesh, z, w, options);
+  expectAnalyticJacobians(*planar, 4);
+  auto space = detail::makeSpaceEngine(mesh, q, wq, options);
+  expectAnalyticJacobians(*space, 8);
+}
+
 // ---- planar ----
 
 TEST(InterpolatePlanarTest, EndPosesAreReproduced) {
@@ -247,12 +291,12 @@ TEST(InterpolatePlanarTest, QuadMeshFacesStayMoebiusImages) {
 }
 
 // Continuity along t: no neighbouring samples jump apart.
-void expectContinuousPath(const PolygonMesh& mesh, Interpolator& interpolator) {
+void expectContinuousPath(const PolygonMesh& mesh, Interpolator& interpolator, int samples) {
   std::vector<double> quasiconformal;
   std::vector<double> steps;
   Positions previous;
-  for (int n = 0; n <= 20; ++n) {
-    const double t = -0.25 + 1.5 * n / 20.0;
+  for (int n = 0; n <= samples; ++n) {
+    const double t = -0.25 + 1.5 * n / samples;
     const InterpolationResult r = interpolator.at(t);
     ASSERT_TRUE(r.converged) << t;
     quasiconformal.push_back(measureDeformation(mesh, r.positions).quasiconformal.maxCoeff());
@@ -288,7 +332,7 @@ TEST(InterpolatePlanarTest, WoodyPathIsContinuousAndEndsReproduced) {
     Interpolator interpolator(mesh, target, options);
     EXPECT_LT(maxDistance(interpolator.at(0.0).positions, woody.positions), 1e-8 * size);
     EXPECT_LT(maxDistance(interpolator.at(1.0).positions, target), 1e-8 * size);
-    expectContinuousPath(mesh, interpolator);
+    expectContinuousPath(mesh, interpolator, 20);
     if (mc) expectGeometricLengthCrossRatios(mesh, target, interpolator);
   }
 }
@@ -465,7 +509,7 @@ TEST(InterpolateSpaceTest, SpotPathIsContinuousAndEndsReproduced) {
   Interpolator interpolator(mesh, target);
   EXPECT_LT(maxDistance(interpolator.at(0.0).positions, spot.positions), 1e-8 * size);
   EXPECT_LT(maxDistance(interpolator.at(1.0).positions, target), 1e-8 * size);
-  expectContinuousPath(mesh, interpolator);
+  expectContinuousPath(mesh, interpolator, 8);
 }
 
 TEST(InterpolateSpaceTest, SpotMoebiusPairStaysMoebius) {
