@@ -45,6 +45,11 @@ std::vector<Pin> validatePins(const PolygonMesh& mesh, const std::vector<Pin>& p
       throw InvalidPinsError(name + ": the target of vertex " + std::to_string(pin.vertex) +
                              " is not finite " + formatPoint(pin.target));
     }
+    if (!(pin.weight > 0.0)) {
+      throw InvalidPinsError(name + ": the weight of vertex " + std::to_string(pin.vertex) +
+                             " is not positive (" + std::to_string(pin.weight) +
+                             "); use a positive weight, or an infinite one for a hard pin");
+    }
     if (!mesh.isReferenced(pin.vertex)) {
       throw InvalidPinsError(name + ": vertex " + std::to_string(pin.vertex) +
                              " is not used by any face, so pinning it has no effect");
@@ -52,9 +57,9 @@ std::vector<Pin> validatePins(const PolygonMesh& mesh, const std::vector<Pin>& p
     const auto seen = first.find(pin.vertex);
     if (seen != first.end()) {
       const Pin& earlier = pins[seen->second];
-      if (earlier.target != pin.target) {
+      if (earlier.target != pin.target || earlier.weight != pin.weight) {
         throw InvalidPinsError(name + ": vertex " + std::to_string(pin.vertex) +
-                               " is pinned twice with different targets (pin " +
+                               " is pinned twice with different targets or weights (pin " +
                                std::to_string(seen->second) + " " + formatPoint(earlier.target) +
                                " and " + formatPoint(pin.target) + ")");
       }
@@ -78,7 +83,8 @@ detail::VertexRoles vertexRoles(const PolygonMesh& mesh, const std::vector<Pin>&
   detail::VertexRoles roles;
   roles.pinned.assign(V, 0);
   roles.frozen.assign(V, 0);
-  for (const Pin& pin : pins) roles.pinned[pin.vertex] = 1;
+  roles.softWeight.assign(V, 0.0);
+  for (const Pin& pin : pins) roles.pinned[pin.vertex] = pin.hard();
   for (Index v = 0; v < V; ++v) roles.frozen[v] = !mesh.isReferenced(v);
 
   const bool restricted = options.regionRings >= 0 || !options.regionVertices.empty();
@@ -136,7 +142,53 @@ detail::VertexRoles vertexRoles(const PolygonMesh& mesh, const std::vector<Pin>&
   return roles;
 }
 
+// Per vertex a third of the area of its triangles (polygons as fans), over the total area.
+Vector vertexAreaShares(const PolygonMesh& mesh, const std::vector<Vector3>& p) {
+  Vector share = Vector::Zero(mesh.numVertices());
+  double total = 0.0;
+  for (Index f = 0; f < mesh.numFaces(); ++f) {
+    const Index degree = mesh.faceDegree(f);
+    const Vector3& a = p[mesh.faceVertex(f, 0)];
+    double area = 0.0;
+    for (Index c = 1; c + 1 < degree; ++c) {
+      area += 0.5 * (p[mesh.faceVertex(f, c)] - a).cross(p[mesh.faceVertex(f, c + 1)] - a).norm();
+    }
+    for (Index c = 0; c < degree; ++c) share[mesh.faceVertex(f, c)] += area / degree;
+    total += area;
+  }
+  return total > 0.0 ? Vector(share / total) : share;
+}
+
 }  // namespace
+
+DeformResult project(const PolygonMesh& mesh, const Positions& shape, const std::vector<Pin>& pins,
+                     double weight, const DeformOptions& options) {
+  const Index V = mesh.numVertices();
+  if (shape.rows() != V) {
+    throw InvalidArgumentError("the shape has " + std::to_string(shape.rows()) +
+                               " vertices, the rest mesh " + std::to_string(V));
+  }
+  for (Index v = 0; v < V; ++v) {
+    if (!shape.row(v).allFinite()) {
+      throw InvalidArgumentError("vertex " + std::to_string(v) +
+                                 " of the shape has a non-finite coordinate");
+    }
+  }
+  if (!(weight > 0.0) || !std::isfinite(weight)) {
+    throw InvalidArgumentError("the projection weight must be a positive finite number, got " +
+                               std::to_string(weight));
+  }
+  std::vector<Pin> all = validatePins(mesh, pins);
+  std::vector<char> given(V, 0);
+  for (const Pin& pin : all) given[pin.vertex] = 1;
+  for (Index v = 0; v < V; ++v) {
+    if (mesh.isReferenced(v) && !given[v]) all.push_back({v, shape.row(v).transpose(), weight});
+  }
+  DeformOptions projection = options;
+  projection.start = shape;
+  if (projection.alphaInversion < 0.0) projection.alphaInversion = 0.0;
+  return deform(mesh, all, projection);
+}
 
 DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
                     const DeformOptions& options) {
@@ -213,6 +265,31 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
     roles.frozen[v] = 1;
   }
 
+  // Soft pins pull with their weight times the vertex's share of the (normalised) area.
+  const Vector areaShare = vertexAreaShares(mesh, rest);
+  for (const Pin& pin : pins) {
+    if (!pin.hard() && !roles.frozen[pin.vertex]) {
+      roles.softWeight[pin.vertex] = pin.weight * areaShare[pin.vertex];
+    }
+  }
+  std::vector<Vector3> startShape;
+  if (options.start.rows() > 0) {
+    if (options.start.rows() != V) {
+      throw InvalidArgumentError("the start shape has " + std::to_string(options.start.rows()) +
+                                 " vertices, the mesh " + std::to_string(V));
+    }
+    startShape.resize(V);
+    for (Index v = 0; v < V; ++v) {
+      if (!options.start.row(v).allFinite()) {
+        throw InvalidArgumentError("vertex " + std::to_string(v) +
+                                   " of the start shape has a non-finite coordinate");
+      }
+      startShape[v] = roles.frozen[v]
+                          ? targets[v]
+                          : Vector3((options.start.row(v).transpose() - centre) / scale);
+    }
+  }
+
   const double alphaInversion =
       options.alphaInversion >= 0.0 ? options.alphaInversion : (planar ? 0.1 : 0.5);
   DeformResult result;
@@ -220,7 +297,7 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
   detail::StagedSolve stages;
   std::vector<Vector3> solved(V);
   if (planar) {
-    std::vector<Complex> z(V), w(V);
+    std::vector<Complex> z(V), w(V), startPlanar;
     const PlanarFrame& f = *frame;
     auto toComplex = [&](const Vector3& normalised) {
       return f.toComplex(centre + scale * normalised);
@@ -229,7 +306,9 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
       z[v] = toComplex(rest[v]);
       w[v] = toComplex(targets[v]);
     }
-    detail::PlanarSolve solve = detail::solvePlanar(mesh, z, w, roles, options, alphaInversion);
+    for (const Vector3& p : startShape) startPlanar.push_back(toComplex(p));
+    detail::PlanarSolve solve =
+        detail::solvePlanar(mesh, z, w, roles, options, alphaInversion, startPlanar);
     for (Index v = 0; v < V; ++v) {
       if (mesh.isReferenced(v)) result.positions.row(v) = f.toPoint(solve.positions[v]);
     }
@@ -237,7 +316,7 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
     result.dimension = Dimension::Planar;
   } else {
     detail::SpaceSolve solve =
-        detail::solveSpace(mesh, rest, targets, roles, options, alphaInversion);
+        detail::solveSpace(mesh, rest, targets, roles, options, alphaInversion, startShape);
     for (Index v = 0; v < V; ++v) {
       if (mesh.isReferenced(v))
         result.positions.row(v) = (centre + scale * solve.positions[v]).transpose();
@@ -256,7 +335,9 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
       if (shifted) result.positions.row(v) += (scale * componentShift[c]).transpose();
     }
   }
-  for (const Pin& pin : pins) result.positions.row(pin.vertex) = pin.target.transpose();
+  for (const Pin& pin : pins) {
+    if (pin.hard()) result.positions.row(pin.vertex) = pin.target.transpose();
+  }
   const SolveReport& last = stages.second.iterations > 0 ? stages.second : stages.first;
   // A vertex reciprocal at zero collapses its edges yet satisfies every constraint; such a
   // shape must not be reported as a solution.
@@ -278,12 +359,22 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
     it.iteration += stages.first.iterations;
     result.history.push_back(it);
   }
-  double pinError = 0.0;
+  double pinError = 0.0, softMax = 0.0, softSquares = 0.0;
+  Index softCount = 0;
   for (const Pin& pin : pins) {
-    pinError =
-        std::max(pinError, (result.positions.row(pin.vertex).transpose() - pin.target).norm());
+    const double distance = (result.positions.row(pin.vertex).transpose() - pin.target).norm();
+    if (pin.hard()) {
+      pinError = std::max(pinError, distance);
+    } else {
+      softMax = std::max(softMax, distance);
+      softSquares += distance * distance;
+      ++softCount;
+    }
   }
   result.maxPinError = pinError;
+  result.maxSoftPinError = softMax;
+  result.rmsSoftPinError =
+      softCount ? std::sqrt(softSquares / static_cast<double>(softCount)) : 0.0;
   result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return result;
 }

@@ -3,6 +3,7 @@
 
 #include <vector>
 
+#include "moebius/algebra.h"
 #include "moebius/deform.h"
 #include "moebius/solver.h"
 
@@ -11,8 +12,10 @@ namespace moebius::detail {
 /// What each vertex may do in a solve: pinned vertices keep their target position, frozen ones
 /// (outside the region, unused, or alone in an unpinned component) keep everything at rest.
 struct VertexRoles {
-  std::vector<char> pinned;
+  std::vector<char> pinned;  // hard pins
   std::vector<char> frozen;
+  /// Per vertex the scaled weight of its soft pin (0: none); its target is in `targets`.
+  std::vector<double> softWeight;
   bool fixedPosition(Index v) const { return pinned[v] || frozen[v]; }
 };
 
@@ -46,13 +49,17 @@ struct PlanarSolve : StagedSolve {
 /// constraints and, with `exactMode` MC or IAP, edge deviations e with their constraints.
 /// Fixed positions and frozen vertices are fixed nodes; blocks touching only frozen vertices
 /// are left out.
+/// `targets` (#V, or empty without soft pins) holds the soft pins' targets.
 LeastSquaresProblem makePlanarProblem(const PolygonMesh& mesh, const std::vector<Complex>& z,
                                       const VertexRoles& roles, DeformMode exactMode,
-                                      double alphaInversion);
+                                      double alphaInversion,
+                                      const std::vector<Complex>& targets = {});
 
+/// `start`: #V start positions of the free vertices, or empty for the rest shape.
 PlanarSolve solvePlanar(const PolygonMesh& mesh, const std::vector<Complex>& z,
                         const std::vector<Complex>& targets, const VertexRoles& roles,
-                        const DeformOptions& options, double alphaInversion);
+                        const DeformOptions& options, double alphaInversion,
+                        const std::vector<Complex>& start = {});
 
 /// The same in space: q and targets are normalised 3D positions.
 struct SpaceSolve : StagedSolve {
@@ -63,10 +70,22 @@ struct SpaceSolve : StagedSolve {
 /// The quaternionic problem in the corner-variable (CV) or the vertex-reciprocal (ED) system.
 LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<Vector3>& q,
                                      const VertexRoles& roles, SpaceSystem system,
-                                     DeformMode exactMode, double alphaInversion);
+                                     DeformMode exactMode, double alphaInversion,
+                                     const std::vector<Vector3>& targets = {});
 
 SpaceSolve solveSpace(const PolygonMesh& mesh, const std::vector<Vector3>& q,
                       const std::vector<Vector3>& targets, const VertexRoles& roles,
-                      const DeformOptions& options, double alphaInversion);
+                      const DeformOptions& options, double alphaInversion,
+                      const std::vector<Vector3>& start = {});
+
+/// Per vertex a complex reciprocal Y with Y_i z_ik Y_k close to w_k - w_i around it (a local
+/// similarity fit, square-rooted), signs made consistent breadth-first over the edges.
+std::vector<Complex> planarReciprocalsFromShape(const PolygonMesh& mesh,
+                                                const std::vector<Complex>& z,
+                                                const std::vector<Complex>& w);
+/// The same with quaternions: conj(Y_i) q_ik Y_k close to w_k - w_i.
+std::vector<Quaternion> spaceReciprocalsFromShape(const PolygonMesh& mesh,
+                                                  const std::vector<Vector3>& q,
+                                                  const std::vector<Vector3>& w);
 
 }  // namespace moebius::detail

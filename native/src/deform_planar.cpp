@@ -1,7 +1,6 @@
-#include "deform_internal.h"
-
 #include <cmath>
 
+#include "deform_internal.h"
 #include "moebius/algebra.h"
 
 namespace moebius::detail {
@@ -197,6 +196,34 @@ class CrossRatioConstraints final : public ResidualSet {
   EdNodes n_;
 };
 
+// Soft pins: sqrt(weight) (w_v - target_v).
+class PlanarSoftPins final : public ResidualSet {
+ public:
+  struct Pull {
+    Index vertex;
+    double root;  // sqrt of the scaled weight
+    Complex target;
+  };
+  PlanarSoftPins(std::vector<Pull> pulls, EdNodes n) : pulls_(std::move(pulls)), n_(n) {}
+  Index numBlocks() const override { return static_cast<Index>(pulls_.size()); }
+  int residualsPerBlock() const override { return 2; }
+  int nodesPerBlock() const override { return 1; }
+  void blockNodes(Index b, Index* nodes) const override { nodes[0] = n_.w(pulls_[b].vertex); }
+  void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
+    const Pull& p = pulls_[b];
+    putResidual(residual, p.root * (complexAt(x, n_.w(p.vertex)) - p.target));
+    if (!jacobian) return;
+    jacobian[0] = p.root;
+    jacobian[1] = 0.0;
+    jacobian[2] = 0.0;
+    jacobian[3] = p.root;
+  }
+
+ private:
+  std::vector<Pull> pulls_;
+  EdNodes n_;
+};
+
 std::vector<CrossRatioConstraints::Run> polygonRuns(const PolygonMesh& mesh,
                                                     const std::vector<Complex>& z,
                                                     const VertexRoles& roles) {
@@ -230,7 +257,7 @@ void fixNodes(VariableLayout& layout, const PolygonMesh& mesh, const VertexRoles
 
 LeastSquaresProblem makePlanarProblem(const PolygonMesh& mesh, const std::vector<Complex>& z,
                                       const VertexRoles& roles, DeformMode exactMode,
-                                      double alphaInversion) {
+                                      double alphaInversion, const std::vector<Complex>& targets) {
   const Index V = mesh.numVertices();
   const EdNodes nodes{V};
   const std::vector<VertexPair> pairs = activePairs(mesh, roles);
@@ -239,6 +266,15 @@ LeastSquaresProblem makePlanarProblem(const PolygonMesh& mesh, const std::vector
   problem.layout.addNodes(2 * V + (deviations ? static_cast<Index>(pairs.size()) : 0), 2);
   fixNodes(problem.layout, mesh, roles, nodes);
   problem.energies.push_back(std::make_unique<AmapResiduals>(pairs, z, nodes));
+  std::vector<PlanarSoftPins::Pull> pulls;
+  for (Index v = 0; v < static_cast<Index>(roles.softWeight.size()); ++v) {
+    if (roles.softWeight[v] > 0.0 && !roles.fixedPosition(v)) {
+      pulls.push_back({v, std::sqrt(roles.softWeight[v]), targets[v]});
+    }
+  }
+  if (!pulls.empty()) {
+    problem.energies.push_back(std::make_unique<PlanarSoftPins>(std::move(pulls), nodes));
+  }
   // The exact stages refine the AMAP result with the AMAP energy alone: inversion control works
   // against the scale changes MC needs and makes the constrained problem stall.
   if (alphaInversion > 0.0 && !deviations) {
@@ -251,28 +287,36 @@ LeastSquaresProblem makePlanarProblem(const PolygonMesh& mesh, const std::vector
   }
   std::vector<CrossRatioConstraints::Run> runs = polygonRuns(mesh, z, roles);
   if (!runs.empty()) {
-    problem.constraints.push_back(
-        std::make_unique<CrossRatioConstraints>(std::move(runs), nodes));
+    problem.constraints.push_back(std::make_unique<CrossRatioConstraints>(std::move(runs), nodes));
   }
   return problem;
 }
 
 PlanarSolve solvePlanar(const PolygonMesh& mesh, const std::vector<Complex>& z,
                         const std::vector<Complex>& targets, const VertexRoles& roles,
-                        const DeformOptions& options, double alphaInversion) {
+                        const DeformOptions& options, double alphaInversion,
+                        const std::vector<Complex>& start) {
   const Index V = mesh.numVertices();
   const EdNodes nodes{V};
   const std::vector<VertexPair> pairs = activePairs(mesh, roles);
   PlanarSolve result;
 
-  // Stage 1: AMAP from the identity (Y = 1, w = rest, pins at their targets).
+  // Stage 1: AMAP from the identity (Y = 1, w = rest, pins at their targets) or from a start
+  // shape (w = start, Y fitted to it).
   const LeastSquaresProblem amap =
-      makePlanarProblem(mesh, z, roles, DeformMode::Amap, alphaInversion);
+      makePlanarProblem(mesh, z, roles, DeformMode::Amap, alphaInversion, targets);
   Vector x(amap.layout.numVariables());
+  std::vector<Complex> initial(V);
   for (Index v = 0; v < V; ++v) {
-    const Complex w = roles.fixedPosition(v) ? targets[v] : z[v];
-    x[2 * nodes.y(v)] = 1.0;
-    x[2 * nodes.y(v) + 1] = 0.0;
+    initial[v] = roles.fixedPosition(v) ? targets[v] : (start.empty() ? z[v] : start[v]);
+  }
+  const std::vector<Complex> y =
+      start.empty() ? std::vector<Complex>(V, 1.0) : planarReciprocalsFromShape(mesh, z, initial);
+  for (Index v = 0; v < V; ++v) {
+    const Complex w = initial[v];
+    const Complex yv = roles.frozen[v] ? Complex(1.0) : y[v];
+    x[2 * nodes.y(v)] = yv.real();
+    x[2 * nodes.y(v) + 1] = yv.imag();
     x[2 * nodes.w(v)] = w.real();
     x[2 * nodes.w(v) + 1] = w.imag();
   }
@@ -286,7 +330,7 @@ PlanarSolve solvePlanar(const PolygonMesh& mesh, const std::vector<Complex>& z,
   if (options.mode != DeformMode::Amap && !result.cancelled) {
     // Stage 2: exact MC or IAP from the AMAP result, with e_ik = Y_i z_ik Y_k / (w_k - w_i).
     const LeastSquaresProblem exact =
-        makePlanarProblem(mesh, z, roles, options.mode, alphaInversion);
+        makePlanarProblem(mesh, z, roles, options.mode, alphaInversion, targets);
     Vector xe(exact.layout.numVariables());
     xe.head(x.size()) = x;
     for (size_t p = 0; p < pairs.size(); ++p) {

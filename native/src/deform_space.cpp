@@ -211,6 +211,34 @@ class UnitDeviationConstraints final : public ResidualSet {
   SpaceNodes n_;
 };
 
+// Soft pins: sqrt(weight) (w_v - target_v).
+class SpaceSoftPins final : public ResidualSet {
+ public:
+  struct Pull {
+    Index vertex;
+    double root;  // sqrt of the scaled weight
+    Vector3 target;
+  };
+  SpaceSoftPins(std::vector<Pull> pulls, SpaceNodes n) : pulls_(std::move(pulls)), n_(n) {}
+  Index numBlocks() const override { return static_cast<Index>(pulls_.size()); }
+  int residualsPerBlock() const override { return 3; }
+  int nodesPerBlock() const override { return 1; }
+  void blockNodes(Index b, Index* nodes) const override { nodes[0] = n_.w(pulls_[b].vertex); }
+  void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
+    const Pull& p = pulls_[b];
+    const Vector3 r = p.root * (pointAt(x, n_.wOffset(p.vertex)) - p.target);
+    residual[0] = r.x();
+    residual[1] = r.y();
+    residual[2] = r.z();
+    if (!jacobian) return;
+    for (int n = 0; n < 9; ++n) jacobian[n] = (n % 4 == 0) ? p.root : 0.0;
+  }
+
+ private:
+  std::vector<Pull> pulls_;
+  SpaceNodes n_;
+};
+
 // The corner (half-edge) of vertex v in the face of half-edge h's face, found around the face.
 Index cornerOf(const PolygonMesh& mesh, Index faceHalfedge, Index v) {
   Index h = faceHalfedge;
@@ -235,13 +263,23 @@ SpaceSystem chooseSystem(const PolygonMesh& mesh, SpaceSystem requested) {
 
 LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<Vector3>& q,
                                      const VertexRoles& roles, SpaceSystem system,
-                                     DeformMode exactMode, double alphaInversion) {
+                                     DeformMode exactMode, double alphaInversion,
+                                     const std::vector<Vector3>& targets) {
   const Index V = mesh.numVertices();
   const bool cv = system == SpaceSystem::CornerVariables;
   const std::vector<VertexPair> pairs = activePairs(mesh, roles);
   const bool edDeviations = !cv && exactMode == DeformMode::MetricConformal;
   const SpaceNodes nodes{cv ? mesh.numHalfedges() : V, V};
   LeastSquaresProblem problem;
+  std::vector<SpaceSoftPins::Pull> pulls;
+  for (Index v = 0; v < static_cast<Index>(roles.softWeight.size()); ++v) {
+    if (roles.softWeight[v] > 0.0 && !roles.fixedPosition(v)) {
+      pulls.push_back({v, std::sqrt(roles.softWeight[v]), targets[v]});
+    }
+  }
+  if (!pulls.empty()) {
+    problem.energies.push_back(std::make_unique<SpaceSoftPins>(std::move(pulls), nodes));
+  }
   problem.layout.addNodes(nodes.numReciprocals, 4);
   problem.layout.addNodes(V, 3);
   if (edDeviations) problem.layout.addNodes(static_cast<Index>(pairs.size()), 4);
@@ -313,7 +351,8 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
 
 SpaceSolve solveSpace(const PolygonMesh& mesh, const std::vector<Vector3>& q,
                       const std::vector<Vector3>& targets, const VertexRoles& roles,
-                      const DeformOptions& options, double alphaInversion) {
+                      const DeformOptions& options, double alphaInversion,
+                      const std::vector<Vector3>& start) {
   const Index V = mesh.numVertices();
   const SpaceSystem system = chooseSystem(mesh, options.system);
   const bool cv = system == SpaceSystem::CornerVariables;
@@ -325,11 +364,21 @@ SpaceSolve solveSpace(const PolygonMesh& mesh, const std::vector<Vector3>& q,
   // either way); ED runs AMAP first and then exact MC from it, as in the plane.
   const DeformMode firstMode = cv ? options.mode : DeformMode::Amap;
   const LeastSquaresProblem first =
-      makeSpaceProblem(mesh, q, roles, system, firstMode, alphaInversion);
+      makeSpaceProblem(mesh, q, roles, system, firstMode, alphaInversion, targets);
   Vector x = Vector::Zero(first.layout.numVariables());
-  for (Index r = 0; r < nodes.numReciprocals; ++r) x[nodes.reciprocalOffset(r)] = 1.0;
+  std::vector<Vector3> initial(V);
   for (Index v = 0; v < V; ++v) {
-    x.segment<3>(nodes.wOffset(v)) = roles.fixedPosition(v) ? targets[v] : q[v];
+    initial[v] = roles.fixedPosition(v) ? targets[v] : (start.empty() ? q[v] : start[v]);
+    x.segment<3>(nodes.wOffset(v)) = initial[v];
+  }
+  // From the identity, or from reciprocals fitted to the start shape (a corner takes its
+  // vertex's).
+  std::vector<Quaternion> y(V, Quaternion::identity());
+  if (!start.empty()) y = spaceReciprocalsFromShape(mesh, q, initial);
+  for (Index r = 0; r < nodes.numReciprocals; ++r) {
+    const Index v = cv ? mesh.tail(r) : r;
+    const Quaternion yv = roles.frozen[v] ? Quaternion::identity() : y[v];
+    x.segment<4>(nodes.reciprocalOffset(r)) = yv.coeffs();
   }
   {
     ConstrainedGaussNewton solver(first, solverOptions(options, options.maxIterations));
@@ -341,7 +390,7 @@ SpaceSolve solveSpace(const PolygonMesh& mesh, const std::vector<Vector3>& q,
   if (!cv && options.mode == DeformMode::MetricConformal && !result.cancelled) {
     const std::vector<VertexPair> pairs = activePairs(mesh, roles);
     const LeastSquaresProblem exact =
-        makeSpaceProblem(mesh, q, roles, system, options.mode, alphaInversion);
+        makeSpaceProblem(mesh, q, roles, system, options.mode, alphaInversion, targets);
     Vector xe(exact.layout.numVariables());
     xe.head(x.size()) = x;
     for (size_t p = 0; p < pairs.size(); ++p) {

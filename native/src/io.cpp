@@ -447,6 +447,14 @@ Pin parsePin(const std::vector<std::string_view>& fields, const std::string& nam
   if (!pin.target.allFinite()) {
     throwAt(name, line, "target of vertex " + std::to_string(pin.vertex) + " is not finite");
   }
+  if (fields.size() == 5 && fields[4] != "hard") {
+    const std::string_view token = fields[4];
+    if (parseDouble(token, &pin.weight) != NumberStatus::kOk || !(pin.weight > 0.0) ||
+        !std::isfinite(pin.weight)) {
+      throwAt(name, line,
+              "weight " + quoted(token) + " is not a positive number (or 'hard' for an exact pin)");
+    }
+  }
   return pin;
 }
 
@@ -609,12 +617,13 @@ std::vector<Pin> parsePins(const std::string& text, const std::string& name) {
   std::string_view line;
   while (lines.next(&line)) {
     if (!splitPinFields(line, &fields)) {
-      throwAt(name, lines.number(), "expected 'index x y z' (a comma leaves a field empty)");
+      throwAt(name, lines.number(),
+              "expected 'index x y z [weight]' (a comma leaves a field empty)");
     }
     if (fields.empty()) continue;
-    if (fields.size() != 4) {
+    if (fields.size() != 4 && fields.size() != 5) {
       throwAt(name, lines.number(),
-              "expected 'index x y z', found " +
+              "expected 'index x y z [weight]', found " +
                   countOf(static_cast<Index>(fields.size()), "field", "fields"));
     }
     pins.push_back(parsePin(fields, name, lines.number()));

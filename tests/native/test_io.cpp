@@ -280,9 +280,9 @@ TEST_F(IoTest, ReadFileErrorsNameThePathAndLine) {
   EXPECT_EQ(parseErrorMessage([&] { readObj(path); }),
             path + ":2: expected 3 coordinates after 'v'");
   const std::string pinsPath = pathOf("bad.csv");
-  writeTextFile(pinsPath, "# i x y z\n0 1 2 3 4\n");
-  EXPECT_TRUE(
-      throwsParseError([&] { readPins(pinsPath); }, pinsPath + ":2: ", "expected 'index x y z'"));
+  writeTextFile(pinsPath, "# i x y z\n0 1 2 3 4 5\n");
+  EXPECT_TRUE(throwsParseError([&] { readPins(pinsPath); },
+                               pinsPath + ":2: ", "expected 'index x y z [weight]'"));
 }
 
 // ---- OBJ syntax accepted ----
@@ -522,12 +522,13 @@ TEST_F(IoTest, ParsesPinsWithWhitespaceCommasAndComments) {
 
 TEST_F(IoTest, PinErrorWrongNumberOfFields) {
   EXPECT_EQ(parseErrorMessage([] { parsePins("# i x y z\n5 1 2\n", "pins.csv"); }),
-            "pins.csv:2: expected 'index x y z', found 3 fields");
-  EXPECT_TRUE(pinsFail("1 2 3 4\n5 1 2 3 4\n", 2, "expected 'index x y z', found 5 fields"));
-  EXPECT_TRUE(pinsFail("5\n", 1, "expected 'index x y z', found 1 field"));
-  EXPECT_TRUE(pinsFail("5,1,,3\n", 1, "expected 'index x y z'"));
-  EXPECT_TRUE(pinsFail(",5,1,2,3\n", 1, "expected 'index x y z'"));
-  EXPECT_TRUE(pinsFail("5,1,2,3,\n", 1, "expected 'index x y z'"));
+            "pins.csv:2: expected 'index x y z [weight]', found 3 fields");
+  EXPECT_TRUE(
+      pinsFail("1 2 3 4\n5 1 2 3 4 5\n", 2, "expected 'index x y z [weight]', found 6 fields"));
+  EXPECT_TRUE(pinsFail("5\n", 1, "expected 'index x y z [weight]', found 1 field"));
+  EXPECT_TRUE(pinsFail("5,1,,3\n", 1, "expected 'index x y z [weight]'"));
+  EXPECT_TRUE(pinsFail(",5,1,2,3\n", 1, "expected 'index x y z [weight]'"));
+  EXPECT_TRUE(pinsFail("5,1,2,3,\n", 1, "expected 'index x y z [weight]'"));
   EXPECT_TRUE(pinsFail("index,x,y,z\n", 1, "vertex index 'index' is not an integer"));
 }
 

@@ -42,6 +42,9 @@ struct DeformOptions {
   /// Region solve: only these vertices move (empty: no restriction). With regionRings too, a
   /// vertex moves when it is in either. Vertices outside stay exactly at rest.
   std::vector<Index> regionVertices;
+  /// #V by 3 start shape for the free vertices (empty: the rest shape); the reciprocals start
+  /// from local similarity fits to it. Projection starts from the shape it projects.
+  Positions start;
   ProgressCallback progress;
 };
 
@@ -58,12 +61,15 @@ struct DeformResult {
   double seconds = 0.0;
   double energy = 0.0;              ///< AMAP energy of the result (normalised units)
   double maxConstraintError = 0.0;  ///< relative
-  double maxPinError = 0.0;         ///< in the input's units
+  double maxPinError = 0.0;         ///< hard pins, in the input's units
+  double maxSoftPinError = 0.0;     ///< largest distance of a soft pin to its target
+  double rmsSoftPinError = 0.0;     ///< root mean square of the soft pins' distances
   std::vector<IterationReport> history;
 };
 
-/// Checks pins against the mesh: vertex in range and referenced, finite target, no vertex
-/// pinned twice to different targets (exact duplicates are merged). Throws InvalidPinsError.
+/// Checks pins against the mesh: vertex in range and referenced, finite target, weight positive
+/// (infinite = hard), no vertex pinned twice differently (exact duplicates are merged). Throws
+/// InvalidPinsError.
 std::vector<Pin> validatePins(const PolygonMesh& mesh, const std::vector<Pin>& pins);
 
 /// True when every referenced vertex lies in one plane (relative tolerance 1e-9 of the size).
@@ -78,9 +84,20 @@ bool isPlanar(const PolygonMesh& mesh);
 /// constraints, so every polygon moves by one Möbius map) or, for triangle meshes, the ED
 /// system (a reciprocal per vertex). Exact MC keeps the modulus of the reciprocals equal around
 /// every vertex (CV) or the edge deviations unit (ED); IAP is planar only (paper 5.2).
-/// A component without pins stays where it is; one with a single pin translates.
+/// A component without pins stays where it is; one with a single pin translates. Hard pins
+/// (Pin::weight infinite) are met exactly, soft pins are least-squares pulls (see Pin).
 /// Throws InvalidPinsError, InvalidArgumentError or UnsupportedError.
 DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& pins,
                     const DeformOptions& options = {});
+
+/// Projection onto the piecewise-Möbius shapes (paper section 9): the AMAP (or exact MC, or
+/// planar IAP) deformation of `mesh` nearest to `shape` (#V by 3, same vertices), starting from
+/// `shape`, every vertex a soft pin of weight `weight` towards its position in `shape` except
+/// the vertices of `pins` (hard or soft, as given). A negative options.alphaInversion picks 0
+/// here, so a Möbius image of the rest shape is its own projection. The soft-pin distances
+/// report how far the result is from `shape`. Throws as deform, and InvalidArgumentError for a
+/// shape of the wrong size, a non-finite coordinate or a weight that is not positive.
+DeformResult project(const PolygonMesh& mesh, const Positions& shape, const std::vector<Pin>& pins,
+                     double weight = 1.0, const DeformOptions& options = {});
 
 }  // namespace moebius

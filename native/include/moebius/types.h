@@ -4,6 +4,7 @@
 #include <Eigen/Core>
 #include <Eigen/SparseCore>
 #include <complex>
+#include <limits>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -37,10 +38,17 @@ struct PolygonList {
   }
 };
 
-/// One pinned vertex and its target position.
+/// Weight of a hard pin: the vertex reaches its target exactly.
+inline constexpr double kHardPin = std::numeric_limits<double>::infinity();
+
+/// One pinned vertex and its target position. A finite positive weight makes the pin soft: a
+/// least-squares pull W * (area share of the vertex) * |w - target|^2 against the AMAP energy,
+/// so a region of given area and weight pulls the same on any mesh resolution or size.
 struct Pin {
   Index vertex;
   Vector3 target;
+  double weight = kHardPin;
+  bool hard() const { return weight == kHardPin; }
 };
 
 /// Base of every error the library reports for bad input or a failed solve.
