@@ -112,29 +112,43 @@ py::tuple polygonsToArrays(const PolygonList& polygons) {
   return py::make_tuple(toArray(polygons.indices), toArray(polygons.offsets));
 }
 
-std::vector<Pin> makePins(const IndexArray& vertices, PositionsRef targets) {
+/// (k,) float64 pin weights: infinity is a hard pin; an empty array makes every pin hard.
+using WeightArray = py::array_t<double, py::array::c_style>;
+
+std::vector<Pin> makePins(const IndexArray& vertices, PositionsRef targets,
+                          const WeightArray& weights = WeightArray(0)) {
   const std::vector<Index> indices = toVector(vertices, "pins");
   if (static_cast<Index>(indices.size()) != targets.rows()) {
     throw moebius::InvalidArgumentError("pins and targets must have the same length (" +
                                         std::to_string(indices.size()) + " vs " +
                                         std::to_string(targets.rows()) + ")");
   }
+  if (weights.ndim() != 1 ||
+      (weights.size() != 0 && static_cast<std::size_t>(weights.size()) != indices.size())) {
+    throw moebius::InvalidArgumentError("pin_weights must be a 1-D array with one weight a pin (" +
+                                        std::to_string(indices.size()) + "), got " +
+                                        std::to_string(weights.size()));
+  }
   std::vector<Pin> pins(indices.size());
   for (std::size_t p = 0; p < indices.size(); ++p) {
     pins[p].vertex = indices[p];
     pins[p].target = targets.row(static_cast<Index>(p)).transpose();
+    if (weights.size() != 0) pins[p].weight = weights.data()[p];
   }
   return pins;
 }
 
+/// (vertices, targets, weights) of pins; hard pins have the weight infinity.
 py::tuple pinsToArrays(const std::vector<Pin>& pins) {
   py::array_t<Index> vertices(static_cast<py::ssize_t>(pins.size()));
+  py::array_t<double> weights(static_cast<py::ssize_t>(pins.size()));
   Positions targets(static_cast<Index>(pins.size()), 3);
   for (std::size_t p = 0; p < pins.size(); ++p) {
     vertices.mutable_data()[p] = pins[p].vertex;
+    weights.mutable_data()[p] = pins[p].weight;
     targets.row(static_cast<Index>(p)) = pins[p].target.transpose();
   }
-  return py::make_tuple(vertices, py::cast(std::move(targets)));
+  return py::make_tuple(vertices, py::cast(std::move(targets)), weights);
 }
 
 moebius::DeformMode parseMode(const std::string& mode) {
@@ -239,11 +253,9 @@ void checkProgress(const py::object& progress) {
   }
 }
 
-py::dict deformMesh(const PolygonMesh& mesh, const IndexArray& pinVertices, PositionsRef pinTargets,
-                    const std::string& mode, const std::string& dimension, double alphaInversion,
-                    int maxIterations, double tolerance, const py::object& progress,
-                    const std::string& system, int regionRings, const IndexArray& region) {
-  const std::vector<Pin> pins = makePins(pinVertices, pinTargets);
+moebius::DeformOptions deformOptions(const std::string& mode, const std::string& dimension,
+                                     double alphaInversion, int maxIterations, double tolerance,
+                                     const std::string& system) {
   moebius::DeformOptions options;
   options.mode = parseMode(mode);
   options.dimension = parseDimension(dimension);
@@ -251,6 +263,32 @@ py::dict deformMesh(const PolygonMesh& mesh, const IndexArray& pinVertices, Posi
   options.maxIterations = maxIterations;
   options.tolerance = tolerance;
   options.system = parseSystem(system);
+  return options;
+}
+
+py::dict deformResultToDict(moebius::DeformResult&& result) {
+  py::list history;
+  for (const moebius::IterationReport& report : result.history) {
+    history.append(reportToDict(report));
+  }
+  return py::dict(
+      "vertices"_a = py::cast(std::move(result.positions)), "converged"_a = result.converged,
+      "cancelled"_a = result.cancelled, "dimension"_a = dimensionName(result.dimension),
+      "system"_a = systemName(result), "iterations"_a = result.iterations,
+      "seconds"_a = result.seconds, "energy"_a = result.energy,
+      "max_constraint_error"_a = result.maxConstraintError, "max_pin_error"_a = result.maxPinError,
+      "max_soft_pin_error"_a = result.maxSoftPinError,
+      "rms_soft_pin_error"_a = result.rmsSoftPinError, "history"_a = std::move(history));
+}
+
+py::dict deformMesh(const PolygonMesh& mesh, const IndexArray& pinVertices, PositionsRef pinTargets,
+                    const std::string& mode, const std::string& dimension, double alphaInversion,
+                    int maxIterations, double tolerance, const py::object& progress,
+                    const std::string& system, int regionRings, const IndexArray& region,
+                    const WeightArray& pinWeights) {
+  const std::vector<Pin> pins = makePins(pinVertices, pinTargets, pinWeights);
+  moebius::DeformOptions options =
+      deformOptions(mode, dimension, alphaInversion, maxIterations, tolerance, system);
   if (regionRings < -1) {
     throw moebius::InvalidArgumentError(
         "region_rings must be -1 (the whole mesh) or a whole number >= 0, got " +
@@ -269,17 +307,28 @@ py::dict deformMesh(const PolygonMesh& mesh, const IndexArray& pinVertices, Posi
     result = moebius::deform(mesh, pins, options);
   }
   bridge.rethrow();
+  return deformResultToDict(std::move(result));
+}
 
-  py::list history;
-  for (const moebius::IterationReport& report : result.history) {
-    history.append(reportToDict(report));
+py::dict projectMesh(const PolygonMesh& mesh, PositionsRef shape, const IndexArray& pinVertices,
+                     PositionsRef pinTargets, const WeightArray& pinWeights, double weight,
+                     const std::string& mode, const std::string& dimension, double alphaInversion,
+                     int maxIterations, double tolerance, const py::object& progress,
+                     const std::string& system) {
+  const std::vector<Pin> pins = makePins(pinVertices, pinTargets, pinWeights);
+  moebius::DeformOptions options =
+      deformOptions(mode, dimension, alphaInversion, maxIterations, tolerance, system);
+  const Positions positions = shape;
+  ProgressBridge bridge(progress);
+  options.progress = bridge.callback();
+
+  moebius::DeformResult result;
+  {
+    py::gil_scoped_release release;
+    result = moebius::project(mesh, positions, pins, weight, options);
   }
-  return py::dict("vertices"_a = py::cast(std::move(result.positions)),
-                  "converged"_a = result.converged, "cancelled"_a = result.cancelled,
-                  "dimension"_a = dimensionName(result.dimension), "system"_a = systemName(result),
-                  "iterations"_a = result.iterations, "seconds"_a = result.seconds,
-                  "energy"_a = result.energy, "max_constraint_error"_a = result.maxConstraintError,
-                  "max_pin_error"_a = result.maxPinError, "history"_a = std::move(history));
+  bridge.rethrow();
+  return deformResultToDict(std::move(result));
 }
 
 moebius::InterpolationOptions interpolationOptions(bool metricConformal,
@@ -472,12 +521,21 @@ PYBIND11_MODULE(_native, m) {
   m.def("deform", &deformMesh, "mesh"_a, "pin_vertices"_a, "pin_targets"_a, "mode"_a = "amap",
         "dimension"_a = "auto", "alpha_inv"_a = -1.0, "max_iters"_a = 200, "tolerance"_a = 1e-10,
         "progress"_a = py::none(), "system"_a = "auto", "region_rings"_a = -1,
-        "region"_a = IndexArray(0),
+        "region"_a = IndexArray(0), "pin_weights"_a = WeightArray(0),
         "Deforms `mesh` with (k,) int64 pins and (k, 3) float64 targets; returns a dict of the "
         "result. `system` is 'auto', 'cv' or 'ed' (space solves); `region_rings` >= 0 and the "
-        "(r,) int64 `region` restrict which vertices move (-1 and empty: no restriction). The "
+        "(r,) int64 `region` restrict which vertices move (-1 and empty: no restriction); "
+        "(k,) float64 `pin_weights` make pins soft (infinity: hard; empty: all hard). The "
         "GIL is released during the solve; `progress(report)` is called with it held and "
         "cancels when it returns a false value other than None or raises.");
+  m.def("project", &projectMesh, "mesh"_a, "shape"_a, "pin_vertices"_a, "pin_targets"_a,
+        "pin_weights"_a = WeightArray(0), "weight"_a = 1.0, "mode"_a = "amap",
+        "dimension"_a = "auto", "alpha_inv"_a = -1.0, "max_iters"_a = 200, "tolerance"_a = 1e-10,
+        "progress"_a = py::none(), "system"_a = "auto",
+        "Projects the (n, 3) float64 `shape` onto the piecewise-Möbius deformations of `mesh`: "
+        "every vertex is a soft pin of `weight` towards `shape` except the given pins (hard or "
+        "soft by `pin_weights`); returns a dict as deform does. The GIL is released during the "
+        "solve; `progress` as for deform.");
   py::class_<PyInterpolator>(m, "Interpolator",
                              "Interpolation between two poses of one mesh (moebius::Interpolator); "
                              "the extraction happens once, in the constructor.")
@@ -514,12 +572,13 @@ PYBIND11_MODULE(_native, m) {
         "released during extraction and solve.");
   m.def(
       "validate_pins",
-      [](const PolygonMesh& mesh, const IndexArray& vertices, PositionsRef targets) {
-        return pinsToArrays(moebius::validatePins(mesh, makePins(vertices, targets)));
+      [](const PolygonMesh& mesh, const IndexArray& vertices, PositionsRef targets,
+         const WeightArray& weights) {
+        return pinsToArrays(moebius::validatePins(mesh, makePins(vertices, targets, weights)));
       },
-      "mesh"_a, "pin_vertices"_a, "pin_targets"_a,
+      "mesh"_a, "pin_vertices"_a, "pin_targets"_a, "pin_weights"_a = WeightArray(0),
       "Checks pins against `mesh` (raises InvalidPinsError); returns the merged (vertices, "
-      "targets).");
+      "targets, weights).");
   m.def("measure", &measureMesh, "mesh"_a, "deformed"_a,
         "Measures of (n, 3) deformed positions against the rest shape of `mesh`, as a dict of "
         "arrays.");
@@ -558,7 +617,9 @@ PYBIND11_MODULE(_native, m) {
         }
         return pinsToArrays(pins);
       },
-      "path"_a, "Reads a pin file; returns ((k,) int64 vertices, (k, 3) float64 targets).");
+      "path"_a,
+      "Reads a pin file; returns ((k,) int64 vertices, (k, 3) float64 targets, (k,) float64 "
+      "weights, infinity for a hard pin).");
   m.def(
       "parse_pins",
       [](const std::string& text, const std::string& name) {

@@ -630,11 +630,14 @@ def test_result_fields_and_report(grid, grid_pins):
         "energy",
         "max_constraint_error",
         "max_pin_error",
+        "max_soft_pin_error",
+        "rms_soft_pin_error",
         "mode",
         "dimension",
         "system",
     }
     assert result.report["system"] is None
+    assert result.max_soft_pin_error == result.rms_soft_pin_error == 0.0
     assert result.history
     for entry in result.history:
         assert {"iteration", "energy", "constraint_error", "alpha", "eta"} <= set(entry)

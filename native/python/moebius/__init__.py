@@ -3,6 +3,7 @@
     import moebius
     result = moebius.deform(vertices, faces, pins, targets, mode="amap")
     result.vertices  # (n, 3) float64
+    moebius.project(vertices, sculpted, faces, mode="mc").vertices  # nearest conformal shape
     moebius.interpolate(vertices, result.vertices, faces, 0.5).vertices  # the pose half way
 
 Inputs are numpy arrays or sequences: vertices (n, 3) floats (float32 accepted), faces an
@@ -20,6 +21,7 @@ from ._api import (
     Interpolator,
     Mesh,
     ObjData,
+    PinData,
     deform,
     interpolate,
     is_planar,
@@ -27,6 +29,7 @@ from ._api import (
     measure,
     parse_obj,
     parse_pins,
+    project,
     read_obj,
     read_pins,
     validate_pins,
@@ -62,6 +65,7 @@ __all__ = [
     "MoebiusError",
     "ObjData",
     "ParseError",
+    "PinData",
     "Polygons",
     "SYSTEMS",
     "UnsupportedError",
@@ -74,6 +78,7 @@ __all__ = [
     "measure",
     "parse_obj",
     "parse_pins",
+    "project",
     "read_obj",
     "read_pins",
     "validate_pins",

@@ -11,7 +11,13 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from . import _native
-from ._errors import CancelledError, ConvergenceError, InvalidArgumentError, InvalidMeshError
+from ._errors import (
+    CancelledError,
+    ConvergenceError,
+    InvalidArgumentError,
+    InvalidMeshError,
+    InvalidPinsError,
+)
 from ._validate import (
     as_bool,
     as_dim,
@@ -19,6 +25,8 @@ from ._validate import (
     as_finite_positions,
     as_int,
     as_mode,
+    as_pin_indices,
+    as_pin_weights,
     as_pins,
     as_positions,
     as_real,
@@ -107,7 +115,7 @@ class Mesh:
 
 @dataclasses.dataclass(repr=False)
 class DeformResult:
-    """Outcome of `deform`.
+    """Outcome of `deform` and `project`.
 
     Attributes:
         vertices: (n, 3) float64 deformed positions (unreferenced vertices unchanged).
@@ -117,12 +125,15 @@ class DeformResult:
         seconds: wall time of the native solve.
         energy: AMAP energy of the result (normalised units).
         max_constraint_error: largest relative constraint residual.
-        max_pin_error: largest pin-to-target distance, in the input's units.
+        max_pin_error: largest distance of a hard pin to its target, in the input's units.
         dimension: "2d" (complex-plane solve) or "3d" (quaternionic solve).
         mode: "amap", "mc" or "iap".
         history: one dict a iteration: iteration, energy, constraint_error, alpha, eta, ...
         system: the unknowns of a 3D solve, "cv" (corner variables) or "ed" (edge
             deviations); None for a 2D solve.
+        max_soft_pin_error: largest distance of a soft pin to its target (0 without soft
+            pins); for `project`, how far the result is from the shape it projected.
+        rms_soft_pin_error: root mean square of the soft pins' distances to their targets.
     """
 
     vertices: np.ndarray
@@ -137,6 +148,8 @@ class DeformResult:
     mode: str
     history: list[dict] = dataclasses.field(default_factory=list)
     system: str | None = None
+    max_soft_pin_error: float = 0.0
+    rms_soft_pin_error: float = 0.0
 
     @property
     def report(self) -> dict:
@@ -149,6 +162,8 @@ class DeformResult:
             "energy": self.energy,
             "max_constraint_error": self.max_constraint_error,
             "max_pin_error": self.max_pin_error,
+            "max_soft_pin_error": self.max_soft_pin_error,
+            "rms_soft_pin_error": self.rms_soft_pin_error,
             "mode": self.mode,
             "dimension": self.dimension,
             "system": self.system,
@@ -158,7 +173,8 @@ class DeformResult:
         return (
             f"DeformResult(converged={self.converged}, cancelled={self.cancelled}, "
             f"iterations={self.iterations}, max_constraint_error={self.max_constraint_error:.3g}, "
-            f"max_pin_error={self.max_pin_error:.3g}, dimension={self.dimension!r}, "
+            f"max_pin_error={self.max_pin_error:.3g}, "
+            f"max_soft_pin_error={self.max_soft_pin_error:.3g}, dimension={self.dimension!r}, "
             f"system={self.system!r}, mode={self.mode!r}, "
             f"vertices=<{self.vertices.shape[0]} x 3>)"
         )
@@ -179,6 +195,7 @@ def deform(
     system: str = "auto",
     region_rings: int | None = None,
     region: Any = None,
+    pin_weights: Any = None,
 ) -> DeformResult:
     """Deforms a mesh with piecewise Möbius transformations so that the pins reach the targets.
 
@@ -208,6 +225,10 @@ def deform(
         region: (r,) integer array-like of the vertices that may move; with region_rings
             too, a vertex moves when either allows it. A pin outside the region must keep
             its rest position. None: no restriction.
+        pin_weights: (k,) weights, one a pin: infinity (or None) is a hard pin, met exactly;
+            a positive number makes the pin soft, a least-squares pull of that weight times
+            the vertex's share of the mesh area (so a weight means the same on any mesh
+            size or resolution). None: every pin is hard.
 
     Returns:
         DeformResult with (n, 3) float64 `vertices`.
@@ -215,7 +236,8 @@ def deform(
     Raises:
         InvalidMeshError, InvalidPinsError, InvalidArgumentError: bad input (all ValueError),
             also mode="iap" in 3D, system="ed" on a mesh with faces larger than triangles, a
-            region vertex out of range and a pin outside the region that has to move.
+            region vertex out of range, a pin outside the region that has to move and a
+            weight that is not positive (InvalidPinsError naming the pin).
         UnsupportedError: the library cannot solve this input yet.
         ConvergenceError: not converged (check=True); the result is in `.result`.
         CancelledError: the callback cancelled (check=True); the result is in `.result`.
@@ -223,6 +245,7 @@ def deform(
     positions = as_positions(vertices, "vertices")
     indices, offsets = as_faces(faces)
     pin_array, target_array = as_pins(pins, targets)
+    weight_array = as_pin_weights(pin_weights, pin_array)
     mode = as_mode(mode)
     dimension = as_dim(dim)
     alpha = -1.0 if alpha_inv is None else as_real(alpha_inv, "alpha_inv")
@@ -231,10 +254,7 @@ def deform(
     space_system = as_system(system)
     rings = -1 if region_rings is None else as_int(region_rings, "region_rings", minimum=0)
     region_array = as_region(region, rings)
-    if progress is not None and not callable(progress):
-        raise InvalidArgumentError(
-            f"progress must be callable or None, got {type(progress).__name__}"
-        )
+    _check_progress(progress)
 
     mesh = _native.Mesh(positions, indices, offsets)
     raw = _native.deform(
@@ -250,8 +270,20 @@ def deform(
         system=space_system,
         region_rings=rings,
         region=region_array,
+        pin_weights=weight_array,
     )
-    result = DeformResult(mode=mode, **raw)
+    return _checked(DeformResult(mode=mode, **raw), tol, check)
+
+
+def _check_progress(progress: Any) -> None:
+    if progress is not None and not callable(progress):
+        raise InvalidArgumentError(
+            f"progress must be callable or None, got {type(progress).__name__}"
+        )
+
+
+def _checked(result: DeformResult, tolerance: float, check: bool) -> DeformResult:
+    """The result, or (check=True) the error of a cancelled or unconverged solve."""
     # The same wording as the command-line tool's exit-3 message.
     done = f"{result.iterations} iteration" + ("" if result.iterations == 1 else "s")
     if check and result.cancelled:
@@ -259,10 +291,106 @@ def deform(
     if check and not result.converged:
         raise ConvergenceError(
             f"the solver did not converge in {done} (max constraint error "
-            f"{result.max_constraint_error:.3g}, tolerance {tol:g})",
+            f"{result.max_constraint_error:.3g}, tolerance {tolerance:g})",
             result,
         )
     return result
+
+
+def project(
+    rest_vertices: Any,
+    shape_vertices: Any,
+    faces: Any,
+    pins: Any = None,
+    targets: Any = None,
+    pin_weights: Any = None,
+    weight: float = 1.0,
+    mode: str = "amap",
+    dim: str | int = "auto",
+    alpha_inv: float | None = None,
+    max_iters: int = 200,
+    tolerance: float = 1e-10,
+    system: str = "auto",
+    progress: ProgressCallback | None = None,
+    check: bool = True,
+) -> DeformResult:
+    """The piecewise-Möbius deformation of the rest shape nearest to another shape.
+
+    Projection (paper section 9): takes a shape made by any means (sculpting, a pose, a scan
+    registered to the mesh) and returns the AMAP (or exact MC, or planar IAP) deformation of
+    the rest shape closest to it. The solve starts from `shape_vertices`, and every vertex is a
+    soft pin of weight `weight` towards its position there, except the vertices in `pins`. A
+    Möbius image of the rest shape is its own projection.
+
+    Args:
+        rest_vertices: (n, 3) float array of the rest shape.
+        shape_vertices: (n, 3) float array of the shape to project (same vertices, same
+            faces).
+        faces: as for `deform`.
+        pins: (k,) integer array-like of vertices pinned on top (None: none).
+        targets: (k, 3) targets of the pins; None pins them where `shape_vertices` has them.
+        pin_weights: (k,) weights of the pins as for `deform` (None: all hard).
+        weight: the pull of every other vertex towards the shape, a finite number > 0; larger
+            stays closer to the shape, smaller is smoother.
+        mode, dim, max_iters, tolerance, system, progress, check: as for `deform`.
+        alpha_inv: inversion-control weight >= 0; None picks 0 (so a Möbius image projects
+            onto itself).
+
+    Returns:
+        DeformResult; `max_soft_pin_error` and `rms_soft_pin_error` say how far the result is
+        from the shape (and the soft pins from their targets).
+
+    Raises:
+        InvalidMeshError: a bad mesh, or shape_vertices of another size or not finite.
+        InvalidPinsError, InvalidArgumentError: bad pins, weights or options.
+        UnsupportedError, ConvergenceError, CancelledError: as for `deform`.
+    """
+    rest, shape = _pose_pair(rest_vertices, shape_vertices, "rest_vertices", "shape_vertices")
+    indices, offsets = as_faces(faces)
+    if pins is None:
+        if targets is not None:
+            raise InvalidPinsError("targets were given without pins")
+        pins = np.zeros(0, dtype=np.int64)
+    if targets is None:
+        # Pinned where the shape has them: the indices must be usable before the library checks.
+        pin_array = as_pin_indices(pins)
+        outside = np.flatnonzero((pin_array < 0) | (pin_array >= rest.shape[0]))
+        if outside.size:
+            first = int(outside[0])
+            raise InvalidPinsError(
+                f"pin {first}: vertex {int(pin_array[first])} is out of range (the mesh has "
+                f"{rest.shape[0]} vertices)"
+            )
+        target_array = np.ascontiguousarray(shape[pin_array])
+    else:
+        pin_array, target_array = as_pins(pins, targets)
+    weight_array = as_pin_weights(pin_weights, pin_array)
+    pull = as_real(weight, "weight", strict=True)
+    mode = as_mode(mode)
+    dimension = as_dim(dim)
+    alpha = -1.0 if alpha_inv is None else as_real(alpha_inv, "alpha_inv")
+    iterations = as_int(max_iters, "max_iters")
+    tol = as_real(tolerance, "tolerance", strict=True)
+    space_system = as_system(system)
+    _check_progress(progress)
+
+    mesh = _native.Mesh(rest, indices, offsets)
+    raw = _native.project(
+        mesh,
+        shape,
+        pin_array,
+        target_array,
+        weight_array,
+        pull,
+        mode,
+        dimension,
+        alpha,
+        iterations,
+        tol,
+        progress,
+        space_system,
+    )
+    return _checked(DeformResult(mode=mode, **raw), tol, check)
 
 
 @dataclasses.dataclass(repr=False)
@@ -317,14 +445,19 @@ class InterpolationResult:
         )
 
 
-def _pose_pair(from_vertices: Any, to_vertices: Any) -> tuple[np.ndarray, np.ndarray]:
+def _pose_pair(
+    from_vertices: Any,
+    to_vertices: Any,
+    from_name: str = "from_vertices",
+    to_name: str = "to_vertices",
+) -> tuple[np.ndarray, np.ndarray]:
     """Both poses as (n, 3) float64 arrays with the same n and finite values."""
-    source = as_finite_positions(from_vertices, "from_vertices")
-    target = as_finite_positions(to_vertices, "to_vertices")
+    source = as_finite_positions(from_vertices, from_name)
+    target = as_finite_positions(to_vertices, to_name)
     if target.shape != source.shape:
         raise InvalidMeshError(
-            f"to_vertices has {target.shape[0]} vertices but from_vertices has "
-            f"{source.shape[0]}; both poses must have the same vertices in the same order"
+            f"{to_name} has {target.shape[0]} vertices but {from_name} has "
+            f"{source.shape[0]}; both shapes must have the same vertices in the same order"
         )
     return source, target
 
@@ -656,35 +789,82 @@ def write_obj(
     _native.write_obj(os.fspath(path), positions, indices, offsets, uv, uv_indices, uv_offsets)
 
 
-def read_pins(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
-    """Reads a pin file (`index x y z` a line, `#` comments).
+class PinData(tuple):
+    """Pins read from a pin file: unpacks as (pins, targets), like before weights existed.
+
+    Attributes:
+        pins: (k,) int64 vertex indices.
+        targets: (k, 3) float64 target positions.
+        weights: (k,) float64 weight of every pin, infinity for a hard pin (pass it to
+            `deform` as pin_weights).
+    """
+
+    def __new__(cls, pins: np.ndarray, targets: np.ndarray, weights: np.ndarray) -> PinData:
+        self = super().__new__(cls, (pins, targets))
+        self.weights = weights
+        return self
+
+    def __getnewargs__(self) -> tuple:
+        return (self[0], self[1], self.weights)
+
+    @property
+    def pins(self) -> np.ndarray:
+        """(k,) int64 vertex indices."""
+        return self[0]
+
+    @property
+    def targets(self) -> np.ndarray:
+        """(k, 3) float64 target positions."""
+        return self[1]
+
+    @property
+    def hard(self) -> np.ndarray:
+        """(k,) bool: the pin is hard (its weight is infinite)."""
+        return np.isinf(self.weights)
+
+    def __repr__(self) -> str:
+        soft = int(np.count_nonzero(~self.hard))
+        return f"<moebius.PinData of {len(self[0])} pins, {soft} soft>"
+
+
+def read_pins(path: str | os.PathLike) -> PinData:
+    """Reads a pin file (`index x y z [weight]` a line, `#` comments).
+
+    The weight column is optional: a positive number makes the pin soft, `hard` or no weight
+    makes it hard.
 
     Returns:
-        ((k,) int64 vertex indices, (k, 3) float64 targets).
+        PinData: unpacks as ((k,) int64 vertex indices, (k, 3) float64 targets); `.weights`
+        holds the (k,) float64 weights, infinity for a hard pin.
 
     Raises:
         ParseError: "FILE:LINE: what is wrong".
     """
-    return _native.read_pins(os.fspath(path))
+    return PinData(*_native.read_pins(os.fspath(path)))
 
 
-def parse_pins(text: str, name: str = "<string>") -> tuple[np.ndarray, np.ndarray]:
-    """Parses pin-file text; returns ((k,) int64 vertices, (k, 3) float64 targets)."""
-    return _native.parse_pins(text, name)
+def parse_pins(text: str, name: str = "<string>") -> PinData:
+    """Parses pin-file text as `read_pins` reads a file; `name` stands for the file in errors."""
+    return PinData(*_native.parse_pins(text, name))
 
 
-def validate_pins(vertices: Any, faces: Any, pins: Any, targets: Any) -> tuple[np.ndarray, ...]:
+def validate_pins(
+    vertices: Any, faces: Any, pins: Any, targets: Any, pin_weights: Any = None
+) -> PinData:
     """Checks pins against a mesh as `deform` does, without solving.
 
     Returns:
-        ((k',) int64 pins, (k', 3) float64 targets) with exact duplicates merged.
+        PinData of the (k',) int64 pins and (k', 3) float64 targets with exact duplicates
+        merged (unpacks as (pins, targets)); `.weights` their weights.
 
     Raises:
-        InvalidPinsError: a pin is out of range, unreferenced, not finite or pinned twice.
+        InvalidPinsError: a pin is out of range, unreferenced, not finite, pinned twice or
+            has a weight that is not positive.
     """
     mesh = Mesh(vertices, faces)
     pin_array, target_array = as_pins(pins, targets)
-    return _native.validate_pins(mesh._native, pin_array, target_array)
+    weight_array = as_pin_weights(pin_weights, pin_array)
+    return PinData(*_native.validate_pins(mesh._native, pin_array, target_array, weight_array))
 
 
 __all__ = [
@@ -693,6 +873,7 @@ __all__ = [
     "Interpolator",
     "Mesh",
     "ObjData",
+    "PinData",
     "deform",
     "interpolate",
     "is_planar",
@@ -700,6 +881,7 @@ __all__ = [
     "measure",
     "parse_obj",
     "parse_pins",
+    "project",
     "read_obj",
     "read_pins",
     "validate_pins",

@@ -186,8 +186,8 @@ def faces_from_flat(indices: np.ndarray, offsets: np.ndarray) -> np.ndarray | li
     return np.split(indices, offsets[1:-1])
 
 
-def as_pins(pins: Any, targets: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Returns pins as a (k,) int64 array and targets as a (k, 3) float64 array."""
+def as_pin_indices(pins: Any) -> np.ndarray:
+    """Returns pins as a (k,) int64 array (ranges are checked by the library)."""
     pin_array = _as_array(pins, "pins", InvalidPinsError)
     if pin_array.ndim != 1:
         raise InvalidPinsError(
@@ -195,7 +195,12 @@ def as_pins(pins: Any, targets: Any) -> tuple[np.ndarray, np.ndarray]:
         )
     if pin_array.size == 0:
         pin_array = pin_array.astype(np.int64)
-    pin_array = _as_indices(pin_array, "pins", InvalidPinsError)
+    return _as_indices(pin_array, "pins", InvalidPinsError)
+
+
+def as_pins(pins: Any, targets: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Returns pins as a (k,) int64 array and targets as a (k, 3) float64 array."""
+    pin_array = as_pin_indices(pins)
     target_array = _as_array(targets, "targets", InvalidPinsError)
     if target_array.size == 0 and target_array.ndim == 1:
         target_array = target_array.reshape(0, 3)
@@ -206,6 +211,47 @@ def as_pins(pins: Any, targets: Any) -> tuple[np.ndarray, np.ndarray]:
             f"({pin_array.shape[0]} vs {target_array.shape[0]})"
         )
     return pin_array, target_array
+
+
+def as_pin_weights(weights: Any, pins: np.ndarray) -> np.ndarray:
+    """Returns one float64 weight a pin: positive, infinity (or None) for a hard pin.
+
+    None gives every pin the weight infinity; a sequence may hold None for a hard pin. The
+    messages name the pin's position in `pins` and its vertex.
+    """
+    count = pins.shape[0]
+    if weights is None:
+        return np.full(count, math.inf)
+    if isinstance(weights, (str, bytes)):
+        raise InvalidPinsError(f"pin_weights must be a 1-D sequence of numbers, got {weights!r}")
+    if not isinstance(weights, np.ndarray) and isinstance(weights, Iterable):
+        weights = [math.inf if w is None else w for w in weights]
+    array = _as_array(weights, "pin_weights", InvalidPinsError)
+    if array.ndim != 1:
+        raise InvalidPinsError(
+            f"pin_weights must be a 1-D sequence with one weight a pin, got shape {array.shape}"
+        )
+    if array.size == 0:
+        array = array.astype(np.float64)
+    if array.shape[0] != count:
+        raise InvalidPinsError(
+            f"pin_weights must have one weight a pin ({count} pins), got {array.shape[0]}"
+        )
+    if array.dtype.kind not in _REAL_KINDS:
+        raise InvalidPinsError(
+            f"pin_weights must be numbers (infinity or None for a hard pin), got {array.dtype}"
+        )
+    array = np.ascontiguousarray(array, dtype=np.float64)
+    bad = np.flatnonzero(~(array > 0.0))
+    if bad.size:
+        first = int(bad[0])
+        value = float(array[first])
+        what = "nan" if math.isnan(value) else f"{value:g}"
+        raise InvalidPinsError(
+            f"pin_weights[{first}] (vertex {int(pins[first])}) is {what}; a weight must be "
+            "positive (infinity or None for a hard pin)"
+        )
+    return array
 
 
 def as_mode(mode: Any) -> str:
