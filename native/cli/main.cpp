@@ -1,4 +1,4 @@
-// The `moebius` command: deform, interpolate and measure OBJ meshes from the shell.
+// The `moebius` command: deform, project, interpolate and measure OBJ meshes from the shell.
 //
 // Exit status: 0 done, 2 bad input or arguments (nothing written), 3 the solver did not
 // converge (nothing written but the --report). Every error is caught here, so no input crashes.
@@ -40,6 +40,9 @@ constexpr int kExitSuccess = 0;
 constexpr int kExitBadInput = 2;
 constexpr int kExitNotConverged = 3;
 
+/// The weight of the pull towards the shape in `moebius project`: the library's default.
+constexpr double kDefaultProjectionWeight = 1.0;
+
 /// A malformed command line: reported with a hint to --help.
 class UsageError : public std::runtime_error {
  public:
@@ -63,14 +66,17 @@ std::string usage() {
          "  moebius deform REST.obj PINS.csv -o OUT.obj [--mode amap|mc|iap] [--dim auto|2|3]\n"
          "          [--system auto|cv|ed] [--region-rings K] [--region FILE]\n"
          "          [--alpha-inv A] [--max-iters N] [--tolerance T] [--report REPORT.json]\n"
+         "  moebius project REST.obj SHAPE.obj -o OUT.obj [--mode amap|mc|iap] [--dim auto|2|3]\n"
+         "          [--pins PINS.csv] [--weight W] [--system auto|cv|ed] [--alpha-inv A]\n"
+         "          [--max-iters N] [--tolerance T] [--report REPORT.json]\n"
          "  moebius interpolate A.obj B.obj -o OUT.obj --t T[,T...] [--mc] [--dim auto|2|3]\n"
          "          [--max-iters N] [--tolerance T] [--report REPORT.json]  (T may be <0 or >1)\n"
          "  moebius measure REST.obj DEFORMED.obj [--json]\n"
          "  moebius --help | --version\n"
          "\n"
-         "deform: moves the pinned vertices exactly to their targets and the rest of the mesh\n"
-         "by piecewise Möbius transformations. OUT.obj keeps the vertex order, the polygon faces\n"
-         "and the texture coordinates of REST.obj.\n"
+         "deform: moves the pinned vertices exactly to their targets (soft pins towards them)\n"
+         "and the rest of the mesh by piecewise Möbius transformations. OUT.obj keeps the vertex\n"
+         "order, the polygon faces and the texture coordinates of REST.obj.\n"
          "  -o OUT.obj          the deformed mesh to write\n"
          "  --mode MODE         amap: as-Möbius-as-possible (default); mc: exact metric-conformal\n"
          "                      (length cross-ratios kept); iap: exact intersection angles (2D)\n"
@@ -94,13 +100,40 @@ std::string usage() {
          format("%g", defaults.tolerance) +
          ")\n"
          "  --report FILE       write a JSON report: iterations, seconds, converged, energy,\n"
-         "                      max_constraint_error, max_pin_error, dimension, system (null\n"
-         "                      for 2D), region_rings and region (null when not given) and\n"
-         "                      the per-iteration history.\n"
+         "                      max_constraint_error, max_pin_error (hard pins),\n"
+         "                      max_soft_pin_error and rms_soft_pin_error (soft pins, 0 without),\n"
+         "                      dimension, system (null for 2D), region_rings and region (null\n"
+         "                      when not given) and the per-iteration history.\n"
          "                      It is written even when the solver does not converge\n"
          "                      (with \"converged\": false), so pipelines can inspect the run.\n"
-         "  PINS.csv holds one pin a line, 'index x y z': 0-based vertex index in OBJ order and\n"
-         "  target position; blank lines and lines starting with # are skipped.\n"
+         "  PINS.csv holds one pin a line, 'index x y z [weight]': 0-based vertex index in OBJ\n"
+         "  order, target position and an optional weight: a positive number makes the pin\n"
+         "  soft (a pull of that weight times the vertex's share of the mesh area, so it means\n"
+         "  the same on any mesh size), 'hard' or none keeps it exact. Blank lines and lines\n"
+         "  starting with # are skipped.\n"
+         "\n"
+         "project: the piecewise-Möbius deformation of REST.obj nearest to SHAPE.obj (same\n"
+         "vertices and faces), e.g. a sculpted or posed copy: the solve starts from SHAPE and\n"
+         "pulls every vertex towards its SHAPE position with the weight W; a Möbius image of\n"
+         "REST comes back unchanged. OUT.obj keeps the vertex order, faces and texture\n"
+         "coordinates of REST.obj.\n"
+         "  -o OUT.obj          the projected mesh to write\n"
+         "  --mode MODE         amap (default), mc (exactly metric-conformal) or iap (2D)\n"
+         "  --dim DIM           auto (default), 2 or 3, as for deform\n"
+         "  --pins PINS.csv     vertices pinned on top, hard or soft as in the file for deform;\n"
+         "                      they replace the pull towards SHAPE at their vertices\n"
+         "  --weight W          pull of every other vertex towards SHAPE, W > 0 (default " +
+         format("%g", kDefaultProjectionWeight) +
+         ");\n"
+         "                      larger stays closer to SHAPE, smaller is smoother\n"
+         "  --system SYSTEM     as for deform\n"
+         "  --alpha-inv A       inversion control, A >= 0 (default 0: a Möbius image of REST\n"
+         "                      is its own projection)\n"
+         "  --max-iters N, --tolerance T   as for deform\n"
+         "  --report FILE       the deform report's fields (max_soft_pin_error and\n"
+         "                      rms_soft_pin_error: the distance of the result to SHAPE and of\n"
+         "                      the soft pins to their targets) and shape, weight and pins\n"
+         "                      (null without --pins); written even when not converged.\n"
          "\n"
          "interpolate: the shape at time T between A.obj (T = 0) and B.obj (T = 1), which must\n"
          "have the same vertices and faces, with bounded conformal distortion; T < 0 and T > 1\n"
@@ -533,6 +566,19 @@ const char* systemName(moebius::SpaceSystem system) {
   return "auto";
 }
 
+/// "2D, amap" or "3D, mc, ED system": a space solve names the system it used.
+std::string solveKind(const moebius::DeformResult& result, moebius::DeformMode mode) {
+  std::string kind = result.dimension == moebius::Dimension::Space ? "3D, " : "2D, ";
+  kind += modeName(mode);
+  if (result.dimension == moebius::Dimension::Space) {
+    std::string system = systemName(result.system);
+    std::transform(system.begin(), system.end(), system.begin(),
+                   [](unsigned char c) { return static_cast<char>(std::toupper(c)); });
+    kind += ", " + system + " system";
+  }
+  return kind;
+}
+
 struct DeformRequest {
   std::string restPath, pinsPath, outputPath, reportPath, regionPath;
   moebius::DeformOptions options;
@@ -574,8 +620,8 @@ DeformRequest parseDeformRequest(const CommandLine& line) {
   return request;
 }
 
-std::string deformReport(const DeformRequest& request, const moebius::PolygonMesh& mesh,
-                         std::size_t pinCount, const moebius::DeformResult& result) {
+/// The per-iteration history of a solve as a JSON array.
+std::string jsonHistory(const moebius::DeformResult& result) {
   std::string history = "[";
   for (std::size_t i = 0; i < result.history.size(); ++i) {
     const moebius::IterationReport& step = result.history[i];
@@ -589,6 +635,17 @@ std::string deformReport(const DeformRequest& request, const moebius::PolygonMes
     history += (i == 0 ? "\n    " : ",\n    ") + entry.render(false);
   }
   history += result.history.empty() ? "]" : "\n  ]";
+  return history;
+}
+
+long long countSoftPins(const std::vector<moebius::Pin>& pins) {
+  return std::count_if(pins.begin(), pins.end(),
+                       [](const moebius::Pin& pin) { return !pin.hard(); });
+}
+
+std::string deformReport(const DeformRequest& request, const moebius::PolygonMesh& mesh,
+                         const std::vector<moebius::Pin>& pins,
+                         const moebius::DeformResult& result) {
   const moebius::DeformOptions& options = request.options;
   const bool space = result.dimension == moebius::Dimension::Space;
   JsonObject report;
@@ -605,7 +662,8 @@ std::string deformReport(const DeformRequest& request, const moebius::PolygonMes
       .raw("region", request.regionPath.empty() ? "null" : jsonString(request.regionPath))
       .integer("vertices", mesh.numVertices())
       .integer("faces", mesh.numFaces())
-      .integer("pin_count", static_cast<long long>(pinCount))
+      .integer("pin_count", static_cast<long long>(pins.size()))
+      .integer("soft_pin_count", countSoftPins(pins))
       .boolean("converged", result.converged)
       .boolean("cancelled", result.cancelled)
       .integer("iterations", result.iterations)
@@ -613,12 +671,14 @@ std::string deformReport(const DeformRequest& request, const moebius::PolygonMes
       .number("energy", result.energy)
       .number("max_constraint_error", result.maxConstraintError)
       .number("max_pin_error", result.maxPinError)
+      .number("max_soft_pin_error", result.maxSoftPinError)
+      .number("rms_soft_pin_error", result.rmsSoftPinError)
       .number("tolerance", options.tolerance)
       .integer("max_iterations", options.maxIterations)
       // null: the library picked its default for the dimension.
       .raw("alpha_inversion",
            options.alphaInversion < 0.0 ? "null" : jsonNumber(options.alphaInversion))
-      .raw("history", history);
+      .raw("history", jsonHistory(result));
   return report.render(true);
 }
 
@@ -660,7 +720,7 @@ int runDeform(const std::vector<std::string>& args) {
 
   const bool writeReport = !request.reportPath.empty();
   if (writeReport) {
-    writeFileAtomically(request.reportPath, deformReport(request, mesh, pins.size(), result));
+    writeFileAtomically(request.reportPath, deformReport(request, mesh, pins, result));
   }
   const std::string iterations =
       std::to_string(result.iterations) + (result.iterations == 1 ? " iteration" : " iterations");
@@ -681,19 +741,169 @@ int runDeform(const std::vector<std::string>& args) {
     if (writeReport) std::remove(request.reportPath.c_str());
     throw;
   }
-  // "(2D, amap)" or "(3D, mc, ED system)": a space solve names the system it used.
-  std::string solveKind = result.dimension == moebius::Dimension::Space ? "3D, " : "2D, ";
-  solveKind += modeName(request.options.mode);
-  if (result.dimension == moebius::Dimension::Space) {
-    std::string system = systemName(result.system);
-    std::transform(system.begin(), system.end(), system.begin(),
-                   [](unsigned char c) { return static_cast<char>(std::toupper(c)); });
-    solveKind += ", " + system + " system";
-  }
+  const std::string soft = countSoftPins(pins) == 0 ? std::string()
+                                                    : ", max soft pin distance " +
+                                                          format("%.3g", result.maxSoftPinError);
   std::printf(
-      "deformed %lld vertices (%s) in %s, %.3f s; max pin error %s, max constraint error %s\n",
-      static_cast<long long>(mesh.numVertices()), solveKind.c_str(), iterations.c_str(),
-      result.seconds, format("%.3g", result.maxPinError).c_str(),
+      "deformed %lld vertices (%s) in %s, %.3f s; max pin error %s%s, max constraint error %s\n",
+      static_cast<long long>(mesh.numVertices()), solveKind(result, request.options.mode).c_str(),
+      iterations.c_str(), result.seconds, format("%.3g", result.maxPinError).c_str(), soft.c_str(),
+      format("%.3g", result.maxConstraintError).c_str());
+  return kExitSuccess;
+}
+
+// ---------------------------------------------------------------------------------------------
+// project
+
+struct ProjectRequest {
+  std::string restPath, shapePath, pinsPath, outputPath, reportPath;
+  double weight = kDefaultProjectionWeight;
+  moebius::DeformOptions options;
+};
+
+ProjectRequest parseProjectRequest(const CommandLine& line) {
+  requirePositionals("project", line, 2, "REST.obj and SHAPE.obj");
+  ProjectRequest request;
+  request.restPath = line.positionals[0];
+  request.shapePath = line.positionals[1];
+  request.outputPath = requireValue("project", line, "-o", "OUT.obj");
+  if (const std::string* pins = line.value("--pins")) request.pinsPath = *pins;
+  if (const std::string* report = line.value("--report")) request.reportPath = *report;
+  if (const std::string* mode = line.value("--mode")) request.options.mode = parseMode(*mode);
+  if (const std::string* dim = line.value("--dim")) {
+    request.options.dimension = parseDimension(*dim);
+  }
+  if (const std::string* system = line.value("--system")) {
+    request.options.system = parseSystem(*system);
+  }
+  if (const std::string* weight = line.value("--weight")) {
+    request.weight = parseFiniteNumber("--weight", *weight);
+    if (request.weight <= 0.0) throw UsageError("--weight must be > 0, got '" + *weight + "'");
+  }
+  if (const std::string* alpha = line.value("--alpha-inv")) {
+    request.options.alphaInversion = parseFiniteNumber("--alpha-inv", *alpha);
+    if (request.options.alphaInversion < 0.0) {
+      throw UsageError("--alpha-inv must be >= 0, got '" + *alpha + "'");
+    }
+  }
+  if (const std::string* iterations = line.value("--max-iters")) {
+    request.options.maxIterations = parseInteger("--max-iters", *iterations, 1);
+  }
+  if (const std::string* tolerance = line.value("--tolerance")) {
+    request.options.tolerance = parseFiniteNumber("--tolerance", *tolerance);
+    if (request.options.tolerance <= 0.0) {
+      throw UsageError("--tolerance must be > 0, got '" + *tolerance + "'");
+    }
+  }
+  return request;
+}
+
+std::string projectReport(const ProjectRequest& request, const moebius::PolygonMesh& mesh,
+                          const std::vector<moebius::Pin>& pins,
+                          const moebius::DeformResult& result) {
+  const moebius::DeformOptions& options = request.options;
+  const bool space = result.dimension == moebius::Dimension::Space;
+  JsonObject report;
+  report.string("moebius_version", kVersion)
+      .string("rest", request.restPath)
+      .string("shape", request.shapePath)
+      // null: no pins on top of the pull towards the shape.
+      .raw("pins", request.pinsPath.empty() ? "null" : jsonString(request.pinsPath))
+      .string("output", request.outputPath)
+      .string("mode", modeName(options.mode))
+      .string("dimension", space ? "3d" : "2d")
+      .raw("system", space ? jsonString(systemName(result.system)) : "null")
+      .number("weight", request.weight)
+      .integer("vertices", mesh.numVertices())
+      .integer("faces", mesh.numFaces())
+      .integer("pin_count", static_cast<long long>(pins.size()))
+      .integer("soft_pin_count", countSoftPins(pins))
+      .boolean("converged", result.converged)
+      .boolean("cancelled", result.cancelled)
+      .integer("iterations", result.iterations)
+      .number("seconds", result.seconds)
+      .number("energy", result.energy)
+      .number("max_constraint_error", result.maxConstraintError)
+      .number("max_pin_error", result.maxPinError)
+      .number("max_soft_pin_error", result.maxSoftPinError)
+      .number("rms_soft_pin_error", result.rmsSoftPinError)
+      .number("tolerance", options.tolerance)
+      .integer("max_iterations", options.maxIterations)
+      // null: the library's default for a projection (0).
+      .raw("alpha_inversion",
+           options.alphaInversion < 0.0 ? "null" : jsonNumber(options.alphaInversion))
+      .raw("history", jsonHistory(result));
+  return report.render(true);
+}
+
+int runProject(const std::vector<std::string>& args) {
+  const CommandLine line =
+      parseCommandLine("project", args,
+                       {"-o", "--mode", "--dim", "--system", "--pins", "--weight", "--alpha-inv",
+                        "--max-iters", "--tolerance", "--report"},
+                       {});
+  if (line.help) {
+    std::fputs(usage().c_str(), stdout);
+    return kExitSuccess;
+  }
+  const ProjectRequest request = parseProjectRequest(line);
+  requireInputFile(request.restPath);
+  requireInputFile(request.shapePath);
+  if (!request.pinsPath.empty()) requireInputFile(request.pinsPath);
+  requireOutputDirectory(request.outputPath);
+  if (!request.reportPath.empty()) requireOutputDirectory(request.reportPath);
+
+  const moebius::ObjMesh rest = moebius::readObj(request.restPath);
+  const moebius::ObjMesh shape = moebius::readObj(request.shapePath);
+  requireSameMesh(rest, request.restPath, shape, request.shapePath);
+  const moebius::PolygonMesh mesh = buildMesh(rest, request.restPath);
+  const std::vector<moebius::Pin> pins =
+      request.pinsPath.empty() ? std::vector<moebius::Pin>() : moebius::readPins(request.pinsPath);
+
+  moebius::DeformResult result;
+  // The library names the pin, vertex or option; the prefix names the file or the pair.
+  const std::string pair = request.restPath + " -> " + request.shapePath + ": ";
+  try {
+    result = moebius::project(mesh, shape.positions, pins, request.weight, request.options);
+  } catch (const moebius::InvalidPinsError& error) {
+    throw moebius::InvalidPinsError(request.pinsPath + ": " + error.what());
+  } catch (const moebius::InvalidArgumentError& error) {
+    throw moebius::InvalidArgumentError(pair + error.what());
+  } catch (const moebius::UnsupportedError& error) {
+    throw moebius::UnsupportedError(pair + error.what());
+  }
+
+  const bool writeReport = !request.reportPath.empty();
+  if (writeReport) {
+    writeFileAtomically(request.reportPath, projectReport(request, mesh, pins, result));
+  }
+  const std::string iterations =
+      std::to_string(result.iterations) + (result.iterations == 1 ? " iteration" : " iterations");
+  if (!result.converged) {
+    const std::string reportNote = writeReport ? "; report in " + request.reportPath : "";
+    std::fprintf(stderr,
+                 "moebius: error: the solver did not converge in %s (max constraint error %s, "
+                 "tolerance %s); %s was not written%s\n",
+                 iterations.c_str(), format("%.3g", result.maxConstraintError).c_str(),
+                 format("%g", request.options.tolerance).c_str(), request.outputPath.c_str(),
+                 reportNote.c_str());
+    return kExitNotConverged;
+  }
+  try {
+    moebius::writeObj(request.outputPath, rest, result.positions);
+  } catch (...) {
+    if (writeReport) std::remove(request.reportPath.c_str());
+    throw;
+  }
+  const std::string distanceTo =
+      request.shapePath + (countSoftPins(pins) == 0 ? "" : " and the soft pins' targets");
+  std::printf(
+      "projected %lld vertices (%s) in %s, %.3f s; distance to %s max %s, rms %s; max pin "
+      "error %s, max constraint error %s\n",
+      static_cast<long long>(mesh.numVertices()), solveKind(result, request.options.mode).c_str(),
+      iterations.c_str(), result.seconds, distanceTo.c_str(),
+      format("%.3g", result.maxSoftPinError).c_str(),
+      format("%.3g", result.rmsSoftPinError).c_str(), format("%.3g", result.maxPinError).c_str(),
       format("%.3g", result.maxConstraintError).c_str());
   return kExitSuccess;
 }
@@ -1042,9 +1252,11 @@ int run(const std::vector<std::string>& args) {
     return kExitSuccess;
   }
   if (command == "deform") return runDeform(rest);
+  if (command == "project") return runProject(rest);
   if (command == "interpolate") return runInterpolate(rest);
   if (command == "measure") return runMeasure(rest);
-  throw UsageError("unknown command '" + command + "' (expected deform, interpolate or measure)");
+  throw UsageError("unknown command '" + command +
+                   "' (expected deform, project, interpolate or measure)");
 }
 
 void printError(const char* message) { std::fprintf(stderr, "moebius: error: %s\n", message); }

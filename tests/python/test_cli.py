@@ -1019,3 +1019,271 @@ def test_help_documents_interpolate():
     for fragment in ("interpolate A.obj B.obj", "--t T[,T...]", "{t}", "{i}", "--mc", "T > 1"):
         assert fragment in text, fragment
     assert "not available" not in text
+
+
+# --- weighted pins and project -----------------------------------------------------------------
+
+
+def write_weighted_pins(path, pins):
+    """Writes (index, (x, y, z), weight) pins; a weight of None leaves the column out."""
+    lines = ["# index x y z [weight]"]
+    for index, (x, y, z), weight in pins:
+        lines.append(f"{index} {x!r} {y!r} {z!r}" + ("" if weight is None else f" {weight}"))
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def soft_corner_pins(path, weight):
+    """Two bottom corners hard, the top-right corner pulled with `weight`."""
+    top_right = GRID_VERTICES - 1
+    return write_weighted_pins(
+        path,
+        [
+            (0, (0.0, 0.0, 0.0), None),
+            (GRID_CELLS, (6.0, 0.0, 0.0), "hard"),
+            (top_right, (7.0, 6.5, 0.0), weight),
+        ],
+    )
+
+
+def test_help_documents_weights_and_project():
+    text = run("--help").stdout
+    for fragment in (
+        "'index x y z [weight]'",
+        "moebius project REST.obj SHAPE.obj -o OUT.obj",
+        "--weight W",
+        "--pins PINS.csv",
+        "max_soft_pin_error",
+        "rms_soft_pin_error",
+    ):
+        assert fragment in text, fragment
+    assert run("project", "--help").returncode == 0
+
+
+def test_deform_with_soft_pins_reports_their_distance(tmp_path, grid):
+    distances = []
+    for weight in ("0.1", "10", "1000"):
+        out = tmp_path / f"out_{weight}.obj"
+        report_path = tmp_path / f"report_{weight}.json"
+        pins = soft_corner_pins(tmp_path / f"pins_{weight}.csv", weight)
+        result = run("deform", grid, pins, "-o", out, "--report", report_path)
+        assert result.returncode == 0, result.stderr
+        assert "max soft pin distance" in result.stdout
+        report = json.loads(report_path.read_text())
+        assert report["pin_count"] == 3 and report["soft_pin_count"] == 1
+        assert report["max_pin_error"] < 1e-9
+        vertices, _, _ = read_obj(out)
+        distance = math.dist(vertices[GRID_VERTICES - 1], (7.0, 6.5, 0.0))
+        assert report["max_soft_pin_error"] == pytest.approx(distance, rel=1e-6, abs=1e-9)
+        assert report["rms_soft_pin_error"] == pytest.approx(distance, rel=1e-6, abs=1e-9)
+        distances.append(distance)
+    assert distances == sorted(distances, reverse=True) and distances[0] > distances[-1]
+
+
+def test_deform_report_has_zero_soft_errors_without_soft_pins(tmp_path, grid, grid_pins):
+    report_path = tmp_path / "report.json"
+    out = tmp_path / "out.obj"
+    result = run("deform", grid, grid_pins, "-o", out, "--report", report_path)
+    assert result.returncode == 0, result.stderr
+    report = json.loads(report_path.read_text())
+    assert report["soft_pin_count"] == 0
+    assert report["max_soft_pin_error"] == 0 and report["rms_soft_pin_error"] == 0
+    assert "soft" not in result.stdout
+
+
+@pytest.mark.parametrize(
+    "weight, fragment",
+    [
+        ("0", "pins.csv:4: weight '0' is not a positive number"),
+        ("-3", "weight '-3'"),
+        ("nan", "weight 'nan'"),
+        ("soft", "weight 'soft'"),
+        ("1 2", "expected 'index x y z [weight]', found 6 fields"),
+    ],
+)
+def test_bad_pin_weights_exit_two_naming_the_line(tmp_path, grid, weight, fragment):
+    out = tmp_path / "out.obj"
+    pins = soft_corner_pins(tmp_path / "pins.csv", weight)
+    assert_bad_input(run("deform", grid, pins, "-o", out), fragment, output=out)
+
+
+def stretched_sphere(tmp_path, factor=(1.5, 1.0, 1.0)):
+    vertices, triangles = uv_sphere(SPHERE_STACKS, SPHERE_SLICES)
+    shape = [tuple(f * c for f, c in zip(factor, v, strict=True)) for v in vertices]
+    return write_obj(tmp_path / "stretched.obj", shape, triangles), shape
+
+
+def test_project_makes_a_stretched_sphere_metric_conformal(tmp_path, sphere):
+    shape_path, shape = stretched_sphere(tmp_path)
+    out = tmp_path / "out.obj"
+    report_path = tmp_path / "report.json"
+    result = run("project", sphere, shape_path, "-o", out, "--mode", "mc", "--report", report_path)
+    assert result.returncode == 0, result.stderr
+    assert "projected 146 vertices (3D, mc, ED system)" in result.stdout
+    measured = json.loads(run("measure", sphere, out, "--json").stdout)
+    assert measured["mc_max"] < 1e-7
+    before = json.loads(run("measure", sphere, shape_path, "--json").stdout)
+    assert measured["quasiconformal_max"] < before["quasiconformal_max"]
+    report = json.loads(report_path.read_text())
+    for key in (
+        "iterations",
+        "seconds",
+        "converged",
+        "energy",
+        "max_constraint_error",
+        "max_pin_error",
+        "max_soft_pin_error",
+        "rms_soft_pin_error",
+        "mode",
+        "dimension",
+        "system",
+        "vertices",
+        "faces",
+        "history",
+    ):
+        assert key in report, key
+    assert report["converged"] is True and report["mode"] == "mc"
+    assert report["shape"] == str(shape_path) and report["pins"] is None
+    assert report["weight"] == 1 and report["dimension"] == "3d"
+    assert report["alpha_inversion"] is None
+    vertices, _, _ = read_obj(out)
+    distances = [math.dist(p, q) for p, q in zip(vertices, shape, strict=True)]
+    assert report["max_soft_pin_error"] == pytest.approx(max(distances), rel=1e-6)
+    rms = math.sqrt(sum(d * d for d in distances) / len(distances))
+    assert report["rms_soft_pin_error"] == pytest.approx(rms, rel=1e-6)
+    assert 0 < report["rms_soft_pin_error"] <= report["max_soft_pin_error"]
+
+
+def test_project_of_a_moebius_image_returns_it(tmp_path, sphere):
+    vertices, triangles = uv_sphere(SPHERE_STACKS, SPHERE_SLICES)
+    image = [similarity_3d(v) for v in vertices]
+    shape = write_obj(tmp_path / "image.obj", image, triangles)
+    out = tmp_path / "out.obj"
+    result = run("project", sphere, shape, "-o", out)
+    assert result.returncode == 0, result.stderr
+    projected, _, _ = read_obj(out)
+    assert max_deviation(projected, image) < 1e-8 * bbox_diagonal(image)
+
+
+def test_project_keeps_texture_coordinates_and_planar_input(tmp_path):
+    rest = write_grid(tmp_path / "rest.obj", texcoords=True)
+    bent = [(x + 0.02 * y * y, 0.9 * y + 0.05 * x, 0.0) for x, y, _ in grid_vertices()]
+    shape = write_obj(tmp_path / "bent.obj", bent, grid_triangles())
+    out = tmp_path / "out.obj"
+    result = run("project", rest, shape, "-o", out, "--mode", "iap", "--weight", "5")
+    assert result.returncode == 0, result.stderr
+    assert "(2D, iap)" in result.stdout
+    _, texcoords, faces = read_obj(out)
+    _, rest_texcoords, rest_faces = read_obj(rest)
+    assert texcoords == pytest.approx(rest_texcoords)
+    assert face_indices(faces) == face_indices(rest_faces)
+    assert json.loads(run("measure", rest, out, "--json").stdout)["iap_max"] < 1e-7
+
+
+def test_project_weight_and_pins(tmp_path, sphere):
+    shape_path, shape = stretched_sphere(tmp_path, (1.0, 1.0, 1.3))
+    distances = []
+    for weight in ("0.1", "1", "10", "100"):
+        report_path = tmp_path / f"report_{weight}.json"
+        out = tmp_path / f"out_{weight}.obj"
+        result = run("project", sphere, shape_path, "-o", out, "--weight", weight,
+                     "--report", report_path)  # fmt: skip
+        assert result.returncode == 0, result.stderr
+        report = json.loads(report_path.read_text())
+        assert report["weight"] == float(weight)
+        distances.append(report["rms_soft_pin_error"])
+    assert distances == sorted(distances, reverse=True), distances
+    target = (shape[5][0] + 0.1, shape[5][1], shape[5][2])
+    pins = write_weighted_pins(tmp_path / "pins.csv", [(5, target, "hard"), (7, shape[7], 50)])
+    out = tmp_path / "pinned.obj"
+    report_path = tmp_path / "pinned.json"
+    result = run("project", sphere, shape_path, "-o", out, "--pins", pins, "--report", report_path)
+    assert result.returncode == 0, result.stderr
+    assert "soft pins' targets" in result.stdout
+    report = json.loads(report_path.read_text())
+    assert report["pins"] == str(pins)
+    assert report["pin_count"] == 2 and report["soft_pin_count"] == 1
+    assert report["max_pin_error"] < 1e-12
+    vertices, _, _ = read_obj(out)
+    assert vertices[5] == pytest.approx(target, abs=1e-12)
+
+
+def test_project_needs_the_same_vertices_and_faces(tmp_path, sphere):
+    vertices, triangles = uv_sphere(SPHERE_STACKS, SPHERE_SLICES)
+    out = tmp_path / "out.obj"
+    fewer = write_obj(tmp_path / "fewer.obj", vertices[:-1], triangles[:-16])
+    assert_bad_input(run("project", sphere, fewer, "-o", out), "fewer.obj", "vertices", output=out)
+    changed = list(triangles)
+    changed[7] = (changed[7][1], changed[7][2], changed[7][0])
+    other = write_obj(tmp_path / "other.obj", vertices, changed)
+    assert_bad_input(
+        run("project", sphere, other, "-o", out), "other.obj: face 7 differs", output=out
+    )
+    shorter = write_obj(tmp_path / "shorter.obj", vertices, triangles[:-1])
+    assert_bad_input(
+        run("project", sphere, shorter, "-o", out), f"face {len(triangles) - 1}", output=out
+    )
+
+
+def test_project_not_converged_exits_three(tmp_path, sphere):
+    shape_path, _ = stretched_sphere(tmp_path)
+    out = tmp_path / "out.obj"
+    report_path = tmp_path / "report.json"
+    result = run("project", sphere, shape_path, "-o", out, "--mode", "mc", "--max-iters", "1",
+                 "--report", report_path)  # fmt: skip
+    assert result.returncode == 3, result.stderr
+    assert "did not converge" in result.stderr and "was not written" in result.stderr
+    assert not out.exists()
+    report = json.loads(report_path.read_text())
+    assert report["converged"] is False and report["iterations"] == 1
+    assert "max_soft_pin_error" in report and "rms_soft_pin_error" in report
+
+
+@pytest.mark.parametrize(
+    "arguments, fragment",
+    [
+        (["--weight", "0"], "--weight must be > 0"),
+        (["--weight", "-1"], "--weight must be > 0"),
+        (["--weight", "inf"], "--weight needs a finite number"),
+        (["--weight", "x"], "--weight needs a finite number"),
+        (["--mode", "arap"], "--mode"),
+        (["--dim", "4"], "--dim"),
+        (["--alpha-inv", "-1"], "--alpha-inv"),
+        (["--max-iters", "0"], "--max-iters"),
+        (["--tolerance", "0"], "--tolerance"),
+        (["--mode", "iap"], "planar"),
+        (["--pins", "missing.csv"], "missing.csv: no such file"),
+        (["--region-rings", "2"], "unknown option '--region-rings'"),
+    ],
+)
+def test_project_bad_options_exit_two(tmp_path, sphere, arguments, fragment):
+    shape_path, _ = stretched_sphere(tmp_path)
+    out = tmp_path / "out.obj"
+    arguments = [str(tmp_path / a) if a.endswith(".csv") else a for a in arguments]
+    assert_bad_input(
+        run("project", sphere, shape_path, "-o", out, *arguments), fragment, output=out
+    )
+
+
+def test_project_bad_pins_name_the_file(tmp_path, sphere):
+    shape_path, _ = stretched_sphere(tmp_path)
+    out = tmp_path / "out.obj"
+    pins = write_weighted_pins(tmp_path / "pins.csv", [(900, (0.0, 0.0, 0.0), None)])
+    assert_bad_input(
+        run("project", sphere, shape_path, "-o", out, "--pins", pins),
+        "pins.csv: pin 0: vertex 900 is out of range",
+        output=out,
+    )
+    weighted = write_weighted_pins(tmp_path / "weighted.csv", [(3, (0.0, 0.0, 0.0), "-1")])
+    assert_bad_input(
+        run("project", sphere, shape_path, "-o", out, "--pins", weighted),
+        "weighted.csv:2: weight '-1'",
+        output=out,
+    )
+
+
+def test_project_needs_its_arguments(tmp_path, sphere):
+    out = tmp_path / "out.obj"
+    assert_bad_input(run("project", sphere, "-o", out), "REST.obj and SHAPE.obj")
+    assert_bad_input(run("project", sphere, sphere), "-o")
+    assert_bad_input(run("project", sphere, tmp_path / "nope.obj", "-o", out), "nope.obj")
