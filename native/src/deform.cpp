@@ -190,9 +190,67 @@ DeformResult project(const PolygonMesh& mesh, const Positions& shape, const std:
   return deform(mesh, all, projection);
 }
 
-DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
-                    const DeformOptions& options) {
-  const auto start = std::chrono::steady_clock::now();
+struct Deformer::Impl {
+  const PolygonMesh& mesh;
+  DeformOptions options;
+  std::vector<Pin> pins;             // validated, duplicates merged
+  std::vector<Index> pinOfInput;     // per pin given to the constructor, its index in `pins`
+  std::optional<PlanarFrame> frame;  // set when solving in the plane
+  Vector3 centre = Vector3::Zero();
+  double scale = 1.0;
+  std::vector<Vector3> rest;  // normalised
+  detail::VertexRoles roles;
+  std::vector<Index> componentPins;
+  std::unique_ptr<detail::SolveSession> session;
+  bool solved = false;
+
+  explicit Impl(const PolygonMesh& m) : mesh(m) {}
+
+  Vector3 normalised(const Vector3& p) const { return (p - centre) / scale; }
+  // Normalised space coordinates, or (Re z, Im z, 0) of the plane, as the session reads them.
+  Vector3 sessionPoint(const Vector3& normalisedPoint) const {
+    if (!frame) return normalisedPoint;
+    const Complex z = frame->toComplex(centre + scale * normalisedPoint);
+    return {z.real(), z.imag(), 0.0};
+  }
+  Vector3 outputPoint(const Vector3& sessionValue) const {
+    if (!frame) return centre + scale * sessionValue;
+    return frame->toPoint({sessionValue.x(), sessionValue.y()});
+  }
+
+  // Normalised targets of every vertex (rest, pin targets, shifts of one-pin components).
+  std::vector<Vector3> targetsFor(std::vector<Vector3>& componentShift) const {
+    std::vector<Vector3> targets = rest;
+    for (const Pin& pin : pins) targets[pin.vertex] = normalised(pin.target);
+    componentShift.assign(mesh.numComponents(), Vector3::Zero());
+    for (const Pin& pin : pins) {
+      componentShift[mesh.vertexComponent(pin.vertex)] = targets[pin.vertex] - rest[pin.vertex];
+    }
+    for (Index v = 0; v < mesh.numVertices(); ++v) {
+      const Index c = mesh.vertexComponent(v);
+      if (c >= 0 && componentPins[c] <= 1) targets[v] = rest[v] + componentShift[c];
+    }
+    return targets;
+  }
+
+  void checkPlanarTargets() const {
+    if (!frame) return;
+    for (size_t p = 0; p < pins.size(); ++p) {
+      if (frame->distance(pins[p].target) > kPlanarTolerance * frame->scale) {
+        throw InvalidPinsError("pin " + std::to_string(p) + ": the target of vertex " +
+                               std::to_string(pins[p].vertex) +
+                               " is off the mesh plane; a planar solve needs every target "
+                               "in that plane");
+      }
+    }
+  }
+};
+
+Deformer::Deformer(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
+                   const DeformOptions& options)
+    : impl_(std::make_unique<Impl>(mesh)) {
+  Impl& d = *impl_;
+  d.options = options;
   if (options.maxIterations < 1) {
     throw InvalidArgumentError("max iterations must be at least 1, got " +
                                std::to_string(options.maxIterations));
@@ -203,16 +261,19 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
   if (!std::isfinite(options.alphaInversion)) {
     throw InvalidArgumentError("alpha_inv must be a finite number");
   }
-  const std::vector<Pin> pins = validatePins(mesh, rawPins);
+  d.pins = validatePins(mesh, rawPins);
+  std::map<Index, Index> slot;
+  for (size_t p = 0; p < d.pins.size(); ++p) slot[d.pins[p].vertex] = static_cast<Index>(p);
+  for (const Pin& pin : rawPins) d.pinOfInput.push_back(slot[pin.vertex]);
 
   Index farthest = -1;
   std::optional<PlanarFrame> frame = fitPlane(mesh, &farthest);
   if (frame) {
-    for (size_t p = 0; p < pins.size() && frame; ++p) {
-      if (frame->distance(pins[p].target) > kPlanarTolerance * frame->scale) {
+    for (size_t p = 0; p < d.pins.size() && frame; ++p) {
+      if (frame->distance(d.pins[p].target) > kPlanarTolerance * frame->scale) {
         if (options.dimension == Dimension::Planar) {
           throw InvalidPinsError("pin " + std::to_string(p) + ": the target of vertex " +
-                                 std::to_string(pins[p].vertex) +
+                                 std::to_string(d.pins[p].vertex) +
                                  " is off the mesh plane; a planar solve needs every target "
                                  "in that plane");
         }
@@ -229,11 +290,12 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
         "intersection-angle mode is planar only: in space it leaves at most one degree of freedom "
         "per edge beyond a single Möbius map (paper section 5.2); use amap or mc");
   }
+  if (planar) d.frame = frame;
 
   const Index V = mesh.numVertices();
-  detail::VertexRoles roles = vertexRoles(mesh, pins, options);
+  d.roles = vertexRoles(mesh, d.pins, options);
   // Normalised coordinates: centred on the bounding box, of unit size (invariantScale).
-  const double scale = invariantScale(mesh);
+  d.scale = invariantScale(mesh);
   Vector3 lower = Vector3::Constant(std::numeric_limits<double>::infinity());
   Vector3 upper = -lower;
   for (Index v = 0; v < V; ++v) {
@@ -241,37 +303,29 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
     lower = lower.cwiseMin(mesh.positions().row(v).transpose());
     upper = upper.cwiseMax(mesh.positions().row(v).transpose());
   }
-  const Vector3 centre = 0.5 * (lower + upper);
-  std::vector<Vector3> rest(V), targets(V);
+  d.centre = 0.5 * (lower + upper);
+  d.rest.resize(V);
   for (Index v = 0; v < V; ++v) {
-    rest[v] = mesh.isReferenced(v) ? Vector3((mesh.positions().row(v).transpose() - centre) / scale)
-                                   : Vector3::Zero();
-    targets[v] = rest[v];
+    d.rest[v] =
+        mesh.isReferenced(v) ? d.normalised(mesh.positions().row(v).transpose()) : Vector3::Zero();
   }
-  for (const Pin& pin : pins) targets[pin.vertex] = (pin.target - centre) / scale;
   // A component with no pin keeps its place and one with a single pin translates: any
   // similarity about that pin has zero energy, so the solve would pick one arbitrarily.
-  std::vector<Index> componentPins(mesh.numComponents(), 0);
-  std::vector<Vector3> componentShift(mesh.numComponents(), Vector3::Zero());
-  for (const Pin& pin : pins) {
-    const Index c = mesh.vertexComponent(pin.vertex);
-    ++componentPins[c];
-    componentShift[c] = targets[pin.vertex] - rest[pin.vertex];
-  }
+  d.componentPins.assign(mesh.numComponents(), 0);
+  for (const Pin& pin : d.pins) ++d.componentPins[mesh.vertexComponent(pin.vertex)];
   for (Index v = 0; v < V; ++v) {
     const Index c = mesh.vertexComponent(v);
-    if (c < 0 || componentPins[c] > 1) continue;
-    targets[v] = rest[v] + componentShift[c];
-    roles.frozen[v] = 1;
+    if (c >= 0 && d.componentPins[c] <= 1) d.roles.frozen[v] = 1;
   }
-
   // Soft pins pull with their weight times the vertex's share of the (normalised) area.
-  const Vector areaShare = vertexAreaShares(mesh, rest);
-  for (const Pin& pin : pins) {
-    if (!pin.hard() && !roles.frozen[pin.vertex]) {
-      roles.softWeight[pin.vertex] = pin.weight * areaShare[pin.vertex];
+  const Vector areaShare = vertexAreaShares(mesh, d.rest);
+  for (const Pin& pin : d.pins) {
+    if (!pin.hard() && !d.roles.frozen[pin.vertex]) {
+      d.roles.softWeight[pin.vertex] = pin.weight * areaShare[pin.vertex];
     }
   }
+  std::vector<Vector3> shift;
+  const std::vector<Vector3> targets = d.targetsFor(shift);
   std::vector<Vector3> startShape;
   if (options.start.rows() > 0) {
     if (options.start.rows() != V) {
@@ -284,73 +338,122 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
         throw InvalidArgumentError("vertex " + std::to_string(v) +
                                    " of the start shape has a non-finite coordinate");
       }
-      startShape[v] = roles.frozen[v]
-                          ? targets[v]
-                          : Vector3((options.start.row(v).transpose() - centre) / scale);
+      startShape[v] = d.sessionPoint(
+          d.roles.frozen[v] ? targets[v] : d.normalised(options.start.row(v).transpose()));
     }
   }
-
+  std::vector<Vector3> sessionTargets(V), sessionRest(V);
+  for (Index v = 0; v < V; ++v) {
+    sessionTargets[v] = d.sessionPoint(targets[v]);
+    sessionRest[v] = d.sessionPoint(d.rest[v]);
+  }
   const double alphaInversion =
       options.alphaInversion >= 0.0 ? options.alphaInversion : (planar ? 0.1 : 0.5);
+  if (planar) {
+    std::vector<Complex> z(V);
+    for (Index v = 0; v < V; ++v) z[v] = {sessionRest[v].x(), sessionRest[v].y()};
+    d.session = detail::makePlanarSession(mesh, std::move(z), d.roles, options, alphaInversion,
+                                          sessionTargets, startShape);
+  } else {
+    d.session = detail::makeSpaceSession(mesh, d.rest, d.roles, options, alphaInversion,
+                                         sessionTargets, startShape);
+  }
+}
+
+Deformer::~Deformer() = default;
+
+const std::vector<Pin>& Deformer::pins() const { return impl_->pins; }
+
+DeformResult Deformer::solve(const std::vector<Vector3>& targets, const SolveBudget& budget) {
+  Impl& d = *impl_;
+  if (targets.size() != d.pinOfInput.size()) {
+    throw InvalidPinsError("expected " + std::to_string(d.pinOfInput.size()) +
+                           " targets (one per pin), got " + std::to_string(targets.size()));
+  }
+  std::vector<Pin> moved = d.pins;
+  for (size_t p = 0; p < targets.size(); ++p) {
+    if (!targets[p].allFinite()) {
+      throw InvalidPinsError("pin " + std::to_string(p) + ": the target of vertex " +
+                             std::to_string(moved[d.pinOfInput[p]].vertex) + " is not finite " +
+                             formatPoint(targets[p]));
+    }
+    moved[d.pinOfInput[p]].target = targets[p];
+  }
+  std::swap(moved, d.pins);
+  try {
+    d.checkPlanarTargets();
+  } catch (...) {
+    std::swap(moved, d.pins);
+    throw;
+  }
+  return solve(budget);
+}
+
+DeformResult Deformer::solve(const SolveBudget& budget) {
+  Impl& d = *impl_;
+  const auto start = std::chrono::steady_clock::now();
+  const PolygonMesh& mesh = d.mesh;
+  const Index V = mesh.numVertices();
+  std::vector<Vector3> shift;
+  const std::vector<Vector3> targets = d.targetsFor(shift);
+  std::vector<Vector3> sessionTargets(V);
+  for (Index v = 0; v < V; ++v) sessionTargets[v] = d.sessionPoint(targets[v]);
+  d.session->setTargets(sessionTargets);
+
+  const int iterations = budget.maxIterations > 0
+                             ? std::min(budget.maxIterations, d.options.maxIterations)
+                             : d.options.maxIterations;
+  // A time budget stops at the end of the iteration that passes it, keeping that iterate.
+  bool outOfTime = false;
+  ProgressCallback progress = d.options.progress;
+  if (budget.maxSeconds > 0.0) {
+    const auto deadline = start + std::chrono::duration<double>(budget.maxSeconds);
+    progress = [user = d.options.progress, deadline, &outOfTime](const IterationReport& report) {
+      if (user && !user(report)) return false;
+      if (std::chrono::steady_clock::now() >= deadline) {
+        outOfTime = true;
+        return false;
+      }
+      return true;
+    };
+  }
+  const detail::StagedSolve stages =
+      d.session->solve(d.options, iterations, budget.exactStage, progress);
+  const std::vector<Vector3> solved = d.session->positions();
+
   DeformResult result;
   result.positions = mesh.positions();
-  detail::StagedSolve stages;
-  std::vector<Vector3> solved(V);
-  if (planar) {
-    std::vector<Complex> z(V), w(V), startPlanar;
-    const PlanarFrame& f = *frame;
-    auto toComplex = [&](const Vector3& normalised) {
-      return f.toComplex(centre + scale * normalised);
-    };
-    for (Index v = 0; v < V; ++v) {
-      z[v] = toComplex(rest[v]);
-      w[v] = toComplex(targets[v]);
-    }
-    for (const Vector3& p : startShape) startPlanar.push_back(toComplex(p));
-    detail::PlanarSolve solve =
-        detail::solvePlanar(mesh, z, w, roles, options, alphaInversion, startPlanar);
-    for (Index v = 0; v < V; ++v) {
-      if (mesh.isReferenced(v)) result.positions.row(v) = f.toPoint(solve.positions[v]);
-    }
-    stages = solve;
-    result.dimension = Dimension::Planar;
-  } else {
-    detail::SpaceSolve solve =
-        detail::solveSpace(mesh, rest, targets, roles, options, alphaInversion, startShape);
-    for (Index v = 0; v < V; ++v) {
-      if (mesh.isReferenced(v))
-        result.positions.row(v) = (centre + scale * solve.positions[v]).transpose();
-    }
-    stages = solve;
-    result.dimension = Dimension::Space;
-    result.system = solve.system;
+  for (Index v = 0; v < V; ++v) {
+    if (mesh.isReferenced(v)) result.positions.row(v) = d.outputPoint(solved[v]).transpose();
   }
+  result.dimension = d.frame ? Dimension::Planar : Dimension::Space;
+  result.system = d.frame ? SpaceSystem::Auto : d.session->system();
   // Frozen vertices sit exactly at rest (plus their component's shift), pins exactly on target,
   // not up to the round-off of the normalisation.
   for (Index v = 0; v < V; ++v) {
-    if (mesh.isReferenced(v) && roles.frozen[v]) {
+    if (mesh.isReferenced(v) && d.roles.frozen[v]) {
       const Index c = mesh.vertexComponent(v);
-      const bool shifted = componentPins[c] == 1;
       result.positions.row(v) = mesh.positions().row(v);
-      if (shifted) result.positions.row(v) += (scale * componentShift[c]).transpose();
+      if (d.componentPins[c] == 1) result.positions.row(v) += (d.scale * shift[c]).transpose();
     }
   }
-  for (const Pin& pin : pins) {
+  for (const Pin& pin : d.pins) {
     if (pin.hard()) result.positions.row(pin.vertex) = pin.target.transpose();
   }
   const SolveReport& last = stages.second.iterations > 0 ? stages.second : stages.first;
   // A vertex reciprocal at zero collapses its edges yet satisfies every constraint; such a
   // shape must not be reported as a solution.
   for (const VertexPair& p : mesh.extendedEdges()) {
-    const double rest = (mesh.positions().row(p.k) - mesh.positions().row(p.i)).norm();
+    const double restLength = (mesh.positions().row(p.k) - mesh.positions().row(p.i)).norm();
     const double now = (result.positions.row(p.k) - result.positions.row(p.i)).norm();
-    if (!(now > kCollapsedEdge * rest)) {
+    if (!(now > kCollapsedEdge * restLength)) {
       result.degenerate = true;
       break;
     }
   }
   result.converged = stages.converged && !result.degenerate;
-  result.cancelled = stages.cancelled;
+  result.cancelled = stages.cancelled && !outOfTime;
+  result.budgetExhausted = outOfTime || (!stages.converged && !stages.cancelled);
   result.iterations = stages.first.iterations + stages.second.iterations;
   result.energy = last.energy;
   result.maxConstraintError = last.maxConstraintError;
@@ -361,7 +464,7 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
   }
   double pinError = 0.0, softMax = 0.0, softSquares = 0.0;
   Index softCount = 0;
-  for (const Pin& pin : pins) {
+  for (const Pin& pin : d.pins) {
     const double distance = (result.positions.row(pin.vertex).transpose() - pin.target).norm();
     if (pin.hard()) {
       pinError = std::max(pinError, distance);
@@ -375,6 +478,16 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
   result.maxSoftPinError = softMax;
   result.rmsSoftPinError =
       softCount ? std::sqrt(softSquares / static_cast<double>(softCount)) : 0.0;
+  result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  d.solved = true;
+  return result;
+}
+
+DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& pins,
+                    const DeformOptions& options) {
+  const auto start = std::chrono::steady_clock::now();
+  Deformer deformer(mesh, pins, options);
+  DeformResult result = deformer.solve();
   result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return result;
 }

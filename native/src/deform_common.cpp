@@ -23,17 +23,6 @@ ProgressCallback offsetProgress(const ProgressCallback& progress, int offset) {
   };
 }
 
-void solveSecondStage(const LeastSquaresProblem& problem, Vector& x, const DeformOptions& options,
-                      StagedSolve& result) {
-  const int remaining = options.maxIterations - result.first.iterations;
-  result.converged = false;
-  if (remaining <= 0) return;
-  ConstrainedGaussNewton solver(problem, solverOptions(options, remaining));
-  result.second = solver.solve(x, offsetProgress(options.progress, result.first.iterations));
-  result.converged = result.second.converged;
-  result.cancelled = result.second.cancelled;
-}
-
 std::vector<VertexPair> activePairs(const PolygonMesh& mesh, const VertexRoles& roles) {
   std::vector<VertexPair> pairs;
   pairs.reserve(mesh.extendedEdges().size());

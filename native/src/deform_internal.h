@@ -1,6 +1,7 @@
 // Internal pieces of the deformation shared by the planar and the space solvers.
 #pragma once
 
+#include <memory>
 #include <vector>
 
 #include "moebius/algebra.h"
@@ -35,37 +36,41 @@ struct StagedSolve {
   bool cancelled = false;
 };
 
-/// Runs the exact stage from x with the iterations the first stage left and records it.
-void solveSecondStage(const LeastSquaresProblem& problem, Vector& x, const DeformOptions& options,
-                      StagedSolve& result);
-
-/// Solves the planar problem: z are the rest positions and `targets` hold the positions of the
-/// pinned or frozen vertices (both normalised, #V complex).
-struct PlanarSolve : StagedSolve {
-  std::vector<Complex> positions;
+/// A solve kept between calls: problems and solvers built once (patterns analysed once), the
+/// last AMAP iterate kept as the start of the next call. Positions are normalised; planar
+/// sessions read and write (Re z, Im z, 0).
+class SolveSession {
+ public:
+  virtual ~SolveSession() = default;
+  /// New targets (#V): positions of the pinned and frozen vertices, and the soft targets.
+  virtual void setTargets(const std::vector<Vector3>& targets) = 0;
+  /// Stage 1 (AMAP, or the whole CV solve) from the last iterate with at most `iterations`;
+  /// then, when `exact` and it converged, the exact MC/IAP stage from its result with the
+  /// iterations left.
+  virtual StagedSolve solve(const DeformOptions& options, int iterations, bool exact,
+                            const ProgressCallback& progress) = 0;
+  /// #V positions of the last solve.
+  virtual std::vector<Vector3> positions() const = 0;
+  virtual SpaceSystem system() const { return SpaceSystem::Auto; }
 };
 
-/// The planar least-squares problem: AMAP (+ inversion) energies, polygon cross-ratio
+/// The planar ED problem: AMAP (+ inversion) energies, soft pins, polygon cross-ratio
 /// constraints and, with `exactMode` MC or IAP, edge deviations e with their constraints.
 /// Fixed positions and frozen vertices are fixed nodes; blocks touching only frozen vertices
-/// are left out.
-/// `targets` (#V, or empty without soft pins) holds the soft pins' targets.
+/// are left out. `targets` (#V, or empty without soft pins) holds the soft pins' targets and
+/// must outlive the problem.
 LeastSquaresProblem makePlanarProblem(const PolygonMesh& mesh, const std::vector<Complex>& z,
                                       const VertexRoles& roles, DeformMode exactMode,
                                       double alphaInversion,
                                       const std::vector<Complex>& targets = {});
 
-/// `start`: #V start positions of the free vertices, or empty for the rest shape.
-PlanarSolve solvePlanar(const PolygonMesh& mesh, const std::vector<Complex>& z,
-                        const std::vector<Complex>& targets, const VertexRoles& roles,
-                        const DeformOptions& options, double alphaInversion,
-                        const std::vector<Complex>& start = {});
-
-/// The same in space: q and targets are normalised 3D positions.
-struct SpaceSolve : StagedSolve {
-  std::vector<Vector3> positions;
-  SpaceSystem system = SpaceSystem::CornerVariables;  ///< the one used
-};
+/// z: #V normalised complex rest positions; targets and start (#V, start may be empty for the
+/// rest shape) as (Re, Im, 0).
+std::unique_ptr<SolveSession> makePlanarSession(const PolygonMesh& mesh, std::vector<Complex> z,
+                                                VertexRoles roles, const DeformOptions& options,
+                                                double alphaInversion,
+                                                const std::vector<Vector3>& targets,
+                                                const std::vector<Vector3>& start);
 
 /// The quaternionic problem in the corner-variable (CV) or the vertex-reciprocal (ED) system.
 LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<Vector3>& q,
@@ -73,10 +78,12 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
                                      DeformMode exactMode, double alphaInversion,
                                      const std::vector<Vector3>& targets = {});
 
-SpaceSolve solveSpace(const PolygonMesh& mesh, const std::vector<Vector3>& q,
-                      const std::vector<Vector3>& targets, const VertexRoles& roles,
-                      const DeformOptions& options, double alphaInversion,
-                      const std::vector<Vector3>& start = {});
+/// q, targets and start: #V normalised positions (start may be empty for the rest shape).
+std::unique_ptr<SolveSession> makeSpaceSession(const PolygonMesh& mesh, std::vector<Vector3> q,
+                                               VertexRoles roles, const DeformOptions& options,
+                                               double alphaInversion,
+                                               const std::vector<Vector3>& targets,
+                                               const std::vector<Vector3>& start);
 
 /// Per vertex a complex reciprocal Y with Y_i z_ik Y_k close to w_k - w_i around it (a local
 /// similarity fit, square-rooted), signs made consistent breadth-first over the edges.

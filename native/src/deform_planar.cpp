@@ -202,16 +202,17 @@ class PlanarSoftPins final : public ResidualSet {
   struct Pull {
     Index vertex;
     double root;  // sqrt of the scaled weight
-    Complex target;
   };
-  PlanarSoftPins(std::vector<Pull> pulls, EdNodes n) : pulls_(std::move(pulls)), n_(n) {}
+  // `targets` is read at every evaluation, so a persistent solve can move the soft targets.
+  PlanarSoftPins(std::vector<Pull> pulls, const std::vector<Complex>& targets, EdNodes n)
+      : pulls_(std::move(pulls)), targets_(targets), n_(n) {}
   Index numBlocks() const override { return static_cast<Index>(pulls_.size()); }
   int residualsPerBlock() const override { return 2; }
   int nodesPerBlock() const override { return 1; }
   void blockNodes(Index b, Index* nodes) const override { nodes[0] = n_.w(pulls_[b].vertex); }
   void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
     const Pull& p = pulls_[b];
-    putResidual(residual, p.root * (complexAt(x, n_.w(p.vertex)) - p.target));
+    putResidual(residual, p.root * (complexAt(x, n_.w(p.vertex)) - targets_[p.vertex]));
     if (!jacobian) return;
     jacobian[0] = p.root;
     jacobian[1] = 0.0;
@@ -221,6 +222,7 @@ class PlanarSoftPins final : public ResidualSet {
 
  private:
   std::vector<Pull> pulls_;
+  const std::vector<Complex>& targets_;
   EdNodes n_;
 };
 
@@ -269,11 +271,11 @@ LeastSquaresProblem makePlanarProblem(const PolygonMesh& mesh, const std::vector
   std::vector<PlanarSoftPins::Pull> pulls;
   for (Index v = 0; v < static_cast<Index>(roles.softWeight.size()); ++v) {
     if (roles.softWeight[v] > 0.0 && !roles.fixedPosition(v)) {
-      pulls.push_back({v, std::sqrt(roles.softWeight[v]), targets[v]});
+      pulls.push_back({v, std::sqrt(roles.softWeight[v])});
     }
   }
   if (!pulls.empty()) {
-    problem.energies.push_back(std::make_unique<PlanarSoftPins>(std::move(pulls), nodes));
+    problem.energies.push_back(std::make_unique<PlanarSoftPins>(std::move(pulls), targets, nodes));
   }
   // The exact stages refine the AMAP result with the AMAP energy alone: inversion control works
   // against the scale changes MC needs and makes the constrained problem stall.
@@ -292,69 +294,141 @@ LeastSquaresProblem makePlanarProblem(const PolygonMesh& mesh, const std::vector
   return problem;
 }
 
-PlanarSolve solvePlanar(const PolygonMesh& mesh, const std::vector<Complex>& z,
-                        const std::vector<Complex>& targets, const VertexRoles& roles,
-                        const DeformOptions& options, double alphaInversion,
-                        const std::vector<Complex>& start) {
-  const Index V = mesh.numVertices();
-  const EdNodes nodes{V};
-  const std::vector<VertexPair> pairs = activePairs(mesh, roles);
-  PlanarSolve result;
+namespace {
 
-  // Stage 1: AMAP from the identity (Y = 1, w = rest, pins at their targets) or from a start
-  // shape (w = start, Y fitted to it).
-  const LeastSquaresProblem amap =
-      makePlanarProblem(mesh, z, roles, DeformMode::Amap, alphaInversion, targets);
-  Vector x(amap.layout.numVariables());
-  std::vector<Complex> initial(V);
-  for (Index v = 0; v < V; ++v) {
-    initial[v] = roles.fixedPosition(v) ? targets[v] : (start.empty() ? z[v] : start[v]);
-  }
-  const std::vector<Complex> y =
-      start.empty() ? std::vector<Complex>(V, 1.0) : planarReciprocalsFromShape(mesh, z, initial);
-  for (Index v = 0; v < V; ++v) {
-    const Complex w = initial[v];
-    const Complex yv = roles.frozen[v] ? Complex(1.0) : y[v];
-    x[2 * nodes.y(v)] = yv.real();
-    x[2 * nodes.y(v) + 1] = yv.imag();
-    x[2 * nodes.w(v)] = w.real();
-    x[2 * nodes.w(v) + 1] = w.imag();
-  }
-  {
-    ConstrainedGaussNewton solver(amap, solverOptions(options, options.maxIterations));
-    result.first = solver.solve(x, options.progress);
-  }
-  result.converged = result.first.converged;
-  result.cancelled = result.first.cancelled;
-
-  if (options.mode != DeformMode::Amap && !result.cancelled) {
-    // Stage 2: exact MC or IAP from the AMAP result, with e_ik = Y_i z_ik Y_k / (w_k - w_i).
-    const LeastSquaresProblem exact =
-        makePlanarProblem(mesh, z, roles, options.mode, alphaInversion, targets);
-    Vector xe(exact.layout.numVariables());
-    xe.head(x.size()) = x;
-    for (size_t p = 0; p < pairs.size(); ++p) {
-      const Index i = pairs[p].i, k = pairs[p].k;
-      const Complex image = complexAt(x, nodes.y(i)) * (z[k] - z[i]) * complexAt(x, nodes.y(k));
-      const Complex edge = complexAt(x, nodes.w(k)) - complexAt(x, nodes.w(i));
-      const Complex e = std::abs(edge) > 0.0 ? image / edge : Complex(1.0, 0.0);
-      xe[2 * nodes.e(static_cast<Index>(p))] = e.real();
-      xe[2 * nodes.e(static_cast<Index>(p)) + 1] = e.imag();
+// The planar ED solve kept between calls: both stages' problems and solvers (patterns analysed
+// once) and the last AMAP iterate, from which the next call starts.
+class PlanarSession final : public SolveSession {
+ public:
+  PlanarSession(const PolygonMesh& mesh, std::vector<Complex> z, VertexRoles roles,
+                const DeformOptions& options, double alphaInversion,
+                const std::vector<Vector3>& targets, const std::vector<Vector3>& start)
+      : mesh_(mesh),
+        z_(std::move(z)),
+        roles_(std::move(roles)),
+        mode_(options.mode),
+        alphaInversion_(alphaInversion),
+        nodes_{mesh.numVertices()},
+        pairs_(activePairs(mesh, roles_)),
+        targets_(toComplex(targets)),
+        amap_(makePlanarProblem(mesh, z_, roles_, DeformMode::Amap, alphaInversion, targets_)),
+        amapSolver_(amap_, solverOptions(options, options.maxIterations)) {
+    const Index V = mesh.numVertices();
+    // From the identity (Y = 1, w = rest) or from a start shape (w = start, Y fitted to it).
+    x_ = Vector(amap_.layout.numVariables());
+    std::vector<Complex> initial(V);
+    const std::vector<Complex> startShape = toComplex(start);
+    for (Index v = 0; v < V; ++v) {
+      initial[v] = roles_.fixedPosition(v) ? targets_[v] : (start.empty() ? z_[v] : startShape[v]);
     }
-    solveSecondStage(exact, xe, options, result);
-    if (options.mode == DeformMode::IntersectionAngle) {
+    const std::vector<Complex> y = start.empty() ? std::vector<Complex>(V, 1.0)
+                                                 : planarReciprocalsFromShape(mesh, z_, initial);
+    for (Index v = 0; v < V; ++v) {
+      const Complex yv = roles_.frozen[v] ? Complex(1.0) : y[v];
+      x_[2 * nodes_.y(v)] = yv.real();
+      x_[2 * nodes_.y(v) + 1] = yv.imag();
+      x_[2 * nodes_.w(v)] = initial[v].real();
+      x_[2 * nodes_.w(v) + 1] = initial[v].imag();
+    }
+    positions_ = x_;
+  }
+
+  void setTargets(const std::vector<Vector3>& targets) override {
+    targets_ = toComplex(targets);
+    for (Index v = 0; v < mesh_.numVertices(); ++v) {
+      if (!roles_.fixedPosition(v)) continue;
+      x_[2 * nodes_.w(v)] = targets_[v].real();
+      x_[2 * nodes_.w(v) + 1] = targets_[v].imag();
+    }
+  }
+
+  StagedSolve solve(const DeformOptions& options, int iterations, bool exact,
+                    const ProgressCallback& progress) override {
+    StagedSolve result;
+    amapSolver_.options().maxIterations = iterations;
+    result.first = amapSolver_.solve(x_, progress);
+    result.converged = result.first.converged;
+    result.cancelled = result.first.cancelled;
+    positions_ = x_;
+    // Without the exact stage (a preview) the result reports the AMAP stage.
+    if (mode_ == DeformMode::Amap || !exact) return result;
+    if (result.cancelled) return result;
+    // Stage 2: exact MC or IAP from the AMAP result, with e_ik = Y_i z_ik Y_k / (w_k - w_i).
+    if (!exact_) {
+      exactProblem_ = makePlanarProblem(mesh_, z_, roles_, mode_, alphaInversion_, targets_);
+      exact_ = std::make_unique<ConstrainedGaussNewton>(
+          exactProblem_, solverOptions(options, options.maxIterations));
+    }
+    Vector xe(exactProblem_.layout.numVariables());
+    xe.head(x_.size()) = x_;
+    for (size_t p = 0; p < pairs_.size(); ++p) {
+      const Index i = pairs_[p].i, k = pairs_[p].k;
+      const Complex image =
+          complexAt(x_, nodes_.y(i)) * (z_[k] - z_[i]) * complexAt(x_, nodes_.y(k));
+      const Complex edge = complexAt(x_, nodes_.w(k)) - complexAt(x_, nodes_.w(i));
+      const Complex e = std::abs(edge) > 0.0 ? image / edge : Complex(1.0, 0.0);
+      xe[2 * nodes_.e(static_cast<Index>(p))] = e.real();
+      xe[2 * nodes_.e(static_cast<Index>(p)) + 1] = e.imag();
+    }
+    const int remaining = iterations - result.first.iterations;
+    result.converged = false;
+    if (remaining <= 0) return result;
+    exact_->options().maxIterations = remaining;
+    result.second = exact_->solve(xe, offsetProgress(progress, result.first.iterations));
+    result.converged = result.second.converged;
+    result.cancelled = result.second.cancelled;
+    if (mode_ == DeformMode::IntersectionAngle) {
       // A real but negative deviation turns an intersection angle into its supplement while
       // Im(e) = 0 still holds: such a solution keeps the constraints, not the angles.
-      for (size_t p = 0; p < pairs.size(); ++p) {
-        if (!(xe[2 * nodes.e(static_cast<Index>(p))] > 0.0)) result.converged = false;
+      for (size_t p = 0; p < pairs_.size(); ++p) {
+        if (!(xe[2 * nodes_.e(static_cast<Index>(p))] > 0.0)) result.converged = false;
       }
     }
-    x = xe.head(x.size());
+    positions_ = xe.head(x_.size());
+    return result;
   }
 
-  result.positions.resize(V);
-  for (Index v = 0; v < V; ++v) result.positions[v] = complexAt(x, nodes.w(v));
-  return result;
+  std::vector<Vector3> positions() const override {
+    std::vector<Vector3> p(mesh_.numVertices());
+    for (Index v = 0; v < mesh_.numVertices(); ++v) {
+      const Complex w = complexAt(positions_, nodes_.w(v));
+      p[v] = Vector3(w.real(), w.imag(), 0.0);
+    }
+    return p;
+  }
+
+ private:
+  static std::vector<Complex> toComplex(const std::vector<Vector3>& points) {
+    std::vector<Complex> z(points.size());
+    for (size_t v = 0; v < points.size(); ++v) z[v] = {points[v].x(), points[v].y()};
+    return z;
+  }
+
+  const PolygonMesh& mesh_;
+  std::vector<Complex> z_;
+  VertexRoles roles_;
+  DeformMode mode_;
+  double alphaInversion_;
+  EdNodes nodes_;
+  std::vector<VertexPair> pairs_;
+  std::vector<Complex> targets_;
+  LeastSquaresProblem amap_;
+  ConstrainedGaussNewton amapSolver_;
+  LeastSquaresProblem exactProblem_;
+  std::unique_ptr<ConstrainedGaussNewton> exact_;
+  Vector x_;          // the AMAP iterate the next call starts from
+  Vector positions_;  // the last result (AMAP or exact stage)
+};
+
+}  // namespace
+
+std::unique_ptr<SolveSession> makePlanarSession(const PolygonMesh& mesh, std::vector<Complex> z,
+                                                VertexRoles roles, const DeformOptions& options,
+                                                double alphaInversion,
+                                                const std::vector<Vector3>& targets,
+                                                const std::vector<Vector3>& start) {
+  return std::make_unique<PlanarSession>(mesh, std::move(z), std::move(roles), options,
+                                         alphaInversion, targets, start);
 }
 
 }  // namespace moebius::detail

@@ -217,16 +217,17 @@ class SpaceSoftPins final : public ResidualSet {
   struct Pull {
     Index vertex;
     double root;  // sqrt of the scaled weight
-    Vector3 target;
   };
-  SpaceSoftPins(std::vector<Pull> pulls, SpaceNodes n) : pulls_(std::move(pulls)), n_(n) {}
+  // `targets` is read at every evaluation, so a persistent solve can move the soft targets.
+  SpaceSoftPins(std::vector<Pull> pulls, const std::vector<Vector3>& targets, SpaceNodes n)
+      : pulls_(std::move(pulls)), targets_(targets), n_(n) {}
   Index numBlocks() const override { return static_cast<Index>(pulls_.size()); }
   int residualsPerBlock() const override { return 3; }
   int nodesPerBlock() const override { return 1; }
   void blockNodes(Index b, Index* nodes) const override { nodes[0] = n_.w(pulls_[b].vertex); }
   void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
     const Pull& p = pulls_[b];
-    const Vector3 r = p.root * (pointAt(x, n_.wOffset(p.vertex)) - p.target);
+    const Vector3 r = p.root * (pointAt(x, n_.wOffset(p.vertex)) - targets_[p.vertex]);
     residual[0] = r.x();
     residual[1] = r.y();
     residual[2] = r.z();
@@ -236,6 +237,7 @@ class SpaceSoftPins final : public ResidualSet {
 
  private:
   std::vector<Pull> pulls_;
+  const std::vector<Vector3>& targets_;
   SpaceNodes n_;
 };
 
@@ -274,11 +276,11 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
   std::vector<SpaceSoftPins::Pull> pulls;
   for (Index v = 0; v < static_cast<Index>(roles.softWeight.size()); ++v) {
     if (roles.softWeight[v] > 0.0 && !roles.fixedPosition(v)) {
-      pulls.push_back({v, std::sqrt(roles.softWeight[v]), targets[v]});
+      pulls.push_back({v, std::sqrt(roles.softWeight[v])});
     }
   }
   if (!pulls.empty()) {
-    problem.energies.push_back(std::make_unique<SpaceSoftPins>(std::move(pulls), nodes));
+    problem.energies.push_back(std::make_unique<SpaceSoftPins>(std::move(pulls), targets, nodes));
   }
   problem.layout.addNodes(nodes.numReciprocals, 4);
   problem.layout.addNodes(V, 3);
@@ -349,68 +351,133 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
   return problem;
 }
 
-SpaceSolve solveSpace(const PolygonMesh& mesh, const std::vector<Vector3>& q,
-                      const std::vector<Vector3>& targets, const VertexRoles& roles,
-                      const DeformOptions& options, double alphaInversion,
-                      const std::vector<Vector3>& start) {
-  const Index V = mesh.numVertices();
-  const SpaceSystem system = chooseSystem(mesh, options.system);
-  const bool cv = system == SpaceSystem::CornerVariables;
-  const SpaceNodes nodes{cv ? mesh.numHalfedges() : V, V};
-  SpaceSolve result;
-  result.system = system;
+namespace {
 
-  // CV solves AMAP and MC in one go from the identity (compatibility is a hard constraint
-  // either way); ED runs AMAP first and then exact MC from it, as in the plane.
-  const DeformMode firstMode = cv ? options.mode : DeformMode::Amap;
-  const LeastSquaresProblem first =
-      makeSpaceProblem(mesh, q, roles, system, firstMode, alphaInversion, targets);
-  Vector x = Vector::Zero(first.layout.numVariables());
-  std::vector<Vector3> initial(V);
-  for (Index v = 0; v < V; ++v) {
-    initial[v] = roles.fixedPosition(v) ? targets[v] : (start.empty() ? q[v] : start[v]);
-    x.segment<3>(nodes.wOffset(v)) = initial[v];
+// The space solve kept between calls (see PlanarSession). CV solves AMAP and MC in one go
+// (compatibility is a hard constraint either way); ED runs AMAP first and then exact MC from
+// it, as in the plane.
+class SpaceSession final : public SolveSession {
+ public:
+  SpaceSession(const PolygonMesh& mesh, std::vector<Vector3> q, VertexRoles roles,
+               const DeformOptions& options, double alphaInversion,
+               const std::vector<Vector3>& targets, const std::vector<Vector3>& start)
+      : mesh_(mesh),
+        q_(std::move(q)),
+        roles_(std::move(roles)),
+        mode_(options.mode),
+        alphaInversion_(alphaInversion),
+        system_(chooseSystem(mesh, options.system)),
+        nodes_{system_ == SpaceSystem::CornerVariables ? mesh.numHalfedges() : mesh.numVertices(),
+               mesh.numVertices()},
+        targets_(targets),
+        first_(makeSpaceProblem(mesh, q_, roles_, system_,
+                                system_ == SpaceSystem::CornerVariables ? mode_ : DeformMode::Amap,
+                                alphaInversion, targets_)),
+        firstSolver_(first_, solverOptions(options, options.maxIterations)) {
+    const Index V = mesh.numVertices();
+    const bool cv = system_ == SpaceSystem::CornerVariables;
+    x_ = Vector::Zero(first_.layout.numVariables());
+    std::vector<Vector3> initial(V);
+    for (Index v = 0; v < V; ++v) {
+      initial[v] = roles_.fixedPosition(v) ? targets_[v] : (start.empty() ? q_[v] : start[v]);
+      x_.segment<3>(nodes_.wOffset(v)) = initial[v];
+    }
+    // From the identity, or from reciprocals fitted to the start shape (a corner takes its
+    // vertex's).
+    std::vector<Quaternion> y(V, Quaternion::identity());
+    if (!start.empty()) y = spaceReciprocalsFromShape(mesh, q_, initial);
+    for (Index r = 0; r < nodes_.numReciprocals; ++r) {
+      const Index v = cv ? mesh.tail(r) : r;
+      const Quaternion yv = roles_.frozen[v] ? Quaternion::identity() : y[v];
+      x_.segment<4>(nodes_.reciprocalOffset(r)) = yv.coeffs();
+    }
+    positions_ = x_;
   }
-  // From the identity, or from reciprocals fitted to the start shape (a corner takes its
-  // vertex's).
-  std::vector<Quaternion> y(V, Quaternion::identity());
-  if (!start.empty()) y = spaceReciprocalsFromShape(mesh, q, initial);
-  for (Index r = 0; r < nodes.numReciprocals; ++r) {
-    const Index v = cv ? mesh.tail(r) : r;
-    const Quaternion yv = roles.frozen[v] ? Quaternion::identity() : y[v];
-    x.segment<4>(nodes.reciprocalOffset(r)) = yv.coeffs();
-  }
-  {
-    ConstrainedGaussNewton solver(first, solverOptions(options, options.maxIterations));
-    result.first = solver.solve(x, options.progress);
-  }
-  result.converged = result.first.converged;
-  result.cancelled = result.first.cancelled;
 
-  if (!cv && options.mode == DeformMode::MetricConformal && !result.cancelled) {
-    const std::vector<VertexPair> pairs = activePairs(mesh, roles);
-    const LeastSquaresProblem exact =
-        makeSpaceProblem(mesh, q, roles, system, options.mode, alphaInversion, targets);
-    Vector xe(exact.layout.numVariables());
-    xe.head(x.size()) = x;
-    for (size_t p = 0; p < pairs.size(); ++p) {
-      const Index i = pairs[p].i, k = pairs[p].k;
-      const Quaternion image = quaternionAt(x, nodes.reciprocalOffset(i)).conj() *
-                               Quaternion::imaginary(q[k] - q[i]) *
-                               quaternionAt(x, nodes.reciprocalOffset(k));
+  void setTargets(const std::vector<Vector3>& targets) override {
+    targets_ = targets;
+    for (Index v = 0; v < mesh_.numVertices(); ++v) {
+      if (roles_.fixedPosition(v)) x_.segment<3>(nodes_.wOffset(v)) = targets_[v];
+    }
+  }
+
+  StagedSolve solve(const DeformOptions& options, int iterations, bool exact,
+                    const ProgressCallback& progress) override {
+    StagedSolve result;
+    firstSolver_.options().maxIterations = iterations;
+    result.first = firstSolver_.solve(x_, progress);
+    result.converged = result.first.converged;
+    result.cancelled = result.first.cancelled;
+    positions_ = x_;
+    const bool ed = system_ == SpaceSystem::EdgeDeviation;
+    // Without the exact stage (a preview) the result reports the AMAP stage.
+    if (!ed || mode_ != DeformMode::MetricConformal || !exact) return result;
+    if (result.cancelled) return result;
+    if (!exact_) {
+      exactProblem_ =
+          makeSpaceProblem(mesh_, q_, roles_, system_, mode_, alphaInversion_, targets_);
+      exactPairs_ = activePairs(mesh_, roles_);
+      exact_ = std::make_unique<ConstrainedGaussNewton>(
+          exactProblem_, solverOptions(options, options.maxIterations));
+    }
+    Vector xe(exactProblem_.layout.numVariables());
+    xe.head(x_.size()) = x_;
+    for (size_t p = 0; p < exactPairs_.size(); ++p) {
+      const Index i = exactPairs_[p].i, k = exactPairs_[p].k;
+      const Quaternion image = quaternionAt(x_, nodes_.reciprocalOffset(i)).conj() *
+                               Quaternion::imaginary(q_[k] - q_[i]) *
+                               quaternionAt(x_, nodes_.reciprocalOffset(k));
       const Quaternion W =
-          Quaternion::imaginary(pointAt(x, nodes.wOffset(k)) - pointAt(x, nodes.wOffset(i)));
+          Quaternion::imaginary(pointAt(x_, nodes_.wOffset(k)) - pointAt(x_, nodes_.wOffset(i)));
       // e W = image, so e = image W^-1; a collapsed edge starts from e = 1.
       const Quaternion e = W.squaredNorm() > 0.0 ? image * W.inverse() : Quaternion::identity();
-      xe.segment<4>(nodes.eOffset(static_cast<Index>(p))) = e.coeffs();
+      xe.segment<4>(nodes_.eOffset(static_cast<Index>(p))) = e.coeffs();
     }
-    solveSecondStage(exact, xe, options, result);
-    x = xe.head(x.size());
+    const int remaining = iterations - result.first.iterations;
+    result.converged = false;
+    if (remaining <= 0) return result;
+    exact_->options().maxIterations = remaining;
+    result.second = exact_->solve(xe, offsetProgress(progress, result.first.iterations));
+    result.converged = result.second.converged;
+    result.cancelled = result.second.cancelled;
+    positions_ = xe.head(x_.size());
+    return result;
   }
 
-  result.positions.resize(V);
-  for (Index v = 0; v < V; ++v) result.positions[v] = pointAt(x, nodes.wOffset(v));
-  return result;
+  std::vector<Vector3> positions() const override {
+    std::vector<Vector3> p(mesh_.numVertices());
+    for (Index v = 0; v < mesh_.numVertices(); ++v) p[v] = pointAt(positions_, nodes_.wOffset(v));
+    return p;
+  }
+  SpaceSystem system() const override { return system_; }
+
+ private:
+  const PolygonMesh& mesh_;
+  std::vector<Vector3> q_;
+  VertexRoles roles_;
+  DeformMode mode_;
+  double alphaInversion_;
+  SpaceSystem system_;
+  SpaceNodes nodes_;
+  std::vector<Vector3> targets_;
+  LeastSquaresProblem first_;
+  ConstrainedGaussNewton firstSolver_;
+  LeastSquaresProblem exactProblem_;
+  std::vector<VertexPair> exactPairs_;
+  std::unique_ptr<ConstrainedGaussNewton> exact_;
+  Vector x_;
+  Vector positions_;
+};
+
+}  // namespace
+
+std::unique_ptr<SolveSession> makeSpaceSession(const PolygonMesh& mesh, std::vector<Vector3> q,
+                                               VertexRoles roles, const DeformOptions& options,
+                                               double alphaInversion,
+                                               const std::vector<Vector3>& targets,
+                                               const std::vector<Vector3>& start) {
+  return std::make_unique<SpaceSession>(mesh, std::move(q), std::move(roles), options,
+                                        alphaInversion, targets, start);
 }
 
 }  // namespace moebius::detail

@@ -84,9 +84,9 @@ struct SetLayout {
   bool isConstraint = false;
   int residuals = 0;
   int nodes = 0;
-  int columns = 0;                 // sum of node sizes (all blocks of a set share node sizes)
-  std::vector<Index> blockNodes;   // numBlocks * nodes
-  std::vector<int> pairOffset;     // numBlocks * nodes * nodes, -1 when not stored
+  int columns = 0;                // sum of node sizes (all blocks of a set share node sizes)
+  std::vector<Index> blockNodes;  // numBlocks * nodes
+  std::vector<int> pairOffset;    // numBlocks * nodes * nodes, -1 when not stored
 };
 
 struct ConstrainedGaussNewton::Impl {
@@ -95,7 +95,7 @@ struct ConstrainedGaussNewton::Impl {
   std::vector<Index> freeOffset;  // per node, -1 when fixed
   Index numFree = 0;
   std::vector<SetLayout> sets;
-  SparseMatrix normal;            // lower triangle, fixed pattern
+  SparseMatrix normal;  // lower triangle, fixed pattern
   std::vector<Index> diagonalIndex;
   int maxResiduals = 0, maxColumns = 0, maxNodes = 0;
   double setupSeconds = 0.0;
@@ -334,8 +334,8 @@ void ConstrainedGaussNewton::Impl::norms(const Vector& x, double& energy, double
         s.set->evaluate(b, x, residual.data(), nullptr);
         for (double value : residual) {
           // NaN must win the maximum so a broken step is never accepted.
-          const double magnitude = std::isnan(value) ? std::numeric_limits<double>::infinity()
-                                                     : std::abs(value);
+          const double magnitude =
+              std::isnan(value) ? std::numeric_limits<double>::infinity() : std::abs(value);
           sumSquares += value * value;
           maxAbs = std::max(maxAbs, magnitude);
         }
@@ -356,8 +356,8 @@ ConstrainedGaussNewton::ConstrainedGaussNewton(const LeastSquaresProblem& proble
                                                std::unique_ptr<SparseCholesky> cholesky)
     : problem_(problem),
       options_(options),
-      impl_(std::make_unique<Impl>(problem, cholesky ? std::move(cholesky)
-                                                     : makeDefaultCholesky())) {
+      impl_(
+          std::make_unique<Impl>(problem, cholesky ? std::move(cholesky) : makeDefaultCholesky())) {
   impl_->build();
 }
 
@@ -377,12 +377,13 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
   const VariableLayout& layout = problem_.layout;
   if (x.size() != layout.numVariables()) {
     throw InvalidArgumentError("solve: x has " + std::to_string(x.size()) +
-                               " entries, the layout has " +
-                               std::to_string(layout.numVariables()));
+                               " entries, the layout has " + std::to_string(layout.numVariables()));
   }
   SolveReport report;
   report.setupSeconds = impl_->setupSeconds;
   const bool hasEnergy = !problem_.energies.empty();
+  bool constrained = false;
+  for (const auto& set : problem_.constraints) constrained = constrained || set->numBlocks() > 0;
   const double tolerance = options_.constraintTolerance;
 
   double energy, energyLInf, constraintLInf, constraintSquares;
@@ -500,9 +501,12 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       break;
     }
     if (constraintLInf <= tolerance) {
+      // Without constraints the energy change alone stops too early on flat minima: the step
+      // decides, so warm and cold starts end at the same minimiser.
       const bool stationary =
           !accepted || it.stepLInf <= options_.stepTolerance ||
-          std::abs(previousEnergy - energy) <= options_.energyTolerance * std::max(previousEnergy, 1e-300);
+          (constrained && std::abs(previousEnergy - energy) <=
+                              options_.energyTolerance * std::max(previousEnergy, 1e-300));
       if (stationary) {
         report.converged = true;
         break;
@@ -511,13 +515,14 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       // At the smallest energy weight only the constraints drive the steps: no step, or no
       // real progress over a stretch of iterations, means they cannot be met from here.
       const size_t n = report.history.size();
-      const bool stalled = n > kStallWindow && report.history[n - 1 - kStallWindow].alpha <=
-                                                   options_.alphaMin &&
-                           constraintLInf > 0.99 * report.history[n - 1 - kStallWindow]
-                                                       .constraintLInf;
+      const bool stalled =
+          n > kStallWindow && report.history[n - 1 - kStallWindow].alpha <= options_.alphaMin &&
+          constraintLInf > 0.99 * report.history[n - 1 - kStallWindow].constraintLInf;
       if (!accepted || stalled) break;
     }
-    alpha = std::max(alpha * options_.alphaDecay, options_.alphaMin);
+    // The weight falls so that the iterates settle on the constraints; without constraints it
+    // stays, so the iterates converge to the energy's minimiser whatever the start.
+    if (constrained) alpha = std::max(alpha * options_.alphaDecay, options_.alphaMin);
   }
   report.energy = energy;
   report.maxConstraintError = constraintLInf;

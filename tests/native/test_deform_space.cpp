@@ -99,8 +99,8 @@ TEST(DeformSpaceTest, SimilarityPinsGiveTheSimilarity) {
       Eigen::AngleAxisd(0.8, Vector3(0.3, -1.0, 0.5).normalized()).toRotationMatrix();
   const double scale = 1.4;
   const Vector3 shift(0.3, -0.2, 1.1);
-  std::vector<std::pair<std::string, GeneratedMesh>> meshes{
-      {"sphere", uvSphere(8, 12)}, {"band", circularQuadBand(5, 12)}};
+  std::vector<std::pair<std::string, GeneratedMesh>> meshes{{"sphere", uvSphere(8, 12)},
+                                                            {"band", circularQuadBand(5, 12)}};
   if (testing::haveShared()) meshes.push_back({"suzanne", loadOrGenerate("suzanne.obj")});
   for (const auto& [name, generated] : meshes) {
     const PolygonMesh mesh(generated.positions, generated.faces);
@@ -175,11 +175,14 @@ TEST(DeformSpaceTest, GeneratedMoebiusPinsGiveTheMoebiusMap) {
 TEST(DeformSpaceTest, SingleInversionIsNotClaimedAsAMoebiusImage) {
   // One inversion reverses orientation: one reciprocal per vertex (or corner) cannot write it,
   // so AMAP meets the pins but keeps a clearly non-zero energy and does not return the image.
-  const GeneratedMesh sphere = uvSphere(10, 16);
+  // Not on a sphere's vertices: on a sphere S an inversion equals itself composed with the
+  // inversion in S (the identity there), an orientation-preserving map, so an ellipsoid.
+  GeneratedMesh sphere = uvSphere(10, 16);
+  sphere.positions.col(1) *= 0.7;
+  sphere.positions.col(2) *= 1.3;
   const PolygonMesh mesh(sphere.positions, sphere.faces);
-  const Positions inverted = mapped(sphere.positions, [](const Vector3& p) {
-    return invert(p, Vector3(2.5, 0.3, 0.2), 2.0);
-  });
+  const Positions inverted = mapped(
+      sphere.positions, [](const Vector3& p) { return invert(p, Vector3(2.5, 0.3, 0.2), 2.0); });
   const std::vector<Pin> pins = pinsAt({0, 7, 40, 95, 130}, inverted);
   const double size = (inverted.colwise().maxCoeff() - inverted.colwise().minCoeff()).norm();
   for (SpaceSystem system : {SpaceSystem::EdgeDeviation, SpaceSystem::CornerVariables}) {
@@ -234,8 +237,7 @@ INSTANTIATE_TEST_SUITE_P(
     ::testing::Values(std::make_tuple("spot.obj", "spot_pull.csv", SpaceSystem::EdgeDeviation),
                       std::make_tuple("spot.obj", "spot_pull.csv", SpaceSystem::CornerVariables),
                       std::make_tuple("cow.obj", "cow_twist.csv", SpaceSystem::EdgeDeviation),
-                      std::make_tuple("cow.obj", "cow_twist.csv",
-                                      SpaceSystem::CornerVariables)));
+                      std::make_tuple("cow.obj", "cow_twist.csv", SpaceSystem::CornerVariables)));
 
 // Pins: the vertices nearest two low points stay, the two nearest the top move sideways.
 std::vector<Pin> bandPull(const Positions& p) {
@@ -301,10 +303,10 @@ TEST(DeformSpaceTest, RegionSolveLeavesTheRestExactlyInPlace) {
   const GeneratedMesh sphere = uvSphere(16, 24);
   const PolygonMesh mesh(sphere.positions, sphere.faces);
   const Index handle = 100;
-  const std::vector<Pin> pins{{handle, sphere.positions.row(handle).transpose() +
-                                           Vector3(0.1, 0.05, 0.0)},
-                              {handle + 1, sphere.positions.row(handle + 1).transpose()},
-                              {handle + 24, sphere.positions.row(handle + 24).transpose()}};
+  const std::vector<Pin> pins{
+      {handle, sphere.positions.row(handle).transpose() + Vector3(0.1, 0.05, 0.0)},
+      {handle + 1, sphere.positions.row(handle + 1).transpose()},
+      {handle + 24, sphere.positions.row(handle + 24).transpose()}};
   for (SpaceSystem system : {SpaceSystem::EdgeDeviation, SpaceSystem::CornerVariables}) {
     DeformOptions options = spaceOptions(DeformMode::Amap, system);
     options.regionRings = 3;
@@ -346,7 +348,9 @@ TEST(DeformSpaceTest, ResultsFollowAGlobalSimilarityOfTheInput) {
   const std::vector<Pin> pins = readPins(testing::sharedCase("spot_pull.csv"));
   const Eigen::Matrix3d rotation =
       Eigen::AngleAxisd(-1.1, Vector3(1.0, 0.2, 0.4).normalized()).toRotationMatrix();
-  auto similarity = [&](const Vector3& p) { return Vector3(250.0 * rotation * p + Vector3(3, 1, 2)); };
+  auto similarity = [&](const Vector3& p) {
+    return Vector3(250.0 * rotation * p + Vector3(3, 1, 2));
+  };
   const PolygonMesh mesh(spot.positions, spot.faces);
   const PolygonMesh moved(mapped(spot.positions, similarity), spot.faces);
   std::vector<Pin> movedPins = pins;

@@ -1,6 +1,7 @@
 // Handle-based piecewise Möbius deformation (paper section 6).
 #pragma once
 
+#include <memory>
 #include <vector>
 
 #include "moebius/mesh.h"
@@ -55,6 +56,8 @@ struct DeformResult {
   /// Some edge collapsed to (relatively) zero length: the constraints may hold on a degenerate
   /// shape, so the result does not count as converged.
   bool degenerate = false;
+  /// The iteration or time budget ran out first (Deformer::solve); a later call continues.
+  bool budgetExhausted = false;
   Dimension dimension = Dimension::Planar;  ///< the one used
   SpaceSystem system = SpaceSystem::Auto;   ///< the one used in space (Auto when planar)
   int iterations = 0;                       ///< over all stages
@@ -89,6 +92,45 @@ bool isPlanar(const PolygonMesh& mesh);
 /// Throws InvalidPinsError, InvalidArgumentError or UnsupportedError.
 DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& pins,
                     const DeformOptions& options = {});
+
+/// Limits of one Deformer::solve call.
+struct SolveBudget {
+  int maxIterations = -1;    ///< at most this many iterations (<= 0: options.maxIterations)
+  double maxSeconds = -1.0;  ///< stop after the iteration that passes this (<= 0: no limit)
+  /// Run the exact MC/IAP stage after AMAP converges; false previews with AMAP (for drags in an
+  /// exact mode, the result then reports the AMAP stage) and keeps the exact stage for the
+  /// release. CV solves have no separate AMAP stage and ignore it.
+  bool exactStage = true;
+};
+
+/// A deformation kept between solves for interactive use: the topology, the roles of the
+/// vertices, the assembled problems with their analysed sparsity patterns and the last
+/// iterate. Each solve with new targets starts from the last AMAP iterate; a budget returns
+/// the best iterate so far and the next call continues. A converged solve equals a cold
+/// deform() with the same targets (the exact stage always restarts from the AMAP result).
+/// The mesh must outlive the Deformer; not thread-safe per object.
+class Deformer {
+ public:
+  /// As deform(); the pins' vertices and weights are fixed for the Deformer's life, their
+  /// targets are the first targets. Throws as deform().
+  Deformer(const PolygonMesh& mesh, const std::vector<Pin>& pins,
+           const DeformOptions& options = {});
+  ~Deformer();
+  Deformer(const Deformer&) = delete;
+  Deformer& operator=(const Deformer&) = delete;
+
+  /// New targets, one per pin given to the constructor (in that order). Throws
+  /// InvalidPinsError for a wrong count, a non-finite target or (planar) one off the plane.
+  DeformResult solve(const std::vector<Vector3>& targets, const SolveBudget& budget = {});
+  /// Continues with the current targets.
+  DeformResult solve(const SolveBudget& budget = {});
+  /// The validated pins (duplicates merged) with their current targets.
+  const std::vector<Pin>& pins() const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
 
 /// Projection onto the piecewise-Möbius shapes (paper section 9): the AMAP (or exact MC, or
 /// planar IAP) deformation of `mesh` nearest to `shape` (#V by 3, same vertices), starting from

@@ -5,11 +5,13 @@
 // x += eta D with eta found by bisection from 1: a step is taken when it lowers the L-infinity
 // norm of [alpha F; C] (the paper's test) or the objective alpha^2 |F|^2 + |C|^2; a full step
 // that fails gets one second-order correction. alpha starts at alpha0 and halves every
-// iteration down to alphaMin, so the iterates converge to the constraints; beta keeps the
+// iteration down to alphaMin, so the iterates converge to the constraints (a problem without
+// constraints keeps alpha0: plain damped Gauss-Newton to the energy's minimiser); beta keeps the
 // system definite (closeness to the previous iterate). As alpha shrinks the energy freezes and
 // the last iterations project onto the constraints: the result meets them to the tolerance but
 // is not an exact constrained minimiser. Converged: constraints met and the step or the relative
-// energy change below its tolerance. Variables can be fixed (hard pins, region solves): they are eliminated.
+// energy change below its tolerance. Variables can be fixed (hard pins, region solves): they are
+// eliminated.
 //
 // The sparsity pattern of the normal matrix is built and analysed once per problem; each
 // iteration only re-assembles its values and re-factorises.
@@ -89,18 +91,18 @@ std::unique_ptr<SparseCholesky> makeCholmodCholesky();
 std::unique_ptr<SparseCholesky> makeDefaultCholesky();
 
 struct GaussNewtonOptions {
-  double alpha0 = 10.0;              ///< initial energy weight
-  double alphaDecay = 0.5;           ///< factor applied after every iteration
+  double alpha0 = 10.0;     ///< initial energy weight
+  double alphaDecay = 0.5;  ///< factor applied after every iteration
   /// alpha stays at this floor; a step that fails there with unmet constraints ends the solve.
   double alphaMin = 1e-10;
-  double beta = 1e-6;                ///< proximity weight
+  double beta = 1e-6;  ///< proximity weight
   int maxIterations = 200;
   double constraintTolerance = 1e-10;  ///< L-infinity bound on C(x) for convergence
   /// Convergence also needs the energy to be stationary: a relative decrease below this...
   double energyTolerance = 1e-10;
   /// ...or an L-infinity step below this.
   double stepTolerance = 1e-9;
-  double minStep = 1e-8;             ///< the line search gives up below this eta
+  double minStep = 1e-8;  ///< the line search gives up below this eta
   /// A step cut below this eta (or none) multiplies an extra diagonal damping by 10 for the next
   /// iterations, starting from dampingStart; full steps divide it by 10 until it vanishes.
   double dampingTrigger = 1.0 / 16.0;
@@ -110,16 +112,16 @@ struct GaussNewtonOptions {
 /// State after one iteration, passed to the progress callback.
 struct IterationReport {
   int iteration = 0;
-  double energy = 0.0;           ///< sum of squared energy residuals (unweighted)
-  double energyLInf = 0.0;       ///< L-infinity of the energy residuals (unweighted)
-  double constraintLInf = 0.0;   ///< L-infinity of the constraint residuals
-  double merit = 0.0;            ///< L-infinity of [alpha F; C] with this iteration's alpha
-  double objective = 0.0;        ///< alpha^2 |F|^2 + |C|^2 with this iteration's alpha
-  double alpha = 0.0;            ///< energy weight used in this iteration
-  double eta = 0.0;              ///< accepted step length, 0 when the line search failed
-  double stepLInf = 0.0;         ///< L-infinity of the accepted step
-  bool corrected = false;        ///< the full step took a second-order correction
-  double damping = 0.0;          ///< extra diagonal damping for the next iteration
+  double energy = 0.0;          ///< sum of squared energy residuals (unweighted)
+  double energyLInf = 0.0;      ///< L-infinity of the energy residuals (unweighted)
+  double constraintLInf = 0.0;  ///< L-infinity of the constraint residuals
+  double merit = 0.0;           ///< L-infinity of [alpha F; C] with this iteration's alpha
+  double objective = 0.0;       ///< alpha^2 |F|^2 + |C|^2 with this iteration's alpha
+  double alpha = 0.0;           ///< energy weight used in this iteration
+  double eta = 0.0;             ///< accepted step length, 0 when the line search failed
+  double stepLInf = 0.0;        ///< L-infinity of the accepted step
+  bool corrected = false;       ///< the full step took a second-order correction
+  double damping = 0.0;         ///< extra diagonal damping for the next iteration
 };
 
 /// Returns false to cancel the solve.

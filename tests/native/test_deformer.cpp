@@ -1,0 +1,129 @@
+// The persistent Deformer: warm starts, budgets, and equality with a cold deform().
+#include <gtest/gtest.h>
+
+#include "moebius/deform.h"
+#include "moebius/generate.h"
+#include "moebius/io.h"
+#include "test_support.h"
+
+namespace moebius {
+namespace {
+
+double maxDistance(const Positions& a, const Positions& b) {
+  return (a - b).rowwise().norm().maxCoeff();
+}
+double sizeOf(const Positions& p) {
+  return (p.colwise().maxCoeff() - p.colwise().minCoeff()).norm();
+}
+
+struct Scene {
+  GeneratedMesh mesh;
+  std::vector<Pin> pins;
+  Vector3 handleMove;
+};
+
+Scene planarScene() {
+  Scene s{disc(6), {}, Vector3(0.35, 0.25, 0.0)};
+  const Index V = s.mesh.positions.rows();
+  for (Index v : {Index(0), V - 10, V - 1})
+    s.pins.push_back({v, s.mesh.positions.row(v).transpose()});
+  return s;
+}
+
+Scene spaceScene() {
+  Scene s{uvSphere(10, 16), {}, Vector3(0.3, 0.1, 0.4)};
+  const Index V = s.mesh.positions.rows();
+  for (Index v : {Index(0), V / 2, V - 1})
+    s.pins.push_back({v, s.mesh.positions.row(v).transpose()});
+  return s;
+}
+
+// A drag of the last pin in `steps` small moves; returns the targets of the last step.
+std::vector<Vector3> dragTargets(const Scene& s, int step, int steps) {
+  std::vector<Vector3> targets;
+  for (const Pin& pin : s.pins) targets.push_back(pin.target);
+  targets.back() += s.handleMove * (static_cast<double>(step) / steps);
+  return targets;
+}
+
+std::vector<Pin> withTargets(std::vector<Pin> pins, const std::vector<Vector3>& targets) {
+  for (size_t p = 0; p < pins.size(); ++p) pins[p].target = targets[p];
+  return pins;
+}
+
+TEST(DeformerTest, DragThenReleaseEqualsAColdSolve) {
+  for (bool planar : {true, false}) {
+    for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal}) {
+      const Scene s = planar ? planarScene() : spaceScene();
+      const PolygonMesh mesh(s.mesh.positions, s.mesh.faces);
+      DeformOptions options;
+      options.mode = mode;
+      Deformer deformer(mesh, s.pins, options);
+      SolveBudget drag;
+      drag.maxIterations = 3;
+      drag.exactStage = false;
+      const int steps = 12;
+      for (int step = 1; step <= steps; ++step) {
+        const DeformResult preview = deformer.solve(dragTargets(s, step, steps), drag);
+        EXPECT_LE(preview.iterations, 3);
+        EXPECT_LT(preview.maxPinError, 1e-12);
+      }
+      const std::vector<Vector3> last = dragTargets(s, steps, steps);
+      const DeformResult released = deformer.solve(last);
+      ASSERT_TRUE(released.converged) << planar << " " << static_cast<int>(mode);
+      const DeformResult cold = deform(mesh, withTargets(s.pins, last), options);
+      ASSERT_TRUE(cold.converged);
+      EXPECT_LT(maxDistance(released.positions, cold.positions), 1e-8 * sizeOf(cold.positions))
+          << planar << " " << static_cast<int>(mode);
+    }
+  }
+}
+
+TEST(DeformerTest, BudgetsReturnTheBestIterateAndLaterCallsContinue) {
+  const Scene s = spaceScene();
+  const PolygonMesh mesh(s.mesh.positions, s.mesh.faces);
+  Deformer deformer(mesh, s.pins);
+  SolveBudget one;
+  one.maxIterations = 1;
+  const std::vector<Vector3> targets = dragTargets(s, 1, 1);
+  DeformResult r = deformer.solve(targets, one);
+  EXPECT_FALSE(r.converged);
+  EXPECT_TRUE(r.budgetExhausted);
+  EXPECT_FALSE(r.cancelled);
+  EXPECT_EQ(r.iterations, 1);
+  EXPECT_TRUE(r.positions.allFinite());
+  int calls = 1;
+  while (!r.converged && calls < 100) {
+    r = deformer.solve(one);
+    ++calls;
+  }
+  ASSERT_TRUE(r.converged);
+  EXPECT_GT(calls, 2);
+  const DeformResult cold = deform(mesh, withTargets(s.pins, targets));
+  EXPECT_LT(maxDistance(r.positions, cold.positions), 1e-8 * sizeOf(cold.positions));
+
+  SolveBudget instant;
+  instant.maxSeconds = 1e-9;
+  Deformer timed(mesh, s.pins);
+  const DeformResult t = timed.solve(targets, instant);
+  EXPECT_TRUE(t.budgetExhausted);
+  EXPECT_FALSE(t.cancelled);
+  EXPECT_EQ(t.iterations, 1);  // the iteration that passed the deadline is kept
+}
+
+TEST(DeformerTest, WrongTargetsGetTheirErrors) {
+  const Scene s = planarScene();
+  const PolygonMesh mesh(s.mesh.positions, s.mesh.faces);
+  Deformer deformer(mesh, s.pins);
+  EXPECT_THROW(deformer.solve(std::vector<Vector3>(2, Vector3::Zero())), InvalidPinsError);
+  std::vector<Vector3> off = dragTargets(s, 1, 1);
+  off[0].z() = 0.5;  // off the plane of a planar Deformer
+  EXPECT_THROW(deformer.solve(off), InvalidPinsError);
+  off[0] = Vector3(std::nan(""), 0.0, 0.0);
+  EXPECT_THROW(deformer.solve(off), InvalidPinsError);
+  // A failed call leaves the Deformer usable.
+  EXPECT_TRUE(deformer.solve(dragTargets(s, 1, 1)).converged);
+}
+
+}  // namespace
+}  // namespace moebius
