@@ -1,13 +1,22 @@
 """Headless Möbius Deform: the panel's operators from the command line.
 
     blender -b SCENE.blend --python-exit-code 1 -P addon/moebius_deform/batch.py -- deform \\
-        --object NAME --pins GROUP[,GROUP...] --key KEY [--mode amap|mc|iap] [--alpha-inv A] \\
-        [--dim auto|2d|3d] [--max-iters N] [--rings K] --save OUT.blend
+        --object NAME --pins GROUP[:WEIGHT][,GROUP...] --key KEY [--mode amap|mc|iap] \\
+        [--alpha-inv A] [--dim auto|2d|3d] [--max-iters N] [--rings K] --save OUT.blend
+    blender -b SCENE.blend --python-exit-code 1 -P addon/moebius_deform/batch.py -- project \\
+        --object NAME --key KEY [--mode amap|mc|iap] [--weight W] \\
+        [--pins GROUP[:WEIGHT][,GROUP...] | --no-pins] [--dim auto|2d|3d] [--max-iters N] \\
+        --save OUT.blend
     blender -b SCENE.blend --python-exit-code 1 -P addon/moebius_deform/batch.py -- interpolate \\
         --object NAME --from KEY0 --to KEY1 --steps N [--t0 A --t1 B] [--mc] \\
         [--frames START:END] --save OUT.blend
 
 deform: rest = the Basis, targets = the pinned vertices' positions in KEY, result into KEY.
+A pin group is hard unless a weight follows its name (`Head:2.5`: a soft pull of 2.5; `:hard`
+spells out the default).
+project: Conformalize, the piecewise-Möbius deformation of the Basis nearest to KEY, written
+into a new shape key (KEY stays as it is); the pin groups (the object's own, or --pins) hold
+their vertices where KEY has them.
 interpolate: STEPS + 1 in-between shape keys from KEY0 (t0) to KEY1 (t1), keyframed over the
 frames.
 
@@ -21,6 +30,7 @@ nothing is saved and the status is 1 (2 for unreadable arguments).
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
@@ -75,6 +85,22 @@ def parser() -> argparse.ArgumentParser:
     deform.add_argument("--rings", type=int, help="deform only K face rings around the pins")
     deform.add_argument("--save", required=True, help="output .blend file")
 
+    project = commands.add_parser(
+        "project", help="conformalize a shape key into a new shape key (Conformalize)"
+    )
+    project.add_argument("--object", required=True, help="mesh object name")
+    project.add_argument("--key", required=True, help="shape key to conformalize")
+    project.add_argument("--mode", choices=("amap", "mc", "iap"), default="amap")
+    project.add_argument("--weight", type=float, help="pull towards the shape key (> 0)")
+    pins = project.add_mutually_exclusive_group()
+    pins.add_argument(
+        "--pins", help="comma-separated pin vertex groups (default: the object's pin groups)"
+    )
+    pins.add_argument("--no-pins", action="store_true", help="hold no vertices")
+    project.add_argument("--dim", choices=tuple(_DIMENSIONS), default="auto")
+    project.add_argument("--max-iters", type=int, help="iteration limit")
+    project.add_argument("--save", required=True, help="output .blend file")
+
     interpolate = commands.add_parser("interpolate", help="make keyframed in-between keys")
     interpolate.add_argument("--object", required=True, help="mesh object name")
     interpolate.add_argument("--from", dest="from_key", required=True, help="shape key at t0")
@@ -113,11 +139,49 @@ def _frames(text: str) -> tuple[int, int]:
         raise BatchError(f"--frames must be START:END with integer frames, got {text!r}") from None
 
 
+def _pin_groups(text: str) -> list[tuple[str, float | None]]:
+    """GROUP[:WEIGHT] items of a --pins list: (name, soft weight or None for hard).
+
+    A suffix that is no number (and not `hard`) belongs to the name, so group names with a
+    colon still work.
+    """
+    groups = []
+    for part in filter(None, (item.strip() for item in text.split(","))):
+        name, colon, suffix = part.rpartition(":")
+        if not colon:
+            groups.append((part, None))
+            continue
+        if suffix.strip().lower() == "hard":
+            groups.append((name, None))
+            continue
+        try:
+            weight = float(suffix)
+        except ValueError:
+            groups.append((part, None))
+            continue
+        if not (weight > 0 and math.isfinite(weight)):
+            raise BatchError(
+                f"--pins: the weight of '{name}' must be a positive number (or 'hard'), "
+                f"got {suffix!r}"
+            )
+        groups.append((name, weight))
+    return groups
+
+
+def _set_pin_groups(settings, text: str) -> None:
+    groups = _pin_groups(text)
+    settings.pin_groups.clear()
+    for name, weight in groups:
+        item = settings.pin_groups.add()
+        item.name = name
+        item.hard = weight is None
+        if weight is not None:
+            item.weight = weight
+
+
 def _configure_deform(obj, args) -> None:
     settings = obj.moebius
-    settings.pin_groups.clear()
-    for name in filter(None, (part.strip() for part in args.pins.split(","))):
-        settings.pin_groups.add().name = name
+    _set_pin_groups(settings, args.pins)
     settings.target_key = args.key
     settings.mode = args.mode.upper()
     settings.dimension = _DIMENSIONS[args.dim]
@@ -129,6 +193,22 @@ def _configure_deform(obj, args) -> None:
     if args.rings is not None:
         settings.region = "RINGS"
         settings.rings = args.rings
+
+
+def _configure_project(obj, args) -> None:
+    settings = obj.moebius
+    if args.pins is not None:
+        _set_pin_groups(settings, args.pins)
+    settings.conformal_use_pins = not args.no_pins
+    settings.conformal_key = args.key
+    settings.conformal_mode = args.mode.upper()
+    settings.dimension = _DIMENSIONS[args.dim]
+    if args.weight is not None:
+        if not (args.weight > 0 and math.isfinite(args.weight)):
+            raise BatchError(f"--weight must be a positive number, got {args.weight:g}")
+        settings.conformal_weight = args.weight
+    if args.max_iters is not None:
+        settings.max_iters = args.max_iters
 
 
 def _configure_interpolate(obj, args) -> None:
@@ -158,6 +238,9 @@ def run(argv: list[str]) -> None:
     if args.command == "deform":
         _configure_deform(obj, args)
         bpy.ops.moebius.deform()
+    elif args.command == "project":
+        _configure_project(obj, args)
+        bpy.ops.moebius.conformalize()
     else:
         _configure_interpolate(obj, args)
         bpy.ops.moebius.interpolate()

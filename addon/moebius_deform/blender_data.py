@@ -69,6 +69,20 @@ def group_memberships(obj: bpy.types.Object, names: Sequence[str]) -> dict:
     return members
 
 
+def pins(obj: bpy.types.Object, required: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The pinned vertices of the object's pin groups and their weights (core.pin_set).
+
+    Raises:
+        core.AddonError: a pin group is no vertex group, or (required) nothing is pinned.
+    """
+    groups = obj.moebius.pin_groups
+    if not required and len(groups) == 0:
+        return core.pin_set({}, required=False)
+    memberships = group_memberships(obj, [group.name for group in groups])
+    weights = {group.name: group.pin_weight for group in groups}
+    return core.pin_set(memberships, weights, required=required)
+
+
 @dataclasses.dataclass
 class Shapes:
     """The rest shape and the target shape of a solve, and where the result goes."""

@@ -24,7 +24,13 @@ REST_ATTRIBUTE = "moebius_rest"
 """Point-domain float-vector attribute holding the rest shape of a mesh without shape keys."""
 
 MAX_STEPS = 999
+
+_NAME_BYTES = 63
+"""Longest shape-key name Blender keeps, in UTF-8 bytes."""
 """Most in-between steps (the keys are numbered with three digits)."""
+
+HARD = math.inf
+"""The weight of a hard pin (met exactly); a finite positive weight makes a pin soft."""
 
 MODES = {"AMAP": "amap", "MC": "mc", "IAP": "iap"}
 DIMENSIONS = {"AUTO": "auto", "PLANAR": "2d", "SURFACE": "3d"}
@@ -75,20 +81,65 @@ def pinned_vertices(
     Raises:
         AddonError: no pin groups, or no vertex weighted enough in any of them.
     """
+    return pin_set(memberships, threshold=threshold)[0]
+
+
+def pin_set(
+    memberships: Mapping[str, tuple[Any, Any]],
+    group_weights: Mapping[str, float] | None = None,
+    threshold: float = PIN_WEIGHT,
+    required: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The pinned vertices and the pin weight of each.
+
+    A vertex is pinned when its vertex-group weight is at least `threshold` in any pin group.
+    Its pin weight is its group's: HARD (infinity, met exactly) or a positive number (a soft
+    pull). A vertex in several pin groups takes the strongest: hard when any of them is, else
+    the largest weight.
+
+    Args:
+        memberships: group name -> (vertex indices, vertex-group weights) of its members.
+        group_weights: group name -> pin weight (HARD or > 0); missing groups are hard.
+        threshold: the smallest vertex-group weight that pins.
+        required: raise when nothing is pinned; False returns empty arrays instead.
+
+    Returns:
+        (sorted (k,) int64 vertex indices, (k,) float64 pin weights).
+
+    Raises:
+        AddonError: (required) no pin groups, or no vertex weighted enough in any of them; a
+            pin weight that is not positive.
+    """
+    group_weights = group_weights or {}
     if not memberships:
-        raise AddonError("no pin groups: add a vertex group to the Pins list")
-    chosen = [
-        np.asarray(vertices, dtype=np.int64)[np.asarray(weights, dtype=np.float64) >= threshold]
-        for vertices, weights in memberships.values()
-    ]
-    pins = np.unique(np.concatenate(chosen)) if chosen else np.zeros(0, dtype=np.int64)
-    if pins.size == 0:
+        if required:
+            raise AddonError("no pin groups: add a vertex group to the Pins list")
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.float64)
+    chosen, weights = [], []
+    for name, (vertices, members) in memberships.items():
+        weight = float(group_weights.get(name, HARD))
+        if not weight > 0.0:
+            raise AddonError(
+                f"the pin group '{name}' has the weight {weight:g}: use a positive weight, or "
+                "make it hard"
+            )
+        picked = np.asarray(vertices, dtype=np.int64)[
+            np.asarray(members, dtype=np.float64) >= threshold
+        ]
+        chosen.append(picked)
+        weights.append(np.full(picked.size, weight))
+    every = np.concatenate(chosen) if chosen else np.zeros(0, dtype=np.int64)
+    pins = np.unique(every)
+    if pins.size == 0 and required:
         names = ", ".join(f"'{name}'" for name in memberships)
         raise AddonError(
             f"no pinned vertices: no vertex of the pin groups {names} has a weight of at least "
             f"{threshold:g}"
         )
-    return pins
+    strongest = np.zeros(pins.size, dtype=np.float64)
+    if every.size:
+        np.maximum.at(strongest, np.searchsorted(pins, every), np.concatenate(weights))
+    return pins, strongest
 
 
 def ring_mask(num_vertices: int, faces: moebius.Polygons, seeds: Any, rings: int) -> np.ndarray:
@@ -153,6 +204,7 @@ def solve(
     tolerance: float = 1e-10,
     rings: int | None = None,
     progress: Callable[[dict], Any] | None = None,
+    pin_weights: Any = None,
 ) -> moebius.DeformResult:
     """Solves a deformation with the add-on's setting names.
 
@@ -169,12 +221,15 @@ def solve(
         rings: None deforms the whole mesh; k deforms only the vertices within k edge rings
             of a pin (see `region_option`).
         progress: the library's per-iteration callback.
+        pin_weights: (k,) pin weights (HARD or > 0, see `pin_set`); None: every pin hard.
 
     Raises:
         AddonError: a region is asked for and the library cannot take one.
         moebius.MoebiusError: whatever the library rejects (bad mesh, no convergence, ...).
     """
     options = {} if rings is None else region_option(len(rest), faces, pins, rings)
+    if pin_weights is not None and not np.all(np.isinf(pin_weights)):
+        options["pin_weights"] = pin_weights
     return moebius.deform(
         rest,
         faces,
@@ -188,6 +243,63 @@ def solve(
         progress=progress,
         **options,
     )
+
+
+def conformalize(
+    rest: np.ndarray,
+    shape: np.ndarray,
+    faces: Any,
+    pins: Any = None,
+    pin_weights: Any = None,
+    *,
+    mode: str = "AMAP",
+    dimension: str = "AUTO",
+    weight: float = 1.0,
+    max_iters: int = 200,
+    tolerance: float = 1e-10,
+    progress: Callable[[dict], Any] | None = None,
+) -> moebius.DeformResult:
+    """The piecewise-Möbius deformation of `rest` nearest to `shape` (moebius.project).
+
+    Args:
+        rest: (n, 3) rest positions (the Basis).
+        shape: (n, 3) the shape to conformalize (a sculpted or posed shape key).
+        faces: faces as moebius.project takes them.
+        pins: (k,) vertices held at their `shape` positions on top (None: none).
+        pin_weights: (k,) their weights (HARD or > 0); None: all hard.
+        mode: "AMAP", "MC" or "IAP".
+        dimension: "AUTO", "PLANAR" or "SURFACE".
+        weight: pull of every other vertex towards `shape` (> 0).
+        max_iters: iteration limit.
+        tolerance: relative constraint tolerance.
+        progress: the library's per-iteration callback.
+
+    Raises:
+        moebius.MoebiusError: whatever the library rejects (bad mesh, no convergence, ...).
+    """
+    pins = np.zeros(0, dtype=np.int64) if pins is None else np.asarray(pins, dtype=np.int64)
+    return moebius.project(
+        rest,
+        shape,
+        faces,
+        pins=pins,
+        pin_weights=pin_weights,
+        weight=weight,
+        mode=MODES[mode],
+        dim=DIMENSIONS[dimension],
+        max_iters=max_iters,
+        tolerance=tolerance,
+        progress=progress,
+    )
+
+
+def conformal_name(source: str) -> str:
+    """The name of the shape key Conformalize writes for `source` (fits 63 bytes; Blender
+    appends .001 and so on when it is taken)."""
+    suffix = " Conformal"
+    while len((source + suffix).encode()) > _NAME_BYTES - 4:
+        source = source[:-1]
+    return source + suffix
 
 
 @dataclasses.dataclass
@@ -393,9 +505,6 @@ def keyframes(plan: list[Sample]) -> list[list[tuple[float, float]]]:
             keys.append((plan[sample.index + 1].frame, 0.0))
         points.append(keys)
     return points
-
-
-_NAME_BYTES = 63
 
 
 def inbetween_prefix(from_name: str, to_name: str) -> str:

@@ -169,10 +169,7 @@ class MOEBIUS_OT_deform(_MeshOperator, bpy.types.Operator):
 
     def run(self, context, obj):
         settings = obj.moebius
-        memberships = blender_data.group_memberships(
-            obj, [group.name for group in settings.pin_groups]
-        )
-        pins = core.pinned_vertices(memberships)
+        pins, weights = blender_data.pins(obj)
         shapes = blender_data.resolve_shapes(obj)
         faces = blender_data.mesh_faces(obj.data)
         with blender_data.progress(context.window_manager, settings.max_iters) as callback:
@@ -188,13 +185,81 @@ class MOEBIUS_OT_deform(_MeshOperator, bpy.types.Operator):
                 tolerance=settings.tolerance,
                 rings=settings.rings if settings.region == "RINGS" else None,
                 progress=callback,
+                pin_weights=weights,
             )
         shapes.write(result.vertices)
         obj.data.update()
+        soft = np.count_nonzero(np.isfinite(weights))
         return (
             f"Deformed {shapes.label} of '{obj.name}' ({result.mode.upper()}, "
             f"{result.dimension}): {result.iterations} iterations, "
             f"max pin error {result.max_pin_error:.2g}"
+            + (f", soft pins within {result.max_soft_pin_error:.2g}" if soft else "")
+        )
+
+
+class MOEBIUS_OT_conformalize(_MeshOperator, bpy.types.Operator):
+    """Project a shape key onto the conformal (piecewise Möbius) deformations of the Basis and
+    write the result into a new shape key"""
+
+    bl_idname = "moebius.conformalize"
+    bl_label = "Conformalize"
+
+    def run(self, context, obj):
+        settings = obj.moebius
+        mesh = obj.data
+        key = mesh.shape_keys
+        if key is None or not key.key_blocks:
+            raise core.AddonError(
+                f"'{obj.name}' has no shape keys: Conformalize projects a shape key onto the "
+                "conformal deformations of the Basis"
+            )
+        if not key.use_relative:
+            raise core.AddonError("the shape keys are absolute: turn on Relative to conformalize")
+        name = settings.conformal_key or (obj.active_shape_key.name if obj.active_shape_key else "")
+        source = key.key_blocks.get(name)
+        if source is None:
+            raise core.AddonError(
+                f"the shape key '{name}' to conformalize does not exist on '{obj.name}'"
+            )
+        basis = key.reference_key
+        if source == basis:
+            raise core.AddonError(
+                f"the shape key to conformalize is the Basis '{basis.name}', the rest shape: "
+                "choose a shape key made from it (sculpted, posed, ...)"
+            )
+        pins, weights = (
+            blender_data.pins(obj, required=False)
+            if settings.conformal_use_pins
+            else core.pin_set({}, required=False)
+        )
+        with blender_data.progress(context.window_manager, settings.max_iters) as callback:
+            result = core.conformalize(
+                blender_data.read_vectors(basis.data),
+                blender_data.read_vectors(source.data),
+                blender_data.mesh_faces(mesh),
+                pins,
+                weights,
+                mode=settings.conformal_mode,
+                dimension=settings.dimension,
+                weight=settings.conformal_weight,
+                max_iters=settings.max_iters,
+                tolerance=settings.tolerance,
+                progress=callback,
+            )
+        # Only now, with the solve done, does anything change: a new key, the source's slider.
+        block = obj.shape_key_add(name=core.conformal_name(source.name), from_mix=False)
+        block.relative_key = basis
+        blender_data.write_vectors(block.data, result.vertices)
+        block.value = 1.0
+        source.value = 0.0
+        obj.active_shape_key_index = key.key_blocks.find(block.name)
+        mesh.update()
+        return (
+            f"Conformalized shape key '{source.name}' into '{block.name}' "
+            f"({result.mode.upper()}, {result.dimension}): {result.iterations} iterations, "
+            f"distance to the shape max {result.max_soft_pin_error:.3g}, "
+            f"rms {result.rms_soft_pin_error:.3g}"
         )
 
 
@@ -354,6 +419,7 @@ CLASSES = (
     MOEBIUS_OT_store_rest,
     MOEBIUS_OT_reset_target,
     MOEBIUS_OT_deform,
+    MOEBIUS_OT_conformalize,
     MOEBIUS_OT_interpolate,
     MOEBIUS_OT_analyze,
 )

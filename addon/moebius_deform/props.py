@@ -15,9 +15,46 @@ from bpy.props import (
 
 from . import core
 
+_MODE_ITEMS = (
+    ("AMAP", "As-Möbius-As-Possible", "Smoothest piecewise Möbius deformation"),
+    ("MC", "Metric Conformal", "Exactly preserve length cross-ratios (edge ratios)"),
+    (
+        "IAP",
+        "Intersection-Angle Preserving",
+        "Exactly preserve circumcircle intersection angles (planar meshes)",
+    ),
+)
+
 
 class MOEBIUS_PG_pin_group(bpy.types.PropertyGroup):
-    """A vertex group whose vertices are pinned; the item's `name` is the group's name."""
+    """A vertex group whose vertices are pinned; the item's `name` is the group's name.
+
+    Hard (the default) pins reach their targets exactly; a soft group pulls its vertices
+    towards them with `weight` (see `pin_weight`).
+    """
+
+    hard: BoolProperty(
+        name="Hard",
+        description="Pinned vertices reach their targets exactly (off: a soft pull by the weight)",
+        default=True,
+    )
+    weight: FloatProperty(
+        name="Weight",
+        description=(
+            "Strength of the soft pull towards the targets, per share of the mesh area (the "
+            "same on any mesh size); larger pulls closer"
+        ),
+        min=1e-6,
+        soft_min=0.01,
+        soft_max=1000.0,
+        default=1.0,
+        precision=3,
+    )
+
+    @property
+    def pin_weight(self) -> float:
+        """The weight passed to the library: core.HARD (infinity) or the soft weight."""
+        return core.HARD if self.hard else self.weight
 
 
 class MOEBIUS_PG_settings(bpy.types.PropertyGroup):
@@ -30,19 +67,7 @@ class MOEBIUS_PG_settings(bpy.types.PropertyGroup):
             "(empty: the active shape key)"
         ),
     )
-    mode: EnumProperty(
-        name="Mode",
-        items=(
-            ("AMAP", "As-Möbius-As-Possible", "Smoothest piecewise Möbius deformation"),
-            ("MC", "Metric Conformal", "Exactly preserve length cross-ratios (edge ratios)"),
-            (
-                "IAP",
-                "Intersection-Angle Preserving",
-                "Exactly preserve circumcircle intersection angles (planar meshes)",
-            ),
-        ),
-        default="AMAP",
-    )
+    mode: EnumProperty(name="Mode", items=_MODE_ITEMS, default="AMAP")
     dimension: EnumProperty(
         name="Shape",
         items=(
@@ -119,6 +144,39 @@ class MOEBIUS_PG_settings(bpy.types.PropertyGroup):
     )
     interp_frame_start: IntProperty(name="Start Frame", default=1)
     interp_frame_end: IntProperty(name="End Frame", default=49)
+    conformal_key: StringProperty(
+        name="Shape",
+        description=(
+            "Shape key to conformalize, e.g. a sculpted or posed one (empty: the active shape "
+            "key); the result goes into a new shape key"
+        ),
+    )
+    conformal_mode: EnumProperty(
+        name="Mode",
+        description="What the conformalized shape keeps exactly",
+        items=_MODE_ITEMS,
+        default="AMAP",
+    )
+    conformal_weight: FloatProperty(
+        name="Weight",
+        description=(
+            "Pull of every vertex towards the shape key: larger stays closer to it, smaller "
+            "comes out smoother"
+        ),
+        min=1e-6,
+        soft_min=0.01,
+        soft_max=1000.0,
+        default=1.0,
+        precision=3,
+    )
+    conformal_use_pins: BoolProperty(
+        name="Use Pins",
+        description=(
+            "Hold the pin groups' vertices where the shape key has them, hard or with their "
+            "soft weight"
+        ),
+        default=True,
+    )
     analysis_measure: EnumProperty(
         name="Show",
         items=(

@@ -8,11 +8,16 @@ from . import core
 
 
 class MOEBIUS_UL_pin_groups(bpy.types.UIList):
-    """The pin groups; a name that is no vertex group (any more) shows a warning icon."""
+    """The pin groups with their Hard toggle, and the weight of soft ones; a name that is no
+    vertex group (any more) shows a warning icon."""
 
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
         exists = item.name in data.id_data.vertex_groups
-        layout.label(text=item.name, icon="GROUP_VERTEX" if exists else "ERROR")
+        row = layout.row(align=True)
+        row.label(text=item.name, icon="GROUP_VERTEX" if exists else "ERROR")
+        row.prop(item, "hard", text="Hard")
+        if not item.hard:
+            row.prop(item, "weight", text="")
 
 
 class _Panel:
@@ -49,6 +54,13 @@ class MOEBIUS_PT_deform(_Panel, bpy.types.Panel):
         buttons.operator("moebius.pin_group_new", icon="RESTRICT_SELECT_OFF", text="")
         buttons.operator("moebius.pin_group_remove", icon="REMOVE", text="")
         layout.label(text=f"Pinned: weight {core.PIN_WEIGHT:g} or more", icon="INFO")
+        if 0 <= settings.active_pin_group < len(settings.pin_groups):
+            group = settings.pin_groups[settings.active_pin_group]
+            row = layout.row(align=True)
+            row.prop(group, "hard")
+            sub = row.row(align=True)
+            sub.active = not group.hard
+            sub.prop(group, "weight")
 
         box = layout.box()
         key = obj.data.shape_keys
@@ -100,6 +112,28 @@ class MOEBIUS_PT_advanced(_Panel, bpy.types.Panel):
         col.prop(settings, "tolerance_exponent", text="Tolerance 1e")
 
 
+class MOEBIUS_PT_conformalize(_Panel, bpy.types.Panel):
+    bl_label = "Möbius Conformalize"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        obj = context.object
+        settings = obj.moebius
+        key = obj.data.shape_keys
+        if key is None:
+            layout.label(text="Needs shape keys: the Basis is the rest", icon="INFO")
+            return
+        col = layout.column()
+        col.use_property_split = True
+        col.use_property_decorate = False
+        col.prop_search(settings, "conformal_key", key, "key_blocks", icon="SHAPEKEY_DATA")
+        col.prop(settings, "conformal_mode")
+        col.prop(settings, "conformal_weight")
+        col.prop(settings, "conformal_use_pins")
+        layout.operator("moebius.conformalize", icon="MOD_SMOOTH")
+
+
 class MOEBIUS_PT_interpolate(_Panel, bpy.types.Panel):
     bl_label = "Möbius Interpolation"
     bl_options = {"DEFAULT_CLOSED"}
@@ -147,6 +181,7 @@ CLASSES = (
     MOEBIUS_UL_pin_groups,
     MOEBIUS_PT_deform,
     MOEBIUS_PT_advanced,
+    MOEBIUS_PT_conformalize,
     MOEBIUS_PT_interpolate,
     MOEBIUS_PT_analysis,
 )

@@ -62,7 +62,7 @@ def test_installed_from_the_zip_with_its_native_module():
         assert moebius.__name__ == "moebius_deform.moebius"
         assert Path(moebius.__file__).parent.parent == Path(package.__file__).parent
     assert harness.REPO not in Path(package.__file__).resolve().parents
-    for idname in ("deform", "interpolate", "analyze", "add_target", "store_rest"):
+    for idname in ("deform", "conformalize", "interpolate", "analyze", "add_target", "store_rest"):
         assert hasattr(bpy.types, f"MOEBIUS_OT_{idname}")
     assert hasattr(bpy.types, "MOEBIUS_PT_deform") and hasattr(bpy.types.Object, "moebius")
 
@@ -381,6 +381,266 @@ def test_progress_is_fed_by_the_solver():
     assert [iteration for _, iteration in updates] == list(range(1, len(updates) + 1))
 
 
+# --- pin weights -------------------------------------------------------------------------------
+
+
+def test_pin_groups_are_hard_by_default_and_soft_with_a_weight():
+    obj = _gingerbread()
+    groups = obj.moebius.pin_groups
+    assert all(group.hard and group.weight == 1.0 for group in groups)
+    data = harness.addon().blender_data
+    pins, weights = data.pins(obj)
+    assert np.array_equal(pins, harness.pins_of(obj)) and np.isinf(weights).all()
+    groups["Head"].hard = False
+    groups["Head"].weight = 0.5
+    pins, weights = data.pins(obj)
+    memberships = data.group_memberships(obj, ["Head"])
+    head = harness.core().pinned_vertices(memberships)
+    assert np.all(weights[np.isin(pins, head)] == 0.5)
+    assert np.isinf(weights[~np.isin(pins, head)]).all()
+    basis = harness.key_co(obj, "Basis")
+    targets = harness.key_co(obj, "Wave")
+    # Pull the head further than the wave does, so the soft pull shows.
+    targets[head] += [0.3, 0.2, 0.0]
+    harness.set_co(obj.data.shape_keys.key_blocks["Wave"].data, targets)
+    targets = harness.key_co(obj, "Wave")
+    expected = harness.library().deform(basis, harness.faces_of(obj), pins, targets[pins],
+                                        pin_weights=weights)  # fmt: skip
+    assert bpy.ops.moebius.deform() == {"FINISHED"}
+    result = harness.key_co(obj, "Wave")
+    hard = pins[np.isinf(weights)]
+    assert np.abs(result[hard] - targets[hard]).max() < F32
+    assert np.abs(result[head] - targets[head]).max() > 0.01
+    assert np.abs(result - expected.vertices).max() < F32
+    assert np.array_equal(harness.key_co(obj, "Basis"), basis)
+
+
+def test_a_heavier_soft_group_pulls_closer():
+    distances = []
+    for weight in (0.1, 10.0, 1000.0):
+        obj = _gingerbread()
+        group = obj.moebius.pin_groups["Head"]
+        group.hard, group.weight = False, weight
+        head = harness.core().pinned_vertices(
+            harness.addon().blender_data.group_memberships(obj, ["Head"])
+        )
+        targets = harness.key_co(obj, "Wave")
+        targets[head] += [0.3, 0.2, 0.0]
+        harness.set_co(obj.data.shape_keys.key_blocks["Wave"].data, targets)
+        assert bpy.ops.moebius.deform() == {"FINISHED"}
+        distances.append(np.abs(harness.key_co(obj, "Wave")[head] - targets[head]).max())
+    assert distances == sorted(distances, reverse=True), distances
+
+
+def test_pin_weights_are_saved_in_the_blend():
+    obj = _gingerbread()
+    group = obj.moebius.pin_groups["LeftHand"]
+    group.hard, group.weight = False, 2.5
+    path = harness.temp_dir() / "weights.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    group = bpy.data.objects["Gingerbread"].moebius.pin_groups["LeftHand"]
+    assert not group.hard and group.weight == 2.5 and group.pin_weight == 2.5
+    assert bpy.data.objects["Gingerbread"].moebius.pin_groups["Head"].pin_weight == float("inf")
+
+
+# --- conformalize ------------------------------------------------------------------------------
+
+
+def _with_stretch(obj, factor=(1.5, 1.0, 1.0), name="Stretch"):
+    """Adds a shape key `name`: the Basis scaled by `factor` (not conformal), made active."""
+    block = obj.shape_key_add(name=name, from_mix=False)
+    harness.set_co(block.data, harness.key_co(obj, "Basis") * factor)
+    block.value = 1.0
+    obj.active_shape_key_index = obj.data.shape_keys.key_blocks.find(name)
+    return block
+
+
+def _conformalize_like_the_operator(obj, source):
+    settings = obj.moebius
+    data = harness.addon().blender_data
+    pins, weights = data.pins(obj, required=False) if settings.conformal_use_pins else (None, None)
+    return harness.core().conformalize(
+        harness.key_co(obj, "Basis"),
+        harness.key_co(obj, source),
+        harness.faces_of(obj),
+        pins,
+        weights,
+        mode=settings.conformal_mode,
+        dimension=settings.dimension,
+        weight=settings.conformal_weight,
+        max_iters=settings.max_iters,
+        tolerance=settings.tolerance,
+    )
+
+
+def test_conformalize_writes_a_new_key_and_leaves_the_original():
+    for mode in ("AMAP", "MC", "IAP"):
+        obj = _gingerbread()
+        _with_stretch(obj)
+        settings = obj.moebius
+        settings.conformal_mode = mode
+        settings.conformal_use_pins = False
+        before = harness.snapshot(obj)
+        expected = _conformalize_like_the_operator(obj, "Stretch")
+        assert bpy.ops.moebius.conformalize() == {"FINISHED"}
+        keys = obj.data.shape_keys.key_blocks
+        assert [k.name for k in keys] == ["Basis", "Wave", "Stretch", "Stretch Conformal"]
+        new = keys["Stretch Conformal"]
+        assert new.relative_key == keys["Basis"] and new.value == 1.0
+        assert obj.active_shape_key.name == "Stretch Conformal"
+        assert keys["Stretch"].value == 0.0
+        for name, _, co in before["keys"]:
+            assert np.array_equal(harness.key_co(obj, name), co), (mode, name)
+        assert np.array_equal(harness.co(obj.data.vertices), before["mesh"])
+        result = harness.key_co(obj, "Stretch Conformal")
+        assert np.abs(result - expected.vertices).max() < F32, mode
+        basis, stretch = harness.key_co(obj, "Basis"), harness.key_co(obj, "Stretch")
+        measures = harness.library().measure(basis, expected.vertices, harness.faces_of(obj))
+        original = harness.library().measure(basis, stretch, harness.faces_of(obj))
+        assert measures["quasiconformal_max"] < original["quasiconformal_max"], mode
+        if mode == "MC":
+            assert measures["mc_max"] < 1e-7, measures["mc_max"]
+        if mode == "IAP":
+            assert measures["iap_max"] < 1e-7, measures["iap_max"]
+        # Again: a second key, the first one stays.
+        first = harness.key_co(obj, "Stretch Conformal")
+        settings.conformal_key = "Stretch"
+        assert bpy.ops.moebius.conformalize() == {"FINISHED"}
+        assert obj.active_shape_key.name == "Stretch Conformal.001"
+        assert np.array_equal(harness.key_co(obj, "Stretch Conformal"), first)
+
+
+def test_conformalize_holds_the_pin_groups():
+    obj = _gingerbread()
+    _with_stretch(obj)
+    obj.moebius.pin_groups["Head"].hard = False
+    obj.moebius.pin_groups["Head"].weight = 1000.0
+    pins, weights = harness.addon().blender_data.pins(obj)
+    assert bpy.ops.moebius.conformalize() == {"FINISHED"}
+    stretch = harness.key_co(obj, "Stretch")
+    held = harness.key_co(obj, "Stretch Conformal")
+    hard = pins[np.isinf(weights)]
+    assert np.abs(held[hard] - stretch[hard]).max() < F32
+    soft = pins[np.isfinite(weights)]
+    assert np.abs(held[soft] - stretch[soft]).max() > 0
+    expected = _conformalize_like_the_operator(obj, "Stretch")
+    assert np.abs(held - expected.vertices).max() < F32
+    obj.moebius.conformal_use_pins = False
+    obj.moebius.conformal_key = "Stretch"
+    assert bpy.ops.moebius.conformalize() == {"FINISHED"}
+    free = harness.key_co(obj, "Stretch Conformal.001")
+    assert np.abs(free[hard] - stretch[hard]).max() > 0.01
+
+
+def test_conformalize_a_surface_in_edit_mode():
+    harness.skip_unless_3d()
+    obj = harness.open_sample("character.blend", "Blob")
+    _with_stretch(obj, (1.0, 1.0, 1.4), name="Tall")
+    obj.moebius.conformal_mode = "MC"
+    # Exact MC needs freedom: the sample's pinned patches would over-constrain it.
+    obj.moebius.conformal_use_pins = False
+    tall = harness.key_co(obj, "Tall")
+    bpy.ops.object.mode_set(mode="EDIT")
+    assert bpy.ops.moebius.conformalize() == {"FINISHED"}
+    assert obj.mode == "EDIT"
+    bpy.ops.object.mode_set(mode="OBJECT")
+    result = harness.key_co(obj, "Tall Conformal")
+    basis = harness.key_co(obj, "Basis")
+    measures = harness.library().measure(basis, result, harness.faces_of(obj))
+    assert measures["mc_max"] < 1e-4, measures["mc_max"]  # float32 storage
+    assert np.array_equal(harness.key_co(obj, "Tall"), tall)
+    before = harness.library().measure(basis, tall, harness.faces_of(obj))
+    assert measures["quasiconformal_max"] < before["quasiconformal_max"]
+
+
+def test_conformalize_bad_setups_change_nothing():
+    def no_keys():
+        obj = _grid_object()
+        obj.moebius.conformal_use_pins = False
+        return obj, "has no shape keys"
+
+    def the_basis():
+        obj = _gingerbread()
+        obj.active_shape_key_index = 0
+        obj.moebius.conformal_key = ""
+        return obj, "is the Basis"
+
+    def missing_key():
+        obj = _gingerbread()
+        obj.moebius.conformal_key = "Nope"
+        return obj, "'Nope' to conformalize does not exist"
+
+    def absolute_keys():
+        obj = _gingerbread()
+        obj.data.shape_keys.use_relative = False
+        return obj, "absolute"
+
+    def missing_group():
+        obj = _gingerbread()
+        _with_stretch(obj)
+        obj.moebius.pin_groups.add().name = "Tail"
+        return obj, "'Tail' is not a vertex group"
+
+    def unconverged():
+        obj = _gingerbread()
+        _with_stretch(obj)
+        obj.moebius.conformal_mode = "MC"
+        obj.moebius.max_iters = 1
+        return obj, "did not converge"
+
+    def iap_in_space():
+        obj = harness.open_sample("character.blend", "Blob")
+        _with_stretch(obj)
+        obj.moebius.conformal_mode = "IAP"
+        return obj, "planar"
+
+    def non_manifold():
+        harness.new_scene()
+        vertices = [(0, 0, 0), (1, 0, 0), (0, 1, 0), (0, -1, 0), (-1, 0.5, 0)]
+        obj = harness.mesh_object("Fan", vertices, [(0, 1, 2), (0, 3, 1), (0, 1, 4)])
+        obj.shape_key_add(name="Basis", from_mix=False)
+        _with_stretch(obj)
+        return obj, "non-manifold"
+
+    setups = (no_keys, the_basis, missing_key, absolute_keys, missing_group, unconverged)
+    for setup in (*setups, iap_in_space, non_manifold):
+        obj, fragment = setup()
+        before = harness.snapshot(obj)
+        harness.expect_error(bpy.ops.moebius.conformalize, fragment)
+        harness.assert_unchanged(before, harness.snapshot(obj))
+
+
+def test_a_cancelled_conformalize_changes_nothing():
+    data = harness.addon().blender_data
+
+    @contextlib.contextmanager
+    def cancelling(window_manager, total):
+        yield lambda info: False
+
+    obj = _gingerbread()
+    _with_stretch(obj)
+    obj.moebius.conformal_mode = "MC"
+    before = harness.snapshot(obj)
+    with harness.patched(data, "progress", cancelling):
+        harness.expect_error(bpy.ops.moebius.conformalize, "cancelled")
+    harness.assert_unchanged(before, harness.snapshot(obj))
+
+
+def test_conformalize_is_one_undo_step():
+    obj = _gingerbread()
+    _with_stretch(obj)
+    bpy.ops.ed.undo_push(message="before conformalize")
+    assert bpy.ops.moebius.conformalize("EXEC_DEFAULT", True) == {"FINISHED"}
+    keys = bpy.data.objects["Gingerbread"].data.shape_keys.key_blocks
+    assert "Stretch Conformal" in keys and keys["Stretch"].value == 0.0
+    bpy.ops.ed.undo()
+    obj = bpy.data.objects["Gingerbread"]
+    keys = obj.data.shape_keys.key_blocks
+    assert [k.name for k in keys] == ["Basis", "Wave", "Stretch"]
+    assert keys["Stretch"].value == 1.0
+
+
 # --- interpolation -----------------------------------------------------------------------------
 
 
@@ -651,6 +911,7 @@ def _draw(panel):
 
 def test_panels_draw_for_every_setup():
     panels = [bpy.types.MOEBIUS_PT_deform, bpy.types.MOEBIUS_PT_advanced]
+    panels += [bpy.types.MOEBIUS_PT_conformalize]
     panels += [bpy.types.MOEBIUS_PT_interpolate, bpy.types.MOEBIUS_PT_analysis]
     for panel in panels:
         assert panel.bl_category == "Möbius" and panel.bl_region_type == "UI"
@@ -661,8 +922,22 @@ def test_panels_draw_for_every_setup():
     assert ("list", "pin_groups") in calls and ("operator", "moebius.deform") in calls
     assert ("prop", "alpha_inv") in calls and ("prop", "rings") in calls
     assert ("operator", "moebius.interpolate") in calls and ("operator", "moebius.analyze") in calls
+    assert ("operator", "moebius.conformalize") in calls and ("prop", "conformal_key") in calls
+    assert ("prop", "conformal_weight") in calls and ("prop", "conformal_mode") in calls
+    assert ("prop", "hard") in calls and ("prop", "weight") in calls
+    pin_list = bpy.types.MOEBIUS_UL_pin_groups
+    for hard in (True, False):
+        item = obj.moebius.pin_groups["Head"]
+        item.hard = hard
+        row = []
+        pin_list.draw_item(None, bpy.context, _Layout(row), obj.moebius, item, 0, None, "", 0)
+        assert ("label", "Head") in row and ("prop", "hard") in row
+        assert (("prop", "weight") in row) is not hard
     _grid_object()
     calls = _draw(bpy.types.MOEBIUS_PT_deform) + _draw(bpy.types.MOEBIUS_PT_interpolate)
+    assert ("label", "Needs shape keys: the Basis is the rest") in _draw(
+        bpy.types.MOEBIUS_PT_conformalize
+    )
     assert ("operator", "moebius.store_rest") in calls
     assert bpy.ops.moebius.store_rest() == {"FINISHED"}
     assert ("operator", "moebius.reset_target") in _draw(bpy.types.MOEBIUS_PT_deform)

@@ -204,3 +204,99 @@ def test_batch_interpolate_in_process_with_a_stand_in():
         harness.key_co(obj, "PoseA"), harness.key_co(obj, "PoseB"), None, 0.5, True
     )
     assert np.abs(harness.evaluated_co(obj) - expected).max() < F32 * 5
+
+
+def _stretched_scene() -> Path:
+    """gingerbread.blend with a non-conformal shape key `Stretch` (the Basis scaled in x)."""
+    obj = harness.open_sample("gingerbread.blend", "Gingerbread")
+    block = obj.shape_key_add(name="Stretch", from_mix=False)
+    harness.set_co(block.data, harness.key_co(obj, "Basis") * [1.5, 1.0, 1.0])
+    path = harness.temp_dir() / "stretched.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return path
+
+
+def test_batch_project_from_the_checkout():
+    scene = _stretched_scene()
+    out = harness.temp_dir() / "projected.blend"
+    done = _run(
+        str(scene), "project", "--object", "Gingerbread", "--key", "Stretch", "--mode", "amap",
+        "--weight", "2", "--pins", "Head,LeftHand:5", "--save", str(out),
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    bpy.ops.wm.open_mainfile(filepath=str(scene))
+    stretch = harness.key_co(bpy.data.objects["Gingerbread"], "Stretch")
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    obj = harness.activate(bpy.data.objects["Gingerbread"])
+    settings = obj.moebius
+    assert settings.conformal_mode == "AMAP" and settings.conformal_weight == 2.0
+    groups = settings.pin_groups
+    assert [g.name for g in groups] == ["Head", "LeftHand"]
+    assert groups["Head"].hard and not groups["LeftHand"].hard
+    assert groups["LeftHand"].weight == 5.0
+    keys = obj.data.shape_keys.key_blocks
+    assert [k.name for k in keys] == ["Basis", "Wave", "Stretch", "Stretch Conformal"]
+    assert np.array_equal(harness.key_co(obj, "Stretch"), stretch)
+    result = harness.key_co(obj, "Stretch Conformal")
+    faces = harness.faces_of(obj)
+    basis = harness.key_co(obj, "Basis")
+    measures = harness.library().measure(basis, result, faces)
+    before = harness.library().measure(basis, stretch, faces)
+    assert measures["quasiconformal_max"] < before["quasiconformal_max"]
+    head = harness.core().pinned_vertices(
+        harness.addon().blender_data.group_memberships(obj, ["Head"])
+    )
+    assert np.abs(result[head] - stretch[head]).max() < F32
+
+
+def test_batch_project_in_process_and_its_errors():
+    batch = _batch_module()
+    scene = _stretched_scene()
+    out = harness.temp_dir() / "in_process.blend"
+    arguments = ["project", "--object", "Gingerbread", "--key", "Stretch"]
+    cases = [
+        (["--key", "Nope"], "'Nope' to conformalize does not exist"),
+        (["--key", "Basis"], "is the Basis"),
+        (["--weight", "0"], "--weight must be a positive number"),
+        (["--weight", "nan"], "--weight must be a positive number"),
+        (["--pins", "Head:-1"], "the weight of 'Head' must be a positive number"),
+        (["--pins", "Head,Tail"], "'Tail'"),
+        (["--mode", "iap", "--dim", "3d"], "planar"),
+        (["--mode", "mc", "--max-iters", "1"], "did not converge"),
+    ]
+    for extra, fragment in cases:
+        bpy.ops.wm.open_mainfile(filepath=str(scene))
+        errors = []
+        with harness.patched(sys, "stderr", type("Err", (), {"write": errors.append})()):
+            assert batch.main([*arguments, *extra, "--save", str(out)]) == 1, extra
+        assert fragment in "".join(errors), (fragment, errors)
+        assert not out.exists()
+    bpy.ops.wm.open_mainfile(filepath=str(scene))
+    assert batch.main([*arguments, "--no-pins", "--save", str(out)]) == 0
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    obj = bpy.data.objects["Gingerbread"]
+    assert not obj.moebius.conformal_use_pins
+    assert "Stretch Conformal" in obj.data.shape_keys.key_blocks
+    # The saved pin groups are kept when --pins is not given.
+    assert len(obj.moebius.pin_groups) == 5
+    bpy.ops.wm.open_mainfile(filepath=str(scene))
+    assert batch.main([*arguments, "--mode", "mc", "--no-pins", "--save", str(out)]) == 0
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    obj = harness.activate(bpy.data.objects["Gingerbread"])
+    result = harness.key_co(obj, "Stretch Conformal")
+    basis = harness.key_co(obj, "Basis")
+    assert harness.library().measure(basis, result, harness.faces_of(obj))["mc_max"] < 1e-4
+
+
+def test_batch_deform_takes_soft_pin_groups():
+    batch = _batch_module()
+    out = harness.temp_dir() / "soft.blend"
+    harness.open_sample("gingerbread.blend", "Gingerbread")
+    pins = "Head:0.5,LeftHand:hard,RightHand,LeftFoot,RightFoot"
+    arguments = ["deform", "--object", "Gingerbread", "--pins", pins, "--key", "Wave"]
+    assert batch.main([*arguments, "--save", str(out)]) == 0
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    groups = bpy.data.objects["Gingerbread"].moebius.pin_groups
+    assert [g.name for g in groups] == list(PINS.split(","))
+    assert [g.hard for g in groups] == [False, True, True, True, True]
+    assert groups["Head"].weight == 0.5

@@ -277,3 +277,56 @@ def test_inbetween_names_fit_and_are_recognised():
     assert not core.is_inbetween("PoseA>PoseB 7", "PoseA", "PoseB")
     long_name = core.inbetween_name("Ä" * 40, "B" * 40, 999)
     assert len(long_name.encode()) <= 63 and core.is_inbetween(long_name, "Ä" * 40, "B" * 40)
+
+
+def test_pin_set_takes_the_strongest_weight_of_a_vertex():
+    memberships = {
+        "Hard": ([4, 1, 7], [1.0, 0.49, 0.5]),
+        "Soft": ([4, 2, 3], [0.9, 0.6, 0.5]),
+        "Softer": ([2, 3, 9], [1.0, 1.0, 0.1]),
+    }
+    pins, weights = core.pin_set(memberships, {"Soft": 2.0, "Softer": 0.5})
+    assert pins.tolist() == [2, 3, 4, 7]
+    assert weights.tolist() == [2.0, 2.0, core.HARD, core.HARD]
+    # Groups without a weight are hard, as are all of them without weights.
+    assert np.isinf(core.pin_set(memberships)[1]).all()
+    assert core.pin_set(memberships, {"Hard": 3.0})[1].tolist() == [core.HARD] * 3 + [3.0]
+    _raises(core.AddonError, core.pin_set, memberships, {"Soft": 0.0}, fragment="'Soft'")
+    _raises(core.AddonError, core.pin_set, memberships, {"Soft": float("nan")}, fragment="Soft")
+    empty = core.pin_set({}, required=False)
+    assert empty[0].dtype == np.int64 and empty[0].size == 0 and empty[1].size == 0
+    low = core.pin_set({"Low": ([0], [0.1])}, required=False)
+    assert low[0].size == 0 and low[1].size == 0
+    _raises(core.AddonError, core.pin_set, {}, fragment="no pin groups")
+
+
+def test_solve_passes_soft_weights():
+    vertices, faces = moebius.generate.triangle_grid(6, 6)
+    pins = np.array([0, 6, 48])
+    targets = vertices[pins] + [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.3, 0.2, 0.0]]
+    hard = core.solve(vertices, faces, pins, targets, pin_weights=np.full(3, core.HARD))
+    assert np.array_equal(hard.vertices, core.solve(vertices, faces, pins, targets).vertices)
+    soft = core.solve(vertices, faces, pins, targets, pin_weights=np.array([core.HARD] * 2 + [1]))
+    assert soft.max_pin_error < 1e-9 and soft.max_soft_pin_error > 1e-3
+    assert np.linalg.norm(soft.vertices[48] - targets[2]) == soft.max_soft_pin_error
+
+
+def test_conformalize_projects_onto_the_conformal_shapes():
+    vertices, faces = moebius.generate.uv_sphere(8, 12)
+    stretched = vertices * [1.5, 1.0, 1.0]
+    result = core.conformalize(vertices, stretched, faces, mode="MC")
+    assert result.mode == "mc" and result.dimension == "3d"
+    assert moebius.measure(vertices, result.vertices, faces)["mc_max"] < 1e-7
+    held = core.conformalize(
+        vertices, stretched, faces, [0, 5], [core.HARD, 10.0], mode="AMAP", weight=2.0
+    )
+    assert np.array_equal(held.vertices[0], stretched[0])
+    assert 0 < held.max_soft_pin_error
+    _raises(moebius.InvalidArgumentError, core.conformalize, vertices, stretched, faces, weight=0)
+    _raises(moebius.InvalidMeshError, core.conformalize, vertices, stretched[:-1], faces)
+
+
+def test_conformal_name_fits_blender_names():
+    assert core.conformal_name("Sculpt") == "Sculpt Conformal"
+    long = core.conformal_name("ä" * 40)
+    assert long.endswith(" Conformal") and len(long.encode()) <= 59
