@@ -418,7 +418,7 @@ DeformResult Deformer::solve(const SolveBudget& budget) {
     };
   }
   const detail::StagedSolve stages =
-      d.session->solve(d.options, iterations, budget.exactStage, progress);
+      d.session->solve(d.options, iterations, budget.exactStage, budget.chordSteps, progress);
   const std::vector<Vector3> solved = d.session->positions();
 
   DeformResult result;

@@ -46,8 +46,8 @@ class SolveSession {
   virtual void setTargets(const std::vector<Vector3>& targets) = 0;
   /// Stage 1 (AMAP, or the whole CV solve) from the last iterate with at most `iterations`;
   /// then, when `exact` and it converged, the exact MC/IAP stage from its result with the
-  /// iterations left.
-  virtual StagedSolve solve(const DeformOptions& options, int iterations, bool exact,
+  /// iterations left. `chord`: stage 1 may reuse its last factorisation (chord steps).
+  virtual StagedSolve solve(const DeformOptions& options, int iterations, bool exact, bool chord,
                             const ProgressCallback& progress) = 0;
   /// #V positions of the last solve.
   virtual std::vector<Vector3> positions() const = 0;

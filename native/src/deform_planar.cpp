@@ -342,10 +342,11 @@ class PlanarSession final : public SolveSession {
     }
   }
 
-  StagedSolve solve(const DeformOptions& options, int iterations, bool exact,
+  StagedSolve solve(const DeformOptions& options, int iterations, bool exact, bool chord,
                     const ProgressCallback& progress) override {
     StagedSolve result;
     amapSolver_.options().maxIterations = iterations;
+    amapSolver_.options().chordSteps = chord;
     result.first = amapSolver_.solve(x_, progress);
     result.converged = result.first.converged;
     result.cancelled = result.first.cancelled;

@@ -401,10 +401,11 @@ class SpaceSession final : public SolveSession {
     }
   }
 
-  StagedSolve solve(const DeformOptions& options, int iterations, bool exact,
+  StagedSolve solve(const DeformOptions& options, int iterations, bool exact, bool chord,
                     const ProgressCallback& progress) override {
     StagedSolve result;
     firstSolver_.options().maxIterations = iterations;
+    firstSolver_.options().chordSteps = chord;
     result.first = firstSolver_.solve(x_, progress);
     result.converged = result.first.converged;
     result.cancelled = result.first.cancelled;

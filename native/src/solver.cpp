@@ -99,12 +99,14 @@ struct ConstrainedGaussNewton::Impl {
   std::vector<Index> diagonalIndex;
   int maxResiduals = 0, maxColumns = 0, maxNodes = 0;
   double setupSeconds = 0.0;
+  bool factorizationValid = false;  // the numeric factorisation chord steps may reuse
 
   Impl(const LeastSquaresProblem& p, std::unique_ptr<SparseCholesky> c)
       : problem(p), cholesky(std::move(c)) {}
 
   void build();
-  void assemble(const Vector& x, double alpha, Vector& gradient);
+  // The gradient J^T W r over the free unknowns and, when `withMatrix`, the normal matrix.
+  void assemble(const Vector& x, double alpha, Vector& gradient, bool withMatrix = true);
   // J_C(x)^T C(x) over the free unknowns, for the second-order correction.
   void constraintGradient(const Vector& x, Vector& gradient) const;
   // Residual norms at x: sum of squares and L-infinity of the energies, L-infinity of constraints.
@@ -237,11 +239,12 @@ void ConstrainedGaussNewton::Impl::build() {
   setupSeconds = secondsSince(start);
 }
 
-void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vector& gradient) {
+void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vector& gradient,
+                                            bool withMatrix) {
   const VariableLayout& layout = problem.layout;
   double* values = normal.valuePtr();
   const int* colPtr = normal.outerIndexPtr();
-  std::fill(values, values + normal.nonZeros(), 0.0);
+  if (withMatrix) std::fill(values, values + normal.nonZeros(), 0.0);
   gradient.setZero(numFree);
   std::vector<double> residual(maxResiduals), jacobian(maxResiduals * maxColumns);
   std::vector<int> columnStart(maxNodes + 1), sizes(maxNodes);
@@ -265,6 +268,7 @@ void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vecto
           for (int k = 0; k < R; ++k) sum += jacobian[k * K + columnStart[p] + r] * residual[k];
           gradient[rowBase + r] += weight * sum;
         }
+        if (!withMatrix) continue;
         for (int q = 0; q < s.nodes; ++q) {
           const int offset = s.pairOffset[(b * s.nodes + p) * s.nodes + q];
           if (offset < 0) continue;
@@ -414,22 +418,28 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       report.converged = true;
       break;
     }
-    impl_->assemble(x, alpha, gradient);
-    double* values = impl_->normal.valuePtr();
-    for (Index c = 0; c < impl_->numFree; ++c) {
-      values[impl_->diagonalIndex[c]] += beta2 + damping;
-    }
-    // Round-off can make a barely definite normal matrix fail; more damping makes it definite.
-    bool factorized = impl_->cholesky->factorize(impl_->normal);
-    for (int retry = 0; !factorized && retry < kFactorizationRetries; ++retry) {
-      const double extra = std::max(damping * 9.0, options_.dampingStart * 1e4);
-      for (Index c = 0; c < impl_->numFree; ++c) values[impl_->diagonalIndex[c]] += extra;
-      damping += extra;
-      factorized = impl_->cholesky->factorize(impl_->normal);
-    }
-    if (!factorized) {
-      report.factorizationFailed = true;
-      break;
+    const bool chord = options_.chordSteps && impl_->factorizationValid;
+    if (chord) {
+      impl_->assemble(x, alpha, gradient, false);
+    } else {
+      impl_->assemble(x, alpha, gradient);
+      double* values = impl_->normal.valuePtr();
+      for (Index c = 0; c < impl_->numFree; ++c) {
+        values[impl_->diagonalIndex[c]] += beta2 + damping;
+      }
+      // Round-off can make a barely definite normal matrix fail; more damping makes it definite.
+      bool factorized = impl_->cholesky->factorize(impl_->normal);
+      for (int retry = 0; !factorized && retry < kFactorizationRetries; ++retry) {
+        const double extra = std::max(damping * 9.0, options_.dampingStart * 1e4);
+        for (Index c = 0; c < impl_->numFree; ++c) values[impl_->diagonalIndex[c]] += extra;
+        damping += extra;
+        factorized = impl_->cholesky->factorize(impl_->normal);
+      }
+      impl_->factorizationValid = factorized;
+      if (!factorized) {
+        report.factorizationFailed = true;
+        break;
+      }
     }
     const Vector step = impl_->cholesky->solve(-gradient);
 
@@ -471,7 +481,15 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       }
       eta *= 0.5;
     }
-    if (!accepted || eta < options_.dampingTrigger) {
+    if (chord && (!accepted || eta < 1.0)) {
+      // The old matrix no longer models the problem here: redo the iteration with a fresh one.
+      impl_->factorizationValid = false;
+      --iteration;
+      continue;
+    }
+    if (chord) {
+      // A full chord step: the damping stays as it was.
+    } else if (!accepted || eta < options_.dampingTrigger) {
       damping = damping > 0.0 ? damping * 10.0 : options_.dampingStart;
     } else if (eta == 1.0) {
       damping = damping > options_.dampingStart ? damping * 0.1 : 0.0;

@@ -111,6 +111,30 @@ TEST(DeformerTest, BudgetsReturnTheBestIterateAndLaterCallsContinue) {
   EXPECT_EQ(t.iterations, 1);  // the iteration that passed the deadline is kept
 }
 
+TEST(DeformerTest, ChordStepsFollowTheDragAndReleaseExactly) {
+  for (bool planar : {true, false}) {
+    const Scene s = planar ? planarScene() : spaceScene();
+    const PolygonMesh mesh(s.mesh.positions, s.mesh.faces);
+    Deformer deformer(mesh, s.pins);
+    SolveBudget drag;
+    drag.maxIterations = 2;
+    drag.chordSteps = true;
+    const int steps = 20;
+    double worstPin = 0.0;
+    for (int step = 1; step <= steps; ++step) {
+      const DeformResult preview = deformer.solve(dragTargets(s, step, steps), drag);
+      EXPECT_TRUE(preview.positions.allFinite());
+      worstPin = std::max(worstPin, preview.maxPinError);
+    }
+    EXPECT_LT(worstPin, 1e-12);  // hard pins are exact in every preview
+    const std::vector<Vector3> last = dragTargets(s, steps, steps);
+    const DeformResult released = deformer.solve(last);
+    ASSERT_TRUE(released.converged);
+    const DeformResult cold = deform(mesh, withTargets(s.pins, last));
+    EXPECT_LT(maxDistance(released.positions, cold.positions), 1e-8 * sizeOf(cold.positions));
+  }
+}
+
 TEST(DeformerTest, WrongTargetsGetTheirErrors) {
   const Scene s = planarScene();
   const PolygonMesh mesh(s.mesh.positions, s.mesh.faces);

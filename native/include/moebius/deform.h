@@ -101,6 +101,9 @@ struct SolveBudget {
   /// exact mode, the result then reports the AMAP stage) and keeps the exact stage for the
   /// release. CV solves have no separate AMAP stage and ignore it.
   bool exactStage = true;
+  /// Reuse the last factorisation while its steps stay good (chord steps, see
+  /// GaussNewtonOptions::chordSteps): much cheaper updates for small target moves.
+  bool chordSteps = false;
 };
 
 /// A deformation kept between solves for interactive use: the topology, the roles of the

@@ -11,8 +11,8 @@ namespace moebius {
 /// An OBJ mesh with what must survive a round trip: vertex order, polygon faces and
 /// texture coordinates (faces written as `f v/vt`).
 struct ObjMesh {
-  Positions positions;                          ///< #V by 3
-  PolygonList faces;                            ///< vertex indices, 0-based
+  Positions positions;                                                  ///< #V by 3
+  PolygonList faces;                                                    ///< vertex indices, 0-based
   Eigen::Matrix<double, Eigen::Dynamic, 2, Eigen::RowMajor> texcoords;  ///< #T by 2
   PolygonList faceTexcoords;  ///< same layout as faces, or empty when the file has none
 };
@@ -27,7 +27,8 @@ ObjMesh parseObj(const std::string& text, const std::string& name = "<string>");
 /// Writes to a temporary file and renames it, so a failure leaves no partial file.
 void writeObj(const std::string& path, const ObjMesh& mesh, const Positions& positions);
 
-/// Reads a pin file: `index x y z` a line, blank lines and `#` lines skipped.
+/// Reads a pin file: `index x y z [weight]` a line (weight: positive, or `hard`, the default),
+/// blank lines and `#` lines skipped.
 /// Throws ParseError "FILE:LINE: what is wrong".
 std::vector<Pin> readPins(const std::string& path);
 std::vector<Pin> parsePins(const std::string& text, const std::string& name = "<string>");

@@ -107,6 +107,10 @@ struct GaussNewtonOptions {
   /// iterations, starting from dampingStart; full steps divide it by 10 until it vanishes.
   double dampingTrigger = 1.0 / 16.0;
   double dampingStart = 1e-8;
+  /// Chord steps: reuse the last numeric factorisation (kept across solve calls) and only
+  /// re-assemble the gradient, while full steps keep being accepted; a step that has to be cut
+  /// refactorises and redoes the iteration. For interactive updates with small target moves.
+  bool chordSteps = false;
 };
 
 /// State after one iteration, passed to the progress callback.

@@ -1,0 +1,161 @@
+// Drag benchmark: a persistent Deformer follows a scripted drag of one handle (60 small moves,
+// one budgeted solve each, as the viewport does per redraw), then the release solve; prints the
+// latency per update, the release time and the distance to a cold solve with the same targets.
+//
+//   build/bin/bench_drag [--shared ../shared] [--only disc,sphere,spot,beast] [--steps 60]
+//                        [--iterations 1] [--mode amap|mc] [--no-chord]
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <string>
+#include <vector>
+
+#include "bench_support.h"
+#include "moebius/deform.h"
+#include "moebius/generate.h"
+#include "moebius/io.h"
+
+namespace {
+
+using moebius::Index;
+using moebius::Vector3;
+
+struct Scene {
+  std::string name;
+  moebius::Positions positions;
+  moebius::PolygonList faces;
+  std::vector<moebius::Pin> pins;  // the last one is dragged
+  Vector3 move;
+  int regionRings = -1;
+};
+
+double since(std::chrono::steady_clock::time_point start) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+}
+
+// Anchors at the lowest vertices along y, the handle the highest, moved by 15% of the size.
+Scene anchoredScene(const std::string& name, moebius::Positions positions,
+                    moebius::PolygonList faces, Vector3 direction) {
+  Scene s{name, std::move(positions), std::move(faces), {}, {}};
+  std::vector<Index> order(static_cast<size_t>(s.positions.rows()));
+  for (Index v = 0; v < s.positions.rows(); ++v) order[static_cast<size_t>(v)] = v;
+  std::sort(order.begin(), order.end(), [&](Index a, Index b) {
+    return s.positions(a, 1) != s.positions(b, 1) ? s.positions(a, 1) < s.positions(b, 1) : a < b;
+  });
+  for (size_t n = 0; n < 3; ++n)
+    s.pins.push_back({order[n], s.positions.row(order[n]).transpose()});
+  const Index handle = order.back();
+  s.pins.push_back({handle, s.positions.row(handle).transpose()});
+  const double size = (s.positions.colwise().maxCoeff() - s.positions.colwise().minCoeff()).norm();
+  s.move = 0.15 * size * direction.normalized();
+  return s;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::string shared = "../shared";
+  std::vector<std::string> only;
+  int steps = 60, iterations = 1;
+  bool chord = true;
+  moebius::DeformMode mode = moebius::DeformMode::Amap;
+  for (int a = 1; a < argc; ++a) {
+    const std::string arg = argv[a];
+    auto value = [&]() -> std::string {
+      if (a + 1 >= argc) {
+        std::fprintf(stderr, "%s needs a value\n", arg.c_str());
+        std::exit(2);
+      }
+      return argv[++a];
+    };
+    if (arg == "--shared") {
+      shared = value();
+    } else if (arg == "--only") {
+      only = moebius_bench::splitList(value());
+    } else if (arg == "--steps") {
+      steps = std::atoi(value().c_str());
+    } else if (arg == "--iterations") {
+      iterations = std::atoi(value().c_str());
+    } else if (arg == "--no-chord") {
+      chord = false;
+    } else if (arg == "--mode") {
+      const std::string m = value();
+      mode = m == "mc" ? moebius::DeformMode::MetricConformal : moebius::DeformMode::Amap;
+    } else {
+      std::fprintf(stderr, "unknown option %s\n", arg.c_str());
+      return 2;
+    }
+  }
+  auto wanted = [&](const std::string& name) {
+    return only.empty() || std::find(only.begin(), only.end(), name) != only.end();
+  };
+  std::vector<Scene> scenes;
+  try {
+    if (wanted("disc")) {
+      const moebius::GeneratedMesh d = moebius::disc(41);  // about 10k triangles
+      scenes.push_back(anchoredScene("disc_10k", d.positions, d.faces, Vector3(1.0, 0.5, 0.0)));
+    }
+    if (wanted("sphere")) {
+      const moebius::GeneratedMesh s = moebius::uvSphere(50, 100);  // 10k triangles
+      scenes.push_back(anchoredScene("sphere_10k", s.positions, s.faces, Vector3(1.0, 0.3, 0.5)));
+    }
+    if (wanted("spot")) {
+      const moebius::ObjMesh m = moebius::readObj(shared + "/meshes/spot.obj");
+      scenes.push_back(anchoredScene("spot", m.positions, m.faces, Vector3(1.0, 0.2, 0.4)));
+    }
+    if (wanted("beast")) {
+      const moebius::ObjMesh m = moebius::readObj(shared + "/meshes/beast.obj");
+      scenes.push_back(anchoredScene("beast", m.positions, m.faces, Vector3(1.0, 0.2, 0.4)));
+    }
+  } catch (const moebius::Error& error) {
+    std::fprintf(stderr, "%s\n", error.what());
+    return 2;
+  }
+  std::printf("cpu: %s\nsteps %d, %d iteration(s) per update%s, mode %s\n",
+              moebius_bench::cpuModel().c_str(), steps, iterations, chord ? " (chord steps)" : "",
+              mode == moebius::DeformMode::Amap ? "amap" : "mc (AMAP preview, exact on release)");
+  std::printf("%-11s %7s %9s %9s %9s %9s %10s %10s %12s\n", "mesh", "faces", "setup_s", "median_ms",
+              "p90_ms", "max_ms", "release_s", "cold_s", "release-cold");
+  for (const Scene& s : scenes) {
+    const moebius::PolygonMesh mesh(s.positions, s.faces);
+    moebius::DeformOptions options;
+    options.mode = mode;
+    auto start = std::chrono::steady_clock::now();
+    moebius::Deformer deformer(mesh, s.pins, options);
+    const double setup = since(start);
+    moebius::SolveBudget budget;
+    budget.maxIterations = iterations;
+    budget.exactStage = false;
+    budget.chordSteps = chord;
+    std::vector<double> latencies;
+    std::vector<Vector3> targets;
+    for (const moebius::Pin& pin : s.pins) targets.push_back(pin.target);
+    const Vector3 handle = targets.back();
+    for (int step = 1; step <= steps; ++step) {
+      targets.back() = handle + s.move * (static_cast<double>(step) / steps);
+      start = std::chrono::steady_clock::now();
+      deformer.solve(targets, budget);
+      latencies.push_back(1e3 * since(start));
+    }
+    start = std::chrono::steady_clock::now();
+    const moebius::DeformResult released = deformer.solve(targets);
+    const double release = since(start);
+    std::vector<moebius::Pin> pins = s.pins;
+    pins.back().target = targets.back();
+    start = std::chrono::steady_clock::now();
+    const moebius::DeformResult cold = moebius::deform(mesh, pins, options);
+    const double coldSeconds = since(start);
+    const double size =
+        (cold.positions.colwise().maxCoeff() - cold.positions.colwise().minCoeff()).norm();
+    std::vector<double> sorted = latencies;
+    std::sort(sorted.begin(), sorted.end());
+    std::printf("%-11s %7ld %9.3f %9.1f %9.1f %9.1f %10.3f %10.3f %12.2e%s\n", s.name.c_str(),
+                static_cast<long>(mesh.numFaces()), setup, moebius_bench::median(latencies),
+                sorted[sorted.size() * 9 / 10], sorted.back(), release, coldSeconds,
+                (released.positions - cold.positions).rowwise().norm().maxCoeff() / size,
+                released.converged && cold.converged ? "" : "  (not converged)");
+    std::fflush(stdout);
+  }
+  return 0;
+}
