@@ -331,6 +331,76 @@ py::dict projectMesh(const PolygonMesh& mesh, PositionsRef shape, const IndexArr
   return deformResultToDict(std::move(result));
 }
 
+/// A Deformer with a lock: solve() runs without the GIL, and one object is not thread-safe.
+/// `progress` is the running solve's callback; the Deformer's own options call it through a
+/// forwarder set at construction (the library keeps the options of the constructor).
+struct PyDeformer {
+  std::unique_ptr<moebius::Deformer> deformer;
+  moebius::ProgressCallback progress;
+  std::mutex mutex;
+};
+
+std::unique_ptr<PyDeformer> makeDeformer(const PolygonMesh& mesh, const IndexArray& pinVertices,
+                                         PositionsRef pinTargets, const WeightArray& pinWeights,
+                                         const std::string& mode, const std::string& dimension,
+                                         double alphaInversion, int maxIterations,
+                                         double tolerance, const std::string& system,
+                                         int regionRings, const IndexArray& region) {
+  const std::vector<Pin> pins = makePins(pinVertices, pinTargets, pinWeights);
+  moebius::DeformOptions options =
+      deformOptions(mode, dimension, alphaInversion, maxIterations, tolerance, system);
+  if (regionRings < -1) {
+    throw moebius::InvalidArgumentError(
+        "region_rings must be -1 (the whole mesh) or a whole number >= 0, got " +
+        std::to_string(regionRings));
+  }
+  options.regionRings = regionRings;
+  options.regionVertices = toVector(region, "region");
+  auto out = std::make_unique<PyDeformer>();
+  PyDeformer* self = out.get();  // the holder keeps this address for the object's life
+  options.progress = [self](const moebius::IterationReport& report) {
+    return self->progress ? self->progress(report) : true;
+  };
+  py::gil_scoped_release release;
+  out->deformer = std::make_unique<moebius::Deformer>(mesh, pins, options);
+  return out;
+}
+
+/// One budgeted solve; `useTargets` false continues with the current targets.
+py::dict deformerSolve(PyDeformer& self, PositionsRef targets, bool useTargets, int maxIterations,
+                       double maxSeconds, bool exactStage, bool chordSteps,
+                       const py::object& progress) {
+  checkProgress(progress);
+  std::vector<moebius::Vector3> moved;
+  if (useTargets) {
+    moved.reserve(static_cast<std::size_t>(targets.rows()));
+    for (Index p = 0; p < targets.rows(); ++p) moved.push_back(targets.row(p).transpose());
+  }
+  moebius::SolveBudget budget;
+  budget.maxIterations = maxIterations;
+  budget.maxSeconds = maxSeconds;
+  budget.exactStage = exactStage;
+  budget.chordSteps = chordSteps;
+  ProgressBridge bridge(progress);
+  moebius::DeformResult result;
+  {
+    py::gil_scoped_release release;
+    // Locked without the GIL: a thread waiting here must not block the one running.
+    const std::lock_guard<std::mutex> lock(self.mutex);
+    struct Forward {
+      PyDeformer& self;
+      ~Forward() { self.progress = nullptr; }
+    } forward{self};
+    self.progress = bridge.callback();
+    result = useTargets ? self.deformer->solve(moved, budget) : self.deformer->solve(budget);
+  }
+  bridge.rethrow();
+  const bool exhausted = result.budgetExhausted;
+  py::dict out = deformResultToDict(std::move(result));
+  out["budget_exhausted"] = exhausted;
+  return out;
+}
+
 moebius::InterpolationOptions interpolationOptions(bool metricConformal,
                                                    const std::string& dimension, int maxIterations,
                                                    double tolerance) {
@@ -566,6 +636,40 @@ PYBIND11_MODULE(_native, m) {
       .def_property_readonly("extraction_iterations", [](const PyInterpolator& self) {
         return self.interpolator->extractionIterations();
       });
+  py::class_<PyDeformer>(m, "Deformer",
+                         "A deformation kept between solves (moebius::Deformer): topology, "
+                         "assembled systems, factorisation and the last iterate.")
+      .def(py::init(&makeDeformer), "mesh"_a, "pin_vertices"_a, "pin_targets"_a,
+           "pin_weights"_a = WeightArray(0), "mode"_a = "amap", "dimension"_a = "auto",
+           "alpha_inv"_a = -1.0, "max_iters"_a = 200, "tolerance"_a = 1e-10,
+           "system"_a = "auto", "region_rings"_a = -1, "region"_a = IndexArray(0),
+           // The mesh stays alive as long as the deformer.
+           py::keep_alive<1, 2>(),
+           "Sets up the deformation of `mesh` with (k,) int64 pins, their (k, 3) float64 first "
+           "targets and (k,) float64 weights (empty: all hard), with the GIL released; raises "
+           "as deform does.")
+      .def("solve", &deformerSolve, "targets"_a, "use_targets"_a, "max_iters"_a = -1,
+           "max_seconds"_a = -1.0, "exact"_a = true, "chord"_a = false,
+           "progress"_a = py::none(),
+           "Solves with new (k, 3) float64 targets, one per pin given to the constructor "
+           "(use_targets false: the current ones), within the budget (max_iters <= 0: the "
+           "constructor's limit; max_seconds <= 0: no time limit); `exact` false previews an "
+           "exact mode with AMAP, `chord` reuses the last factorisation. Returns a dict as "
+           "deform does plus budget_exhausted. The GIL is released, calls on one object run "
+           "one at a time.")
+      .def_property_readonly(
+          "pins",
+          [](PyDeformer& self) {
+            std::vector<Pin> pins;
+            {
+              py::gil_scoped_release release;
+              const std::lock_guard<std::mutex> lock(self.mutex);
+              pins = self.deformer->pins();
+            }
+            return pinsToArrays(pins);
+          },
+          "(vertices, targets, weights) of the validated pins (duplicates merged) with their "
+          "current targets.");
   m.def("interpolate", &interpolateMesh, "mesh"_a, "to_positions"_a, "t"_a, "mc"_a = false,
         "dimension"_a = "auto", "max_iters"_a = 200, "tolerance"_a = 1e-10,
         "One pose at t between `mesh` and the (n, 3) float64 positions M1, as a dict; the GIL is "

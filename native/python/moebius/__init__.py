@@ -4,6 +4,8 @@
     result = moebius.deform(vertices, faces, pins, targets, mode="amap")
     result.vertices  # (n, 3) float64
     moebius.project(vertices, sculpted, faces, mode="mc").vertices  # nearest conformal shape
+    drag = moebius.Deformer(vertices, faces, pins)  # warm-started solves for dragging pins
+    drag.solve(targets, max_iters=2, chord=True, exact=False).vertices
     moebius.interpolate(vertices, result.vertices, faces, 0.5).vertices  # the pose half way
 
 Inputs are numpy arrays or sequences: vertices (n, 3) floats (float32 accepted), faces an
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 from . import generate
 from ._api import (
+    Deformer,
     DeformResult,
     InterpolationResult,
     Interpolator,
@@ -55,6 +58,7 @@ __all__ = [
     "CancelledError",
     "ConvergenceError",
     "DeformResult",
+    "Deformer",
     "IncompatibleMeshesError",
     "InterpolationResult",
     "Interpolator",

@@ -134,6 +134,9 @@ class DeformResult:
         max_soft_pin_error: largest distance of a soft pin to its target (0 without soft
             pins); for `project`, how far the result is from the shape it projected.
         rms_soft_pin_error: root mean square of the soft pins' distances to their targets.
+        budget_exhausted: (`Deformer.solve`) the iteration or time budget ran out before
+            convergence; the next solve continues from this iterate. False for `deform` and
+            `project`.
     """
 
     vertices: np.ndarray
@@ -150,6 +153,7 @@ class DeformResult:
     system: str | None = None
     max_soft_pin_error: float = 0.0
     rms_soft_pin_error: float = 0.0
+    budget_exhausted: bool = False
 
     @property
     def report(self) -> dict:
@@ -176,7 +180,8 @@ class DeformResult:
             f"max_pin_error={self.max_pin_error:.3g}, "
             f"max_soft_pin_error={self.max_soft_pin_error:.3g}, dimension={self.dimension!r}, "
             f"system={self.system!r}, mode={self.mode!r}, "
-            f"vertices=<{self.vertices.shape[0]} x 3>)"
+            + ("budget_exhausted=True, " if self.budget_exhausted else "")
+            + f"vertices=<{self.vertices.shape[0]} x 3>)"
         )
 
 
@@ -351,19 +356,7 @@ def project(
         if targets is not None:
             raise InvalidPinsError("targets were given without pins")
         pins = np.zeros(0, dtype=np.int64)
-    if targets is None:
-        # Pinned where the shape has them: the indices must be usable before the library checks.
-        pin_array = as_pin_indices(pins)
-        outside = np.flatnonzero((pin_array < 0) | (pin_array >= rest.shape[0]))
-        if outside.size:
-            first = int(outside[0])
-            raise InvalidPinsError(
-                f"pin {first}: vertex {int(pin_array[first])} is out of range (the mesh has "
-                f"{rest.shape[0]} vertices)"
-            )
-        target_array = np.ascontiguousarray(shape[pin_array])
-    else:
-        pin_array, target_array = as_pins(pins, targets)
+    pin_array, target_array = _pins_with_targets(pins, targets, shape)
     weight_array = as_pin_weights(pin_weights, pin_array)
     pull = as_real(weight, "weight", strict=True)
     mode = as_mode(mode)
@@ -391,6 +384,210 @@ def project(
         space_system,
     )
     return _checked(DeformResult(mode=mode, **raw), tol, check)
+
+
+def _pins_with_targets(
+    pins: Any, targets: Any, positions: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pins and targets as `as_pins` returns them; targets None pins them at `positions`."""
+    if targets is not None:
+        return as_pins(pins, targets)
+    # The indices must be usable before the library checks them.
+    pin_array = as_pin_indices(pins)
+    outside = np.flatnonzero((pin_array < 0) | (pin_array >= positions.shape[0]))
+    if outside.size:
+        first = int(outside[0])
+        raise InvalidPinsError(
+            f"pin {first}: vertex {int(pin_array[first])} is out of range (the mesh has "
+            f"{positions.shape[0]} vertices)"
+        )
+    return pin_array, np.ascontiguousarray(positions[pin_array])
+
+
+class Deformer:
+    """A deformation kept between solves, for interactive dragging of pins.
+
+    Holds the mesh, the roles of its vertices, the assembled systems with their analysed
+    sparsity and the last iterate. Each `solve` with new targets warm-starts from the last
+    solution; a budget (iterations or seconds) returns the best iterate so far and the next
+    call continues. A solve that converges equals a cold `deform` with the same targets. The
+    pinned vertices and their weights are fixed for the object's life; only the targets
+    change. An object is safe to share between threads (its calls run one at a time) and
+    releases the GIL while it solves.
+
+    Args:
+        vertices, faces, pins, pin_weights, mode, dim, alpha_inv, max_iters, tolerance,
+        system, region_rings, region: as for `deform`; max_iters is the limit of a solve
+            without an iteration budget.
+        targets: (k, 3) first targets, one per pin; None: the pins' rest positions.
+
+    Raises:
+        What `deform` raises for bad input (InvalidMeshError, InvalidPinsError,
+        InvalidArgumentError, UnsupportedError); also InvalidPinsError when a vertex is
+        pinned twice with different targets.
+    """
+
+    def __init__(
+        self,
+        vertices: Any,
+        faces: Any,
+        pins: Any,
+        targets: Any = None,
+        pin_weights: Any = None,
+        mode: str = "amap",
+        dim: str | int = "auto",
+        alpha_inv: float | None = None,
+        max_iters: int = 200,
+        tolerance: float = 1e-10,
+        system: str = "auto",
+        region_rings: int | None = None,
+        region: Any = None,
+    ) -> None:
+        positions = as_positions(vertices, "vertices")
+        indices, offsets = as_faces(faces)
+        pin_array, target_array = _pins_with_targets(pins, targets, positions)
+        weight_array = as_pin_weights(pin_weights, pin_array)
+        self._mode = as_mode(mode)
+        dimension = as_dim(dim)
+        alpha = -1.0 if alpha_inv is None else as_real(alpha_inv, "alpha_inv")
+        iterations = as_int(max_iters, "max_iters")
+        self._tolerance = as_real(tolerance, "tolerance", strict=True)
+        space_system = as_system(system)
+        rings = -1 if region_rings is None else as_int(region_rings, "region_rings", minimum=0)
+        region_array = as_region(region, rings)
+        self._pins = pin_array
+        self._check_duplicates(target_array)
+        self._mesh = _native.Mesh(positions, indices, offsets)
+        self._native = _native.Deformer(
+            self._mesh,
+            pin_array,
+            target_array,
+            weight_array,
+            self._mode,
+            dimension,
+            alpha,
+            iterations,
+            self._tolerance,
+            space_system,
+            rings,
+            region_array,
+        )
+        self._no_targets = np.zeros((0, 3), dtype=np.float64)
+
+    def _check_duplicates(self, targets: np.ndarray) -> None:
+        """A vertex pinned twice must get the same target both times."""
+        if self._pins.size < 2:
+            return
+        order = np.argsort(self._pins, kind="stable")
+        same = self._pins[order[1:]] == self._pins[order[:-1]]
+        differ = same & np.any(targets[order[1:]] != targets[order[:-1]], axis=1)
+        if differ.any():
+            at = int(np.flatnonzero(differ)[0])
+            first, second = sorted((int(order[at]), int(order[at + 1])))
+            raise InvalidPinsError(
+                f"pins {first} and {second} both pin vertex {int(self._pins[first])} but get "
+                "different targets"
+            )
+
+    def _targets(self, targets: Any) -> np.ndarray:
+        count = self._pins.shape[0]
+        array = as_positions(targets, "targets", rows=str(count), error=InvalidPinsError)
+        if array.shape[0] != count:
+            raise InvalidPinsError(
+                f"targets must have one row per pin ({count} pins), got {array.shape[0]} rows"
+            )
+        bad = np.flatnonzero(~np.isfinite(array).all(axis=1))
+        if bad.size:
+            pin = int(bad[0])
+            raise InvalidPinsError(
+                f"targets[{pin}] (the target of vertex {int(self._pins[pin])}) is not finite: "
+                f"{array[pin].tolist()}"
+            )
+        self._check_duplicates(array)
+        return array
+
+    def solve(
+        self,
+        targets: Any = None,
+        max_iters: int | None = None,
+        max_seconds: float | None = None,
+        exact: bool = True,
+        chord: bool = False,
+        progress: ProgressCallback | None = None,
+        check: bool = False,
+    ) -> DeformResult:
+        """Moves the pins to new targets and solves from the last iterate, within a budget.
+
+        Args:
+            targets: (k, 3) float array-like, one target per pin in the order given to the
+                constructor; None continues with the current targets (e.g. after a budget
+                ran out).
+            max_iters: at most this many iterations (>= 1); None: the constructor's limit.
+            max_seconds: stop after the iteration that passes this many seconds (> 0); None:
+                no time limit.
+            exact: run the exact stage of mode "mc" or "iap"; False previews with AMAP (for
+                drags; the exact stage is left for the release). Ignored by "amap" and by
+                3D corner-variable solves, which have no separate AMAP stage.
+            chord: reuse the last factorisation while its steps stay good (much cheaper
+                updates for small moves of the targets).
+            progress: called after every iteration as for `deform`; False cancels.
+            check: raise ConvergenceError (or CancelledError) unless the solve converged;
+                False (the default: budgets are the point) returns the result.
+
+        Returns:
+            DeformResult; `budget_exhausted` says a budget stopped it before convergence.
+
+        Raises:
+            InvalidPinsError: targets of the wrong shape, a non-finite target (the message
+                names the pin and vertex), a vertex pinned twice given two targets, or (2D)
+                a target off the mesh plane. The object stays usable.
+            InvalidArgumentError: a budget out of range.
+            ConvergenceError, CancelledError: check=True and the solve did not converge.
+        """
+        moved = self._no_targets if targets is None else self._targets(targets)
+        iterations = -1 if max_iters is None else as_int(max_iters, "max_iters")
+        seconds = -1.0 if max_seconds is None else as_real(max_seconds, "max_seconds", strict=True)
+        exact_stage = as_bool(exact, "exact")
+        chord_steps = as_bool(chord, "chord")
+        checked = as_bool(check, "check")
+        _check_progress(progress)
+        raw = self._native.solve(
+            moved,
+            targets is not None,
+            iterations,
+            seconds,
+            exact_stage,
+            chord_steps,
+            progress,
+        )
+        return _checked(DeformResult(mode=self._mode, **raw), self._tolerance, checked)
+
+    @property
+    def mode(self) -> str:
+        """ "amap", "mc" or "iap"."""
+        return self._mode
+
+    @property
+    def pins(self) -> np.ndarray:
+        """(k,) int64 pinned vertices, in the order given to the constructor."""
+        return self._pins.copy()
+
+    @property
+    def targets(self) -> np.ndarray:
+        """(k, 3) float64 current targets, one per pin in the order given."""
+        vertices, targets, _ = self._native.pins
+        slot = {int(v): p for p, v in enumerate(vertices)}
+        return targets[[slot[int(v)] for v in self._pins]]
+
+    @property
+    def num_vertices(self) -> int:
+        return self._mesh.num_vertices
+
+    def __repr__(self) -> str:
+        return (
+            f"<moebius.Deformer of {self._mesh.num_vertices} vertices, {self._pins.size} pins, "
+            f"mode={self._mode!r}>"
+        )
 
 
 @dataclasses.dataclass(repr=False)
