@@ -525,3 +525,290 @@ def is_inbetween(name: str, from_name: str, to_name: str) -> bool:
     prefix = inbetween_prefix(from_name, to_name)
     suffix = name[len(prefix) :]
     return name.startswith(prefix) and len(suffix) == 3 and suffix.isdigit()
+
+
+# --- Drag Pins ---------------------------------------------------------------------------------
+
+DRAG_STATUS = "Confirm: Left Click / Enter    Cancel: Right Click / Esc    Move the mouse to drag"
+"""The status-bar text of the Drag Pins operator."""
+
+DRAG_PREVIEW_ITERATIONS = 2
+"""Solver iterations per mouse move while dragging (chord steps, AMAP preview)."""
+
+
+def drag_handles(
+    pins: Any, selected: Any, active_group: Any = None, prefer_selection: bool = True
+) -> np.ndarray:
+    """The pinned vertices that follow the mouse in Drag Pins.
+
+    The selected pinned vertices, or the pinned vertices of the active pin group; with
+    `prefer_selection` False (Object Mode, where the selection is not shown) the active
+    group comes first.
+
+    Args:
+        pins: (k,) the pinned vertices.
+        selected: the selected vertices.
+        active_group: the vertices of the active pin group (None: no active group).
+        prefer_selection: take the selection first.
+
+    Returns:
+        Sorted int64 vertex indices, all pinned.
+
+    Raises:
+        AddonError: neither choice holds a pinned vertex.
+    """
+    pins = np.asarray(pins, dtype=np.int64)
+    chosen = [np.intersect1d(pins, np.asarray(selected, dtype=np.int64))]
+    group = np.zeros(0, dtype=np.int64)
+    if active_group is not None:
+        group = np.intersect1d(pins, np.asarray(active_group, dtype=np.int64))
+    chosen.insert(0 if not prefer_selection else 1, group)
+    for handles in chosen:
+        if handles.size:
+            return handles
+    raise AddonError(
+        "nothing to drag: select pinned vertices (in Edit Mode) or make a pin group with "
+        "pinned vertices active in the Pins list"
+    )
+
+
+def world_to_local(matrix: Any, point: Any, direction: Any) -> tuple[np.ndarray, np.ndarray]:
+    """A point and a direction from world space into the object space of `matrix`.
+
+    Args:
+        matrix: the object's 4 x 4 world matrix (anything numpy reads as one).
+        point: a world-space point.
+        direction: a world-space direction (not normalised).
+
+    Raises:
+        AddonError: the matrix is singular (an object scaled to zero).
+    """
+    matrix = np.asarray(matrix, dtype=np.float64).reshape(4, 4)
+    try:
+        inverse = np.linalg.inv(matrix)
+    except np.linalg.LinAlgError:
+        raise AddonError("the object is scaled to zero: its pins cannot be dragged") from None
+    local = inverse @ np.append(np.asarray(point, dtype=np.float64), 1.0)
+    return local[:3] / local[3], inverse[:3, :3] @ np.asarray(direction, dtype=np.float64)
+
+
+def _referenced(num_vertices: int, faces: Any) -> np.ndarray:
+    if isinstance(faces, moebius.Polygons):
+        indices = np.asarray(faces.indices, dtype=np.int64)
+    elif isinstance(faces, np.ndarray):
+        indices = faces.astype(np.int64).ravel()
+    else:
+        indices = np.concatenate([np.asarray(face, dtype=np.int64) for face in faces])
+    mask = np.zeros(num_vertices, dtype=bool)
+    mask[indices] = True
+    return mask
+
+
+@dataclasses.dataclass
+class DragStep:
+    """One solve of a drag: the positions to show and what the header says about them."""
+
+    positions: np.ndarray
+    """(n, 3) float64 positions of the target shape."""
+    iterations: int
+    """Iterations of this solve."""
+    total_iterations: int
+    """Iterations since the drag began."""
+    error: float
+    """Largest relative constraint residual of the solve."""
+    converged: bool
+    offset: np.ndarray
+    """The handles' offset from where they were at the start, object space."""
+
+
+class DragSession:
+    """The state of one Drag Pins run, without Blender: a moebius.Deformer and the targets.
+
+    The handles (a subset of the pins) move by one offset from their start positions; the other
+    pins stay where they were. Every mouse move is one budgeted solve (`update`: chord steps,
+    AMAP preview, `preview_iters` iterations) that warm-starts from the last; `refine` keeps
+    going while the mouse rests; `confirm` solves fully (with the exact stage of MC and IAP)
+    and equals a cold solve with the same targets. Planar solves keep the handles in the
+    mesh plane (`view_offset`).
+
+    Args:
+        rest: (n, 3) the rest shape (the Basis, or the stored rest).
+        start: (n, 3) the target shape at the start of the drag; its pinned vertices give the
+            first targets.
+        faces: as moebius.deform takes them.
+        pins: (k,) pinned vertices; pin_weights: (k,) their weights (None: all hard).
+        handles: the pinned vertices that follow the mouse.
+        mode, dimension, alpha_inv, max_iters, tolerance, rings: as for `solve`.
+        preview_iters: iterations per update (>= 1).
+
+    Raises:
+        AddonError: a handle that is not pinned, no handle.
+        moebius.MoebiusError: whatever the library rejects.
+    """
+
+    def __init__(
+        self,
+        rest: np.ndarray,
+        start: np.ndarray,
+        faces: Any,
+        pins: Any,
+        handles: Any,
+        pin_weights: Any = None,
+        *,
+        mode: str = "AMAP",
+        dimension: str = "AUTO",
+        alpha_inv: float | None = None,
+        max_iters: int = 200,
+        tolerance: float = 1e-10,
+        rings: int | None = None,
+        preview_iters: int = DRAG_PREVIEW_ITERATIONS,
+    ) -> None:
+        self.rest = np.asarray(rest, dtype=np.float64)
+        self.start = np.array(start, dtype=np.float64)
+        self.pins = np.asarray(pins, dtype=np.int64)
+        self.handles = np.asarray(handles, dtype=np.int64)
+        if self.handles.size == 0:
+            raise AddonError("no pinned vertex to drag")
+        moving = np.isin(self.pins, self.handles)
+        if np.count_nonzero(moving) != np.unique(self.handles).size:
+            loose = np.setdiff1d(self.handles, self.pins)
+            raise AddonError(f"vertex {int(loose[0])} is dragged but not pinned")
+        if not 1 <= preview_iters <= 1000:
+            raise AddonError(
+                f"the iterations per update must be from 1 to 1000, not {preview_iters}"
+            )
+        self.moving = moving
+        self.mode = mode
+        self.preview_iters = int(preview_iters)
+        self.first_targets = self.start[self.pins].copy()
+        self.offset = np.zeros(3)
+        options = {}
+        if rings is not None:
+            options["region_rings"] = rings
+        if pin_weights is not None and not np.all(np.isinf(pin_weights)):
+            options["pin_weights"] = pin_weights
+        self.deformer = moebius.Deformer(
+            self.rest,
+            faces,
+            self.pins,
+            targets=self.first_targets,
+            mode=MODES[mode],
+            dim=DIMENSIONS[dimension],
+            alpha_inv=alpha_inv,
+            max_iters=max_iters,
+            tolerance=tolerance,
+            **options,
+        )
+        # The drag starts from the solution for the targets as they are (AMAP; cheap when the
+        # pins are still at rest), so that the first updates are previews of a settled shape.
+        warm = self.deformer.solve(exact=False)
+        self.dimension = warm.dimension
+        self.total_iterations = warm.iterations
+        self.last = DragStep(
+            warm.vertices,
+            warm.iterations,
+            self.total_iterations,
+            warm.max_constraint_error,
+            warm.converged,
+            self.offset.copy(),
+        )
+        self.anchor = self.first_targets[self.moving].mean(axis=0)
+        self.normal = None
+        if self.dimension == "2d":
+            referenced = _referenced(len(self.rest), faces)
+            points = self.rest[referenced]
+            # The mesh plane: its normal is the direction of least spread.
+            self.normal = np.linalg.svd(points - points.mean(axis=0))[2][2]
+
+    @property
+    def exact(self) -> bool:
+        """True when the confirming solve has an exact stage (MC, IAP)."""
+        return self.mode in ("MC", "IAP")
+
+    def view_offset(
+        self, start_point: Any, start_direction: Any, point: Any, direction: Any
+    ) -> np.ndarray:
+        """The handles' offset for a mouse move, in object space.
+
+        Each mouse position comes as a point in the view plane through the handles and the
+        view direction there (both object space). A surface drag moves in the view plane
+        (point - start_point); a planar one moves to where the view rays meet the mesh plane,
+        so the handles stay under the mouse and in their plane.
+        """
+        start_point = np.asarray(start_point, dtype=np.float64)
+        point = np.asarray(point, dtype=np.float64)
+        if self.normal is None:
+            return point - start_point
+        offset = self._on_plane(point, direction) - self._on_plane(start_point, start_direction)
+        # Exactly in the plane, whatever the round-off (planar solves refuse other targets).
+        return offset - self.normal * float(offset @ self.normal)
+
+    def _on_plane(self, point: np.ndarray, direction: Any) -> np.ndarray:
+        direction = np.asarray(direction, dtype=np.float64)
+        across = float(direction @ self.normal)
+        length = float(np.linalg.norm(direction))
+        if abs(across) <= 1e-6 * length:  # looking along the plane: project instead
+            return point
+        return point + direction * (float((self.anchor - point) @ self.normal) / across)
+
+    def targets_for(self, offset: Any) -> np.ndarray:
+        """(k, 3) targets of the pins with the handles moved by `offset`."""
+        targets = self.first_targets.copy()
+        targets[self.moving] += np.asarray(offset, dtype=np.float64)
+        return targets
+
+    def _step(self, result: moebius.DeformResult) -> DragStep:
+        self.total_iterations += result.iterations
+        self.last = DragStep(
+            result.vertices,
+            result.iterations,
+            self.total_iterations,
+            result.max_constraint_error,
+            result.converged,
+            self.offset.copy(),
+        )
+        return self.last
+
+    def update(self, offset: Any) -> DragStep:
+        """One budgeted preview solve with the handles moved by `offset` (object space).
+
+        Raises:
+            moebius.MoebiusError: a target the library refuses (e.g. a non-finite offset).
+        """
+        offset = np.asarray(offset, dtype=np.float64).reshape(3)
+        targets = self.targets_for(offset)
+        result = self.deformer.solve(targets, max_iters=self.preview_iters, exact=False, chord=True)
+        self.offset = offset
+        return self._step(result)
+
+    def refine(self) -> DragStep | None:
+        """Another budgeted preview solve with the same targets; None when settled."""
+        if self.last.converged:
+            return None
+        result = self.deformer.solve(max_iters=self.preview_iters, exact=False, chord=True)
+        return self._step(result)
+
+    def confirm(self, progress: Callable[[dict], Any] | None = None) -> moebius.DeformResult:
+        """The full solve for the current targets (with the exact stage of MC and IAP).
+
+        Raises:
+            moebius.ConvergenceError: it did not converge (CancelledError: `progress`
+                cancelled it).
+        """
+        result = self.deformer.solve(
+            self.targets_for(self.offset), exact=True, progress=progress, check=True
+        )
+        self.total_iterations += result.iterations
+        return result
+
+    def header(self, step: DragStep | None = None) -> str:
+        """The area header while dragging: mode, iteration and error."""
+        step = self.last if step is None else step
+        preview = " (AMAP preview)" if self.exact else ""
+        state = "settled" if step.converged else "solving"
+        return (
+            f"Drag Pins: {self.mode}{preview}, {self.dimension}, "
+            f"{self.handles.size} pin{'s' if self.handles.size != 1 else ''} | "
+            f"iteration {step.total_iterations} ({state}) | error {step.error:.2e} | "
+            f"offset {float(np.linalg.norm(step.offset)):.4g}"
+        )

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import traceback
+
 import bpy
 import numpy as np
+from mathutils import Vector
 
 from . import blender_data, core
 from ._library import moebius
@@ -411,6 +414,231 @@ class MOEBIUS_OT_analyze(_MeshOperator, bpy.types.Operator):
         )
 
 
+class DragPinsModal:
+    """The Drag Pins modal operator's logic (the operator class adds bpy.types.Operator).
+
+    Invoke builds one core.DragSession (one moebius.Deformer) from the object's rest, target,
+    faces and pins; every mouse move is one budgeted preview solve written into the target
+    (the target shape key, or the mesh with a stored rest: never the rest shape); a timer keeps
+    refining while the mouse rests. Left click or Enter confirms with the full solve, exact
+    for MC and IAP, as one undo step; right click or Esc writes back the target's coordinates
+    saved at invoke and cancels. Any error is reported and cancels the same way. Tests drive
+    `modal` with stand-in events through a subclass that replaces `viewport_ray` and
+    `add_handler`.
+    """
+
+    CONFIRM = frozenset({"LEFTMOUSE", "RET", "NUMPAD_ENTER"})
+    CANCEL = frozenset({"RIGHTMOUSE", "ESC"})
+    MOVES = frozenset({"MOUSEMOVE", "INBETWEEN_MOUSEMOVE"})
+    REFINE_SECONDS = 0.05
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.object
+        if obj is None or obj.type != "MESH" or obj.mode not in {"OBJECT", "EDIT"}:
+            cls.poll_message_set("Select a mesh object in Object or Edit Mode")
+            return False
+        return True
+
+    # --- the viewport (replaced by the tests) --------------------------------------------------
+
+    def viewport_ray(self, context, obj, anchor):
+        """A function event -> (point, direction) in object space: the point under the mouse
+        in the view plane through `anchor` (object space) and the view direction there.
+
+        Raises:
+            core.AddonError: not run from a 3D viewport, or the anchor behind the view.
+        """
+        from bpy_extras import view3d_utils
+
+        area = context.area
+        if area is None or area.type != "VIEW_3D":
+            raise core.AddonError("Drag Pins runs in a 3D Viewport (its sidebar or F3 search)")
+        region = next((r for r in area.regions if r.type == "WINDOW"), None)
+        rv3d = area.spaces.active.region_3d
+        if region is None or rv3d is None:
+            raise core.AddonError("Drag Pins needs the 3D Viewport's main region")
+        matrix = np.array(obj.matrix_world, dtype=np.float64)
+        world_anchor = obj.matrix_world @ Vector(anchor)
+        if view3d_utils.location_3d_to_region_2d(region, rv3d, world_anchor) is None:
+            raise core.AddonError("the pins to drag are behind the view: turn the view first")
+
+        def ray(event):
+            # Window coordinates: the operator may start from the sidebar, another region.
+            coord = (event.mouse_x - region.x, event.mouse_y - region.y)
+            point = view3d_utils.region_2d_to_location_3d(region, rv3d, coord, world_anchor)
+            direction = view3d_utils.region_2d_to_vector_3d(region, rv3d, coord)
+            return core.world_to_local(matrix, point, direction)
+
+        return ray
+
+    def add_handler(self, context):
+        window_manager = context.window_manager
+        self._timer = None
+        if context.window is not None:
+            self._timer = window_manager.event_timer_add(self.REFINE_SECONDS, window=context.window)
+        window_manager.modal_handler_add(self)
+
+    def remove_handler(self, context):
+        if getattr(self, "_timer", None) is not None:
+            context.window_manager.event_timer_remove(self._timer)
+            self._timer = None
+
+    # --- the operator ----------------------------------------------------------------------
+
+    def execute(self, context):
+        self.report(
+            {"ERROR"},
+            "Drag Pins is interactive: start it in a 3D Viewport (the Möbius sidebar or F3) and "
+            "drag with the mouse; scripts use Deform",
+        )
+        return {"CANCELLED"}
+
+    def invoke(self, context, event):
+        obj = context.object
+        self._obj = obj
+        self._edit = obj.mode == "EDIT"
+        self._started = False
+        try:
+            if self._edit:
+                bpy.ops.object.mode_set(mode="OBJECT")  # flushes edits and the selection
+            self._begin(context, obj, event)
+        except (core.AddonError, moebius.MoebiusError) as exc:
+            self._finish(context, restore=False)
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self._started = True
+        self.add_handler(context)
+        self._show(context)
+        return {"RUNNING_MODAL"}
+
+    def _begin(self, context, obj, event):
+        settings = obj.moebius
+        pins, weights = blender_data.pins(obj)
+        shapes = blender_data.resolve_shapes(obj)
+        active = None
+        if 0 <= settings.active_pin_group < len(settings.pin_groups):
+            group = settings.pin_groups[settings.active_pin_group]
+            memberships = blender_data.group_memberships(obj, [group.name])
+            active = core.pin_set(memberships, required=False)[0]
+        handles = core.drag_handles(
+            pins,
+            blender_data.selected_vertices(obj.data),
+            active,
+            prefer_selection=self._edit,
+        )
+        self._shapes = shapes
+        # float32 -> float64 is exact, so writing this back restores the target bit for bit.
+        self._original = shapes.target.copy()
+        self._session = core.DragSession(
+            shapes.rest,
+            shapes.target,
+            blender_data.mesh_faces(obj.data),
+            pins,
+            handles,
+            weights,
+            mode=settings.mode,
+            dimension=settings.dimension,
+            alpha_inv=settings.alpha_inv if settings.inversion == "CUSTOM" else None,
+            max_iters=settings.max_iters,
+            tolerance=settings.tolerance,
+            rings=settings.rings if settings.region == "RINGS" else None,
+            preview_iters=getattr(self, "preview_iterations", core.DRAG_PREVIEW_ITERATIONS),
+        )
+        self._ray = self.viewport_ray(context, obj, self._session.anchor)
+        self._start = self._ray(event)
+
+    def modal(self, context, event):
+        try:
+            if event.type in self.MOVES:
+                self._write(context, self._session.update(self._offset(event)))
+            elif event.type == "TIMER":
+                step = self._session.refine()
+                if step is not None:
+                    self._write(context, step)
+            elif event.type in self.CONFIRM and event.value == "PRESS":
+                return self._confirm(context)
+            elif event.type in self.CANCEL and event.value == "PRESS":
+                self._finish(context, restore=True)
+                self.report({"INFO"}, "Drag Pins cancelled: the shape is as it was")
+                return {"CANCELLED"}
+        except (core.AddonError, moebius.MoebiusError) as exc:
+            self._finish(context, restore=True)
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        except Exception as exc:
+            # Not expected; the shape still goes back before the error is shown.
+            traceback.print_exc()
+            self._finish(context, restore=True)
+            self.report({"ERROR"}, f"Drag Pins failed ({type(exc).__name__}: {exc})")
+            return {"CANCELLED"}
+        return {"RUNNING_MODAL"}
+
+    def _offset(self, event):
+        point, direction = self._ray(event)
+        return self._session.view_offset(*self._start, point, direction)
+
+    def _write(self, context, step):
+        self._shapes.write(step.positions)
+        self._obj.data.update()
+        self._show(context)
+
+    def _show(self, context):
+        if context.area is not None:
+            context.area.header_text_set(self._session.header())
+            context.area.tag_redraw()
+        if context.workspace is not None:
+            context.workspace.status_text_set(core.DRAG_STATUS)
+
+    def _confirm(self, context):
+        session = self._session
+        with blender_data.progress(context.window_manager, self._obj.moebius.max_iters) as callback:
+            result = session.confirm(progress=callback)
+        self._shapes.write(result.vertices)
+        self._finish(context, restore=False)
+        self.report(
+            {"INFO"},
+            f"Dragged {session.handles.size} pins of '{self._obj.name}' in "
+            f"{self._shapes.label} ({result.mode.upper()}, {result.dimension}): "
+            f"{result.iterations} iterations to confirm, max pin error "
+            f"{result.max_pin_error:.2g}",
+        )
+        return {"FINISHED"}
+
+    def _finish(self, context, restore):
+        """Ends the run: the saved target back (restore), header, status bar, timer, mode."""
+        if restore and getattr(self, "_original", None) is not None:
+            self._shapes.write(self._original)
+        if getattr(self, "_obj", None) is not None:
+            self._obj.data.update()
+        self.remove_handler(context)
+        if context.area is not None:
+            context.area.header_text_set(None)
+            context.area.tag_redraw()
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
+        if getattr(self, "_edit", False) and self._obj.mode != "EDIT":
+            bpy.ops.object.mode_set(mode="EDIT")
+
+
+class MOEBIUS_OT_drag_pins(DragPinsModal, bpy.types.Operator):
+    """Drag the selected pinned vertices (or the active pin group) with the mouse in the view
+    plane; the mesh follows live. Left click or Enter confirms, right click or Esc cancels"""
+
+    bl_idname = "moebius.drag_pins"
+    bl_label = "Drag Pins"
+    # No REGISTER: a redo panel would re-run it as execute, which needs the mouse.
+    bl_options = {"UNDO", "BLOCKING"}
+
+    preview_iterations: bpy.props.IntProperty(
+        name="Iterations per Update",
+        description="Solver iterations per mouse move while dragging (the confirm solves fully)",
+        min=1,
+        max=20,
+        default=core.DRAG_PREVIEW_ITERATIONS,
+    )
+
+
 CLASSES = (
     MOEBIUS_OT_pin_group_add,
     MOEBIUS_OT_pin_group_new,
@@ -422,4 +650,5 @@ CLASSES = (
     MOEBIUS_OT_conformalize,
     MOEBIUS_OT_interpolate,
     MOEBIUS_OT_analyze,
+    MOEBIUS_OT_drag_pins,
 )

@@ -95,7 +95,9 @@ class MOEBIUS_PT_deform(_Panel, bpy.types.Panel):
             col.prop(settings, "rings")
             if not core.region_supported():
                 col.label(text="Not supported by this build", icon="ERROR")
-        layout.operator("moebius.deform", icon="MOD_SIMPLEDEFORM")
+        row = layout.row(align=True)
+        row.operator("moebius.deform", icon="MOD_SIMPLEDEFORM")
+        row.operator("moebius.drag_pins", icon="VIEW_PAN")
 
 
 class MOEBIUS_PT_advanced(_Panel, bpy.types.Panel):

@@ -330,3 +330,152 @@ def test_conformal_name_fits_blender_names():
     assert core.conformal_name("Sculpt") == "Sculpt Conformal"
     long = core.conformal_name("ä" * 40)
     assert long.endswith(" Conformal") and len(long.encode()) <= 59
+
+
+# --- Drag Pins ---------------------------------------------------------------------------------
+
+
+def _extent(points):
+    return float(np.linalg.norm(np.ptp(points, axis=0)))
+
+
+def _drag_grid():
+    vertices, faces = moebius.generate.triangle_grid(8, 8)
+    count = len(vertices)
+    return vertices, faces, np.array([0, 8, count - 9, count - 1])
+
+
+def test_drag_handles_take_the_selection_or_the_active_group():
+    pins = np.array([1, 4, 7, 9])
+    assert core.drag_handles(pins, [0, 4, 9, 12], [1, 7]).tolist() == [4, 9]
+    assert core.drag_handles(pins, [0, 4], [1, 7], prefer_selection=False).tolist() == [1, 7]
+    assert core.drag_handles(pins, [0, 2], [1, 7]).tolist() == [1, 7]
+    assert core.drag_handles(pins, [4], None, prefer_selection=False).tolist() == [4]
+    _raises(core.AddonError, core.drag_handles, pins, [0, 2], [3], fragment="nothing to drag")
+    _raises(core.AddonError, core.drag_handles, pins, [], None, fragment="select pinned")
+
+
+def test_world_to_local_inverts_the_object_matrix():
+    matrix = np.array([[0, -2, 0, 1], [2, 0, 0, 2], [0, 0, 2, 3], [0, 0, 0, 1]], dtype=float)
+    point, direction = core.world_to_local(matrix, [1, 4, 3], [0, 2, 0])
+    assert np.allclose(point, [1, 0, 0]) and np.allclose(direction, [1, 0, 0])
+    _raises(core.AddonError, core.world_to_local, np.zeros((4, 4)), [0, 0, 0], [0, 0, 1])
+
+
+def test_a_drag_then_confirm_equals_a_cold_solve():
+    vertices, faces, pins = _drag_grid()
+    for mode in ("AMAP", "MC"):
+        session = core.DragSession(vertices, vertices, faces, pins, pins[-1:], mode=mode)
+        assert session.dimension == "2d" and session.exact == (mode == "MC")
+        for step in range(1, 11):
+            preview = session.update([0.03 * step, 0.02 * step, 0.0])
+            assert preview.iterations <= core.DRAG_PREVIEW_ITERATIONS
+            moved = session.targets_for(preview.offset)
+            assert np.abs(preview.positions[pins] - moved).max() < 1e-12
+        result = session.confirm()
+        targets = session.targets_for([0.3, 0.2, 0.0])
+        cold = core.solve(vertices, faces, pins, targets, mode=mode)
+        assert np.abs(result.vertices - cold.vertices).max() < 1e-8 * _extent(vertices), mode
+        assert session.total_iterations >= 10
+        if mode == "MC":
+            assert moebius.measure(vertices, result.vertices, faces)["mc_max"] < 1e-7
+
+
+def test_a_drag_starts_from_the_target_shape_and_holds_the_other_pins():
+    vertices, faces, pins = _drag_grid()
+    start = vertices.copy()
+    start[pins[0]] += [-0.1, 0.05, 0.0]  # a pin moved in the target before the drag
+    session = core.DragSession(vertices, start, faces, pins, pins[2:])
+    assert np.allclose(session.last.positions[pins], start[pins], atol=1e-12)
+    assert session.last.converged
+    step = session.update([0.0, 0.1, 0.0])
+    assert np.allclose(step.positions[pins[:2]], start[pins[:2]], atol=1e-12)
+    assert np.allclose(step.positions[pins[2:]], start[pins[2:]] + [0.0, 0.1, 0.0], atol=1e-12)
+    assert np.array_equal(session.start, start)
+
+
+def test_a_planar_drag_follows_the_view_ray_in_the_mesh_plane():
+    vertices, faces, pins = _drag_grid()
+    session = core.DragSession(vertices, vertices, faces, pins, pins[-1:])
+    assert np.allclose(np.abs(session.normal), [0, 0, 1])
+    # An oblique view: rays along d, through points in a view plane above the mesh.
+    direction = np.array([0.3, -0.2, -1.0])
+    start = session.anchor + [0.0, 0.0, 0.5]
+    point = start + [0.2, 0.1, 0.3]
+    offset = session.view_offset(start, direction, point, direction)
+    assert abs(offset[2]) == 0.0
+    landing = session.anchor + offset
+    along = point + direction * ((session.anchor[2] - point[2]) / direction[2])
+    grabbed = start + direction * ((session.anchor[2] - start[2]) / direction[2])
+    assert np.allclose(landing, session.anchor + along - grabbed)
+    # Looking along the plane: the view-plane move, projected into the plane.
+    flat = session.view_offset(start, [1.0, 0.0, 0.0], point, [1.0, 0.0, 0.0])
+    assert np.allclose(flat, [0.2, 0.1, 0.0])
+    step = session.update(offset)
+    assert np.allclose(step.positions[pins[-1]], landing, atol=1e-12)
+
+
+def test_a_surface_drag_moves_in_the_view_plane():
+    vertices, faces = moebius.generate.uv_sphere(8, 12)
+    count = len(vertices)
+    pins = np.array([0, count // 2, count - 1])
+    session = core.DragSession(vertices, vertices, faces, pins, pins[-1:], dimension="SURFACE")
+    assert session.dimension == "3d" and session.normal is None
+    offset = session.view_offset([0, 0, 0], [0, 0, -1], [0.1, -0.2, 0.05], [0, 0.1, -1])
+    assert np.allclose(offset, [0.1, -0.2, 0.05])
+    for step in range(1, 6):
+        preview = session.update(offset * step / 5)
+    assert np.allclose(preview.positions[pins[-1]], vertices[pins[-1]] + offset, atol=1e-12)
+    result = session.confirm()
+    cold = core.solve(vertices, faces, pins, session.targets_for(offset))
+    assert np.abs(result.vertices - cold.vertices).max() < 1e-8 * _extent(vertices)
+
+
+def test_refine_continues_until_settled():
+    vertices, faces, pins = _drag_grid()
+    session = core.DragSession(vertices, vertices, faces, pins, pins[-1:], preview_iters=1)
+    step = session.update([0.4, 0.3, 0.0])
+    assert step.iterations == 1 and not step.converged
+    rounds = 0
+    while step is not None and rounds < 100:
+        step = session.refine()
+        rounds += 1
+    assert session.last.converged and session.refine() is None
+    assert rounds > 1
+
+
+def test_the_drag_header_shows_mode_iteration_and_error():
+    vertices, faces, pins = _drag_grid()
+    session = core.DragSession(vertices, vertices, faces, pins, pins[-1:], mode="MC")
+    step = session.update([0.1, 0.0, 0.0])
+    header = session.header()
+    assert header.startswith("Drag Pins: MC (AMAP preview), 2d, 1 pin |")
+    assert f"iteration {step.total_iterations}" in header and "error " in header
+    assert (
+        "AMAP preview" not in core.DragSession(vertices, vertices, faces, pins, pins[-1:]).header()
+    )
+    assert "Left Click" in core.DRAG_STATUS and "Esc" in core.DRAG_STATUS
+
+
+def test_drag_errors_are_typed_and_leave_the_session_usable():
+    vertices, faces, pins = _drag_grid()
+    _raises(
+        core.AddonError,
+        core.DragSession,
+        vertices,
+        vertices,
+        faces,
+        pins,
+        [5],
+        fragment="vertex 5 is dragged but not pinned",
+    )
+    _raises(core.AddonError, core.DragSession, vertices, vertices, faces, pins, [], fragment="no")
+    session = core.DragSession(vertices, vertices, faces, pins, pins[-1:])
+    _raises(moebius.InvalidPinsError, session.update, [np.nan, 0.0, 0.0], fragment="not finite")
+    _raises(moebius.InvalidPinsError, session.update, [0.0, 0.0, 0.3], fragment="off the mesh")
+    assert np.array_equal(session.offset, [0.0, 0.0, 0.0])
+    session.update([0.1, 0.0, 0.0])
+    assert session.confirm().converged
+    stuck = core.DragSession(vertices, vertices, faces, pins, pins[-1:], mode="MC", max_iters=2)
+    stuck.update([0.5, 0.4, 0.0])
+    _raises(moebius.ConvergenceError, stuck.confirm, fragment="did not converge")
