@@ -85,10 +85,22 @@ inline Quaternion denominator(const Vector& x, Index f, const Quaternion& q) {
   return quaternionAt(x, 8 * f) * q + quaternionAt(x, 8 * f + 4);
 }
 
+// Each face's denominator is written in the face's own frame, D_f(q) = c (q - centre_f) / size_f
+// + d, the same maps as c q + d but with c and d of one scale on any mesh resolution (the
+// global form makes the normal matrix too ill-conditioned to factorise on fine meshes).
+struct FaceFrames {
+  std::vector<Vector3> centre;
+  std::vector<double> inverseSize;
+  Quaternion local(Index f, const Vector3& p) const {
+    return Quaternion::imaginary((p - centre[f]) * inverseSize[f]);
+  }
+};
+
 struct SpaceFlap {
   Index f, g;
-  Quaternion qi, qk;
-  Quaternion unitInverse;  // |q_ik| q_ik^-1
+  Quaternion fi, fk, gi, gk;  // q_i and q_k in the frames of f and g
+  Quaternion qik;             // q_k - q_i
+  Quaternion unitInverse;     // |q_ik| q_ik^-1
 };
 
 // Prescription per interior edge: D_g(q_k) Gamma - D_f(q_k) and D_f(q_i) P - D_g(q_i) with
@@ -109,17 +121,17 @@ class SpacePrescription final : public ResidualSet {
     const SpaceFlap& p = flaps_[b];
     const Quaternion& G = gamma_[b];
     const Quaternion& P = conjugated_[b];
-    putQuaternion(residual, denominator(x, p.g, p.qk) * G - denominator(x, p.f, p.qk));
-    putQuaternion(residual + 4, denominator(x, p.f, p.qi) * P - denominator(x, p.g, p.qi));
+    putQuaternion(residual, denominator(x, p.g, p.gk) * G - denominator(x, p.f, p.fk));
+    putQuaternion(residual + 4, denominator(x, p.f, p.fi) * P - denominator(x, p.g, p.gi));
     if (!jacobian) return;
     const Eigen::Matrix4d I = Eigen::Matrix4d::Identity();
-    putBlock(jacobian, 16, 0, 0, -p.qk.rightMatrix());
+    putBlock(jacobian, 16, 0, 0, -p.fk.rightMatrix());
     putBlock(jacobian, 16, 0, 4, -I);
-    putBlock(jacobian, 16, 0, 8, (p.qk * G).rightMatrix());
+    putBlock(jacobian, 16, 0, 8, (p.gk * G).rightMatrix());
     putBlock(jacobian, 16, 0, 12, G.rightMatrix());
-    putBlock(jacobian, 16, 4, 0, (p.qi * P).rightMatrix());
+    putBlock(jacobian, 16, 4, 0, (p.fi * P).rightMatrix());
     putBlock(jacobian, 16, 4, 4, P.rightMatrix());
-    putBlock(jacobian, 16, 4, 8, -p.qi.rightMatrix());
+    putBlock(jacobian, 16, 4, 8, -p.gi.rightMatrix());
     putBlock(jacobian, 16, 4, 12, -I);
   }
 
@@ -144,20 +156,21 @@ class SpaceCompatibility final : public ResidualSet {
   void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
     const SpaceFlap& p = flaps_[b];
     const Quaternion& Q = p.unitInverse;
-    const Quaternion fk = denominator(x, p.f, p.qk), fi = denominator(x, p.f, p.qi);
-    const Quaternion gk = denominator(x, p.g, p.qk), gi = denominator(x, p.g, p.qi);
+    const Quaternion fk = denominator(x, p.f, p.fk), fi = denominator(x, p.f, p.fi);
+    const Quaternion gk = denominator(x, p.g, p.gk), gi = denominator(x, p.g, p.gi);
     putQuaternion(residual, fk * Q * fi.conj() - gk * Q * gi.conj());
     if (!jacobian) return;
     const Eigen::Matrix4d C = conjugationMatrix();
-    auto put = [&](int column, const Quaternion& Dk, const Quaternion& Di, double sign) {
+    auto put = [&](int column, const Quaternion& Dk, const Quaternion& Di, const Quaternion& qk,
+                   const Quaternion& qi, double sign) {
       const Eigen::Matrix4d dc =
-          (p.qk * Q * Di.conj()).rightMatrix() + (Dk * Q * p.qi.conj()).leftMatrix() * C;
+          (qk * Q * Di.conj()).rightMatrix() + (Dk * Q * qi.conj()).leftMatrix() * C;
       const Eigen::Matrix4d dd = (Q * Di.conj()).rightMatrix() + (Dk * Q).leftMatrix() * C;
       putBlock(jacobian, 16, 0, column, sign * dc);
       putBlock(jacobian, 16, 0, column + 4, sign * dd);
     };
-    put(0, fk, fi, 1.0);
-    put(8, gk, gi, -1.0);
+    put(0, fk, fi, p.fk, p.fi, 1.0);
+    put(8, gk, gi, p.gk, p.gi, -1.0);
   }
 
  private:
@@ -202,8 +215,8 @@ class SpaceModulus final : public ResidualSet {
   void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
     const SpaceFlap& p = flaps_[b];
     const double g2 = gamma_[b].squaredNorm();
-    const Quaternion fk = denominator(x, p.f, p.qk), gk = denominator(x, p.g, p.qk);
-    const Quaternion fi = denominator(x, p.f, p.qi), gi = denominator(x, p.g, p.qi);
+    const Quaternion fk = denominator(x, p.f, p.fk), gk = denominator(x, p.g, p.gk);
+    const Quaternion fi = denominator(x, p.f, p.fi), gi = denominator(x, p.g, p.gi);
     residual[0] = fk.squaredNorm() - g2 * gk.squaredNorm();
     residual[1] = gi.squaredNorm() - g2 * fi.squaredNorm();
     if (!jacobian) return;
@@ -213,10 +226,10 @@ class SpaceModulus final : public ResidualSet {
       putBlock(jacobian, 16, row, column, dc);
       putBlock(jacobian, 16, row, column + 4, dd);
     };
-    put(0, 0, fk, p.qk, 1.0);
-    put(0, 8, gk, p.qk, -g2);
-    put(1, 0, fi, p.qi, -g2);
-    put(1, 8, gi, p.qi, 1.0);
+    put(0, 0, fk, p.fk, 1.0);
+    put(0, 8, gk, p.gk, -g2);
+    put(1, 0, fi, p.fi, -g2);
+    put(1, 8, gi, p.gi, 1.0);
   }
 
  private:
@@ -227,8 +240,9 @@ class SpaceModulus final : public ResidualSet {
 // A period: the edge vectors conj(X_a) q_ab X_b (X = D_f^-1) along one cycle sum to zero.
 class SpacePeriod final : public ResidualSet {
  public:
-  SpacePeriod(const PolygonMesh& mesh, PeriodCycle cycle, const std::vector<Vector3>& q)
-      : mesh_(mesh), cycle_(std::move(cycle)), q_(q) {}
+  SpacePeriod(const PolygonMesh& mesh, PeriodCycle cycle, const std::vector<Vector3>& q,
+              const FaceFrames& frames)
+      : mesh_(mesh), cycle_(std::move(cycle)), q_(q), frames_(frames) {}
   Index numBlocks() const override { return 1; }
   int residualsPerBlock() const override { return 3; }
   int nodesPerBlock() const override { return static_cast<int>(cycle_.faces.size()); }
@@ -244,9 +258,9 @@ class SpacePeriod final : public ResidualSet {
       const Index h = cycle_.halfedges[n];
       const Index f = mesh_.halfedgeFace(h);
       const double sign = cycle_.signs[n];
-      const Quaternion qa = Quaternion::imaginary(q_[mesh_.tail(h)]);
-      const Quaternion qb = Quaternion::imaginary(q_[mesh_.head(h)]);
-      const Quaternion qab = qb - qa;
+      const Quaternion qa = frames_.local(f, q_[mesh_.tail(h)]);
+      const Quaternion qb = frames_.local(f, q_[mesh_.head(h)]);
+      const Quaternion qab = Quaternion::imaginary(q_[mesh_.head(h)] - q_[mesh_.tail(h)]);
       const Quaternion Xa = denominator(x, f, qa).inverse(), Xb = denominator(x, f, qb).inverse();
       sum += sign * (Xa.conj() * qab * Xb).vec();
       if (!jacobian) continue;
@@ -276,6 +290,7 @@ class SpacePeriod final : public ResidualSet {
   const PolygonMesh& mesh_;
   PeriodCycle cycle_;
   const std::vector<Vector3>& q_;
+  const FaceFrames& frames_;
 };
 
 Quaternion fromEigen(const Eigen::Quaterniond& q) { return {q.w(), q.x(), q.y(), q.z()}; }
@@ -315,8 +330,7 @@ class SpaceEngine final : public InterpolationEngine {
     for (size_t e = 0; e < gamma_.size(); ++e) {
       gammaT_[e] = quaternionPower(gamma_[e], t);
       const SpaceFlap& p = flaps_[e];
-      const Quaternion qik = p.qk - p.qi;
-      conjugatedT_[e] = qik.inverse() * gammaT_[e].conj() * qik;
+      conjugatedT_[e] = p.qik.inverse() * gammaT_[e].conj() * p.qik;
     }
     Vector x = identity_;
     leastSquares_->solve(x);
@@ -325,8 +339,8 @@ class SpaceEngine final : public InterpolationEngine {
     const Eigen::MatrixXd edges = averageEdgeVectors(mesh_, 3, [&](Index h) {
       const Index f = mesh_.halfedgeFace(h);
       const Index a = mesh_.tail(h), b = mesh_.head(h);
-      const Quaternion Xa = denominator(x, f, Quaternion::imaginary(q_[a])).inverse();
-      const Quaternion Xb = denominator(x, f, Quaternion::imaginary(q_[b])).inverse();
+      const Quaternion Xa = denominator(x, f, frames_.local(f, q_[a])).inverse();
+      const Quaternion Xb = denominator(x, f, frames_.local(f, q_[b])).inverse();
       const Vector3 e = (Xa.conj() * Quaternion::imaginary(q_[b] - q_[a]) * Xb).vec();
       return Eigen::RowVector3d(e.transpose());
     });
@@ -398,7 +412,7 @@ class SpaceEngine final : public InterpolationEngine {
     bool concyclic = true;
     for (Index c = 0; c < degree; ++c) {
       const Vector3& p = q_[mesh_.faceVertex(f, c)];
-      if (circleDistance(q_[v[0]], q_[v[1]], q_[v[2]], p) > kPolygonTolerance * restSize) {
+      if (circleDistance(q_[v[0]], q_[v[1]], q_[v[2]], p) > kConcyclicTolerance * restSize) {
         concyclic = false;
       }
     }
@@ -420,7 +434,9 @@ class SpaceEngine final : public InterpolationEngine {
       const Index u = mesh_.faceVertex(f, c);
       const Vector3 d = w_[u] - w_[v[0]];
       const Complex image = applyPlanar(*planar, inPlane(turn * (q_[u] - q_[v[0]])));
-      if (std::abs(d.dot(normal1)) > kPolygonTolerance * size ||
+      // Both polygons must lie in their planes: the map in the plane sees projections only.
+      if (std::abs(d.dot(normal1)) > kConcyclicTolerance * size ||
+          std::abs((q_[u] - q_[v[0]]).dot(normal0)) > kConcyclicTolerance * restSize ||
           std::abs(image - inPlane(d)) > kPolygonTolerance * size) {
         planarFits = false;
       }
@@ -480,6 +496,17 @@ class SpaceEngine final : public InterpolationEngine {
 
   void extract() {
     const Index F = mesh_.numFaces();
+    frames_.centre.assign(F, Vector3::Zero());
+    frames_.inverseSize.assign(F, 1.0);
+    for (Index f = 0; f < F; ++f) {
+      const Index degree = mesh_.faceDegree(f);
+      for (Index c = 0; c < degree; ++c) frames_.centre[f] += q_[mesh_.faceVertex(f, c)] / degree;
+      double size = 0.0;
+      for (Index c = 0; c < degree; ++c) {
+        size = std::max(size, (q_[mesh_.faceVertex(f, c)] - frames_.centre[f]).norm());
+      }
+      frames_.inverseSize[f] = 1.0 / size;
+    }
     std::vector<FamilyCorner> corners(mesh_.numHalfedges());
     std::vector<char> free(F, 0);
     for (Index f = 0; f < F; ++f) {
@@ -549,10 +576,10 @@ class SpaceEngine final : public InterpolationEngine {
             "or a face turns inside out");
       }
       gamma_.push_back(gamma);
-      const Quaternion qi = Quaternion::imaginary(q_[flap.i]);
-      const Quaternion qk = Quaternion::imaginary(q_[flap.k]);
-      const Quaternion qik = qk - qi;
-      flaps_.push_back({flap.f, flap.g, qi, qk, qik.inverse() * qik.norm()});
+      const Quaternion qik = Quaternion::imaginary(q_[flap.k] - q_[flap.i]);
+      flaps_.push_back({flap.f, flap.g, frames_.local(flap.f, q_[flap.i]),
+                        frames_.local(flap.f, q_[flap.k]), frames_.local(flap.g, q_[flap.i]),
+                        frames_.local(flap.g, q_[flap.k]), qik, qik.inverse() * qik.norm()});
     }
     gammaT_ = gamma_;
     conjugatedT_ = gamma_;
@@ -578,7 +605,8 @@ class SpaceEngine final : public InterpolationEngine {
     full_.constraints.push_back(std::make_unique<SpaceCompatibility>(flaps_));
     full_.constraints.push_back(std::make_unique<SpaceImaginaryPreserving>(moving));
     for (PeriodCycle& cycle : periodCycles(mesh_)) {
-      full_.constraints.push_back(std::make_unique<SpacePeriod>(mesh_, std::move(cycle), q_));
+      full_.constraints.push_back(
+          std::make_unique<SpacePeriod>(mesh_, std::move(cycle), q_, frames_));
     }
     if (options_.metricConformal) {
       full_.constraints.push_back(std::make_unique<SpaceModulus>(flaps_, gammaT_));
@@ -644,12 +672,16 @@ class SpaceEngine final : public InterpolationEngine {
   }
 
   static constexpr double kPolygonTolerance = 1e-5;
+  // Only a (numerically) exactly concyclic face has the free family: the family's corners
+  // rotate every vertex about the circle of three, which moves a vertex just off it.
+  static constexpr double kConcyclicTolerance = 1e-10;
 
   const PolygonMesh& mesh_;
   std::vector<Vector3> q_, w_;
   InterpolationOptions options_;
   EdgeIntegrator integrator_;
   int extractionIterations_ = 0;
+  FaceFrames frames_;
   std::vector<SpaceFlap> flaps_;
   std::vector<Quaternion> gamma_, gammaT_, conjugatedT_;
   Vector identity_;

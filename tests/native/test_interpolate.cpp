@@ -499,6 +499,35 @@ TEST(InterpolateSpaceTest, CircularQuadNetStaysCircular) {
   }
 }
 
+TEST(InterpolateSpaceTest, NearlyPlanarQuadsUseTheirOwnMaps) {
+  // Quads a hair off their plane (as in real quad meshes): the map in the plane sees only
+  // projections, so each face must get the map through all its vertices.
+  GeneratedMesh grid = quadGrid(7, 6);
+  std::mt19937 random(5);
+  std::uniform_real_distribution<double> jitter(-0.03, 0.03);
+  for (Index v = 0; v < grid.positions.rows(); ++v) {
+    grid.positions(v, 0) += jitter(random);
+    grid.positions(v, 1) += jitter(random);
+    grid.positions(v, 2) =
+        1e-4 * std::sin(7.0 * grid.positions(v, 0)) * std::cos(5.0 * grid.positions(v, 1));
+  }
+  const PolygonMesh mesh(grid.positions, grid.faces);
+  const Index V = grid.positions.rows();
+  const std::vector<Pin> pins{
+      {0, grid.positions.row(0).transpose()},
+      {7, grid.positions.row(7).transpose()},
+      {V - 1, grid.positions.row(V - 1).transpose() + Vector3(0.1, 0.2, 0.3)}};
+  const Positions target = deformed(mesh, pins, DeformMode::Amap);
+  Interpolator interpolator(mesh, target);
+  const InterpolationResult end = interpolator.at(1.0);
+  ASSERT_TRUE(end.converged);
+  EXPECT_LT(maxDistance(end.positions, target), 1e-8 * sizeOf(target));
+  EXPECT_LE(end.iterations, 3);  // the prescription at t = 1 is consistent: nothing to fix
+  const InterpolationResult half = interpolator.at(0.5);
+  ASSERT_TRUE(half.converged);
+  EXPECT_LT(measureDeformation(mesh, half.positions).polygonCrossRatio.maxCoeff(), 1e-7);
+}
+
 TEST(InterpolateSpaceTest, SpotPathIsContinuousAndEndsReproduced) {
   MOEBIUS_REQUIRE_SHARED();
   const GeneratedMesh spot = loadShared("spot.obj");
