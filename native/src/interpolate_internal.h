@@ -2,6 +2,7 @@
 #pragma once
 
 #include <Eigen/SparseCholesky>
+#include <deque>
 #include <memory>
 #include <vector>
 
@@ -101,6 +102,51 @@ std::unique_ptr<InterpolationEngine> makePlanarEngine(const PolygonMesh& mesh,
 std::unique_ptr<InterpolationEngine> makeSpaceEngine(const PolygonMesh& mesh,
                                                      std::vector<Vector3> q, std::vector<Vector3> w,
                                                      const InterpolationOptions& options);
+
+/// Residual blocks one per interior flap, on the nodes of its faces f and g (node = face).
+template <typename FlapData>
+class FlapResiduals : public ResidualSet {
+ public:
+  explicit FlapResiduals(const std::vector<FlapData>& flaps) : flaps_(flaps) {}
+  Index numBlocks() const override { return static_cast<Index>(flaps_.size()); }
+  int nodesPerBlock() const override { return 2; }
+  void blockNodes(Index b, Index* nodes) const override {
+    nodes[0] = flaps_[b].f;
+    nodes[1] = flaps_[b].g;
+  }
+
+ protected:
+  const std::vector<FlapData>& flaps_;
+};
+
+/// Breadth-first over the faces through interior edges: `flip(g)` negates face g's corner
+/// reciprocals when `agreement(g, f, flap)` (their match with the face g is reached from) is
+/// negative, so neighbouring faces pick the same sign (the maps are defined up to it).
+template <typename Agreement, typename Flip>
+void alignFaceSigns(const PolygonMesh& mesh, const Agreement& agreement, const Flip& flip) {
+  const Index F = mesh.numFaces();
+  std::vector<std::vector<std::pair<Index, const Flap*>>> neighbours(F);
+  for (const Flap& flap : mesh.interiorFlaps()) {
+    neighbours[flap.f].emplace_back(flap.g, &flap);
+    neighbours[flap.g].emplace_back(flap.f, &flap);
+  }
+  std::vector<char> seen(F, 0);
+  for (Index seed = 0; seed < F; ++seed) {
+    if (seen[seed]) continue;
+    seen[seed] = 1;
+    std::deque<Index> queue{seed};
+    while (!queue.empty()) {
+      const Index f = queue.front();
+      queue.pop_front();
+      for (const auto& [g, flap] : neighbours[f]) {
+        if (seen[g]) continue;
+        seen[g] = 1;
+        if (agreement(g, f, *flap) < 0.0) flip(g);
+        queue.push_back(g);
+      }
+    }
+  }
+}
 
 /// Names an interior flap in messages: "edge (i, k) between faces f and g".
 std::string describeFlap(const Flap& flap);

@@ -44,17 +44,11 @@ struct PlanarFlap {
 
 // Prescription energy per interior edge: D_g(z_k) Gamma - D_f(z_k) and D_f(z_i) Gamma - D_g(z_i)
 // (Gamma = X_{g,k} / X_{f,k} = X_{f,i} / X_{g,i}).
-class PlanarPrescription final : public ResidualSet {
+class PlanarPrescription final : public FlapResiduals<PlanarFlap> {
  public:
   PlanarPrescription(const std::vector<PlanarFlap>& flaps, const std::vector<Complex>& gamma)
-      : flaps_(flaps), gamma_(gamma) {}
-  Index numBlocks() const override { return static_cast<Index>(flaps_.size()); }
+      : FlapResiduals(flaps), gamma_(gamma) {}
   int residualsPerBlock() const override { return 4; }
-  int nodesPerBlock() const override { return 2; }
-  void blockNodes(Index b, Index* nodes) const override {
-    nodes[0] = flaps_[b].f;
-    nodes[1] = flaps_[b].g;
-  }
   void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
     const PlanarFlap& p = flaps_[b];
     const Complex G = gamma_[b];
@@ -72,21 +66,14 @@ class PlanarPrescription final : public ResidualSet {
   }
 
  private:
-  const std::vector<PlanarFlap>& flaps_;
   const std::vector<Complex>& gamma_;
 };
 
 // Compatibility of the shared edge: D_f(z_i) D_f(z_k) - D_g(z_i) D_g(z_k) = 0.
-class PlanarCompatibility final : public ResidualSet {
+class PlanarCompatibility final : public FlapResiduals<PlanarFlap> {
  public:
-  explicit PlanarCompatibility(const std::vector<PlanarFlap>& flaps) : flaps_(flaps) {}
-  Index numBlocks() const override { return static_cast<Index>(flaps_.size()); }
+  using FlapResiduals::FlapResiduals;
   int residualsPerBlock() const override { return 2; }
-  int nodesPerBlock() const override { return 2; }
-  void blockNodes(Index b, Index* nodes) const override {
-    nodes[0] = flaps_[b].f;
-    nodes[1] = flaps_[b].g;
-  }
   void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
     const PlanarFlap& p = flaps_[b];
     const Complex fi = denominator(x, p.f, p.zi), fk = denominator(x, p.f, p.zk);
@@ -108,23 +95,15 @@ class PlanarCompatibility final : public ResidualSet {
     }
   }
 
- private:
-  const std::vector<PlanarFlap>& flaps_;
 };
 
 // Exact MC: |D_f(z_k)|^2 - |Gamma|^2 |D_g(z_k)|^2 = 0 and |D_g(z_i)|^2 - |Gamma|^2 |D_f(z_i)|^2 =
 // 0.
-class PlanarModulus final : public ResidualSet {
+class PlanarModulus final : public FlapResiduals<PlanarFlap> {
  public:
   PlanarModulus(const std::vector<PlanarFlap>& flaps, const std::vector<Complex>& gamma)
-      : flaps_(flaps), gamma_(gamma) {}
-  Index numBlocks() const override { return static_cast<Index>(flaps_.size()); }
+      : FlapResiduals(flaps), gamma_(gamma) {}
   int residualsPerBlock() const override { return 2; }
-  int nodesPerBlock() const override { return 2; }
-  void blockNodes(Index b, Index* nodes) const override {
-    nodes[0] = flaps_[b].f;
-    nodes[1] = flaps_[b].g;
-  }
   void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
     const PlanarFlap& p = flaps_[b];
     const double g2 = std::norm(gamma_[b]);
@@ -140,7 +119,6 @@ class PlanarModulus final : public ResidualSet {
   }
 
  private:
-  const std::vector<PlanarFlap>& flaps_;
   const std::vector<Complex>& gamma_;
 };
 
@@ -288,31 +266,17 @@ class PlanarEngine final : public InterpolationEngine {
       }
       maps[f] = *map;
     }
-    // Breadth-first over faces: flip a face's sign to agree with the neighbour it is reached from.
-    std::vector<std::vector<std::pair<Index, const Flap*>>> neighbours(F);
-    for (const Flap& flap : mesh_.interiorFlaps()) {
-      neighbours[flap.f].emplace_back(flap.g, &flap);
-      neighbours[flap.g].emplace_back(flap.f, &flap);
-    }
-    auto corner = [&](Index f, Index v) { return 1.0 / (maps[f](1, 0) * z_[v] + maps[f](1, 1)); };
-    std::vector<char> seen(F, 0);
-    for (Index seed = 0; seed < F; ++seed) {
-      if (seen[seed]) continue;
-      seen[seed] = 1;
-      std::deque<Index> queue{seed};
-      while (!queue.empty()) {
-        const Index f = queue.front();
-        queue.pop_front();
-        for (const auto& [g, flap] : neighbours[f]) {
-          if (seen[g]) continue;
-          seen[g] = 1;
-          const Complex agreement = corner(g, flap->i) * std::conj(corner(f, flap->i)) +
-                                    corner(g, flap->k) * std::conj(corner(f, flap->k));
-          if (agreement.real() < 0.0) maps[g] = -maps[g];
-          queue.push_back(g);
-        }
-      }
-    }
+    auto corner = [&](Index f, Index v) {
+      return 1.0 / (maps[f](1, 0) * z_[v] + maps[f](1, 1));
+    };
+    alignFaceSigns(
+        mesh_,
+        [&](Index g, Index f, const Flap& flap) {
+          return (corner(g, flap.i) * std::conj(corner(f, flap.i)) +
+                  corner(g, flap.k) * std::conj(corner(f, flap.k)))
+              .real();
+        },
+        [&](Index g) { maps[g] = -maps[g]; });
     for (const Flap& flap : mesh_.interiorFlaps()) {
       const Complex gamma = corner(flap.g, flap.k) / corner(flap.f, flap.k);
       if (std::abs(std::arg(gamma)) > M_PI - kBranchMargin) {

@@ -105,18 +105,12 @@ struct SpaceFlap {
 
 // Prescription per interior edge: D_g(q_k) Gamma - D_f(q_k) and D_f(q_i) P - D_g(q_i) with
 // P = q_ik^-1 conj(Gamma) q_ik (Gamma = X_{g,k} X_{f,k}^-1 = q_ik^-1 conj(...) from eq. 7).
-class SpacePrescription final : public ResidualSet {
+class SpacePrescription final : public FlapResiduals<SpaceFlap> {
  public:
   SpacePrescription(const std::vector<SpaceFlap>& flaps, const std::vector<Quaternion>& gamma,
                     const std::vector<Quaternion>& conjugated)
-      : flaps_(flaps), gamma_(gamma), conjugated_(conjugated) {}
-  Index numBlocks() const override { return static_cast<Index>(flaps_.size()); }
+      : FlapResiduals(flaps), gamma_(gamma), conjugated_(conjugated) {}
   int residualsPerBlock() const override { return 8; }
-  int nodesPerBlock() const override { return 2; }
-  void blockNodes(Index b, Index* nodes) const override {
-    nodes[0] = flaps_[b].f;
-    nodes[1] = flaps_[b].g;
-  }
   void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
     const SpaceFlap& p = flaps_[b];
     const Quaternion& G = gamma_[b];
@@ -136,23 +130,16 @@ class SpacePrescription final : public ResidualSet {
   }
 
  private:
-  const std::vector<SpaceFlap>& flaps_;
   const std::vector<Quaternion>& gamma_;
   const std::vector<Quaternion>& conjugated_;
 };
 
 // Compatibility, reciprocal form of eq. 7: D_f(q_k) Q conj(D_f(q_i)) - D_g(q_k) Q conj(D_g(q_i))
 // with Q = |q_ik| q_ik^-1 (dimensionless).
-class SpaceCompatibility final : public ResidualSet {
+class SpaceCompatibility final : public FlapResiduals<SpaceFlap> {
  public:
-  explicit SpaceCompatibility(const std::vector<SpaceFlap>& flaps) : flaps_(flaps) {}
-  Index numBlocks() const override { return static_cast<Index>(flaps_.size()); }
+  using FlapResiduals::FlapResiduals;
   int residualsPerBlock() const override { return 4; }
-  int nodesPerBlock() const override { return 2; }
-  void blockNodes(Index b, Index* nodes) const override {
-    nodes[0] = flaps_[b].f;
-    nodes[1] = flaps_[b].g;
-  }
   void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
     const SpaceFlap& p = flaps_[b];
     const Quaternion& Q = p.unitInverse;
@@ -173,8 +160,6 @@ class SpaceCompatibility final : public ResidualSet {
     put(8, gk, gi, p.gk, p.gi, -1.0);
   }
 
- private:
-  const std::vector<SpaceFlap>& flaps_;
 };
 
 // Imaginary-preserving faces: Re(c_f conj(d_f)) = 0.
@@ -201,17 +186,11 @@ class SpaceImaginaryPreserving final : public ResidualSet {
 };
 
 // Exact MC: |D_f(q_k)|^2 - |Gamma|^2 |D_g(q_k)|^2 and |D_g(q_i)|^2 - |Gamma|^2 |D_f(q_i)|^2.
-class SpaceModulus final : public ResidualSet {
+class SpaceModulus final : public FlapResiduals<SpaceFlap> {
  public:
   SpaceModulus(const std::vector<SpaceFlap>& flaps, const std::vector<Quaternion>& gamma)
-      : flaps_(flaps), gamma_(gamma) {}
-  Index numBlocks() const override { return static_cast<Index>(flaps_.size()); }
+      : FlapResiduals(flaps), gamma_(gamma) {}
   int residualsPerBlock() const override { return 2; }
-  int nodesPerBlock() const override { return 2; }
-  void blockNodes(Index b, Index* nodes) const override {
-    nodes[0] = flaps_[b].f;
-    nodes[1] = flaps_[b].g;
-  }
   void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
     const SpaceFlap& p = flaps_[b];
     const double g2 = gamma_[b].squaredNorm();
@@ -233,7 +212,6 @@ class SpaceModulus final : public ResidualSet {
   }
 
  private:
-  const std::vector<SpaceFlap>& flaps_;
   const std::vector<Quaternion>& gamma_;
 };
 
@@ -514,38 +492,23 @@ class SpaceEngine final : public InterpolationEngine {
       initialFace(f, corners, isFree);
       free[f] = isFree;
     }
-    // Consistent signs first (breadth-first, as in the plane).
-    std::vector<std::vector<std::pair<Index, const Flap*>>> neighbours(F);
-    for (const Flap& flap : mesh_.interiorFlaps()) {
-      neighbours[flap.f].emplace_back(flap.g, &flap);
-      neighbours[flap.g].emplace_back(flap.f, &flap);
-    }
-    std::vector<char> seen(F, 0);
-    for (Index seed = 0; seed < F; ++seed) {
-      if (seen[seed]) continue;
-      seen[seed] = 1;
-      std::deque<Index> queue{seed};
-      while (!queue.empty()) {
-        const Index f = queue.front();
-        queue.pop_front();
-        for (const auto& [g, flap] : neighbours[f]) {
-          if (seen[g]) continue;
-          seen[g] = 1;
+    // Consistent signs first, as in the plane.
+    alignFaceSigns(
+        mesh_,
+        [&](Index g, Index f, const Flap& flap) {
           double agreement = 0.0;
-          for (Index v : {flap->i, flap->k}) {
+          for (Index v : {flap.i, flap.k}) {
             agreement += corners[cornerOf(mesh_, g, v)].base.coeffs().dot(
                 corners[cornerOf(mesh_, f, v)].base.coeffs());
           }
-          if (agreement < 0.0) {
-            for (Index c = 0; c < mesh_.faceDegree(g); ++c) {
-              FamilyCorner& corner = corners[mesh_.faces().offsets[g] + c];
-              corner.base = -corner.base;
-            }
+          return agreement;
+        },
+        [&](Index g) {
+          for (Index c = 0; c < mesh_.faceDegree(g); ++c) {
+            FamilyCorner& corner = corners[mesh_.faces().offsets[g] + c];
+            corner.base = -corner.base;
           }
-          queue.push_back(g);
-        }
-      }
-    }
+        });
     // AMAP over the family parameters (one angle per free face).
     std::vector<CornerPair> pairs;
     for (const Flap& flap : mesh_.interiorFlaps()) {

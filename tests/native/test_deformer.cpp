@@ -9,12 +9,8 @@
 namespace moebius {
 namespace {
 
-double maxDistance(const Positions& a, const Positions& b) {
-  return (a - b).rowwise().norm().maxCoeff();
-}
-double sizeOf(const Positions& p) {
-  return (p.colwise().maxCoeff() - p.colwise().minCoeff()).norm();
-}
+using testing::maxDistance;
+using testing::sizeOf;
 
 struct Scene {
   GeneratedMesh mesh;

@@ -18,39 +18,13 @@
 namespace moebius {
 namespace {
 
+using testing::mapped;
+using testing::maxDistance;
+using testing::planarMoebius;
+using testing::sizeOf;
+using testing::spaceMoebius;
+
 using detail::SpaceMobius;
-
-double maxDistance(const Positions& a, const Positions& b) {
-  return (a - b).rowwise().norm().maxCoeff();
-}
-double sizeOf(const Positions& p) {
-  return (p.colwise().maxCoeff() - p.colwise().minCoeff()).norm();
-}
-
-template <typename Map>
-Positions mapped(const Positions& p, Map f) {
-  Positions out(p.rows(), 3);
-  for (Index v = 0; v < p.rows(); ++v) out.row(v) = f(Vector3(p.row(v).transpose())).transpose();
-  return out;
-}
-
-Vector3 invert(const Vector3& p, const Vector3& centre, double radius) {
-  const Vector3 d = p - centre;
-  return centre + radius * radius * d / d.squaredNorm();
-}
-
-// Two inversions and a similarity: orientation-preserving.
-Vector3 spaceMoebius(const Vector3& p) {
-  const Vector3 once = invert(p, Vector3(2.1, 0.4, -0.3), 1.7);
-  const Vector3 twice = invert(once, Vector3(-0.5, 2.4, 0.9), 2.2);
-  return 0.8 * twice + Vector3(0.1, 0.2, -0.4);
-}
-
-Vector3 planarMoebius(const Vector3& p) {
-  const testing::MoebiusMap map{{0, 0}, {1, 0}, {0, 1}, {0.1, -0.05}, {1.2, 0.1}, {-0.1, 0.9}};
-  const Complex w = map({p.x(), p.y()});
-  return {w.real(), w.imag(), p.z()};
-}
 
 GeneratedMesh loadShared(const std::string& name) {
   const ObjMesh obj = readObj(testing::sharedMesh(name));

@@ -21,8 +21,8 @@ inline std::string sharedCase(const std::string& name) {
   return (sharedDir() / "cases" / name).string();
 }
 
-#define MOEBIUS_REQUIRE_SHARED()                                                          \
-  if (!::moebius::testing::haveShared())                                                  \
+#define MOEBIUS_REQUIRE_SHARED()         \
+  if (!::moebius::testing::haveShared()) \
   GTEST_SKIP() << "../shared not found (the meshes and cases live beside the project)"
 
 /// The Möbius map of the plane taking z1, z2, z3 to w1, w2, w3.
@@ -35,5 +35,36 @@ struct MoebiusMap {
     return (w1 * a - s * w3 * b) / (a - s * b);
   }
 };
+
+/// Largest distance between corresponding rows.
+inline double maxDistance(const Positions& a, const Positions& b) {
+  return (a - b).rowwise().norm().maxCoeff();
+}
+/// Bounding-box diagonal.
+inline double sizeOf(const Positions& p) {
+  return (p.colwise().maxCoeff() - p.colwise().minCoeff()).norm();
+}
+/// Applies f to every row.
+template <typename Map>
+Positions mapped(const Positions& p, Map f) {
+  Positions out(p.rows(), 3);
+  for (Index v = 0; v < p.rows(); ++v) out.row(v) = f(Vector3(p.row(v).transpose())).transpose();
+  return out;
+}
+inline Vector3 invert(const Vector3& p, const Vector3& centre, double radius) {
+  const Vector3 d = p - centre;
+  return centre + radius * radius * d / d.squaredNorm();
+}
+/// Two inversions and a similarity: an orientation-preserving Möbius map of space.
+inline Vector3 spaceMoebius(const Vector3& p) {
+  return 0.8 * invert(invert(p, Vector3(2.1, 0.4, -0.3), 1.7), Vector3(-0.5, 2.4, 0.9), 2.2) +
+         Vector3(0.1, 0.2, -0.4);
+}
+/// A Möbius map of the plane z = const.
+inline Vector3 planarMoebius(const Vector3& p) {
+  const MoebiusMap map{{0, 0}, {1, 0}, {0, 1}, {0.1, -0.05}, {1.2, 0.1}, {-0.1, 0.9}};
+  const Complex w = map({p.x(), p.y()});
+  return {w.real(), w.imag(), p.z()};
+}
 
 }  // namespace moebius::testing
