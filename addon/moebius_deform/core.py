@@ -536,6 +536,10 @@ DRAG_PREVIEW_ITERATIONS = 2
 """Solver iterations per mouse move while dragging (chord steps, AMAP preview)."""
 
 
+DRAG_WARM_SECONDS = 1.0
+"""Time budget of the solve for the target as it is when a drag starts."""
+
+
 def drag_handles(
     pins: Any, selected: Any, active_group: Any = None, prefer_selection: bool = True
 ) -> np.ndarray:
@@ -701,7 +705,8 @@ class DragSession:
         )
         # The drag starts from the solution for the targets as they are (AMAP; cheap when the
         # pins are still at rest), so that the first updates are previews of a settled shape.
-        warm = self.deformer.solve(exact=False)
+        # On a large mesh far from it the time budget hands over to the updates and `refine`.
+        warm = self.deformer.solve(exact=False, max_seconds=DRAG_WARM_SECONDS)
         self.dimension = warm.dimension
         self.total_iterations = warm.iterations
         self.last = DragStep(

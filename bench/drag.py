@@ -1,0 +1,140 @@
+"""Interactive drag benchmark of the Python API: moebius.Deformer follows a scripted drag.
+
+One handle moves in `--steps` small moves (one budgeted solve each with chord steps, as the
+Blender operator does per mouse move), then the release solve runs to convergence; prints the
+latency per update (median, p90, max, measured around the Python call), the release time, a
+cold moebius.deform with the same targets and the distance between the two (relative to the
+mesh size). Meshes: a 10k-face disc and a 10k-face sphere (moebius.generate), spot and beast
+from ../shared/meshes (skipped with a message when absent).
+
+    python3 bench/drag.py [--build build] [--shared ../shared] [--only disc,sphere,spot,beast]
+                          [--steps 60] [--iterations 1] [--mode amap|mc] [--no-chord]
+
+The package comes from --build (default $MOEBIUS_BUILD_DIR, else <repo>/build)/python.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+SCENES = ("disc", "sphere", "spot", "beast")
+
+
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _anchored(name, vertices, faces, direction):
+    """Anchors at the three lowest vertices along y, the handle the highest, moved by 15% of
+    the size (the scenes of bench_drag.cpp)."""
+    order = np.lexsort((np.arange(len(vertices)), vertices[:, 1]))
+    pins = np.append(order[:3], order[-1])
+    size = float(np.linalg.norm(np.ptp(vertices, axis=0)))
+    move = 0.15 * size * np.asarray(direction, dtype=float) / np.linalg.norm(direction)
+    return name, vertices, faces, pins, move
+
+
+def _scenes(moebius, shared: Path, only: list[str]):
+    for name in only:
+        if name == "disc":
+            vertices, faces = moebius.generate.disc(41)  # about 10k triangles
+            yield _anchored("disc_10k", vertices, faces, [1.0, 0.5, 0.0])
+        elif name == "sphere":
+            vertices, faces = moebius.generate.uv_sphere(50, 100)  # 10k triangles
+            yield _anchored("sphere_10k", vertices, faces, [1.0, 0.3, 0.5])
+        else:
+            path = shared / "meshes" / f"{name}.obj"
+            if not path.is_file():
+                print(f"{name}: skipped, {path} not found", flush=True)
+                continue
+            mesh = moebius.read_obj(str(path))
+            yield _anchored(name, mesh.vertices, mesh.faces, [1.0, 0.2, 0.4])
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--build", default=os.environ.get("MOEBIUS_BUILD_DIR", REPO / "build"))
+    parser.add_argument("--shared", default=REPO / ".." / "shared")
+    parser.add_argument("--only", default=",".join(SCENES))
+    parser.add_argument("--steps", type=int, default=60)
+    parser.add_argument("--iterations", type=int, default=1, help="per update")
+    parser.add_argument("--mode", choices=("amap", "mc"), default="amap")
+    parser.add_argument("--no-chord", action="store_true")
+    args = parser.parse_args()
+    only = [name for name in args.only.split(",") if name]
+    unknown = sorted(set(only) - set(SCENES))
+    if unknown:
+        parser.error(f"unknown scene {unknown[0]!r}: choose from {', '.join(SCENES)}")
+    if args.steps < 1 or args.iterations < 1:
+        parser.error("--steps and --iterations must be at least 1")
+
+    package = Path(args.build).resolve() / "python"
+    sys.path.insert(0, str(package))
+    try:
+        import moebius
+    except ImportError as exc:
+        print(f"drag.py: cannot import moebius from {package}: build first ({exc})")
+        return 2
+
+    chord = not args.no_chord
+    print(f"cpu: {_cpu()}")
+    print(
+        f"python {platform.python_version()}, moebius from {package}\n"
+        f"steps {args.steps}, {args.iterations} iteration(s) per update"
+        + (" (chord steps)" if chord else "")
+        + f", mode {args.mode}"
+        + (" (AMAP preview, exact on release)" if args.mode == "mc" else "")
+    )
+    header = (
+        f"{'mesh':<11} {'faces':>7} {'setup_s':>8} {'median_ms':>9} {'p90_ms':>8} "
+        f"{'max_ms':>8} {'native_ms':>9} {'release_s':>9} {'cold_s':>8} {'release-cold':>12}"
+    )
+    print(header, flush=True)
+    for name, vertices, faces, pins, move in _scenes(moebius, Path(args.shared), only):
+        start = time.perf_counter()
+        deformer = moebius.Deformer(vertices, faces, pins, mode=args.mode)
+        setup = time.perf_counter() - start
+        targets = vertices[pins].copy()
+        handle = targets[-1].copy()
+        latencies, native = [], []
+        for step in range(1, args.steps + 1):
+            targets[-1] = handle + move * (step / args.steps)
+            start = time.perf_counter()
+            preview = deformer.solve(targets, max_iters=args.iterations, exact=False, chord=chord)
+            latencies.append(1e3 * (time.perf_counter() - start))
+            native.append(1e3 * preview.seconds)
+        start = time.perf_counter()
+        released = deformer.solve(targets)
+        release = time.perf_counter() - start
+        start = time.perf_counter()
+        cold = moebius.deform(vertices, faces, pins, targets, mode=args.mode, check=False)
+        cold_seconds = time.perf_counter() - start
+        size = float(np.linalg.norm(np.ptp(cold.vertices, axis=0)))
+        distance = float(np.linalg.norm(released.vertices - cold.vertices, axis=1).max()) / size
+        note = "" if released.converged and cold.converged else "  (not converged)"
+        print(
+            f"{name:<11} {len(faces):>7} {setup:>8.3f} {np.median(latencies):>9.1f} "
+            f"{np.percentile(latencies, 90):>8.1f} {max(latencies):>8.1f} "
+            f"{np.median(native):>9.1f} {release:>9.3f} {cold_seconds:>8.3f} "
+            f"{distance:>12.2e}{note}",
+            flush=True,
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
