@@ -1,8 +1,8 @@
 // Planar deformation against the exact oracles of the implementation notes.
 #include <gtest/gtest.h>
 
-#include <cmath>
 #include <Eigen/Geometry>
+#include <cmath>
 #include <random>
 
 #include "../../native/src/deform_internal.h"
@@ -95,8 +95,8 @@ TEST(DeformPlanarTest, AnalyticJacobiansMatchFiniteDifferences) {
   roles.frozen.assign(mesh.numVertices(), 0);
   std::mt19937 random(3);
   std::uniform_real_distribution<double> jitter(-0.5, 0.5);
-  for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal,
-                          DeformMode::IntersectionAngle}) {
+  for (DeformMode mode :
+       {DeformMode::Amap, DeformMode::MetricConformal, DeformMode::IntersectionAngle}) {
     const LeastSquaresProblem problem = detail::makePlanarProblem(mesh, z, roles, mode, 0.3);
     Vector x(problem.layout.numVariables());
     for (Index i = 0; i < x.size(); ++i) x[i] = 1.0 + jitter(random);
@@ -123,8 +123,8 @@ TEST(DeformPlanarTest, SimilarityPinsGiveTheSimilarityInEveryMode) {
       pins.push_back({v, expected.row(v).transpose()});
     }
     const double size = mesh.boundingBoxDiagonal() * std::abs(scale);
-    for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal,
-                            DeformMode::IntersectionAngle}) {
+    for (DeformMode mode :
+         {DeformMode::Amap, DeformMode::MetricConformal, DeformMode::IntersectionAngle}) {
       const DeformResult result = deform(mesh, pins, withMode(mode));
       ASSERT_TRUE(result.converged) << named.name;
       EXPECT_EQ(result.dimension, Dimension::Planar);
@@ -140,12 +140,10 @@ TEST(DeformPlanarTest, WoodyMoebiusPinsGiveTheMoebiusMap) {
   const PolygonMesh mesh(obj.positions, obj.faces);
   const std::vector<Pin> pins = readPins(testing::sharedCase("woody_moebius.csv"));
   ASSERT_EQ(pins.size(), 4u);
-  const MoebiusMap map{planar(obj.positions, pins[0].vertex),
-                       planar(obj.positions, pins[1].vertex),
-                       planar(obj.positions, pins[2].vertex),
-                       {pins[0].target.x(), pins[0].target.y()},
-                       {pins[1].target.x(), pins[1].target.y()},
-                       {pins[2].target.x(), pins[2].target.y()}};
+  const MoebiusMap map{
+      planar(obj.positions, pins[0].vertex),    planar(obj.positions, pins[1].vertex),
+      planar(obj.positions, pins[2].vertex),    {pins[0].target.x(), pins[0].target.y()},
+      {pins[1].target.x(), pins[1].target.y()}, {pins[2].target.x(), pins[2].target.y()}};
   const Complex fourth = map(planar(obj.positions, pins[3].vertex));
   const double size = mesh.boundingBoxDiagonal();
   // The fourth pin confirms the file holds one Möbius map.
@@ -175,8 +173,8 @@ TEST(DeformPlanarTest, GeneratedMoebiusPinsGiveTheMoebiusMap) {
   ASSERT_TRUE(result.converged);
   double worst = 0.0;
   for (Index v = 0; v < mesh.numVertices(); ++v) {
-    worst = std::max(worst, std::abs(planar(result.positions, v) -
-                                     map(planar(generated.positions, v))));
+    worst = std::max(worst,
+                     std::abs(planar(result.positions, v) - map(planar(generated.positions, v))));
   }
   EXPECT_LT(worst, 1e-8 * mesh.boundingBoxDiagonal());
 }
@@ -245,8 +243,8 @@ TEST(DeformPlanarTest, MixedPolygonsMoveOneMoebiusMapPerFace) {
   // A strip of a triangle, a quad, a pentagon and a hexagon sharing edges.
   Positions positions(11, 3);
   positions << 0, 0, 0, 1, 0, 0, 0.5, 1, 0,  //
-      2, 0.1, 0, 1.6, 1.1, 0,                 //
-      3, 0, 0, 3.3, 0.8, 0, 2.6, 1.4, 0,      //
+      2, 0.1, 0, 1.6, 1.1, 0,                //
+      3, 0, 0, 3.3, 0.8, 0, 2.6, 1.4, 0,     //
       4.2, 0.2, 0, 4.4, 1.2, 0, 3.6, 1.9, 0;
   PolygonList faces;
   faces.add({0, 1, 2});
@@ -254,8 +252,7 @@ TEST(DeformPlanarTest, MixedPolygonsMoveOneMoebiusMapPerFace) {
   faces.add({3, 5, 6, 7, 4});
   faces.add({5, 8, 9, 10, 7, 6});
   const PolygonMesh mesh(positions, faces);
-  std::vector<Pin> pins{{0, Vector3(0, 0, 0)}, {2, Vector3(0.5, 1, 0)},
-                        {9, Vector3(4.9, 1.6, 0)}};
+  std::vector<Pin> pins{{0, Vector3(0, 0, 0)}, {2, Vector3(0.5, 1, 0)}, {9, Vector3(4.9, 1.6, 0)}};
   const DeformResult result = deform(mesh, pins);
   ASSERT_TRUE(result.converged);
   const DeformationMeasures measures = measureDeformation(mesh, result.positions);
@@ -273,7 +270,8 @@ TEST(DeformPlanarTest, UnpinnedComponentStaysAndSinglePinTranslates) {
     positions.block(copy * n, 0, n, 1).array() += 2.0 * copy;
     for (Index f = 0; f < a.faces.size(); ++f) {
       std::vector<Index> polygon;
-      for (Index c = 0; c < a.faces.degree(f); ++c) polygon.push_back(a.faces.vertex(f, c) + copy * n);
+      for (Index c = 0; c < a.faces.degree(f); ++c)
+        polygon.push_back(a.faces.vertex(f, c) + copy * n);
       faces.add(polygon);
     }
   }

@@ -225,12 +225,14 @@ TEST(SolverTest, JacobianCheckerFindsAWrongJacobian) {
   layout.addNodes(1, 1);
   Vector x = Vector::Constant(1, 1.5);
   EXPECT_NEAR(jacobianError(Wrong(), layout, x), 1.5, 1e-6);
-  EXPECT_LT(jacobianError(CircleConstraint(), [] {
-              VariableLayout l;
-              l.addNodes(2, 1);
-              return l;
-            }(),
-                          Vector::Constant(2, 0.7)),
+  EXPECT_LT(jacobianError(
+                CircleConstraint(),
+                [] {
+                  VariableLayout l;
+                  l.addNodes(2, 1);
+                  return l;
+                }(),
+                Vector::Constant(2, 0.7)),
             1e-8);
 }
 
