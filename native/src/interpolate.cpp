@@ -63,7 +63,10 @@ std::array<Index, 4> chooseAnchors(const PolygonMesh& mesh, Index component,
   for (Index v = 0; v < mesh.numVertices(); ++v) {
     if (mesh.vertexComponent(v) == component) vertices.push_back(v);
   }
-  auto moved = [&](Index v) { return (to[v] - from[v]).norm(); };
+  // Scores are compared at 1e-9 of the (normalised, unit) size, ties going to the lower index, so
+  // round-off (a scaled copy of the input, say) cannot pick other anchors.
+  auto quantised = [](double value) { return static_cast<double>(std::llround(value * 1e9)); };
+  auto moved = [&](Index v) { return quantised((to[v] - from[v]).norm()); };
   std::sort(vertices.begin(), vertices.end(), [&](Index a, Index b) {
     return moved(a) < moved(b) || (moved(a) == moved(b) && a < b);
   });
@@ -76,7 +79,7 @@ std::array<Index, 4> chooseAnchors(const PolygonMesh& mesh, Index component,
     for (size_t n = 0; n < count; ++n) {
       const Index v = vertices[n];
       if (std::find(anchors.begin(), anchors.end(), v) != anchors.end()) continue;
-      const double s = score(from[v]);
+      const double s = quantised(score(from[v]));
       if (s > top) {
         top = s;
         chosen = v;

@@ -530,6 +530,33 @@ TEST(InterpolateSpaceTest, SpotMoebiusPairStaysMoebius) {
   }
 }
 
+TEST(InterpolateTest, ResultsFollowAGlobalScaleOfBothPoses) {
+  // No absolute epsilon anywhere: the same pair scaled by 1e-6 and 1e6 gives the scaled result.
+  for (bool planar : {true, false}) {
+    const GeneratedMesh m = planar ? disc(5) : uvSphere(8, 12);
+    const PolygonMesh mesh(m.positions, m.faces);
+    const Index V = m.positions.rows();
+    const Vector3 shift = planar ? Vector3(0.3, 0.2, 0.0) : Vector3(0.3, 0.1, 0.4);
+    const std::vector<Pin> pins{{0, m.positions.row(0).transpose()},
+                                {V / 2, m.positions.row(V / 2).transpose()},
+                                {V - 1, m.positions.row(V - 1).transpose() + shift}};
+    const Positions target = deformed(mesh, pins, DeformMode::Amap);
+    Interpolator reference(mesh, target);
+    const InterpolationResult expected = reference.at(0.6);
+    ASSERT_TRUE(expected.converged);
+    for (double scale : {1e-6, 1e6}) {
+      const Positions rest = m.positions * scale;
+      const PolygonMesh scaled(rest, m.faces);
+      Interpolator interpolator(scaled, Positions(target * scale));
+      const InterpolationResult r = interpolator.at(0.6);
+      ASSERT_TRUE(r.converged) << scale;
+      EXPECT_LT(maxDistance(Positions(r.positions / scale), expected.positions),
+                1e-8 * sizeOf(expected.positions))
+          << planar << " " << scale;
+    }
+  }
+}
+
 TEST(InterpolateSpaceTest, BadPairsGetTheirErrors) {
   const GeneratedMesh band = circularQuadBand(3, 10);
   const PolygonMesh mesh(band.positions, band.faces);
