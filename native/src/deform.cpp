@@ -202,7 +202,6 @@ struct Deformer::Impl {
   detail::VertexRoles roles;
   std::vector<Index> componentPins;
   std::unique_ptr<detail::SolveSession> session;
-  bool solved = false;
 
   explicit Impl(const PolygonMesh& m) : mesh(m) {}
 
@@ -479,7 +478,6 @@ DeformResult Deformer::solve(const SolveBudget& budget) {
   result.rmsSoftPinError =
       softCount ? std::sqrt(softSquares / static_cast<double>(softCount)) : 0.0;
   result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-  d.solved = true;
   return result;
 }
 

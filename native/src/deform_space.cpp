@@ -3,28 +3,13 @@
 
 #include "deform_internal.h"
 #include "moebius/algebra.h"
+#include "residual_blocks.h"
 
 namespace moebius::detail {
 namespace {
 
-inline Quaternion quaternionAt(const Vector& x, Index offset) {
-  return {x[offset], x[offset + 1], x[offset + 2], x[offset + 3]};
-}
 inline Vector3 pointAt(const Vector& x, Index offset) {
   return {x[offset], x[offset + 1], x[offset + 2]};
-}
-inline void putQuaternion(double* residual, const Quaternion& q) {
-  residual[0] = q.r();
-  residual[1] = q.x();
-  residual[2] = q.y();
-  residual[3] = q.z();
-}
-// Writes a rows x cols block into a row-major Jacobian with K columns.
-template <typename Block>
-inline void putBlock(double* jacobian, int K, int column, const Block& block) {
-  for (int r = 0; r < block.rows(); ++r) {
-    for (int c = 0; c < block.cols(); ++c) jacobian[r * K + column + c] = block(r, c);
-  }
 }
 // d(0, w) / dw: the 4x3 embedding of a 3D vector as an imaginary quaternion.
 inline Eigen::Matrix<double, 4, 3> imaginaryEmbedding() {
@@ -79,10 +64,10 @@ class EdgeMapResiduals final : public ResidualSet {
     const Vector3 w = pointAt(x, n_.wOffset(m.k)) - pointAt(x, n_.wOffset(m.i));
     putQuaternion(residual, (A.conj() * qik * B - Quaternion::imaginary(w)) * scale);
     if (!jacobian) return;
-    putBlock(jacobian, 14, 0, (qik * B).rightMatrix() * conjugationMatrix() * scale);
-    putBlock(jacobian, 14, 4, (A.conj() * qik).leftMatrix() * scale);
-    putBlock(jacobian, 14, 8, imaginaryEmbedding() * scale);
-    putBlock(jacobian, 14, 11, -imaginaryEmbedding() * scale);
+    putBlock(jacobian, 14, 0, 0, (qik * B).rightMatrix() * conjugationMatrix() * scale);
+    putBlock(jacobian, 14, 0, 4, (A.conj() * qik).leftMatrix() * scale);
+    putBlock(jacobian, 14, 0, 8, imaginaryEmbedding() * scale);
+    putBlock(jacobian, 14, 0, 11, -imaginaryEmbedding() * scale);
   }
 
  private:
@@ -110,8 +95,8 @@ class ReciprocalDifferences final : public ResidualSet {
     const Quaternion B = quaternionAt(x, n_.reciprocalOffset(pairs_[b].second));
     putQuaternion(residual, (B - A) * weight_);
     if (!jacobian) return;
-    putBlock(jacobian, 8, 0, -weight_ * Eigen::Matrix4d::Identity());
-    putBlock(jacobian, 8, 4, weight_ * Eigen::Matrix4d::Identity());
+    putBlock(jacobian, 8, 0, 0, -weight_ * Eigen::Matrix4d::Identity());
+    putBlock(jacobian, 8, 0, 4, weight_ * Eigen::Matrix4d::Identity());
   }
 
  private:
@@ -177,12 +162,12 @@ class SpaceDeviationConstraints final : public ResidualSet {
     const Quaternion e = quaternionAt(x, n_.eOffset(b));
     putQuaternion(residual, (A.conj() * qik * B - e * W) * scale);
     if (!jacobian) return;
-    putBlock(jacobian, 18, 0, (qik * B).rightMatrix() * conjugationMatrix() * scale);
-    putBlock(jacobian, 18, 4, (A.conj() * qik).leftMatrix() * scale);
+    putBlock(jacobian, 18, 0, 0, (qik * B).rightMatrix() * conjugationMatrix() * scale);
+    putBlock(jacobian, 18, 0, 4, (A.conj() * qik).leftMatrix() * scale);
     const Eigen::Matrix<double, 4, 3> dw = e.leftMatrix() * imaginaryEmbedding() * scale;
-    putBlock(jacobian, 18, 8, dw);
-    putBlock(jacobian, 18, 11, -dw);
-    putBlock(jacobian, 18, 14, -W.rightMatrix() * scale);
+    putBlock(jacobian, 18, 0, 8, dw);
+    putBlock(jacobian, 18, 0, 11, -dw);
+    putBlock(jacobian, 18, 0, 14, -W.rightMatrix() * scale);
   }
 
  private:

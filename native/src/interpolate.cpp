@@ -17,7 +17,7 @@
 namespace moebius {
 namespace detail {
 
-EdgeIntegrator::EdgeIntegrator(const PolygonMesh& mesh, int /*dimension*/) : mesh_(mesh) {
+EdgeIntegrator::EdgeIntegrator(const PolygonMesh& mesh) : mesh_(mesh) {
   const Index V = mesh.numVertices();
   std::vector<Eigen::Triplet<double>> entries;
   for (Index e = 0; e < mesh.numEdges(); ++e) {
@@ -257,6 +257,32 @@ GaussNewtonOptions leastSquaresOptions(int maxIterations) {
   gn.energyTolerance = 1e-14;
   gn.stepTolerance = 1e-12;
   return gn;
+}
+
+GaussNewtonOptions reconstructionOptions(const InterpolationOptions& options) {
+  GaussNewtonOptions gn;
+  gn.maxIterations = options.maxIterations;
+  gn.constraintTolerance = options.tolerance;
+  gn.alphaDecay = 0.1;
+  return gn;
+}
+
+std::vector<std::vector<Index>> componentVertexLists(const PolygonMesh& mesh) {
+  std::vector<std::vector<Index>> lists(mesh.numComponents());
+  for (Index v = 0; v < mesh.numVertices(); ++v) {
+    if (mesh.vertexComponent(v) >= 0) lists[mesh.vertexComponent(v)].push_back(v);
+  }
+  return lists;
+}
+
+void checkBranch(const Flap& flap, double angle) {
+  if (angle > M_PI - kBranchMargin) {
+    throw IncompatibleMeshesError(
+        describeFlap(flap) +
+        ": its Möbius error is within 0.1 rad of -1 (the corner reciprocals of the two faces "
+        "disagree in sign), so Gamma^t has no continuous branch; the poses are too far apart "
+        "or a face turns inside out");
+  }
 }
 
 std::string describeFlap(const Flap& flap) {

@@ -16,7 +16,7 @@ namespace moebius::detail {
 /// factorised once per mesh.
 class EdgeIntegrator {
  public:
-  EdgeIntegrator(const PolygonMesh& mesh, int dimension);
+  explicit EdgeIntegrator(const PolygonMesh& mesh);
   /// `edges`: #E by dimension vectors, edge e oriented as mesh.extendedEdges()[e]. Returns #V by
   /// dimension positions (unreferenced vertices at 0).
   Eigen::MatrixXd integrate(const Eigen::MatrixXd& edges) const;
@@ -66,8 +66,18 @@ std::vector<PeriodCycle> periodCycles(const PolygonMesh& mesh);
 /// One face per component whose Möbius coefficients stay (c, d) = (0, 1) (the gauge).
 std::vector<Index> gaugeFaces(const PolygonMesh& mesh);
 
-/// Energy-weight factor per iteration of the reconstruction solves.
-constexpr double kReconstructionDecay = 0.1;
+/// Options of the constrained reconstruction solves. The prescription is a soft target: what
+/// matters is the projection onto the constraints, so the energy weight falls by 10 per
+/// iteration, faster than the deformation's halving (same shapes to 3 digits in
+/// bench/RESULTS.md, half the iterations).
+GaussNewtonOptions reconstructionOptions(const InterpolationOptions& options);
+
+/// Per component its vertices.
+std::vector<std::vector<Index>> componentVertexLists(const PolygonMesh& mesh);
+
+/// Throws IncompatibleMeshesError when a Möbius error's angle from 1 is within kBranchMargin of
+/// pi, where the principal branch of Gamma^t would jump.
+void checkBranch(const Flap& flap, double angle);
 
 /// Options of an unconstrained (energy only) Gauss-Newton solve with a constant weight.
 GaussNewtonOptions leastSquaresOptions(int maxIterations);

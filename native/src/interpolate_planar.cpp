@@ -94,7 +94,6 @@ class PlanarCompatibility final : public FlapResiduals<PlanarFlap> {
       }
     }
   }
-
 };
 
 // Exact MC: |D_f(z_k)|^2 - |Gamma|^2 |D_g(z_k)|^2 = 0 and |D_g(z_i)|^2 - |Gamma|^2 |D_f(z_i)|^2 =
@@ -171,7 +170,7 @@ class PlanarEngine final : public InterpolationEngine {
  public:
   PlanarEngine(const PolygonMesh& mesh, std::vector<Complex> z, std::vector<Complex> w,
                const InterpolationOptions& options)
-      : mesh_(mesh), z_(std::move(z)), w_(std::move(w)), options_(options), integrator_(mesh, 2) {
+      : mesh_(mesh), z_(std::move(z)), w_(std::move(w)), options_(options), integrator_(mesh) {
     extract();
     buildProblems();
     fitGlobal();
@@ -266,9 +265,7 @@ class PlanarEngine final : public InterpolationEngine {
       }
       maps[f] = *map;
     }
-    auto corner = [&](Index f, Index v) {
-      return 1.0 / (maps[f](1, 0) * z_[v] + maps[f](1, 1));
-    };
+    auto corner = [&](Index f, Index v) { return 1.0 / (maps[f](1, 0) * z_[v] + maps[f](1, 1)); };
     alignFaceSigns(
         mesh_,
         [&](Index g, Index f, const Flap& flap) {
@@ -279,13 +276,7 @@ class PlanarEngine final : public InterpolationEngine {
         [&](Index g) { maps[g] = -maps[g]; });
     for (const Flap& flap : mesh_.interiorFlaps()) {
       const Complex gamma = corner(flap.g, flap.k) / corner(flap.f, flap.k);
-      if (std::abs(std::arg(gamma)) > M_PI - kBranchMargin) {
-        throw IncompatibleMeshesError(
-            describeFlap(flap) +
-            ": its Möbius error is within 0.1 rad of -1 (the corner reciprocals of the two faces "
-            "disagree in sign), so Gamma^t has no continuous branch; the poses are too far apart "
-            "or a face turns inside out");
-      }
+      checkBranch(flap, std::abs(std::arg(gamma)));
       gamma_.push_back(gamma);
       flaps_.push_back({flap.f, flap.g, z_[flap.i], z_[flap.k]});
     }
@@ -309,14 +300,7 @@ class PlanarEngine final : public InterpolationEngine {
       full_.constraints.push_back(std::make_unique<PlanarModulus>(flaps_, gammaT_));
     }
     leastSquares_ = std::make_unique<ConstrainedGaussNewton>(prescription_, leastSquaresOptions(3));
-    GaussNewtonOptions gn;
-    gn.maxIterations = options_.maxIterations;
-    gn.constraintTolerance = options_.tolerance;
-    // The prescription is a soft target: what matters is the projection onto the constraints,
-    // so the energy weight falls faster than the deformation's halving (same shapes to 3
-    // digits in bench/RESULTS.md, half the iterations).
-    gn.alphaDecay = kReconstructionDecay;
-    constrained_ = std::make_unique<ConstrainedGaussNewton>(full_, gn);
+    constrained_ = std::make_unique<ConstrainedGaussNewton>(full_, reconstructionOptions(options_));
   }
 
   // The global map M0 -> M1 of every component from three anchors, as a logarithm.
@@ -326,10 +310,7 @@ class PlanarEngine final : public InterpolationEngine {
       from[v] = Vector3(z_[v].real(), z_[v].imag(), 0.0);
       to[v] = Vector3(w_[v].real(), w_[v].imag(), 0.0);
     }
-    componentVertices_.assign(mesh_.numComponents(), {});
-    for (Index v = 0; v < mesh_.numVertices(); ++v) {
-      if (mesh_.vertexComponent(v) >= 0) componentVertices_[mesh_.vertexComponent(v)].push_back(v);
-    }
+    componentVertices_ = componentVertexLists(mesh_);
     for (Index c = 0; c < mesh_.numComponents(); ++c) {
       const std::array<Index, 4> a = chooseAnchors(mesh_, c, from, to);
       const std::array<Index, 3> anchor{a[0], a[1], a[2]};

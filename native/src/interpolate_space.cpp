@@ -7,25 +7,10 @@
 #include "interpolate_internal.h"
 #include "mobius_maps.h"
 #include "moebius/algebra.h"
+#include "residual_blocks.h"
 
 namespace moebius::detail {
 namespace {
-
-inline Quaternion quaternionAt(const Vector& x, Index offset) {
-  return {x[offset], x[offset + 1], x[offset + 2], x[offset + 3]};
-}
-inline void putQuaternion(double* residual, const Quaternion& q) {
-  residual[0] = q.r();
-  residual[1] = q.x();
-  residual[2] = q.y();
-  residual[3] = q.z();
-}
-template <typename Block>
-inline void putBlock(double* jacobian, int K, int row, int column, const Block& block) {
-  for (int r = 0; r < block.rows(); ++r) {
-    for (int c = 0; c < block.cols(); ++c) jacobian[(row + r) * K + column + c] = block(r, c);
-  }
-}
 
 // ---- Extraction: per face the family m_f o R_f(theta) of maps taking it to its image ----
 
@@ -159,7 +144,6 @@ class SpaceCompatibility final : public FlapResiduals<SpaceFlap> {
     put(0, fk, fi, p.fk, p.fi, 1.0);
     put(8, gk, gi, p.gk, p.gi, -1.0);
   }
-
 };
 
 // Imaginary-preserving faces: Re(c_f conj(d_f)) = 0.
@@ -298,7 +282,7 @@ class SpaceEngine final : public InterpolationEngine {
  public:
   SpaceEngine(const PolygonMesh& mesh, std::vector<Vector3> q, std::vector<Vector3> w,
               const InterpolationOptions& options)
-      : mesh_(mesh), q_(std::move(q)), w_(std::move(w)), options_(options), integrator_(mesh, 3) {
+      : mesh_(mesh), q_(std::move(q)), w_(std::move(w)), options_(options), integrator_(mesh) {
     extract();
     buildProblems();
     fitGlobal();
@@ -531,13 +515,7 @@ class SpaceEngine final : public InterpolationEngine {
       const Quaternion Xfk = corners[cornerOf(mesh_, flap.f, flap.k)].at(theta[flap.f]);
       const Quaternion Xgk = corners[cornerOf(mesh_, flap.g, flap.k)].at(theta[flap.g]);
       const Quaternion gamma = Xgk * Xfk.inverse();
-      if (quaternionAngle(gamma) > M_PI - kBranchMargin) {
-        throw IncompatibleMeshesError(
-            describeFlap(flap) +
-            ": its Möbius error is within 0.1 rad of -1 (the corner reciprocals of the two faces "
-            "disagree in sign), so Gamma^t has no continuous branch; the poses are too far apart "
-            "or a face turns inside out");
-      }
+      checkBranch(flap, quaternionAngle(gamma));
       gamma_.push_back(gamma);
       const Quaternion qik = Quaternion::imaginary(q_[flap.k] - q_[flap.i]);
       flaps_.push_back({flap.f, flap.g, frames_.local(flap.f, q_[flap.i]),
@@ -575,14 +553,7 @@ class SpaceEngine final : public InterpolationEngine {
       full_.constraints.push_back(std::make_unique<SpaceModulus>(flaps_, gammaT_));
     }
     leastSquares_ = std::make_unique<ConstrainedGaussNewton>(prescription_, leastSquaresOptions(3));
-    GaussNewtonOptions gn;
-    gn.maxIterations = options_.maxIterations;
-    gn.constraintTolerance = options_.tolerance;
-    // The prescription is a soft target: what matters is the projection onto the constraints,
-    // so the energy weight falls faster than the deformation's halving (same shapes to 3
-    // digits in bench/RESULTS.md, half the iterations).
-    gn.alphaDecay = kReconstructionDecay;
-    constrained_ = std::make_unique<ConstrainedGaussNewton>(full_, gn);
+    constrained_ = std::make_unique<ConstrainedGaussNewton>(full_, reconstructionOptions(options_));
   }
 
   // Sphere construction from four anchors; concyclic anchors use a virtual fourth point above
@@ -603,10 +574,7 @@ class SpaceEngine final : public InterpolationEngine {
   }
 
   void fitGlobal() {
-    componentVertices_.assign(mesh_.numComponents(), {});
-    for (Index v = 0; v < mesh_.numVertices(); ++v) {
-      if (mesh_.vertexComponent(v) >= 0) componentVertices_[mesh_.vertexComponent(v)].push_back(v);
-    }
+    componentVertices_ = componentVertexLists(mesh_);
     for (Index c = 0; c < mesh_.numComponents(); ++c) {
       std::array<Index, 4> anchor = chooseAnchors(mesh_, c, q_, w_);
       bool virtualFourth = anchor[3] < 0;
