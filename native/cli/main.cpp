@@ -643,6 +643,27 @@ long long countSoftPins(const std::vector<moebius::Pin>& pins) {
                        [](const moebius::Pin& pin) { return !pin.hard(); });
 }
 
+// The fields deform and project reports share: mesh size, pins and the solve's outcome.
+void addSolveFields(JsonObject& report, const moebius::PolygonMesh& mesh,
+                    const std::vector<moebius::Pin>& pins, const moebius::DeformResult& result,
+                    const moebius::DeformOptions& options) {
+  report.integer("vertices", mesh.numVertices())
+      .integer("faces", mesh.numFaces())
+      .integer("pin_count", static_cast<long long>(pins.size()))
+      .integer("soft_pin_count", countSoftPins(pins))
+      .boolean("converged", result.converged)
+      .boolean("cancelled", result.cancelled)
+      .integer("iterations", result.iterations)
+      .number("seconds", result.seconds)
+      .number("energy", result.energy)
+      .number("max_constraint_error", result.maxConstraintError)
+      .number("max_pin_error", result.maxPinError)
+      .number("max_soft_pin_error", result.maxSoftPinError)
+      .number("rms_soft_pin_error", result.rmsSoftPinError)
+      .number("tolerance", options.tolerance)
+      .integer("max_iterations", options.maxIterations);
+}
+
 std::string deformReport(const DeformRequest& request, const moebius::PolygonMesh& mesh,
                          const std::vector<moebius::Pin>& pins,
                          const moebius::DeformResult& result) {
@@ -659,23 +680,10 @@ std::string deformReport(const DeformRequest& request, const moebius::PolygonMes
       .raw("system", space ? jsonString(systemName(result.system)) : "null")
       // null: the whole mesh may move.
       .raw("region_rings", options.regionRings < 0 ? "null" : std::to_string(options.regionRings))
-      .raw("region", request.regionPath.empty() ? "null" : jsonString(request.regionPath))
-      .integer("vertices", mesh.numVertices())
-      .integer("faces", mesh.numFaces())
-      .integer("pin_count", static_cast<long long>(pins.size()))
-      .integer("soft_pin_count", countSoftPins(pins))
-      .boolean("converged", result.converged)
-      .boolean("cancelled", result.cancelled)
-      .integer("iterations", result.iterations)
-      .number("seconds", result.seconds)
-      .number("energy", result.energy)
-      .number("max_constraint_error", result.maxConstraintError)
-      .number("max_pin_error", result.maxPinError)
-      .number("max_soft_pin_error", result.maxSoftPinError)
-      .number("rms_soft_pin_error", result.rmsSoftPinError)
-      .number("tolerance", options.tolerance)
-      .integer("max_iterations", options.maxIterations)
-      // null: the library picked its default for the dimension.
+      .raw("region", request.regionPath.empty() ? "null" : jsonString(request.regionPath));
+  addSolveFields(report, mesh, pins, result, options);
+  // null: the library picked its default for the dimension.
+  report
       .raw("alpha_inversion",
            options.alphaInversion < 0.0 ? "null" : jsonNumber(options.alphaInversion))
       .raw("history", jsonHistory(result));
@@ -813,23 +821,10 @@ std::string projectReport(const ProjectRequest& request, const moebius::PolygonM
       .string("mode", modeName(options.mode))
       .string("dimension", space ? "3d" : "2d")
       .raw("system", space ? jsonString(systemName(result.system)) : "null")
-      .number("weight", request.weight)
-      .integer("vertices", mesh.numVertices())
-      .integer("faces", mesh.numFaces())
-      .integer("pin_count", static_cast<long long>(pins.size()))
-      .integer("soft_pin_count", countSoftPins(pins))
-      .boolean("converged", result.converged)
-      .boolean("cancelled", result.cancelled)
-      .integer("iterations", result.iterations)
-      .number("seconds", result.seconds)
-      .number("energy", result.energy)
-      .number("max_constraint_error", result.maxConstraintError)
-      .number("max_pin_error", result.maxPinError)
-      .number("max_soft_pin_error", result.maxSoftPinError)
-      .number("rms_soft_pin_error", result.rmsSoftPinError)
-      .number("tolerance", options.tolerance)
-      .integer("max_iterations", options.maxIterations)
-      // null: the library's default for a projection (0).
+      .number("weight", request.weight);
+  addSolveFields(report, mesh, pins, result, options);
+  // null: the library's default for a projection (0).
+  report
       .raw("alpha_inversion",
            options.alphaInversion < 0.0 ? "null" : jsonNumber(options.alphaInversion))
       .raw("history", jsonHistory(result));
