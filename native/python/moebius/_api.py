@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import numbers
 import os
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -24,15 +23,22 @@ from ._validate import (
     as_faces,
     as_finite_positions,
     as_int,
-    as_mode,
+    as_path,
     as_pin_indices,
+    as_pin_targets,
     as_pin_weights,
     as_pins,
-    as_positions,
+    as_pose_pair,
+    as_progress,
     as_real,
-    as_region,
-    as_system,
+    as_region_options,
+    as_solve_options,
+    as_texcoords,
+    as_text,
     as_time,
+    as_times,
+    check_face_indices,
+    check_pins_in_range,
     faces_from_flat,
 )
 
@@ -51,7 +57,7 @@ class Mesh:
     """
 
     def __init__(self, vertices: Any, faces: Any) -> None:
-        positions = as_positions(vertices, "vertices")
+        positions = as_finite_positions(vertices, "vertices")
         indices, offsets = as_faces(faces)
         self._native = _native.Mesh(positions, indices, offsets)
 
@@ -247,44 +253,32 @@ def deform(
         ConvergenceError: not converged (check=True); the result is in `.result`.
         CancelledError: the callback cancelled (check=True); the result is in `.result`.
     """
-    positions = as_positions(vertices, "vertices")
+    positions = as_finite_positions(vertices, "vertices")
     indices, offsets = as_faces(faces)
     pin_array, target_array = as_pins(pins, targets)
     weight_array = as_pin_weights(pin_weights, pin_array)
-    mode = as_mode(mode)
-    dimension = as_dim(dim)
-    alpha = -1.0 if alpha_inv is None else as_real(alpha_inv, "alpha_inv")
-    iterations = as_int(max_iters, "max_iters")
-    tol = as_real(tolerance, "tolerance", strict=True)
-    space_system = as_system(system)
-    rings = -1 if region_rings is None else as_int(region_rings, "region_rings", minimum=0)
-    region_array = as_region(region, rings)
-    _check_progress(progress)
+    options = as_solve_options(mode, dim, alpha_inv, max_iters, tolerance, system)
+    rings, region_array = as_region_options(region_rings, region)
+    callback = as_progress(progress)
+    checked = as_bool(check, "check")
 
     mesh = _native.Mesh(positions, indices, offsets)
     raw = _native.deform(
         mesh,
         pin_array,
         target_array,
-        mode,
-        dimension,
-        alpha,
-        iterations,
-        tol,
-        progress,
-        system=space_system,
+        options.mode,
+        options.dimension,
+        options.alpha_inv,
+        options.max_iters,
+        options.tolerance,
+        callback,
+        system=options.system,
         region_rings=rings,
         region=region_array,
         pin_weights=weight_array,
     )
-    return _checked(DeformResult(mode=mode, **raw), tol, check)
-
-
-def _check_progress(progress: Any) -> None:
-    if progress is not None and not callable(progress):
-        raise InvalidArgumentError(
-            f"progress must be callable or None, got {type(progress).__name__}"
-        )
+    return _checked(DeformResult(mode=options.mode, **raw), options.tolerance, checked)
 
 
 def _checked(result: DeformResult, tolerance: float, check: bool) -> DeformResult:
@@ -350,7 +344,7 @@ def project(
         InvalidPinsError, InvalidArgumentError: bad pins, weights or options.
         UnsupportedError, ConvergenceError, CancelledError: as for `deform`.
     """
-    rest, shape = _pose_pair(rest_vertices, shape_vertices, "rest_vertices", "shape_vertices")
+    rest, shape = as_pose_pair(rest_vertices, shape_vertices, "rest_vertices", "shape_vertices")
     indices, offsets = as_faces(faces)
     if pins is None:
         if targets is not None:
@@ -359,13 +353,9 @@ def project(
     pin_array, target_array = _pins_with_targets(pins, targets, shape)
     weight_array = as_pin_weights(pin_weights, pin_array)
     pull = as_real(weight, "weight", strict=True)
-    mode = as_mode(mode)
-    dimension = as_dim(dim)
-    alpha = -1.0 if alpha_inv is None else as_real(alpha_inv, "alpha_inv")
-    iterations = as_int(max_iters, "max_iters")
-    tol = as_real(tolerance, "tolerance", strict=True)
-    space_system = as_system(system)
-    _check_progress(progress)
+    options = as_solve_options(mode, dim, alpha_inv, max_iters, tolerance, system)
+    callback = as_progress(progress)
+    checked = as_bool(check, "check")
 
     mesh = _native.Mesh(rest, indices, offsets)
     raw = _native.project(
@@ -375,15 +365,15 @@ def project(
         target_array,
         weight_array,
         pull,
-        mode,
-        dimension,
-        alpha,
-        iterations,
-        tol,
-        progress,
-        space_system,
+        options.mode,
+        options.dimension,
+        options.alpha_inv,
+        options.max_iters,
+        options.tolerance,
+        callback,
+        options.system,
     )
-    return _checked(DeformResult(mode=mode, **raw), tol, check)
+    return _checked(DeformResult(mode=options.mode, **raw), options.tolerance, checked)
 
 
 def _pins_with_targets(
@@ -394,13 +384,7 @@ def _pins_with_targets(
         return as_pins(pins, targets)
     # The indices must be usable before the library checks them.
     pin_array = as_pin_indices(pins)
-    outside = np.flatnonzero((pin_array < 0) | (pin_array >= positions.shape[0]))
-    if outside.size:
-        first = int(outside[0])
-        raise InvalidPinsError(
-            f"pin {first}: vertex {int(pin_array[first])} is out of range (the mesh has "
-            f"{positions.shape[0]} vertices)"
-        )
+    check_pins_in_range(pin_array, positions.shape[0])
     return pin_array, np.ascontiguousarray(positions[pin_array])
 
 
@@ -443,18 +427,14 @@ class Deformer:
         region_rings: int | None = None,
         region: Any = None,
     ) -> None:
-        positions = as_positions(vertices, "vertices")
+        positions = as_finite_positions(vertices, "vertices")
         indices, offsets = as_faces(faces)
         pin_array, target_array = _pins_with_targets(pins, targets, positions)
         weight_array = as_pin_weights(pin_weights, pin_array)
-        self._mode = as_mode(mode)
-        dimension = as_dim(dim)
-        alpha = -1.0 if alpha_inv is None else as_real(alpha_inv, "alpha_inv")
-        iterations = as_int(max_iters, "max_iters")
-        self._tolerance = as_real(tolerance, "tolerance", strict=True)
-        space_system = as_system(system)
-        rings = -1 if region_rings is None else as_int(region_rings, "region_rings", minimum=0)
-        region_array = as_region(region, rings)
+        options = as_solve_options(mode, dim, alpha_inv, max_iters, tolerance, system)
+        rings, region_array = as_region_options(region_rings, region)
+        self._mode = options.mode
+        self._tolerance = options.tolerance
         self._pins = pin_array
         self._check_duplicates(target_array)
         self._mesh = _native.Mesh(positions, indices, offsets)
@@ -463,12 +443,12 @@ class Deformer:
             pin_array,
             target_array,
             weight_array,
-            self._mode,
-            dimension,
-            alpha,
-            iterations,
-            self._tolerance,
-            space_system,
+            options.mode,
+            options.dimension,
+            options.alpha_inv,
+            options.max_iters,
+            options.tolerance,
+            options.system,
             rings,
             region_array,
         )
@@ -490,19 +470,7 @@ class Deformer:
             )
 
     def _targets(self, targets: Any) -> np.ndarray:
-        count = self._pins.shape[0]
-        array = as_positions(targets, "targets", rows=str(count), error=InvalidPinsError)
-        if array.shape[0] != count:
-            raise InvalidPinsError(
-                f"targets must have one row per pin ({count} pins), got {array.shape[0]} rows"
-            )
-        bad = np.flatnonzero(~np.isfinite(array).all(axis=1))
-        if bad.size:
-            pin = int(bad[0])
-            raise InvalidPinsError(
-                f"targets[{pin}] (the target of vertex {int(self._pins[pin])}) is not finite: "
-                f"{array[pin].tolist()}"
-            )
+        array = as_pin_targets(targets, self._pins)
         self._check_duplicates(array)
         return array
 
@@ -550,7 +518,7 @@ class Deformer:
         exact_stage = as_bool(exact, "exact")
         chord_steps = as_bool(chord, "chord")
         checked = as_bool(check, "check")
-        _check_progress(progress)
+        callback = as_progress(progress)
         raw = self._native.solve(
             moved,
             targets is not None,
@@ -558,7 +526,7 @@ class Deformer:
             seconds,
             exact_stage,
             chord_steps,
-            progress,
+            callback,
         )
         return _checked(DeformResult(mode=self._mode, **raw), self._tolerance, checked)
 
@@ -642,23 +610,6 @@ class InterpolationResult:
         )
 
 
-def _pose_pair(
-    from_vertices: Any,
-    to_vertices: Any,
-    from_name: str = "from_vertices",
-    to_name: str = "to_vertices",
-) -> tuple[np.ndarray, np.ndarray]:
-    """Both poses as (n, 3) float64 arrays with the same n and finite values."""
-    source = as_finite_positions(from_vertices, from_name)
-    target = as_finite_positions(to_vertices, to_name)
-    if target.shape != source.shape:
-        raise InvalidMeshError(
-            f"{to_name} has {target.shape[0]} vertices but {from_name} has "
-            f"{source.shape[0]}; both shapes must have the same vertices in the same order"
-        )
-    return source, target
-
-
 class Interpolator:
     """Interpolation and extrapolation between two poses of one mesh (paper section 7).
 
@@ -696,7 +647,7 @@ class Interpolator:
         max_iters: int = 200,
         tolerance: float = 1e-10,
     ) -> None:
-        source, target = _pose_pair(from_vertices, to_vertices)
+        source, target = as_pose_pair(from_vertices, to_vertices, "from_vertices", "to_vertices")
         indices, offsets = as_faces(faces)
         self._mc = as_bool(mc, "mc")
         dimension = as_dim(dim)
@@ -725,13 +676,11 @@ class Interpolator:
             CancelledError: the callback cancelled (check=True); the result is in `.result`.
         """
         time = as_time(t)
-        if progress is not None and not callable(progress):
-            raise InvalidArgumentError(
-                f"progress must be callable or None, got {type(progress).__name__}"
-            )
-        raw = self._native.at(time, progress)
+        callback = as_progress(progress)
+        checked = as_bool(check, "check")
+        raw = self._native.at(time, callback)
         result = InterpolationResult(dimension=self.dimension, mc=self._mc, **raw)
-        if check:
+        if checked:
             _check_interpolation(result, self._tolerance)
         return result
 
@@ -823,25 +772,13 @@ def interpolate(
     Raises:
         What `Interpolator` and `Interpolator.at` raise.
     """
-    scalar = isinstance(t, numbers.Real) or (isinstance(t, np.ndarray) and t.ndim == 0)
-    if scalar:
-        times = [as_time(t)]
-    else:
-        if isinstance(t, (str, bytes)):
-            raise InvalidArgumentError(
-                f"t must be a finite number or a sequence of them, got {t!r}"
-            )
-        try:
-            values = list(t)
-        except TypeError:
-            raise InvalidArgumentError(
-                f"t must be a finite number or a sequence of them, got {type(t).__name__}"
-            ) from None
-        times = [as_time(value, f"t[{i}]") for i, value in enumerate(values)]
+    times, scalar = as_times(t)
+    callback = as_progress(progress)
+    checked = as_bool(check, "check")
     interpolator = Interpolator(
         from_vertices, to_vertices, faces, mc=mc, dim=dim, max_iters=max_iters, tolerance=tolerance
     )
-    results = [interpolator.at(time, progress=progress, check=check) for time in times]
+    results = [interpolator.at(time, progress=callback, check=checked) for time in times]
     return results[0] if scalar else results
 
 
@@ -871,13 +808,9 @@ def measure(rest_vertices: Any, deformed_vertices: Any, faces: Any) -> dict:
         and the floats quasiconformal_max, quasiconformal_mean, mc_max, mc_mean, iap_max,
         iap_mean, concyclicity_max, polygon_cross_ratio_max.
     """
-    rest = as_positions(rest_vertices, "rest_vertices")
-    deformed = as_positions(deformed_vertices, "deformed_vertices")
-    if deformed.shape != rest.shape:
-        raise InvalidMeshError(
-            "deformed_vertices must have the same shape as rest_vertices "
-            f"({deformed.shape} vs {rest.shape})"
-        )
+    rest, deformed = as_pose_pair(
+        rest_vertices, deformed_vertices, "rest_vertices", "deformed_vertices"
+    )
     indices, offsets = as_faces(faces)
     mesh = _native.Mesh(rest, indices, offsets)
     measures = _native.measure(mesh, deformed)
@@ -910,8 +843,9 @@ def max_pin_error(vertices: Any, pins: Any, targets: Any) -> float:
         pins: (k,) integer array-like of vertex indices.
         targets: (k, 3) float array-like.
     """
-    positions = as_positions(vertices, "vertices")
+    positions = as_finite_positions(vertices, "vertices")
     pin_array, target_array = as_pins(pins, targets)
+    check_pins_in_range(pin_array, positions.shape[0])
     return float(_native.max_pin_error(positions, pin_array, target_array))
 
 
@@ -944,12 +878,12 @@ def read_obj(path: str | os.PathLike) -> ObjData:
     Raises:
         ParseError: "FILE:LINE: what is wrong".
     """
-    return _obj_data(_native.read_obj(os.fspath(path)))
+    return _obj_data(_native.read_obj(as_path(path)))
 
 
 def parse_obj(text: str, name: str = "<string>") -> ObjData:
     """Parses OBJ text; `name` stands for the file in error messages."""
-    return _obj_data(_native.parse_obj(text, name))
+    return _obj_data(_native.parse_obj(as_text(text, "text"), as_text(name, "name")))
 
 
 def write_obj(
@@ -967,23 +901,41 @@ def write_obj(
         faces: as for `deform`.
         texcoords: (t, 2) float array or None.
         face_texcoords: texture-coordinate indices laid out like `faces`, or None.
+
+    Raises:
+        InvalidMeshError: bad faces (an index outside the vertices) or face_texcoords (another
+            layout than faces, an index outside texcoords); a non-finite vertex.
+        InvalidArgumentError: a bad path or texcoords (not (t, 2) finite floats).
+        MoebiusError: the file cannot be written (the message names it).
     """
-    positions = as_positions(vertices, "vertices")
+    file_path = as_path(path)
+    positions = as_finite_positions(vertices, "vertices")
     indices, offsets = as_faces(faces)
-    if (texcoords is None) != (face_texcoords is None):
-        raise InvalidArgumentError("texcoords and face_texcoords must be given together")
+    check_face_indices(indices, offsets, positions.shape[0])
+    if texcoords is None and face_texcoords is not None:
+        raise InvalidArgumentError("texcoords is None but face_texcoords is given: give both")
+    if face_texcoords is None and texcoords is not None:
+        raise InvalidArgumentError("face_texcoords is None but texcoords is given: give both")
     if texcoords is None:
         uv = np.zeros((0, 2))
         uv_indices, uv_offsets = np.zeros(0, dtype=np.int64), np.zeros(1, dtype=np.int64)
     else:
-        uv = np.asarray(texcoords)
-        if uv.dtype.kind not in "fiu" or uv.ndim != 2 or uv.shape[1] != 2:
-            raise InvalidArgumentError(
-                f"texcoords must be a (t, 2) array of floats, got {uv.dtype} of shape {uv.shape}"
-            )
-        uv = np.ascontiguousarray(uv, dtype=np.float64)
+        uv = as_texcoords(texcoords)
         uv_indices, uv_offsets = as_faces(face_texcoords, "face_texcoords")
-    _native.write_obj(os.fspath(path), positions, indices, offsets, uv, uv_indices, uv_offsets)
+        if not np.array_equal(uv_offsets, offsets):
+            raise InvalidMeshError(
+                "face_texcoords must have the same layout as faces (one texture coordinate "
+                "index a face corner)"
+            )
+        check_face_indices(
+            uv_indices,
+            uv_offsets,
+            uv.shape[0],
+            "face_texcoords",
+            "texture coordinate",
+            "texcoords has {count} rows",
+        )
+    _native.write_obj(file_path, positions, indices, offsets, uv, uv_indices, uv_offsets)
 
 
 class PinData(tuple):
@@ -1037,12 +989,12 @@ def read_pins(path: str | os.PathLike) -> PinData:
     Raises:
         ParseError: "FILE:LINE: what is wrong".
     """
-    return PinData(*_native.read_pins(os.fspath(path)))
+    return PinData(*_native.read_pins(as_path(path)))
 
 
 def parse_pins(text: str, name: str = "<string>") -> PinData:
     """Parses pin-file text as `read_pins` reads a file; `name` stands for the file in errors."""
-    return PinData(*_native.parse_pins(text, name))
+    return PinData(*_native.parse_pins(as_text(text, "text"), as_text(name, "name")))
 
 
 def validate_pins(

@@ -10,7 +10,8 @@ from __future__ import annotations
 import itertools
 import math
 import numbers
-from collections.abc import Iterable, Sequence
+import os
+from collections.abc import Callable, Iterable, Mapping, Sequence, Set
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -20,6 +21,8 @@ from ._errors import InvalidArgumentError, InvalidMeshError, InvalidPinsError
 _REAL_KINDS = "fiu"
 _INT_KINDS = "iu"
 _INT64_MAX = np.iinfo(np.int64).max
+_POLYGON_TYPES = (Sequence, np.ndarray)
+"""What a polygon of a face list may be: ordered (a set's order is no polygon's)."""
 
 MODES = ("amap", "mc", "iap")
 SYSTEMS = ("auto", "cv", "ed")
@@ -70,6 +73,34 @@ def as_finite_positions(
     return array
 
 
+def as_pose_pair(
+    first: Any, second: Any, first_name: str, second_name: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """Two poses of one mesh as finite (n, 3) float64 arrays with the same n."""
+    source = as_finite_positions(first, first_name)
+    target = as_finite_positions(second, second_name)
+    if target.shape != source.shape:
+        raise InvalidMeshError(
+            f"{second_name} has {target.shape[0]} vertices but {first_name} has "
+            f"{source.shape[0]}; both shapes must have the same vertices in the same order"
+        )
+    return source, target
+
+
+def as_texcoords(value: Any, name: str = "texcoords") -> np.ndarray:
+    """Returns texture coordinates as a C-contiguous finite (t, 2) float64 array."""
+    array = _as_array(value, name, InvalidArgumentError)
+    if array.dtype.kind not in _REAL_KINDS or array.ndim != 2 or array.shape[1] != 2:
+        raise InvalidArgumentError(
+            f"{name} must be a (t, 2) array of floats, got {array.dtype} of shape {array.shape}"
+        )
+    array = np.ascontiguousarray(array, dtype=np.float64)
+    bad = np.flatnonzero(~np.isfinite(array).all(axis=1))
+    if bad.size:
+        raise InvalidArgumentError(f"{name}[{int(bad[0])}] is not finite: {array[bad[0]].tolist()}")
+    return array
+
+
 def _as_indices(array: np.ndarray, name: str, error: type[ValueError]) -> np.ndarray:
     """Converts an integer array to C-contiguous int64, rejecting values int64 cannot hold."""
     if array.dtype.kind not in _INT_KINDS:
@@ -89,7 +120,7 @@ def as_faces(faces: Any, name: str = "faces") -> tuple[np.ndarray, np.ndarray]:
         return _flat_faces(faces, name)
     if isinstance(faces, np.ndarray) and faces.dtype != object:
         return _array_faces(faces, name)
-    if isinstance(faces, (str, bytes)) or not isinstance(faces, Iterable):
+    if isinstance(faces, (str, bytes, Mapping, Set)) or not isinstance(faces, Iterable):
         raise InvalidMeshError(
             f"{name} must be an (m, 3) or (m, 4) integer array or a sequence of polygons, "
             f"got {type(faces).__name__}"
@@ -140,6 +171,8 @@ def _flat_faces(faces: Polygons, name: str) -> tuple[np.ndarray, np.ndarray]:
 
 def _fast_polygon_faces(polygons: Sequence[Any]) -> tuple[np.ndarray, np.ndarray] | None:
     """Flattens well-formed polygon lists in one numpy call; None sends the input to the checks."""
+    if not all(isinstance(face, _POLYGON_TYPES) for face in polygons):
+        return None
     try:
         degrees = np.fromiter((len(face) for face in polygons), dtype=np.int64, count=len(polygons))
         flat = np.array(list(itertools.chain.from_iterable(polygons)))
@@ -161,6 +194,10 @@ def _checked_polygon_faces(polygons: Sequence[Any], name: str) -> tuple[np.ndarr
         label = f"{name}[{f}]"
         if isinstance(face, (str, bytes)):
             raise InvalidMeshError(f"{label} must be a sequence of vertex indices, got a string")
+        if not isinstance(face, _POLYGON_TYPES):
+            raise InvalidMeshError(
+                f"{label} must be a sequence of vertex indices, got {type(face).__name__}"
+            )
         array = _as_array(face, label, InvalidMeshError)
         if array.ndim != 1:
             raise InvalidMeshError(
@@ -174,6 +211,26 @@ def _checked_polygon_faces(polygons: Sequence[Any], name: str) -> tuple[np.ndarr
     np.cumsum(degrees, out=offsets[1:])
     indices = np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
     return indices, offsets
+
+
+def check_face_indices(
+    indices: np.ndarray,
+    offsets: np.ndarray,
+    count: int,
+    name: str = "faces",
+    what: str = "vertex",
+    limit: str = "the mesh has {count} vertices",
+) -> None:
+    """Raises InvalidMeshError, in the library's words, for the first index outside [0, count)."""
+    outside = np.flatnonzero((indices < 0) | (indices >= count))
+    if outside.size:
+        position = int(outside[0])
+        face = int(np.searchsorted(offsets, position, side="right")) - 1
+        prefix = "" if name == "faces" else f"{name}: "
+        raise InvalidMeshError(
+            f"{prefix}face {face} refers to {what} {int(indices[position])}, but "
+            + limit.format(count=count)
+        )
 
 
 def faces_from_flat(indices: np.ndarray, offsets: np.ndarray) -> np.ndarray | list[np.ndarray]:
@@ -199,7 +256,7 @@ def as_pin_indices(pins: Any) -> np.ndarray:
 
 
 def as_pins(pins: Any, targets: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Returns pins as a (k,) int64 array and targets as a (k, 3) float64 array."""
+    """Returns pins as a (k,) int64 array and targets as a (k, 3) finite float64 array."""
     pin_array = as_pin_indices(pins)
     target_array = _as_array(targets, "targets", InvalidPinsError)
     if target_array.size == 0 and target_array.ndim == 1:
@@ -210,7 +267,42 @@ def as_pins(pins: Any, targets: Any) -> tuple[np.ndarray, np.ndarray]:
             "pins and targets must have the same length "
             f"({pin_array.shape[0]} vs {target_array.shape[0]})"
         )
+    check_finite_targets(target_array, pin_array)
     return pin_array, target_array
+
+
+def as_pin_targets(targets: Any, pins: np.ndarray) -> np.ndarray:
+    """Returns new targets of fixed pins as a (k, 3) finite float64 array, one row a pin."""
+    count = pins.shape[0]
+    array = as_positions(targets, "targets", rows=str(count), error=InvalidPinsError)
+    if array.shape[0] != count:
+        raise InvalidPinsError(
+            f"targets must have one row per pin ({count} pins), got {array.shape[0]} rows"
+        )
+    check_finite_targets(array, pins)
+    return array
+
+
+def check_finite_targets(targets: np.ndarray, pins: np.ndarray) -> None:
+    """Raises InvalidPinsError naming the first target row with a NaN or infinity."""
+    bad = np.flatnonzero(~np.isfinite(targets).all(axis=1))
+    if bad.size:
+        row = int(bad[0])
+        raise InvalidPinsError(
+            f"targets[{row}] (pin {row}, vertex {int(pins[row])}) is not finite: "
+            f"{targets[row].tolist()}"
+        )
+
+
+def check_pins_in_range(pins: np.ndarray, num_vertices: int) -> None:
+    """Raises InvalidPinsError, in the library's words, for the first pin outside the mesh."""
+    outside = np.flatnonzero((pins < 0) | (pins >= num_vertices))
+    if outside.size:
+        first = int(outside[0])
+        raise InvalidPinsError(
+            f"pin {first}: vertex {int(pins[first])} is out of range (the mesh has "
+            f"{num_vertices} vertices)"
+        )
 
 
 def as_pin_weights(weights: Any, pins: np.ndarray) -> np.ndarray:
@@ -346,3 +438,79 @@ def as_int(value: Any, name: str, minimum: int = 1, maximum: int = 2**31 - 1) ->
             f"{name} must be an integer in [{minimum}, {maximum}], got {number}"
         )
     return number
+
+
+def as_progress(progress: Any) -> Callable[[dict], Any] | None:
+    """Returns the progress callback, which must be callable or None."""
+    if progress is not None and not callable(progress):
+        raise InvalidArgumentError(
+            f"progress must be callable or None, got {type(progress).__name__}"
+        )
+    return progress
+
+
+class SolveOptions(NamedTuple):
+    """The solver options shared by deform, project and Deformer, validated."""
+
+    mode: str
+    dimension: str
+    alpha_inv: float
+    """-1 lets the library pick its default."""
+    max_iters: int
+    tolerance: float
+    system: str
+
+
+def as_solve_options(
+    mode: Any, dim: Any, alpha_inv: Any, max_iters: Any, tolerance: Any, system: Any
+) -> SolveOptions:
+    """Validates the options every solve takes (alpha_inv None: the library's default)."""
+    return SolveOptions(
+        mode=as_mode(mode),
+        dimension=as_dim(dim),
+        alpha_inv=-1.0 if alpha_inv is None else as_real(alpha_inv, "alpha_inv"),
+        max_iters=as_int(max_iters, "max_iters"),
+        tolerance=as_real(tolerance, "tolerance", strict=True),
+        system=as_system(system),
+    )
+
+
+def as_region_options(region_rings: Any, region: Any) -> tuple[int, np.ndarray]:
+    """Returns (rings, region vertices): -1 rings and no vertices restrict nothing."""
+    rings = -1 if region_rings is None else as_int(region_rings, "region_rings", minimum=0)
+    return rings, as_region(region, rings)
+
+
+def as_times(t: Any) -> tuple[list[float], bool]:
+    """Returns interpolation times and whether `t` was one number (else a sequence)."""
+    if isinstance(t, numbers.Real) or (isinstance(t, np.ndarray) and t.ndim == 0):
+        return [as_time(t)], True
+    if isinstance(t, (str, bytes)):
+        raise InvalidArgumentError(f"t must be a finite number or a sequence of them, got {t!r}")
+    try:
+        values = list(t)
+    except TypeError:
+        raise InvalidArgumentError(
+            f"t must be a finite number or a sequence of them, got {type(t).__name__}"
+        ) from None
+    return [as_time(value, f"t[{i}]") for i, value in enumerate(values)], False
+
+
+def as_path(value: Any, name: str = "path") -> str | bytes:
+    """Returns a file path (str, bytes or os.PathLike) without NUL characters."""
+    try:
+        path = os.fspath(value)
+    except TypeError:
+        raise InvalidArgumentError(
+            f"{name} must be a str, bytes or os.PathLike file path, got {type(value).__name__}"
+        ) from None
+    if ("\0" if isinstance(path, str) else b"\0") in path:
+        raise InvalidArgumentError(f"{name} contains a NUL character: {path!r}")
+    return path
+
+
+def as_text(value: Any, name: str) -> str | bytes:
+    """Returns file contents given as str (bytes pass through, as the library reads bytes)."""
+    if not isinstance(value, (str, bytes)):
+        raise InvalidArgumentError(f"{name} must be a str, got {type(value).__name__}")
+    return value

@@ -90,28 +90,29 @@ def random_delaunay(count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 
 def uv_sphere(stacks: int, slices: int) -> tuple[np.ndarray, np.ndarray]:
-    """Closed triangulated UV sphere of radius 1 with `stacks` by `slices` cells.
+    """Closed triangulated UV sphere of radius 1 with `stacks` (>= 2) by `slices` (>= 3) cells.
 
     Returns:
         (n, 3) float64 vertices and (m, 3) int64 faces.
     """
     return _mesh(
         _native.uv_sphere(
-            as_int(stacks, "stacks", maximum=_MAX_CELLS),
-            as_int(slices, "slices", maximum=_MAX_CELLS),
+            as_int(stacks, "stacks", minimum=2, maximum=_MAX_CELLS),
+            as_int(slices, "slices", minimum=3, maximum=_MAX_CELLS),
         )
     )
 
 
 def circular_quad_band(rings: int, segments: int) -> tuple[np.ndarray, np.ndarray]:
-    """Open band of a surface of revolution whose quads are all concyclic.
+    """Open band of a surface of revolution whose quads are all concyclic (rings >= 2,
+    segments >= 3).
 
     Returns:
         (n, 3) float64 vertices and ((rings) (segments), 4) int64 faces.
     """
     return _mesh(
         _native.circular_quad_band(
-            as_int(rings, "rings", maximum=_MAX_CELLS),
-            as_int(segments, "segments", maximum=_MAX_CELLS),
+            as_int(rings, "rings", minimum=2, maximum=_MAX_CELLS),
+            as_int(segments, "segments", minimum=3, maximum=_MAX_CELLS),
         )
     )
