@@ -16,7 +16,8 @@ class _MeshOperator:
     """Runs `run` on the active mesh object in Object Mode and reports its outcome.
 
     A setup problem or a library error is reported as an error and cancels before anything is
-    written, so a failed operator changes nothing.
+    written, so a failed operator changes nothing; so is an unexpected error (its traceback goes
+    to the console).
     """
 
     bl_options = {"REGISTER", "UNDO"}
@@ -40,6 +41,10 @@ class _MeshOperator:
                 message = self.run(context, obj)
         except (core.AddonError, moebius.MoebiusError) as exc:
             self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        except Exception as exc:
+            traceback.print_exc()
+            self.report({"ERROR"}, f"{self.bl_label} failed ({type(exc).__name__}: {exc})")
             return {"CANCELLED"}
         self.report({"INFO"}, message)
         return {"FINISHED"}

@@ -15,7 +15,8 @@ if "BLENDER_USER_RESOURCES" not in os.environ:
 
 import harness  # noqa: E402
 
-collect_ignore = [] if harness.have_bpy() else ["test_addon.py", "test_batch.py"]
+_NEED_BPY = ["test_addon.py", "test_batch.py", "test_robustness_addon.py"]
+collect_ignore = [] if harness.have_bpy() else _NEED_BPY
 
 
 def pytest_sessionstart(session):

@@ -242,3 +242,122 @@ def expect_error(operator, fragment: str, *args, **kwargs) -> str:
         assert fragment in message, f"expected {fragment!r} in {message!r}"
         return message
     raise AssertionError(f"{operator} did not report an error (expected {fragment!r})")
+
+
+def exact_state(obj) -> dict:
+    """What a failed or cancelled operator must leave bit for bit: the mesh's coordinates (raw
+    float32 bytes), every shape key with its settings and coordinates, the active key, the
+    keys' animation, the attributes and the vertex groups."""
+    mesh = obj.data
+    state = {
+        "mode": obj.mode,
+        "mesh": _raw_co(mesh.vertices),
+        "attributes": sorted(a.name for a in mesh.attributes if not a.name.startswith(".")),
+        "vertex_groups": [group.name for group in obj.vertex_groups],
+        "active_shape_key_index": obj.active_shape_key_index,
+        "show_only_shape_key": obj.show_only_shape_key,
+        "keys": None,
+    }
+    key = mesh.shape_keys
+    if key is not None:
+        state["use_relative"] = key.use_relative
+        state["reference_key"] = key.reference_key.name
+        state["keys"] = [
+            {
+                "name": block.name,
+                "value": block.value,
+                "slider": (block.slider_min, block.slider_max),
+                "mute": block.mute,
+                "relative_key": block.relative_key.name,
+                "vertex_group": block.vertex_group,
+                "interpolation": block.interpolation,
+                "co": _raw_co(block.data),
+            }
+            for block in key.key_blocks
+        ]
+        curves = addon().blender_data.fcurves(key)
+        state["fcurves"] = (
+            None
+            if curves is None
+            else sorted(
+                (curve.data_path, tuple(tuple(p.co) for p in curve.keyframe_points))
+                for curve in curves
+            )
+        )
+    return state
+
+
+def _raw_co(collection) -> bytes:
+    buffer = np.empty(len(collection) * 3, dtype=np.float32)
+    collection.foreach_get("co", buffer)
+    return buffer.tobytes()
+
+
+def assert_same_state(before: dict, after: dict, label: str = "") -> None:
+    assert before.keys() == after.keys(), (label, before.keys(), after.keys())
+    for name in before:
+        if name == "keys" and before[name] is not None:
+            names = [block["name"] for block in before[name]]
+            assert names == [block["name"] for block in after[name]], (label, names)
+            for old, new in zip(before[name], after[name], strict=True):
+                for field in old:
+                    assert old[field] == new[field], f"{label}: shape key {old['name']} {field}"
+        else:
+            assert before[name] == after[name], f"{label}: {name} changed"
+
+
+class Event:
+    """A stand-in for bpy.types.Event: what DragPinsModal reads."""
+
+    def __init__(self, kind, value="NOTHING", x=0, y=0):
+        self.type, self.value = kind, value
+        self.mouse_x, self.mouse_y = x, y
+        self.mouse_region_x, self.mouse_region_y = x, y
+
+
+PIXEL = 0.01
+"""Object-space length of one pixel of the stand-in top view of drag_probe."""
+
+
+def drag_probe(preview_iterations=2):
+    """The Drag Pins logic with a stand-in top view: pixel (x, y) is PIXEL * (x, y) in the
+    view plane through the handles, looking down -z; no real modal handler."""
+
+    class Probe(addon().operators.DragPinsModal):
+        def __init__(self):
+            self.preview_iterations = preview_iterations
+            self.reports = []
+            self.handled = False
+
+        def report(self, kinds, message):
+            self.reports.append((set(kinds), message))
+
+        def viewport_ray(self, context, obj, anchor):
+            def ray(event):
+                point = np.array([event.mouse_x * PIXEL, event.mouse_y * PIXEL, anchor[2] + 1.0])
+                return point, np.array([0.0, 0.0, -1.0])
+
+            return ray
+
+        def add_handler(self, context):
+            self.handled = True
+
+    return Probe()
+
+
+def operator_probe(operator_class):
+    """A plain-Python stand-in for a registered _MeshOperator class, so that a test sees what
+    `execute` returns and reports (bpy.ops only shows the reports, as an exception)."""
+    operators = addon().operators
+
+    class Probe(operators._MeshOperator):
+        def __init__(self):
+            self.reports = []
+
+        def report(self, kinds, message):
+            self.reports.append((set(kinds), message))
+
+    for name, value in vars(operator_class).items():
+        if not name.startswith("__") and name != "bl_rna":
+            setattr(Probe, name, value)
+    return Probe()

@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import harness  # noqa: E402
 
-MODULES = ("test_core", "test_package", "test_addon", "test_batch")
+MODULES = ("test_core", "test_package", "test_addon", "test_batch", "test_robustness_addon")
 
 
 def main() -> int:

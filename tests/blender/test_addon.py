@@ -9,7 +9,7 @@ from pathlib import Path
 import bpy
 import harness
 import numpy as np
-from harness import F32
+from harness import F32, Event, drag_probe
 
 GINGERBREAD_PINS = ("Head", "LeftHand", "RightHand", "LeftFoot", "RightFoot")
 
@@ -946,53 +946,13 @@ def test_panels_draw_for_every_setup():
 # --- Drag Pins (the modal operator, driven with stand-in events) -------------------------------
 
 
-class _Event:
-    """A stand-in for bpy.types.Event: what DragPinsModal reads."""
-
-    def __init__(self, kind, value="NOTHING", x=0, y=0):
-        self.type, self.value = kind, value
-        self.mouse_x, self.mouse_y = x, y
-        self.mouse_region_x, self.mouse_region_y = x, y
-
-
-PIXEL = 0.01
-"""Object-space length of one pixel of the stand-in top view."""
-
-
-def _drag_operator(preview_iterations=2):
-    """The Drag Pins logic with a stand-in top view: pixel (x, y) is PIXEL * (x, y) in the
-    view plane through the handles, looking down -z; no real modal handler."""
-    operators = harness.addon().operators
-
-    class Probe(operators.DragPinsModal):
-        def __init__(self):
-            self.preview_iterations = preview_iterations
-            self.reports = []
-            self.handled = False
-
-        def report(self, kinds, message):
-            self.reports.append((set(kinds), message))
-
-        def viewport_ray(self, context, obj, anchor):
-            def ray(event):
-                point = np.array([event.mouse_x * PIXEL, event.mouse_y * PIXEL, anchor[2] + 1.0])
-                return point, np.array([0.0, 0.0, -1.0])
-
-            return ray
-
-        def add_handler(self, context):
-            self.handled = True
-
-    return Probe()
-
-
 def _drag(operator, moves, finish):
-    """Invokes at pixel (0, 0), moves through `moves`, then sends `finish` (an _Event)."""
-    assert operator.invoke(bpy.context, _Event("LEFTMOUSE", "PRESS")) == {"RUNNING_MODAL"}
+    """Invokes at pixel (0, 0), moves through `moves`, then sends `finish` (an Event)."""
+    assert operator.invoke(bpy.context, Event("LEFTMOUSE", "PRESS")) == {"RUNNING_MODAL"}
     assert operator.handled
-    assert operator.modal(bpy.context, _Event("LEFTMOUSE", "RELEASE")) == {"RUNNING_MODAL"}
+    assert operator.modal(bpy.context, Event("LEFTMOUSE", "RELEASE")) == {"RUNNING_MODAL"}
     for x, y in moves:
-        assert operator.modal(bpy.context, _Event("MOUSEMOVE", x=x, y=y)) == {"RUNNING_MODAL"}
+        assert operator.modal(bpy.context, Event("MOUSEMOVE", x=x, y=y)) == {"RUNNING_MODAL"}
     return operator.modal(bpy.context, finish)
 
 
@@ -1034,15 +994,15 @@ def test_drag_pins_confirm_writes_one_solved_shape():
         handles = _group_pins(obj, "RightHand")
         expected = _expected_drag(obj, "Wave", handles, [0.12, 0.05, 0.0])
         before = harness.snapshot(obj)
-        operator = _drag_operator()
+        operator = drag_probe()
         shown = []
         moves = [(2, 1), (6, 2), (12, 5)]
-        assert operator.invoke(bpy.context, _Event("LEFTMOUSE", "PRESS")) == {"RUNNING_MODAL"}
+        assert operator.invoke(bpy.context, Event("LEFTMOUSE", "PRESS")) == {"RUNNING_MODAL"}
         for x, y in moves:
-            assert operator.modal(bpy.context, _Event("MOUSEMOVE", x=x, y=y)) == {"RUNNING_MODAL"}
+            assert operator.modal(bpy.context, Event("MOUSEMOVE", x=x, y=y)) == {"RUNNING_MODAL"}
             shown.append(harness.key_co(obj, "Wave"))
             assert np.abs(shown[-1][handles] - before["keys"][1][2][handles]).max() > 0
-        assert operator.modal(bpy.context, _Event(finish, "PRESS")) == {"FINISHED"}, mode
+        assert operator.modal(bpy.context, Event(finish, "PRESS")) == {"FINISHED"}, mode
         result = harness.key_co(obj, "Wave")
         assert np.abs(result - expected).max() < F32, mode
         # Only the target changed: the Basis, the mesh, keys, groups and mode are as they were.
@@ -1061,8 +1021,8 @@ def test_drag_pins_cancel_restores_the_target_bit_for_bit():
         obj = _gingerbread()
         obj.moebius.active_pin_group = 0
         before = harness.snapshot(obj)
-        operator = _drag_operator()
-        finished = _drag(operator, [(3, 4), (10, -6), (20, 2)], _Event(cancel, "PRESS"))
+        operator = drag_probe()
+        finished = _drag(operator, [(3, 4), (10, -6), (20, 2)], Event(cancel, "PRESS"))
         assert finished == {"CANCELLED"}, cancel
         harness.assert_unchanged(before, harness.snapshot(obj))
 
@@ -1074,11 +1034,11 @@ def test_drag_pins_in_place_keeps_the_stored_rest():
     _pin_group(obj, "Handle", [48])
     assert bpy.ops.moebius.store_rest() == {"FINISHED"}
     before = harness.snapshot(obj)
-    assert _drag(_drag_operator(), [(5, 5)], _Event("ESC", "PRESS")) == {"CANCELLED"}
+    assert _drag(drag_probe(), [(5, 5)], Event("ESC", "PRESS")) == {"CANCELLED"}
     harness.assert_unchanged(before, harness.snapshot(obj))
     obj.moebius.active_pin_group = 1
     expected = _expected_drag(obj, None, [48], [0.1, 0.2, 0.0])
-    assert _drag(_drag_operator(), [(4, 9), (10, 20)], _Event("LEFTMOUSE", "PRESS")) == {"FINISHED"}
+    assert _drag(drag_probe(), [(4, 9), (10, 20)], Event("LEFTMOUSE", "PRESS")) == {"FINISHED"}
     assert np.abs(harness.co(obj.data.vertices) - expected).max() < F32
     stored = obj.data.attributes[harness.core().REST_ATTRIBUTE]
     buffer = np.empty(len(rest) * 3, dtype=np.float32)
@@ -1100,11 +1060,11 @@ def test_drag_pins_in_edit_mode_moves_the_selected_pins():
     bpy.ops.object.mode_set(mode="OBJECT")
     expected = _expected_drag(obj, "Wave", head[:2], [0.0, 0.08, 0.0])
     bpy.ops.object.mode_set(mode="EDIT")
-    operator = _drag_operator()
-    assert operator.invoke(bpy.context, _Event("LEFTMOUSE", "PRESS")) == {"RUNNING_MODAL"}
+    operator = drag_probe()
+    assert operator.invoke(bpy.context, Event("LEFTMOUSE", "PRESS")) == {"RUNNING_MODAL"}
     assert obj.mode == "OBJECT"  # the drag writes object data
-    operator.modal(bpy.context, _Event("MOUSEMOVE", x=0, y=8))
-    assert operator.modal(bpy.context, _Event("NUMPAD_ENTER", "PRESS")) == {"FINISHED"}
+    operator.modal(bpy.context, Event("MOUSEMOVE", x=0, y=8))
+    assert operator.modal(bpy.context, Event("NUMPAD_ENTER", "PRESS")) == {"FINISHED"}
     assert obj.mode == "EDIT"
     bpy.ops.object.mode_set(mode="OBJECT")
     assert np.abs(harness.key_co(obj, "Wave") - expected).max() < F32
@@ -1113,19 +1073,19 @@ def test_drag_pins_in_edit_mode_moves_the_selected_pins():
 def test_drag_pins_refines_while_the_mouse_rests():
     obj = _gingerbread()
     obj.moebius.active_pin_group = 0
-    operator = _drag_operator(preview_iterations=1)
-    assert operator.invoke(bpy.context, _Event("LEFTMOUSE", "PRESS")) == {"RUNNING_MODAL"}
-    operator.modal(bpy.context, _Event("MOUSEMOVE", x=20, y=-10))
+    operator = drag_probe(preview_iterations=1)
+    assert operator.invoke(bpy.context, Event("LEFTMOUSE", "PRESS")) == {"RUNNING_MODAL"}
+    operator.modal(bpy.context, Event("MOUSEMOVE", x=20, y=-10))
     session = operator._session
     first = session.total_iterations
     shown = harness.key_co(obj, "Wave")
     for _ in range(50):
-        operator.modal(bpy.context, _Event("TIMER"))
+        operator.modal(bpy.context, Event("TIMER"))
         if session.last.converged:
             break
     assert session.total_iterations > first and session.last.converged
     assert np.abs(harness.key_co(obj, "Wave") - shown).max() > 0
-    assert operator.modal(bpy.context, _Event("ESC", "PRESS")) == {"CANCELLED"}
+    assert operator.modal(bpy.context, Event("ESC", "PRESS")) == {"CANCELLED"}
 
 
 class _Area:
@@ -1150,15 +1110,15 @@ def test_drag_pins_shows_the_header_and_the_status_bar_and_clears_them():
     obj = _gingerbread()
     obj.moebius.active_pin_group = 0
     obj.moebius.mode = "MC"
-    operator = _drag_operator()
-    assert operator.invoke(bpy.context, _Event("LEFTMOUSE", "PRESS")) == {"RUNNING_MODAL"}
+    operator = drag_probe()
+    assert operator.invoke(bpy.context, Event("LEFTMOUSE", "PRESS")) == {"RUNNING_MODAL"}
     area, workspace = _Area(), _Workspace()
     view = type("Context", (), {"area": area, "workspace": workspace})()
-    assert operator.modal(view, _Event("MOUSEMOVE", x=5, y=5)) == {"RUNNING_MODAL"}
+    assert operator.modal(view, Event("MOUSEMOVE", x=5, y=5)) == {"RUNNING_MODAL"}
     assert area.header.startswith("Drag Pins: MC (AMAP preview), 2d, 4 pins | iteration ")
     assert "error " in area.header and area.redraws > 0
     assert workspace.status == harness.core().DRAG_STATUS
-    assert operator.modal(view, _Event("RIGHTMOUSE", "PRESS")) == {"CANCELLED"}
+    assert operator.modal(view, Event("RIGHTMOUSE", "PRESS")) == {"CANCELLED"}
     assert area.header is None and workspace.status is None
 
 
@@ -1170,9 +1130,7 @@ def test_drag_pins_on_a_surface():
     handles = _group_pins(obj, "LeftEar")
     expected = _expected_drag(obj, "Perk", handles, [-0.05, 0.1, 0.0])
     basis = harness.key_co(obj, "Basis")
-    assert _drag(_drag_operator(), [(-2, 4), (-5, 10)], _Event("LEFTMOUSE", "PRESS")) == {
-        "FINISHED"
-    }
+    assert _drag(drag_probe(), [(-2, 4), (-5, 10)], Event("LEFTMOUSE", "PRESS")) == {"FINISHED"}
     assert np.abs(harness.key_co(obj, "Perk") - expected).max() < F32 * 10
     assert np.array_equal(harness.key_co(obj, "Basis"), basis)
 
@@ -1180,8 +1138,8 @@ def test_drag_pins_on_a_surface():
 def test_drag_pins_errors_are_reported_and_change_nothing():
     obj = _grid_object()
     before = harness.snapshot(obj)
-    operator = _drag_operator()
-    assert operator.invoke(bpy.context, _Event("LEFTMOUSE", "PRESS")) == {"CANCELLED"}
+    operator = drag_probe()
+    assert operator.invoke(bpy.context, Event("LEFTMOUSE", "PRESS")) == {"CANCELLED"}
     assert any("no pin groups" in message for kinds, message in operator.reports)
     assert not operator.handled
     harness.assert_unchanged(before, harness.snapshot(obj))
@@ -1191,8 +1149,8 @@ def test_drag_pins_errors_are_reported_and_change_nothing():
     obj.moebius.active_pin_group = -1
     bpy.ops.object.mode_set(mode="EDIT")
     bpy.ops.mesh.select_all(action="DESELECT")
-    operator = _drag_operator()
-    assert operator.invoke(bpy.context, _Event("LEFTMOUSE", "PRESS")) == {"CANCELLED"}
+    operator = drag_probe()
+    assert operator.invoke(bpy.context, Event("LEFTMOUSE", "PRESS")) == {"CANCELLED"}
     assert obj.mode == "EDIT"
     assert any("nothing to drag" in message for _, message in operator.reports)
     bpy.ops.object.mode_set(mode="OBJECT")
@@ -1203,8 +1161,8 @@ def test_drag_pins_errors_are_reported_and_change_nothing():
     obj.moebius.mode = "MC"
     obj.moebius.max_iters = 1
     before = harness.snapshot(obj)
-    operator = _drag_operator()
-    assert _drag(operator, [(30, 20)], _Event("LEFTMOUSE", "PRESS")) == {"CANCELLED"}
+    operator = drag_probe()
+    assert _drag(operator, [(30, 20)], Event("LEFTMOUSE", "PRESS")) == {"CANCELLED"}
     assert any("did not converge" in message for kinds, message in operator.reports)
     assert all("ERROR" in kinds for kinds, message in operator.reports if "converge" in message)
     harness.assert_unchanged(before, harness.snapshot(obj))
@@ -1218,10 +1176,10 @@ def test_drag_pins_errors_are_reported_and_change_nothing():
 
     # Outside a 3D viewport the viewport ray is refused, and nothing changes.
     operators = harness.addon().operators
-    operator = _drag_operator()
+    operator = drag_probe()
     operator.viewport_ray = lambda context, obj, anchor: operators.DragPinsModal.viewport_ray(
         operator, context, obj, anchor
     )
-    assert operator.invoke(bpy.context, _Event("LEFTMOUSE", "PRESS")) == {"CANCELLED"}
+    assert operator.invoke(bpy.context, Event("LEFTMOUSE", "PRESS")) == {"CANCELLED"}
     assert any("3D Viewport" in message for _, message in operator.reports)
     harness.assert_unchanged(before, harness.snapshot(obj))
