@@ -1,8 +1,9 @@
 """Argument checks and conversions done before any call into the native module.
 
-Every function raises a ValueError subclass whose message starts with the argument's name, and
-returns arrays in the exact layout the native module maps without a copy (C order, float64 or
-int64).
+Every function raises a ValueError subclass whose message starts with the argument's name (the
+range checks that run before the library would, check_pins_in_range and check_face_indices, use
+its words: "pin 3: ...", "face 7 refers to ..."), and returns arrays in the exact layout the
+native module maps without a copy (C order, float64 or int64).
 """
 
 from __future__ import annotations
