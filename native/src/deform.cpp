@@ -261,6 +261,7 @@ Deformer::Deformer(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
     throw InvalidArgumentError("alpha_inv must be a finite number");
   }
   d.pins = validatePins(mesh, rawPins);
+  detail::checkCoordinateRange(mesh, d.pins);
   std::map<Index, Index> slot;
   for (size_t p = 0; p < d.pins.size(); ++p) slot[d.pins[p].vertex] = static_cast<Index>(p);
   for (const Pin& pin : rawPins) d.pinOfInput.push_back(slot[pin.vertex]);

@@ -347,6 +347,14 @@ Interpolator::Interpolator(const PolygonMesh& mesh, const Positions& to,
         " vertices): every larger face moves by one Möbius map, which over-determines the "
         "blended length cross-ratios; interpolate without MC or triangulate");
   }
+  detail::checkCoordinateRange(mesh);
+  for (Index v = 0; v < V; ++v) {
+    if (mesh.isReferenced(v) && to.row(v).lpNorm<Eigen::Infinity>() > detail::kLargestCoordinate) {
+      throw InvalidArgumentError("vertex " + std::to_string(v) +
+                                 " of the second pose has a coordinate beyond 1e150; scale "
+                                 "both poses");
+    }
+  }
   // Both poses share M0's normalisation, so the maps between them are unchanged.
   Index farthest = -1;
   impl_->frame = detail::fitPlane(mesh, &farthest);

@@ -1,8 +1,19 @@
 #include "plane_frame.h"
 
 #include <Eigen/Eigenvalues>
+#include <sstream>
+#include <string>
 
 namespace moebius::detail {
+
+namespace {
+std::string formatNumber(double value) {
+  std::ostringstream out;
+  out.precision(3);
+  out << value;
+  return out.str();
+}
+}  // namespace
 
 Vector3 referencedCentroid(const PolygonMesh& mesh) {
   Vector3 centroid = Vector3::Zero();
@@ -19,14 +30,47 @@ Vector3 referencedCentroid(const PolygonMesh& mesh) {
 // bounding box, follows rotations, so results are invariant to any similarity of the input.
 double invariantScale(const PolygonMesh& mesh) {
   const Vector3 centroid = referencedCentroid(mesh);
+  // Squares of the offsets divided by the largest one: no overflow near 1e154, no underflow
+  // near 1e-160.
+  double largest = 0.0;
+  for (Index v = 0; v < mesh.numVertices(); ++v) {
+    if (!mesh.isReferenced(v)) continue;
+    largest = std::max(largest,
+                       (mesh.positions().row(v).transpose() - centroid).lpNorm<Eigen::Infinity>());
+  }
+  if (largest == 0.0) return 0.0;
   double sum = 0.0;
   Index count = 0;
   for (Index v = 0; v < mesh.numVertices(); ++v) {
     if (!mesh.isReferenced(v)) continue;
-    sum += (mesh.positions().row(v).transpose() - centroid).squaredNorm();
+    sum += ((mesh.positions().row(v).transpose() - centroid) / largest).squaredNorm();
     ++count;
   }
-  return 2.0 * std::sqrt(sum / static_cast<double>(count));
+  return 2.0 * largest * std::sqrt(sum / static_cast<double>(count));
+}
+
+void checkCoordinateRange(const PolygonMesh& mesh, const std::vector<Pin>& pins) {
+  const std::string advice = "; scale the input into the range (1e-150, 1e150)";
+  for (Index v = 0; v < mesh.numVertices(); ++v) {
+    if (!mesh.isReferenced(v)) continue;
+    const double largest = mesh.positions().row(v).lpNorm<Eigen::Infinity>();
+    if (largest > kLargestCoordinate) {
+      throw InvalidMeshError("vertex " + std::to_string(v) + " has a coordinate of magnitude " +
+                             formatNumber(largest) + advice);
+    }
+  }
+  const double size = invariantScale(mesh);
+  if (size < kSmallestSize) {
+    throw InvalidMeshError("the mesh is " + formatNumber(size) + " across" + advice);
+  }
+  for (size_t p = 0; p < pins.size(); ++p) {
+    const double largest = pins[p].target.lpNorm<Eigen::Infinity>();
+    if (largest > kLargestCoordinate) {
+      throw InvalidPinsError("pin " + std::to_string(p) + ": the target of vertex " +
+                             std::to_string(pins[p].vertex) + " has a coordinate of magnitude " +
+                             formatNumber(largest) + advice);
+    }
+  }
 }
 
 // The plane of the referenced vertices, or nothing with the farthest vertex when not planar.

@@ -3,6 +3,7 @@
 
 #include <cmath>
 #include <optional>
+#include <vector>
 
 #include "moebius/mesh.h"
 #include "moebius/types.h"
@@ -34,6 +35,14 @@ Vector3 referencedCentroid(const PolygonMesh& mesh);
 
 /// Twice the RMS distance of the referenced vertices to their centroid.
 double invariantScale(const PolygonMesh& mesh);
+
+/// Coordinates the solvers handle without overflow or underflow in squared quantities.
+constexpr double kLargestCoordinate = 1e150;
+constexpr double kSmallestSize = 1e-150;
+
+/// Throws InvalidMeshError when a referenced coordinate exceeds kLargestCoordinate or the
+/// mesh is smaller than kSmallestSize, and InvalidPinsError for such a pin target.
+void checkCoordinateRange(const PolygonMesh& mesh, const std::vector<Pin>& pins = {});
 
 /// The plane of the referenced vertices (faces counter-clockwise in it), or nothing with the
 /// farthest vertex from the best-fit plane when the mesh is not planar.

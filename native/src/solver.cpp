@@ -44,6 +44,9 @@ constexpr int kFactorizationRetries = 6;
 // CHOLMOD's supernodal LL^T: dense BLAS kernels on the supernodes, much faster on 3D meshes.
 class CholmodCholesky final : public SparseCholesky {
  public:
+  // Not positive definite is an expected outcome (the solver adds damping), not a message for
+  // stderr inside Blender.
+  CholmodCholesky() { llt_.cholmod().print = 0; }
   void analyzePattern(const SparseMatrix& lower) override { llt_.analyzePattern(lower); }
   bool factorize(const SparseMatrix& lower) override {
     llt_.factorize(lower);

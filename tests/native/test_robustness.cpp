@@ -1,0 +1,436 @@
+// Robustness (issue 7): meshes as scanners and modellers leave them, numeric extremes and pin
+// sets that ask too much, each checked against what the maths promises.
+#include <gtest/gtest.h>
+
+#include <Eigen/Geometry>
+#include <algorithm>
+#include <random>
+#include <set>
+
+#include "moebius/deform.h"
+#include "moebius/generate.h"
+#include "moebius/io.h"
+#include "moebius/measures.h"
+#include "test_support.h"
+
+namespace moebius {
+namespace {
+
+using testing::mapped;
+using testing::maxDistance;
+using testing::sizeOf;
+
+// The defects of a raw scan such as the Stanford bunny: `loose` unreferenced vertices, and
+// `slivers` triangles of area kSliverArea times the squared mesh size. A sliver replaces face
+// (a, b, c) by (a, m, c), (m, b, c) and (a, b, m), m next to the middle of ab, towards c.
+constexpr double kSliverArea = 1e-12;
+
+GeneratedMesh withScanDefects(const GeneratedMesh& clean, int slivers, int loose) {
+  const double size = sizeOf(clean.positions);
+  std::vector<Vector3> points;
+  for (Index v = 0; v < clean.positions.rows(); ++v) points.push_back(clean.positions.row(v));
+  std::vector<std::vector<Index>> faces;
+  for (Index f = 0; f < clean.faces.size(); ++f) {
+    faces.push_back({clean.faces.vertex(f, 0), clean.faces.vertex(f, 1), clean.faces.vertex(f, 2)});
+  }
+  std::set<Index> touched;
+  const Index stride = std::max<Index>(1, clean.faces.size() / (slivers + 1));
+  int made = 0;
+  for (Index f = stride / 2; f < clean.faces.size() && made < slivers; f += stride) {
+    const Index a = faces[f][0], b = faces[f][1], c = faces[f][2];
+    if (touched.count(a) || touched.count(b) || touched.count(c)) continue;
+    touched.insert({a, b, c});
+    const Vector3 middle = 0.5 * (points[a] + points[b]);
+    const Vector3 along = (points[b] - points[a]).normalized();
+    Vector3 towards = points[c] - middle;
+    towards = (towards - towards.dot(along) * along).normalized();
+    const double height = 2.0 * kSliverArea * size * size / (points[b] - points[a]).norm();
+    const Index m = static_cast<Index>(points.size());
+    points.push_back(middle + height * towards);
+    faces[f] = {a, m, c};
+    faces.push_back({m, b, c});
+    faces.push_back({a, b, m});
+    ++made;
+  }
+  std::mt19937 random(7);
+  std::uniform_real_distribution<double> unit(-0.5, 0.5);
+  for (int i = 0; i < loose; ++i) {
+    points.push_back(size * Vector3(unit(random), unit(random), unit(random)));
+  }
+  GeneratedMesh out;
+  out.positions.resize(static_cast<Index>(points.size()), 3);
+  for (size_t v = 0; v < points.size(); ++v) out.positions.row(v) = points[v];
+  for (const std::vector<Index>& face : faces) out.faces.add(face);
+  return out;
+}
+
+// Planar defects stay in the plane: loose vertices too.
+GeneratedMesh planarScanDefects(const GeneratedMesh& clean, int slivers, int loose) {
+  GeneratedMesh out = withScanDefects(clean, slivers, loose);
+  out.positions.col(2).setZero();
+  return out;
+}
+
+double smallestFaceArea(const PolygonMesh& mesh) {
+  double smallest = std::numeric_limits<double>::infinity();
+  for (Index f = 0; f < mesh.numFaces(); ++f) {
+    const Vector3 a = mesh.positions().row(mesh.faceVertex(f, 0));
+    const Vector3 b = mesh.positions().row(mesh.faceVertex(f, 1));
+    const Vector3 c = mesh.positions().row(mesh.faceVertex(f, 2));
+    smallest = std::min(smallest, 0.5 * (b - a).cross(c - a).norm());
+  }
+  return smallest;
+}
+
+std::vector<Pin> pinsAt(const std::vector<Index>& vertices, const Positions& targets) {
+  std::vector<Pin> pins;
+  for (Index v : vertices) pins.push_back({v, targets.row(v).transpose()});
+  return pins;
+}
+
+DeformOptions options(DeformMode mode, SpaceSystem system = SpaceSystem::Auto,
+                      double alphaInversion = -1.0) {
+  DeformOptions o;
+  o.mode = mode;
+  o.system = system;
+  o.alphaInversion = alphaInversion;
+  return o;
+}
+
+// Referenced vertices follow `expected`; unreferenced ones stay bit for bit where they were.
+void expectMapped(const PolygonMesh& mesh, const Positions& result, const Positions& expected,
+                  double tolerance, const std::string& label) {
+  double worst = 0.0;
+  for (Index v = 0; v < mesh.numVertices(); ++v) {
+    if (mesh.isReferenced(v)) {
+      worst = std::max(worst, (result.row(v) - expected.row(v)).norm());
+    } else {
+      EXPECT_EQ(result.row(v), mesh.positions().row(v)) << label << ": loose vertex " << v;
+    }
+  }
+  EXPECT_LT(worst, tolerance) << label;
+}
+
+TEST(RobustnessTest, ScanDefectsBuildWithTheirTinyAreas) {
+  const GeneratedMesh defective = withScanDefects(uvSphere(12, 18), 20, 1113);
+  const PolygonMesh mesh(defective.positions, defective.faces);
+  const double size = sizeOf(uvSphere(12, 18).positions);
+  EXPECT_LT(smallestFaceArea(mesh), 2.0 * kSliverArea * size * size);
+  Index unreferenced = 0;
+  for (Index v = 0; v < mesh.numVertices(); ++v) unreferenced += !mesh.isReferenced(v);
+  EXPECT_EQ(unreferenced, 1113);
+}
+
+TEST(RobustnessTest, ScanDefectsInSpaceStillGiveTheMoebiusMapOfMoebiusPins) {
+  const GeneratedMesh defective = withScanDefects(uvSphere(12, 18), 20, 1113);
+  const PolygonMesh mesh(defective.positions, defective.faces);
+  const Positions expected = mapped(defective.positions, testing::spaceMoebius);
+  const std::vector<Pin> pins = pinsAt({0, 9, 50, 111, 170}, expected);
+  const double size = sizeOf(mapped(uvSphere(12, 18).positions, testing::spaceMoebius));
+  for (SpaceSystem system : {SpaceSystem::EdgeDeviation, SpaceSystem::CornerVariables}) {
+    const DeformResult result = deform(mesh, pins, options(DeformMode::Amap, system, 0.0));
+    ASSERT_TRUE(result.converged);
+    EXPECT_TRUE(result.positions.allFinite());
+    expectMapped(mesh, result.positions, expected, 1e-6 * size,
+                 system == SpaceSystem::EdgeDeviation ? "ed" : "cv");
+  }
+}
+
+TEST(RobustnessTest, ScanDefectsInSpaceKeepExactMetricConformality) {
+  const GeneratedMesh defective = withScanDefects(uvSphere(12, 18), 20, 1113);
+  const PolygonMesh mesh(defective.positions, defective.faces);
+  const double size = sizeOf(uvSphere(12, 18).positions);
+  std::vector<Pin> pins;
+  for (Index v : {0, 1, 2, 3}) pins.push_back({v, mesh.positions().row(v).transpose()});
+  pins.push_back({100, mesh.positions().row(100).transpose() + Vector3(0.2, 0.1, 0.3) * size});
+  const DeformResult result = deform(mesh, pins, options(DeformMode::MetricConformal));
+  ASSERT_TRUE(result.converged);
+  EXPECT_FALSE(result.degenerate);
+  const DeformationMeasures measures = measureDeformation(mesh, result.positions);
+  EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7);
+  EXPECT_LT(maxPinError(result.positions, pins), 1e-9 * size);
+  expectMapped(mesh, result.positions, result.positions, 1.0, "mc");
+}
+
+TEST(RobustnessTest, PlanarScanDefectsKeepTheMoebiusMapAndExactModes) {
+  const GeneratedMesh clean = triangleGrid(14, 14);
+  const GeneratedMesh defective = planarScanDefects(clean, 16, 300);
+  const PolygonMesh mesh(defective.positions, defective.faces);
+  const double size = sizeOf(clean.positions);
+  const Positions expected = mapped(defective.positions, testing::planarMoebius);
+  const DeformResult moebius =
+      deform(mesh, pinsAt({0, 14, 120, 224}, expected), options(DeformMode::Amap, {}, 0.0));
+  ASSERT_TRUE(moebius.converged);
+  expectMapped(mesh, moebius.positions, expected, 1e-6 * size, "amap");
+
+  std::vector<Pin> pull;
+  for (Index v : {0, 1, 2, 15, 16}) pull.push_back({v, mesh.positions().row(v).transpose()});
+  pull.push_back({224, mesh.positions().row(224).transpose() + Vector3(0.15, 0.1, 0.0) * size});
+  for (DeformMode mode : {DeformMode::MetricConformal, DeformMode::IntersectionAngle}) {
+    const DeformResult result = deform(mesh, pull, options(mode));
+    ASSERT_TRUE(result.converged);
+    const DeformationMeasures measures = measureDeformation(mesh, result.positions);
+    const Vector& error =
+        mode == DeformMode::MetricConformal ? measures.metricConformal : measures.intersectionAngle;
+    EXPECT_LT(error.maxCoeff(), 1e-7);
+    EXPECT_LT(maxPinError(result.positions, pull), 1e-9 * size);
+    // Exact MC or IAP keeps cross-ratios, not orientations: every face but the slivers keeps
+    // its side (slivers open up to about 1e-5 of the squared size, some inverted; see
+    // bench/RESULTS.md, robustness).
+    for (Index f = 0; f < mesh.numFaces(); ++f) {
+      auto signedArea = [&](const Positions& p) {
+        const Vector3 u = p.row(mesh.faceVertex(f, 1)) - p.row(mesh.faceVertex(f, 0));
+        const Vector3 w = p.row(mesh.faceVertex(f, 2)) - p.row(mesh.faceVertex(f, 0));
+        return 0.5 * (u.x() * w.y() - u.y() * w.x());
+      };
+      if (signedArea(mesh.positions()) > 10.0 * kSliverArea * size * size) {
+        EXPECT_GT(signedArea(result.positions), 0.0) << "face " << f;
+      }
+    }
+    expectMapped(mesh, result.positions, result.positions, 1.0, "exact");
+  }
+}
+
+// A 12 x 12 grid with its middle column moved to `width` of a cell from its neighbour.
+GeneratedMesh needleGrid(double width) {
+  GeneratedMesh grid = triangleGrid(12, 12);
+  const double cell = 1.0 / 12.0;
+  for (Index v = 0; v < grid.positions.rows(); ++v) {
+    if (std::abs(grid.positions(v, 0) - 6.0 * cell) < 1e-12) {
+      grid.positions(v, 0) = 5.0 * cell + width * cell;
+    }
+  }
+  return grid;
+}
+
+TEST(RobustnessTest, NeedleTrianglesKeepTheMoebiusMap) {
+  for (double width : {1e-3, 1e-6}) {
+    const GeneratedMesh grid = needleGrid(width);
+    const PolygonMesh mesh(grid.positions, grid.faces);
+    const Positions expected = mapped(grid.positions, testing::planarMoebius);
+    const DeformResult result =
+        deform(mesh, pinsAt({0, 12, 84, 168}, expected), options(DeformMode::Amap, {}, 0.0));
+    ASSERT_TRUE(result.converged) << width;
+    EXPECT_LT(maxDistance(result.positions, expected), 1e-6 * sizeOf(grid.positions)) << width;
+  }
+}
+
+TEST(RobustnessTest, NeedleTrianglesInExactModeConvergeOrSayHowFarTheyAre) {
+  for (double width : {1e-3, 1e-6}) {
+    const GeneratedMesh grid = needleGrid(width);
+    const PolygonMesh mesh(grid.positions, grid.faces);
+    std::vector<Pin> pull;
+    for (Index v : {0, 1, 13}) pull.push_back({v, grid.positions.row(v).transpose()});
+    pull.push_back({168, grid.positions.row(168).transpose() + Vector3(0.1, 0.2, 0.0)});
+    const DeformResult result = deform(mesh, pull, options(DeformMode::MetricConformal));
+    EXPECT_TRUE(result.positions.allFinite());
+    const double error = measureDeformation(mesh, result.positions).metricConformal.maxCoeff();
+    if (width >= 1e-3) {
+      ASSERT_TRUE(result.converged);
+      EXPECT_LT(error, 1e-7);
+    } else if (!result.converged) {
+      // Aspect ratios of 1e6 stall the exact stage (measured at about 0.6 x the width): the
+      // result says so and reports the constraint error it reached.
+      EXPECT_GT(result.maxConstraintError, DeformOptions().tolerance);
+    } else {
+      EXPECT_LT(error, 1e-7);
+    }
+  }
+}
+
+TEST(RobustnessTest, ManyBoundaryLoopsKeepExactMetricConformality) {
+  // A 24 x 24 grid with 16 square holes: 17 boundary loops.
+  const GeneratedMesh grid = triangleGrid(24, 24);
+  PolygonList faces;
+  for (Index f = 0; f < grid.faces.size(); ++f) {
+    Vector3 centre = Vector3::Zero();
+    for (int k = 0; k < 3; ++k) {
+      centre += grid.positions.row(grid.faces.vertex(f, k)).transpose() / 3.0;
+    }
+    // Cells 2 and 3 of every 6 in both directions: 2 x 2 cell holes, 4 cells apart.
+    const int i = static_cast<int>(centre.x() * 24.0) % 6,
+              j = static_cast<int>(centre.y() * 24.0) % 6;
+    const bool hole = (i == 2 || i == 3) && (j == 2 || j == 3);
+    if (!hole) {
+      faces.add({grid.faces.vertex(f, 0), grid.faces.vertex(f, 1), grid.faces.vertex(f, 2)});
+    }
+  }
+  const PolygonMesh mesh(grid.positions, faces);
+  ASSERT_LT(mesh.numFaces(), grid.faces.size());
+  std::vector<Pin> pull;
+  for (Index v : {0, 1, 25}) pull.push_back({v, grid.positions.row(v).transpose()});
+  pull.push_back({624, grid.positions.row(624).transpose() + Vector3(0.2, -0.1, 0.0)});
+  const DeformResult result = deform(mesh, pull, options(DeformMode::MetricConformal));
+  ASSERT_TRUE(result.converged);
+  const DeformationMeasures measures = measureDeformation(mesh, result.positions);
+  EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7);
+  EXPECT_EQ(measures.flippedFaces, 0);
+}
+
+TEST(RobustnessTest, SinglePinTranslatesInEveryModeAndDimension) {
+  const GeneratedMesh disc = moebius::disc(6);
+  const GeneratedMesh sphere = uvSphere(8, 12);
+  const Vector3 shift(0.3, -0.2, 0.0);
+  for (const GeneratedMesh* shape : {&disc, &sphere}) {
+    const PolygonMesh mesh(shape->positions, shape->faces);
+    const bool planar = shape == &disc;
+    for (DeformMode mode :
+         {DeformMode::Amap, DeformMode::MetricConformal, DeformMode::IntersectionAngle}) {
+      if (!planar && mode == DeformMode::IntersectionAngle) continue;
+      const std::vector<Pin> pins{{5, shape->positions.row(5).transpose() + shift}};
+      const DeformResult result = deform(mesh, pins, options(mode));
+      ASSERT_TRUE(result.converged);
+      const Positions expected = shape->positions.rowwise() + shift.transpose();
+      EXPECT_LT(maxDistance(result.positions, expected), 1e-12 * sizeOf(shape->positions));
+    }
+  }
+}
+
+TEST(RobustnessTest, AllVerticesPinnedReturnTheTargetsAndReportTheErrors) {
+  const GeneratedMesh disc = moebius::disc(5);
+  const PolygonMesh mesh(disc.positions, disc.faces);
+  std::mt19937 random(3);
+  std::uniform_real_distribution<double> jitter(-0.01, 0.01);
+  std::vector<Pin> similar, noisy;
+  for (Index v = 0; v < mesh.numVertices(); ++v) {
+    const Vector3 p = disc.positions.row(v).transpose();
+    similar.push_back({v, Vector3(1.5 * p + Vector3(0.2, 0.1, 0.0))});
+    noisy.push_back({v, p + Vector3(jitter(random), jitter(random), 0.0)});
+  }
+  for (DeformMode mode :
+       {DeformMode::Amap, DeformMode::MetricConformal, DeformMode::IntersectionAngle}) {
+    const DeformResult exact = deform(mesh, similar, options(mode));
+    EXPECT_TRUE(exact.converged);
+    EXPECT_EQ(maxPinError(exact.positions, similar), 0.0);
+    const DeformResult result = deform(mesh, noisy, options(mode));
+    EXPECT_TRUE(result.positions.allFinite());
+    EXPECT_EQ(maxPinError(result.positions, noisy), 0.0);
+    // Random targets are not metric conformal: the failure is reported, not hidden.
+    if (mode == DeformMode::MetricConformal) {
+      EXPECT_FALSE(result.converged);
+      EXPECT_GT(result.maxConstraintError, 1e-6);
+    }
+  }
+}
+
+TEST(RobustnessTest, CoincidentPinsEndFiniteAndUnconverged) {
+  const GeneratedMesh sphere = uvSphere(8, 12);
+  const PolygonMesh mesh(sphere.positions, sphere.faces);
+  // The two ends of one edge at one point: the edge collapses, which is never a result. (Two
+  // vertices far apart may meet in space: a surface can touch itself.)
+  const Index a = mesh.faceVertex(40, 0), b = mesh.faceVertex(40, 1);
+  const Vector3 point = sphere.positions.row(a).transpose();
+  const std::vector<Pin> pins{{a, point}, {b, point}, {0, sphere.positions.row(0).transpose()}};
+  for (SpaceSystem system : {SpaceSystem::EdgeDeviation, SpaceSystem::CornerVariables}) {
+    const DeformResult result = deform(mesh, pins, options(DeformMode::Amap, system));
+    EXPECT_FALSE(result.converged);
+    EXPECT_TRUE(result.degenerate);
+    EXPECT_TRUE(result.positions.allFinite());
+    EXPECT_LE(result.iterations, DeformOptions().maxIterations);
+  }
+}
+
+TEST(RobustnessTest, ImpossiblePinsEndFiniteWithinTheIterationLimit) {
+  const GeneratedMesh disc = moebius::disc(6);
+  const GeneratedMesh sphere = uvSphere(8, 12);
+  for (const GeneratedMesh* shape : {&disc, &sphere}) {
+    const PolygonMesh mesh(shape->positions, shape->faces);
+    const double size = sizeOf(shape->positions);
+    // One pin a million sizes away, two others a millionth of a size apart.
+    const std::vector<Pin> pins{{0, Vector3::Zero()},
+                                {5, Vector3(1e6 * size, 0.0, 0.0)},
+                                {17, Vector3(0.0, 1e-6 * size, 0.0)}};
+    for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal}) {
+      DeformOptions o = options(mode);
+      o.maxIterations = 60;
+      const DeformResult result = deform(mesh, pins, o);
+      EXPECT_TRUE(result.positions.allFinite());
+      EXPECT_LE(result.iterations, o.maxIterations);
+      EXPECT_EQ(maxPinError(result.positions, pins), 0.0);
+    }
+  }
+}
+
+PolygonMesh scaledMesh(const PolygonMesh& mesh, double scale) {
+  return PolygonMesh(mesh.positions() * scale, mesh.faces());
+}
+
+std::vector<Pin> scaledPins(std::vector<Pin> pins, double scale) {
+  for (Pin& pin : pins) pin.target *= scale;
+  return pins;
+}
+
+TEST(RobustnessTest, TinyAndHugeCopiesGiveTheScaledResult) {
+  MOEBIUS_REQUIRE_SHARED();
+  struct Case {
+    std::string mesh, pins;
+    SpaceSystem system;
+  };
+  for (const Case& c : {Case{"woody.obj", "woody_pull.csv", SpaceSystem::Auto},
+                        Case{"spot.obj", "spot_pull.csv", SpaceSystem::EdgeDeviation},
+                        Case{"spot.obj", "spot_pull.csv", SpaceSystem::CornerVariables}}) {
+    const ObjMesh obj = readObj(testing::sharedMesh(c.mesh));
+    const PolygonMesh mesh(obj.positions, obj.faces);
+    const std::vector<Pin> pins = readPins(testing::sharedCase(c.pins));
+    const DeformResult base = deform(mesh, pins, options(DeformMode::Amap, c.system));
+    ASSERT_TRUE(base.converged);
+    const double size = sizeOf(base.positions);
+    for (double scale : {1e-6, 1e6}) {
+      const DeformResult result = deform(scaledMesh(mesh, scale), scaledPins(pins, scale),
+                                         options(DeformMode::Amap, c.system));
+      ASSERT_TRUE(result.converged) << c.mesh << " at " << scale;
+      EXPECT_LT(maxDistance(result.positions / scale, base.positions), 1e-8 * size)
+          << c.mesh << " at " << scale;
+    }
+  }
+}
+
+TEST(RobustnessTest, TinyAndHugeCopiesKeepTheExactModes) {
+  MOEBIUS_REQUIRE_SHARED();
+  const ObjMesh obj = readObj(testing::sharedMesh("woody.obj"));
+  const PolygonMesh mesh(obj.positions, obj.faces);
+  const std::vector<Pin> pins = readPins(testing::sharedCase("woody_pull.csv"));
+  const double size = sizeOf(obj.positions);
+  for (double scale : {1e-6, 1e6}) {
+    const PolygonMesh scaled = scaledMesh(mesh, scale);
+    for (DeformMode mode : {DeformMode::MetricConformal, DeformMode::IntersectionAngle}) {
+      const DeformResult result = deform(scaled, scaledPins(pins, scale), options(mode));
+      ASSERT_TRUE(result.converged) << scale;
+      const DeformationMeasures measures = measureDeformation(scaled, result.positions);
+      const Vector& error = mode == DeformMode::MetricConformal ? measures.metricConformal
+                                                                : measures.intersectionAngle;
+      EXPECT_LT(error.maxCoeff(), 1e-7) << scale;
+      EXPECT_LT(maxPinError(result.positions, scaledPins(pins, scale)), 1e-9 * size * scale);
+      EXPECT_EQ(measures.flippedFaces, 0) << scale;
+    }
+  }
+}
+
+TEST(RobustnessTest, CoordinatesBeyondTheRangeGetAnErrorThatSaysScale) {
+  const GeneratedMesh disc = moebius::disc(4);
+  for (double scale : {1e-160, 1e160}) {
+    const PolygonMesh mesh(disc.positions * scale, disc.faces);
+    const std::vector<Pin> pins{{0, disc.positions.row(0).transpose() * scale},
+                                {7, disc.positions.row(7).transpose() * scale}};
+    try {
+      deform(mesh, pins);
+      ADD_FAILURE() << "no error at scale " << scale;
+    } catch (const InvalidMeshError& error) {
+      EXPECT_NE(std::string(error.what()).find("scale"), std::string::npos) << error.what();
+    }
+  }
+  // Inside the range the result is the scaled one.
+  const PolygonMesh mesh(disc.positions, disc.faces);
+  const std::vector<Pin> pins{{0, disc.positions.row(0).transpose()},
+                              {7, Vector3(disc.positions.row(7).transpose() + Vector3(0.1, 0, 0))},
+                              {30, disc.positions.row(30).transpose()}};
+  const DeformResult base = deform(mesh, pins);
+  for (double scale : {1e-140, 1e140}) {
+    const DeformResult result = deform(scaledMesh(mesh, scale), scaledPins(pins, scale));
+    ASSERT_TRUE(result.converged);
+    EXPECT_LT(maxDistance(result.positions / scale, base.positions), 1e-8 * sizeOf(base.positions));
+  }
+}
+
+}  // namespace
+}  // namespace moebius
