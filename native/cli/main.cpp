@@ -644,6 +644,21 @@ long long countSoftPins(const std::vector<moebius::Pin>& pins) {
 }
 
 // The fields deform and project reports share: mesh size, pins and the solve's outcome.
+// The exit-3 message; the same wording as the Python package's ConvergenceError.
+std::string notConvergedMessage(const moebius::DeformResult& result, const std::string& iterations,
+                                double tolerance) {
+  if (result.degenerate) {
+    return "the result is degenerate after " + iterations + ": vertices " +
+           std::to_string(result.collapsedVertices[0]) + " and " +
+           std::to_string(result.collapsedVertices[1]) +
+           " (an edge or a face diagonal) collapsed to one point; pins that put two vertices of "
+           "a face at one point, or pull the mesh through itself, ask for a shape no Möbius map "
+           "gives";
+  }
+  return "the solver did not converge in " + iterations + " (max constraint error " +
+         format("%.3g", result.maxConstraintError) + ", tolerance " + format("%g", tolerance) + ")";
+}
+
 void addSolveFields(JsonObject& report, const moebius::PolygonMesh& mesh,
                     const std::vector<moebius::Pin>& pins, const moebius::DeformResult& result,
                     const moebius::DeformOptions& options) {
@@ -660,6 +675,7 @@ void addSolveFields(JsonObject& report, const moebius::PolygonMesh& mesh,
       .number("max_pin_error", result.maxPinError)
       .number("max_soft_pin_error", result.maxSoftPinError)
       .number("rms_soft_pin_error", result.rmsSoftPinError)
+      .boolean("degenerate", result.degenerate)
       .number("tolerance", options.tolerance)
       .integer("max_iterations", options.maxIterations);
 }
@@ -734,12 +750,9 @@ int runDeform(const std::vector<std::string>& args) {
       std::to_string(result.iterations) + (result.iterations == 1 ? " iteration" : " iterations");
   if (!result.converged) {
     const std::string reportNote = writeReport ? "; report in " + request.reportPath : "";
-    std::fprintf(stderr,
-                 "moebius: error: the solver did not converge in %s (max constraint error %s, "
-                 "tolerance %s); %s was not written%s\n",
-                 iterations.c_str(), format("%.3g", result.maxConstraintError).c_str(),
-                 format("%g", request.options.tolerance).c_str(), request.outputPath.c_str(),
-                 reportNote.c_str());
+    std::fprintf(stderr, "moebius: error: %s; %s was not written%s\n",
+                 notConvergedMessage(result, iterations, request.options.tolerance).c_str(),
+                 request.outputPath.c_str(), reportNote.c_str());
     return kExitNotConverged;
   }
   try {
@@ -876,12 +889,9 @@ int runProject(const std::vector<std::string>& args) {
       std::to_string(result.iterations) + (result.iterations == 1 ? " iteration" : " iterations");
   if (!result.converged) {
     const std::string reportNote = writeReport ? "; report in " + request.reportPath : "";
-    std::fprintf(stderr,
-                 "moebius: error: the solver did not converge in %s (max constraint error %s, "
-                 "tolerance %s); %s was not written%s\n",
-                 iterations.c_str(), format("%.3g", result.maxConstraintError).c_str(),
-                 format("%g", request.options.tolerance).c_str(), request.outputPath.c_str(),
-                 reportNote.c_str());
+    std::fprintf(stderr, "moebius: error: %s; %s was not written%s\n",
+                 notConvergedMessage(result, iterations, request.options.tolerance).c_str(),
+                 request.outputPath.c_str(), reportNote.c_str());
     return kExitNotConverged;
   }
   try {

@@ -278,7 +278,12 @@ py::dict deformResultToDict(moebius::DeformResult&& result) {
       "seconds"_a = result.seconds, "energy"_a = result.energy,
       "max_constraint_error"_a = result.maxConstraintError, "max_pin_error"_a = result.maxPinError,
       "max_soft_pin_error"_a = result.maxSoftPinError,
-      "rms_soft_pin_error"_a = result.rmsSoftPinError, "history"_a = std::move(history));
+      "rms_soft_pin_error"_a = result.rmsSoftPinError, "degenerate"_a = result.degenerate,
+      "collapsed_vertices"_a =
+          result.degenerate
+              ? py::object(py::make_tuple(result.collapsedVertices[0], result.collapsedVertices[1]))
+              : py::object(py::none()),
+      "history"_a = std::move(history));
 }
 
 py::dict deformMesh(const PolygonMesh& mesh, const IndexArray& pinVertices, PositionsRef pinTargets,
@@ -343,9 +348,9 @@ struct PyDeformer {
 std::unique_ptr<PyDeformer> makeDeformer(const PolygonMesh& mesh, const IndexArray& pinVertices,
                                          PositionsRef pinTargets, const WeightArray& pinWeights,
                                          const std::string& mode, const std::string& dimension,
-                                         double alphaInversion, int maxIterations,
-                                         double tolerance, const std::string& system,
-                                         int regionRings, const IndexArray& region) {
+                                         double alphaInversion, int maxIterations, double tolerance,
+                                         const std::string& system, int regionRings,
+                                         const IndexArray& region) {
   const std::vector<Pin> pins = makePins(pinVertices, pinTargets, pinWeights);
   moebius::DeformOptions options =
       deformOptions(mode, dimension, alphaInversion, maxIterations, tolerance, system);
@@ -641,16 +646,15 @@ PYBIND11_MODULE(_native, m) {
                          "assembled systems, factorisation and the last iterate.")
       .def(py::init(&makeDeformer), "mesh"_a, "pin_vertices"_a, "pin_targets"_a,
            "pin_weights"_a = WeightArray(0), "mode"_a = "amap", "dimension"_a = "auto",
-           "alpha_inv"_a = -1.0, "max_iters"_a = 200, "tolerance"_a = 1e-10,
-           "system"_a = "auto", "region_rings"_a = -1, "region"_a = IndexArray(0),
+           "alpha_inv"_a = -1.0, "max_iters"_a = 200, "tolerance"_a = 1e-10, "system"_a = "auto",
+           "region_rings"_a = -1, "region"_a = IndexArray(0),
            // The mesh stays alive as long as the deformer.
            py::keep_alive<1, 2>(),
            "Sets up the deformation of `mesh` with (k,) int64 pins, their (k, 3) float64 first "
            "targets and (k,) float64 weights (empty: all hard), with the GIL released; raises "
            "as deform does.")
       .def("solve", &deformerSolve, "targets"_a, "use_targets"_a, "max_iters"_a = -1,
-           "max_seconds"_a = -1.0, "exact"_a = true, "chord"_a = false,
-           "progress"_a = py::none(),
+           "max_seconds"_a = -1.0, "exact"_a = true, "chord"_a = false, "progress"_a = py::none(),
            "Solves with new (k, 3) float64 targets, one per pin given to the constructor "
            "(use_targets false: the current ones), within the budget (max_iters <= 0: the "
            "constructor's limit; max_seconds <= 0: no time limit); `exact` false previews an "

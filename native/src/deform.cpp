@@ -448,6 +448,8 @@ DeformResult Deformer::solve(const SolveBudget& budget) {
     const double now = (result.positions.row(p.k) - result.positions.row(p.i)).norm();
     if (!(now > kCollapsedEdge * restLength)) {
       result.degenerate = true;
+      result.collapsedVertices[0] = p.i;
+      result.collapsedVertices[1] = p.k;
       break;
     }
   }

@@ -325,6 +325,8 @@ TEST(RobustnessTest, CoincidentPinsEndFiniteAndUnconverged) {
     const DeformResult result = deform(mesh, pins, options(DeformMode::Amap, system));
     EXPECT_FALSE(result.converged);
     EXPECT_TRUE(result.degenerate);
+    EXPECT_GE(result.collapsedVertices[0], 0);
+    EXPECT_GE(result.collapsedVertices[1], 0);
     EXPECT_TRUE(result.positions.allFinite());
     EXPECT_LE(result.iterations, DeformOptions().maxIterations);
   }

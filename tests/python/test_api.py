@@ -632,6 +632,7 @@ def test_result_fields_and_report(grid, grid_pins):
         "max_pin_error",
         "max_soft_pin_error",
         "rms_soft_pin_error",
+        "degenerate",
         "mode",
         "dimension",
         "system",

@@ -56,6 +56,8 @@ struct DeformResult {
   /// Some edge collapsed to (relatively) zero length: the constraints may hold on a degenerate
   /// shape, so the result does not count as converged.
   bool degenerate = false;
+  /// The first collapsed vertex pair (an edge or a face diagonal) when degenerate, else -1s.
+  Index collapsedVertices[2] = {-1, -1};
   /// The iteration or time budget ran out first (Deformer::solve); a later call continues.
   bool budgetExhausted = false;
   Dimension dimension = Dimension::Planar;  ///< the one used

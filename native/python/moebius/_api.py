@@ -143,6 +143,9 @@ class DeformResult:
         budget_exhausted: (`Deformer.solve`) the iteration or time budget ran out before
             convergence; the next solve continues from this iterate. False for `deform` and
             `project`.
+        degenerate: an edge or face diagonal collapsed to (relatively) zero length, so the
+            result does not count as converged even where the constraints hold.
+        collapsed_vertices: (i, k) of the first collapsed pair when degenerate, else None.
     """
 
     vertices: np.ndarray
@@ -160,6 +163,8 @@ class DeformResult:
     max_soft_pin_error: float = 0.0
     rms_soft_pin_error: float = 0.0
     budget_exhausted: bool = False
+    degenerate: bool = False
+    collapsed_vertices: tuple[int, int] | None = None
 
     @property
     def report(self) -> dict:
@@ -174,6 +179,7 @@ class DeformResult:
             "max_pin_error": self.max_pin_error,
             "max_soft_pin_error": self.max_soft_pin_error,
             "rms_soft_pin_error": self.rms_soft_pin_error,
+            "degenerate": self.degenerate,
             "mode": self.mode,
             "dimension": self.dimension,
             "system": self.system,
@@ -287,6 +293,14 @@ def _checked(result: DeformResult, tolerance: float, check: bool) -> DeformResul
     done = f"{result.iterations} iteration" + ("" if result.iterations == 1 else "s")
     if check and result.cancelled:
         raise CancelledError(f"the solve was cancelled after {done}", result)
+    if check and result.degenerate:
+        i, k = result.collapsed_vertices
+        raise ConvergenceError(
+            f"the result is degenerate after {done}: vertices {i} and {k} (an edge or a face "
+            "diagonal) collapsed to one point; pins that put two vertices of a face at one "
+            "point, or pull the mesh through itself, ask for a shape no Möbius map gives",
+            result,
+        )
     if check and not result.converged:
         raise ConvergenceError(
             f"the solver did not converge in {done} (max constraint error "

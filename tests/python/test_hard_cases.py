@@ -1,0 +1,116 @@
+"""Hard pin sets and extreme coordinates (issue 7), through Python and the CLI.
+
+Each case ends with a result whose errors are reported, a typed error, or (CLI) exit 3 with a
+message that says what went wrong; never a NaN, a hang or a crash.
+"""
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import moebius
+import numpy as np
+import pytest
+from moebius import generate
+
+REPO = Path(__file__).resolve().parents[2]
+CLI = Path(os.environ.get("MOEBIUS_CLI", REPO / "build" / "bin" / "moebius"))
+
+
+def run_cli(*args):
+    return subprocess.run(
+        [str(CLI), *map(str, args)], check=False, capture_output=True, text=True, timeout=300
+    )
+
+
+@pytest.fixture
+def disc():
+    return generate.disc(6)
+
+
+def test_neighbours_pinned_to_one_point_name_the_collapsed_pair(disc):
+    vertices, faces = disc
+    pins = [15, 16, 0]
+    targets = vertices[[15, 15, 0]]
+    result = moebius.deform(vertices, faces, pins, targets, check=False)
+    assert result.degenerate and not result.converged
+    assert np.isfinite(result.vertices).all()
+    assert result.collapsed_vertices is not None
+    assert result.report["degenerate"] is True
+    with pytest.raises(moebius.ConvergenceError, match=r"degenerate .* vertices \d+ and \d+"):
+        moebius.deform(vertices, faces, pins, targets)
+
+
+def test_a_regular_result_is_not_degenerate(disc):
+    vertices, faces = disc
+    result = moebius.deform(vertices, faces, [0, 5], vertices[[0, 5]] + [[0.1, 0, 0], [0, 0, 0]])
+    assert not result.degenerate and result.collapsed_vertices is None
+
+
+@pytest.mark.parametrize("mode", ["amap", "mc", "iap"])
+def test_a_single_pin_translates(disc, mode):
+    vertices, faces = disc
+    shift = np.array([0.3, -0.2, 0.0])
+    result = moebius.deform(vertices, faces, [5], vertices[[5]] + shift, mode=mode)
+    np.testing.assert_allclose(result.vertices, vertices + shift, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("mode", ["amap", "mc"])
+def test_pins_far_away_end_finite_within_the_limit(disc, mode):
+    vertices, faces = disc
+    targets = [[0, 0, 0], [1e6, 0, 0], [0, 1e-6, 0]]
+    result = moebius.deform(
+        vertices, faces, [0, 5, 17], targets, mode=mode, max_iters=50, check=False
+    )
+    assert np.isfinite(result.vertices).all()
+    assert result.iterations <= 50
+    assert result.max_pin_error == 0.0
+
+
+@pytest.mark.parametrize("scale", [1e-160, 1e160])
+def test_coordinates_out_of_range_say_scale(disc, scale):
+    vertices, faces = disc
+    with pytest.raises(moebius.InvalidMeshError, match="scale the input"):
+        moebius.deform(vertices * scale, faces, [0, 7], vertices[[0, 7]] * scale)
+
+
+def test_a_target_out_of_range_names_the_pin(disc):
+    vertices, faces = disc
+    with pytest.raises(moebius.InvalidPinsError, match="pin 1"):
+        moebius.deform(vertices, faces, [0, 7], [vertices[0], [1e200, 0, 0]])
+
+
+needs_cli = pytest.mark.skipif(not CLI.is_file(), reason=f"moebius CLI not found at {CLI}")
+
+
+@needs_cli
+def test_cli_exit_3_says_degenerate_and_writes_only_the_report(disc, tmp_path):
+    vertices, faces = disc
+    moebius.write_obj(tmp_path / "disc.obj", vertices, faces)
+    (tmp_path / "pins.csv").write_text(
+        "".join(
+            f"{i} {float(vertices[j, 0])!r} {float(vertices[j, 1])!r} 0\n"
+            for i, j in [(15, 15), (16, 15), (0, 0)]
+        )
+    )
+    out, report = tmp_path / "out.obj", tmp_path / "report.json"
+    done = run_cli(
+        "deform", tmp_path / "disc.obj", tmp_path / "pins.csv", "-o", out, "--report", report
+    )
+    assert done.returncode == 3
+    assert "degenerate" in done.stderr and "vertices 15 and 16" in done.stderr
+    assert not out.exists()
+    assert json.loads(report.read_text())["degenerate"] is True
+
+
+@needs_cli
+def test_cli_exit_2_for_coordinates_out_of_range(disc, tmp_path):
+    vertices, faces = disc
+    moebius.write_obj(tmp_path / "huge.obj", vertices * 1e160, faces)
+    (tmp_path / "pins.csv").write_text("0 0 0 0\n")
+    out = tmp_path / "out.obj"
+    done = run_cli("deform", tmp_path / "huge.obj", tmp_path / "pins.csv", "-o", out)
+    assert done.returncode == 2
+    assert "scale the input" in done.stderr
+    assert not out.exists()
