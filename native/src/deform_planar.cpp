@@ -346,7 +346,10 @@ class PlanarSession final : public SolveSession {
                     const ProgressCallback& progress) override {
     StagedSolve result;
     amapSolver_.options().maxIterations = iterations;
-    amapSolver_.options().chordSteps = chord;
+    // Without constraints (triangle meshes) chord steps reach the AMAP minimiser (to the step
+    // tolerance) at about half the cost; the cross-ratio constraints of larger faces and a
+    // falling alpha suit them only for the small moves of a drag.
+    amapSolver_.options().chordSteps = chord || mesh_.isTriangleMesh();
     result.first = amapSolver_.solve(x_, progress);
     result.converged = result.first.converged;
     result.cancelled = result.first.cancelled;

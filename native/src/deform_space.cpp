@@ -390,7 +390,10 @@ class SpaceSession final : public SolveSession {
                     const ProgressCallback& progress) override {
     StagedSolve result;
     firstSolver_.options().maxIterations = iterations;
-    firstSolver_.options().chordSteps = chord;
+    // The ED AMAP stage has no constraints: chord steps reach its minimiser (to the step
+    // tolerance) at about half the cost. CV's stage has constraints and a falling alpha, which
+    // chord steps only suit for the small moves of a drag.
+    firstSolver_.options().chordSteps = chord || system_ == SpaceSystem::EdgeDeviation;
     result.first = firstSolver_.solve(x_, progress);
     result.converged = result.first.converged;
     result.cancelled = result.first.cancelled;

@@ -39,6 +39,8 @@ class EigenCholesky final : public SparseCholesky {
 
 constexpr size_t kStallWindow = 10;
 constexpr int kFactorizationRetries = 6;
+// A chord step longer than this fraction of the previous step asks for a fresh factorisation.
+constexpr double kChordContraction = 0.5;
 
 #ifdef MOEBIUS_HAVE_CHOLMOD
 // CHOLMOD's supernodal LL^T: dense BLAS kernels on the supernodes, much faster on 3D meshes.
@@ -412,6 +414,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
   // Extra damping, Levenberg-Marquardt style: grows when the line search had to cut the step
   // hard (the linear model was poor) and shrinks back when full steps work again.
   double damping = 0.0;
+  double previousStep = std::numeric_limits<double>::infinity();
   for (int iteration = 1; iteration <= options_.maxIterations; ++iteration) {
     if (impl_->numFree == 0) {
       report.converged = constraintLInf <= tolerance;
@@ -491,13 +494,18 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       continue;
     }
     if (chord) {
-      // A full chord step: the damping stays as it was.
+      // A full chord step: the damping stays as it was. Steps that do not shrink fast enough
+      // mean the old matrix models the problem poorly: a fresh one next time.
+      if (eta * step.lpNorm<Eigen::Infinity>() > kChordContraction * previousStep) {
+        impl_->factorizationValid = false;
+      }
     } else if (!accepted || eta < options_.dampingTrigger) {
       damping = damping > 0.0 ? damping * 10.0 : options_.dampingStart;
     } else if (eta == 1.0) {
       damping = damping > options_.dampingStart ? damping * 0.1 : 0.0;
     }
     it.damping = damping;
+    if (accepted) previousStep = eta * step.lpNorm<Eigen::Infinity>();
     const double previousEnergy = energy;
     if (accepted) {
       if (usedCorrection) it.stepLInf = (trial - x).lpNorm<Eigen::Infinity>();
