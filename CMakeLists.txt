@@ -11,10 +11,14 @@ set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 
 option(MOEBIUS_BUILD_TESTS "Build the GoogleTest suite" ON)
 option(MOEBIUS_BUILD_PYTHON "Build the pybind11 Python module" ON)
-option(MOEBIUS_SANITIZE "Build with AddressSanitizer and UBSan" OFF)
+option(MOEBIUS_BUILD_BENCH "Build the benchmarks in bench/" ON)
+option(MOEBIUS_USE_OPENMP "Use OpenMP when it is found" ON)
+option(MOEBIUS_SANITIZE "Build with AddressSanitizer and UBSan (tools/sanitize.sh)" OFF)
 
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
-find_package(OpenMP)
+if(MOEBIUS_USE_OPENMP)
+  find_package(OpenMP)
+endif()
 
 # CHOLMOD (Debian's libsuitesparse-dev) is the fast sparse Cholesky; Eigen's is the fallback.
 option(MOEBIUS_USE_CHOLMOD "Use CHOLMOD when it is found" ON)
@@ -25,7 +29,9 @@ if(MOEBIUS_USE_CHOLMOD)
 endif()
 
 if(MOEBIUS_SANITIZE)
-  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  # Every report is fatal, so no run passes over undefined behaviour.
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer
+    -fno-sanitize-recover=all)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
@@ -87,10 +93,12 @@ if(MOEBIUS_BUILD_TESTS)
   gtest_discover_tests(moebius_tests DISCOVERY_TIMEOUT 60)
 endif()
 
-file(GLOB MOEBIUS_BENCH_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bench/*.cpp)
-foreach(bench_source ${MOEBIUS_BENCH_SOURCES})
-  get_filename_component(bench_name ${bench_source} NAME_WE)
-  add_executable(${bench_name} ${bench_source})
-  target_link_libraries(${bench_name} PRIVATE moebius)
-endforeach()
+if(MOEBIUS_BUILD_BENCH)
+  file(GLOB MOEBIUS_BENCH_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bench/*.cpp)
+  foreach(bench_source ${MOEBIUS_BENCH_SOURCES})
+    get_filename_component(bench_name ${bench_source} NAME_WE)
+    add_executable(${bench_name} ${bench_source})
+    target_link_libraries(${bench_name} PRIVATE moebius)
+  endforeach()
+endif()
 add_subdirectory(addon)

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# The project's test command: installs what it needs, builds from scratch, runs every suite.
-#   bash tools/test.sh            (BUILD_DIR=build by default)
+# The project's test command: installs what it needs, builds from scratch, runs every suite,
+# then the GoogleTest suite under ASan + UBSan (tools/sanitize.sh, build-asan).
+#   bash tools/test.sh            (BUILD_DIR=build; SANITIZE=0 skips the sanitizer step)
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
@@ -22,3 +23,9 @@ if [ -x tests/blender/run.sh ]; then
   echo "== Blender add-on (headless)"
   MOEBIUS_BUILD_DIR="$root/$build_dir" tests/blender/run.sh
 fi
+
+if [ "${SANITIZE:-1}" != 0 ]; then
+  echo "== GoogleTest under AddressSanitizer + UBSan (tools/sanitize.sh)"
+  bash tools/sanitize.sh
+fi
+
