@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Installs the build and test dependencies from Debian and PyPI (idempotent, quick when present).
 set -euo pipefail
-debian_packages=(build-essential libeigen3-dev libgtest-dev libsuitesparse-dev libopenblas0-pthread)
+# clang and its runtime libraries (libFuzzer) are for tools/fuzz.sh.
+debian_packages=(build-essential libeigen3-dev libgtest-dev libsuitesparse-dev libopenblas0-pthread
+  clang libclang-rt-14-dev)
 missing=()
 for package in "${debian_packages[@]}"; do
   dpkg -s "$package" >/dev/null 2>&1 || missing+=("$package")

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The project's test command: installs what it needs, builds from scratch, runs every suite,
-# then the GoogleTest suite under ASan + UBSan (tools/sanitize.sh, build-asan).
-#   bash tools/test.sh            (BUILD_DIR=build; SANITIZE=0 skips the sanitizer step)
+# then the GoogleTest suite under ASan + UBSan (tools/sanitize.sh, build-asan) and each libFuzzer
+# target for FUZZ_SECONDS (tools/fuzz.sh, build-fuzz).
+#   bash tools/test.sh            (BUILD_DIR=build; SANITIZE=0 or FUZZ_SECONDS=0 skip those steps)
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
@@ -29,3 +30,7 @@ if [ "${SANITIZE:-1}" != 0 ]; then
   bash tools/sanitize.sh
 fi
 
+if [ "${FUZZ_SECONDS:-60}" != 0 ]; then
+  echo "== libFuzzer targets, ${FUZZ_SECONDS:-60} s each (tools/fuzz.sh)"
+  bash tools/fuzz.sh
+fi

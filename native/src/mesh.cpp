@@ -1,6 +1,7 @@
 #include "moebius/mesh.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstdint>
 #include <limits>
@@ -154,6 +155,25 @@ void PolygonMesh::validateInput() {
         throw InvalidMeshError("edge (" + std::to_string(a) + ", " + std::to_string(b) + ") of " +
                                face + " has zero length (vertices " + std::to_string(a) + " and " +
                                std::to_string(b) + " coincide)");
+      }
+    }
+    // Coinciding corners that are not neighbours give a zero-length diagonal, a zero that the
+    // polygon's cross-ratios and compatibility conditions divide by.
+    if (degree > 3) {
+      const auto coordinatesOf = [&](Index v) {
+        return std::array<double, 3>{positions_(v, 0), positions_(v, 1), positions_(v, 2)};
+      };
+      std::sort(sortedCorners.begin(), sortedCorners.end(),
+                [&](Index a, Index b) { return coordinatesOf(a) < coordinatesOf(b); });
+      const auto coinciding = std::adjacent_find(
+          sortedCorners.begin(), sortedCorners.end(),
+          [&](Index a, Index b) { return coordinatesOf(a) == coordinatesOf(b); });
+      if (coinciding != sortedCorners.end()) {
+        const Index a = std::min(coinciding[0], coinciding[1]);
+        const Index b = std::max(coinciding[0], coinciding[1]);
+        throw InvalidMeshError(face + " has vertices " + std::to_string(a) + " and " +
+                               std::to_string(b) +
+                               " at the same point (a diagonal of zero length)");
       }
     }
   }
