@@ -63,6 +63,16 @@ void checkCoordinateRange(const PolygonMesh& mesh, const std::vector<Pin>& pins)
   if (size < kSmallestSize) {
     throw InvalidMeshError("the mesh is " + formatNumber(size) + " across" + advice);
   }
+  // Relative to the size, squared lengths of the faces' vertex pairs must stay representable.
+  for (const VertexPair& pair : mesh.extendedEdges()) {
+    const double length = (mesh.positions().row(pair.k) - mesh.positions().row(pair.i)).norm();
+    if (length < kSmallestSize * size) {
+      throw InvalidMeshError("vertices " + std::to_string(pair.i) + " and " +
+                             std::to_string(pair.k) + " of one face are " + formatNumber(length) +
+                             " apart in a mesh " + formatNumber(size) +
+                             " across; merge them or remesh that face");
+    }
+  }
   for (size_t p = 0; p < pins.size(); ++p) {
     const double largest = pins[p].target.lpNorm<Eigen::Infinity>();
     if (largest > kLargestCoordinate) {

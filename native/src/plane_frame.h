@@ -40,8 +40,9 @@ double invariantScale(const PolygonMesh& mesh);
 constexpr double kLargestCoordinate = 1e150;
 constexpr double kSmallestSize = 1e-150;
 
-/// Throws InvalidMeshError when a referenced coordinate exceeds kLargestCoordinate or the
-/// mesh is smaller than kSmallestSize, and InvalidPinsError for such a pin target.
+/// Throws InvalidMeshError when a referenced coordinate exceeds kLargestCoordinate, the mesh
+/// is smaller than kSmallestSize or two vertices of a face are closer than kSmallestSize times
+/// its size, and InvalidPinsError for a pin target beyond kLargestCoordinate.
 void checkCoordinateRange(const PolygonMesh& mesh, const std::vector<Pin>& pins = {});
 
 /// The plane of the referenced vertices (faces counter-clockwise in it), or nothing with the

@@ -434,5 +434,22 @@ TEST(RobustnessTest, CoordinatesBeyondTheRangeGetAnErrorThatSaysScale) {
   }
 }
 
+TEST(RobustnessTest, AnEdgeTooShortForItsMeshIsNamed) {
+  // Found by the fuzzer: 1.5e-322 in a mesh 4e14 across passed validation and solved to inf.
+  Positions points(4, 3);
+  points << 0, 0, 0, 4e14, 0, 0, 0, 4e14, 1.5e-322, 0, 0;
+  PolygonList faces;
+  faces.add({0, 1, 2});
+  faces.add({0, 3, 1});
+  const PolygonMesh mesh(points, faces);
+  try {
+    deform(mesh, {{1, points.row(1).transpose()}});
+    ADD_FAILURE() << "no error";
+  } catch (const InvalidMeshError& error) {
+    EXPECT_NE(std::string(error.what()).find("vertices 0 and 3"), std::string::npos)
+        << error.what();
+  }
+}
+
 }  // namespace
 }  // namespace moebius

@@ -28,8 +28,9 @@ struct Flap {
 /// Built from #V by 3 positions and a face list; the constructor validates the input and throws
 /// InvalidMeshError naming the offending face, edge or vertex: face indices out of range, faces
 /// with fewer than 3 vertices or a repeated vertex, non-manifold edges, inconsistently oriented
-/// neighbours, zero-length edges, NaN or infinite coordinates, no faces. Unreferenced vertices,
-/// several components and pinched vertices (several fans meeting at a point) are accepted.
+/// neighbours, zero-length edges or diagonals, NaN or infinite coordinates, no faces. Unreferenced
+/// vertices, several components and pinched vertices (several fans meeting at a point) are
+/// accepted.
 ///
 /// Half-edge h of face f and corner c is h = faceOffset(f) + c; it runs from the corner's vertex
 /// to the next corner's vertex.
