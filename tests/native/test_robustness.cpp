@@ -441,8 +441,9 @@ TEST(RobustnessTest, AnEdgeTooShortForItsMeshIsNamed) {
   PolygonList faces;
   faces.add({0, 1, 2});
   faces.add({0, 3, 1});
-  const PolygonMesh mesh(points, faces);
+  // Either the mesh (its squared length underflows to zero) or the solve setup refuses it.
   try {
+    const PolygonMesh mesh(points, faces);
     deform(mesh, {{1, points.row(1).transpose()}});
     ADD_FAILURE() << "no error";
   } catch (const InvalidMeshError& error) {
