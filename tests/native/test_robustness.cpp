@@ -437,7 +437,7 @@ TEST(RobustnessTest, CoordinatesBeyondTheRangeGetAnErrorThatSaysScale) {
 TEST(RobustnessTest, AnEdgeTooShortForItsMeshIsNamed) {
   // Found by the fuzzer: 1.5e-322 in a mesh 4e14 across passed validation and solved to inf.
   Positions points(4, 3);
-  points << 0, 0, 0, 4e14, 0, 0, 0, 4e14, 1.5e-322, 0, 0;
+  points << 0, 0, 0, 4e14, 0, 0, 0, 4e14, 0, 1.5e-322, 0, 0;
   PolygonList faces;
   faces.add({0, 1, 2});
   faces.add({0, 3, 1});
