@@ -348,12 +348,10 @@ Interpolator::Interpolator(const PolygonMesh& mesh, const Positions& to,
         "blended length cross-ratios; interpolate without MC or triangulate");
   }
   detail::checkCoordinateRange(mesh);
-  for (Index v = 0; v < V; ++v) {
-    if (mesh.isReferenced(v) && to.row(v).lpNorm<Eigen::Infinity>() > detail::kLargestCoordinate) {
-      throw InvalidArgumentError("vertex " + std::to_string(v) +
-                                 " of the second pose has a coordinate beyond 1e150; scale "
-                                 "both poses");
-    }
+  if (const Index v = detail::firstOutOfRange(mesh, to); v >= 0) {
+    throw InvalidArgumentError("vertex " + std::to_string(v) +
+                               " of the second pose has a coordinate beyond 1e150; scale "
+                               "both poses");
   }
   // Both poses share M0's normalisation, so the maps between them are unchanged.
   Index farthest = -1;

@@ -49,15 +49,21 @@ double invariantScale(const PolygonMesh& mesh) {
   return 2.0 * largest * std::sqrt(sum / static_cast<double>(count));
 }
 
+Index firstOutOfRange(const PolygonMesh& mesh, const Positions& positions) {
+  for (Index v = 0; v < mesh.numVertices(); ++v) {
+    if (mesh.isReferenced(v) && positions.row(v).lpNorm<Eigen::Infinity>() > kLargestCoordinate) {
+      return v;
+    }
+  }
+  return -1;
+}
+
 void checkCoordinateRange(const PolygonMesh& mesh, const std::vector<Pin>& pins) {
   const std::string advice = "; scale the input into the range (1e-150, 1e150)";
-  for (Index v = 0; v < mesh.numVertices(); ++v) {
-    if (!mesh.isReferenced(v)) continue;
-    const double largest = mesh.positions().row(v).lpNorm<Eigen::Infinity>();
-    if (largest > kLargestCoordinate) {
-      throw InvalidMeshError("vertex " + std::to_string(v) + " has a coordinate of magnitude " +
-                             formatNumber(largest) + advice);
-    }
+  if (const Index v = firstOutOfRange(mesh, mesh.positions()); v >= 0) {
+    throw InvalidMeshError("vertex " + std::to_string(v) + " has a coordinate of magnitude " +
+                           formatNumber(mesh.positions().row(v).lpNorm<Eigen::Infinity>()) +
+                           advice);
   }
   const double size = invariantScale(mesh);
   if (size < kSmallestSize) {

@@ -40,6 +40,10 @@ double invariantScale(const PolygonMesh& mesh);
 constexpr double kLargestCoordinate = 1e150;
 constexpr double kSmallestSize = 1e-150;
 
+/// The first referenced vertex of `mesh` whose row of `positions` (#V by 3) has a coordinate
+/// beyond kLargestCoordinate, or -1.
+Index firstOutOfRange(const PolygonMesh& mesh, const Positions& positions);
+
 /// Throws InvalidMeshError when a referenced coordinate exceeds kLargestCoordinate, the mesh
 /// is smaller than kSmallestSize or two vertices of a face are closer than kSmallestSize times
 /// its size, and InvalidPinsError for a pin target beyond kLargestCoordinate.

@@ -493,10 +493,11 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       --iteration;
       continue;
     }
+    const double stepLength = eta * step.lpNorm<Eigen::Infinity>();
     if (chord) {
       // A full chord step: the damping stays as it was. Steps that do not shrink fast enough
       // mean the old matrix models the problem poorly: a fresh one next time.
-      if (eta * step.lpNorm<Eigen::Infinity>() > kChordContraction * previousStep) {
+      if (stepLength > kChordContraction * previousStep) {
         impl_->factorizationValid = false;
       }
     } else if (!accepted || eta < options_.dampingTrigger) {
@@ -505,7 +506,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       damping = damping > options_.dampingStart ? damping * 0.1 : 0.0;
     }
     it.damping = damping;
-    if (accepted) previousStep = eta * step.lpNorm<Eigen::Infinity>();
+    if (accepted) previousStep = stepLength;
     const double previousEnergy = energy;
     if (accepted) {
       if (usedCorrection) it.stepLInf = (trial - x).lpNorm<Eigen::Infinity>();
@@ -515,7 +516,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       constraintLInf = trialCLInf;
       constraintSquares = trialCSquares;
       it.eta = eta;
-      if (!usedCorrection) it.stepLInf = eta * step.lpNorm<Eigen::Infinity>();
+      if (!usedCorrection) it.stepLInf = stepLength;
       it.corrected = usedCorrection;
     }
     it.energy = energy;
