@@ -266,6 +266,10 @@ LeastSquaresProblem makePlanarProblem(const PolygonMesh& mesh, const std::vector
   const bool deviations = exactMode != DeformMode::Amap;
   LeastSquaresProblem problem;
   problem.layout.addNodes(2 * V + (deviations ? static_cast<Index>(pairs.size()) : 0), 2);
+  // An edge's deviation only meets its own edge's unknowns: the solver eliminates it.
+  for (Index p = 0; deviations && p < static_cast<Index>(pairs.size()); ++p) {
+    problem.layout.eliminate(nodes.e(p));
+  }
   fixNodes(problem.layout, mesh, roles, nodes);
   problem.energies.push_back(std::make_unique<AmapResiduals>(pairs, z, nodes));
   std::vector<PlanarSoftPins::Pull> pulls;

@@ -269,7 +269,12 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
   }
   problem.layout.addNodes(nodes.numReciprocals, 4);
   problem.layout.addNodes(V, 3);
-  if (edDeviations) problem.layout.addNodes(static_cast<Index>(pairs.size()), 4);
+  if (edDeviations) {
+    // An edge's deviation only meets its own edge's unknowns: the solver eliminates it.
+    const Index first = problem.layout.addNodes(static_cast<Index>(pairs.size()), 4);
+    for (Index p = 0; p < static_cast<Index>(pairs.size()); ++p)
+      problem.layout.eliminate(first + p);
+  }
   for (Index v = 0; v < V; ++v) {
     if (roles.fixedPosition(v)) problem.layout.fix(nodes.w(v));
     if (!cv && roles.frozen[v]) problem.layout.fix(nodes.reciprocal(v));

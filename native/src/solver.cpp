@@ -1,5 +1,6 @@
 #include "moebius/solver.h"
 
+#include <Eigen/Cholesky>
 #include <Eigen/SparseCholesky>
 #ifdef MOEBIUS_HAVE_CHOLMOD
 #include <Eigen/CholmodSupport>
@@ -16,6 +17,7 @@ Index VariableLayout::addNodes(Index count, int size) {
   const Index first = numNodes();
   for (Index n = 0; n < count; ++n) offsets_.push_back(offsets_.back() + size);
   fixed_.resize(fixed_.size() + count, 0);
+  eliminated_.resize(eliminated_.size() + count, 0);
   return first;
 }
 
@@ -92,16 +94,39 @@ struct SetLayout {
   int columns = 0;                // sum of node sizes (all blocks of a set share node sizes)
   std::vector<Index> blockNodes;  // numBlocks * nodes
   std::vector<int> pairOffset;    // numBlocks * nodes * nodes, -1 when not stored
+  // Same indexing: for a kept row node and an eliminated column node, the start of their
+  // coupling block in Impl::coupling (-1 otherwise); empty when the set has no eliminated node.
+  std::vector<Index> couplingOffset;
+};
+
+// A node solved for through the Schur complement, with the kept nodes it shares blocks with.
+struct EliminatedNode {
+  Index node = 0;
+  int size = 0;
+  Index freeBase = 0;                // its first free unknown (after all kept ones)
+  std::vector<Index> neighbours;     // kept nodes, ascending
+  std::vector<Index> couplingStart;  // per neighbour: its row-major size(n) x size block
+  Index blockStart = 0;              // its size x size block in eliminatedBlocks / inverses
+  std::vector<int> pairOffset;       // neighbours^2, (row a, column b) for a >= b, else -1
 };
 
 struct ConstrainedGaussNewton::Impl {
   const LeastSquaresProblem& problem;
   std::unique_ptr<SparseCholesky> cholesky;
-  std::vector<Index> freeOffset;  // per node, -1 when fixed
+  std::vector<Index> freeOffset;  // per node, -1 when fixed; kept nodes first, then eliminated
   Index numFree = 0;
+  Index numKept = 0;  // free unknowns in the sparse factorisation
   std::vector<SetLayout> sets;
-  SparseMatrix normal;  // lower triangle, fixed pattern
+  SparseMatrix normal;  // lower triangle over the kept unknowns, fixed pattern
   std::vector<Index> diagonalIndex;
+  std::vector<EliminatedNode> eliminated;
+  std::vector<Index> eliminatedIndex;    // per node, its entry in `eliminated` or -1
+  std::vector<double> coupling;          // N_{kept, eliminated} blocks
+  std::vector<double> eliminatedBlocks;  // N_{e, e} blocks as assembled
+  std::vector<double> inverses;          // (N_{e, e} + shift)^-1 of the last factorisation
+  std::vector<double> keptValues;        // N_{kept, kept} as assembled, before the complement
+  double appliedShift = 0.0;             // diagonal shift already in `normal` (no elimination)
+  bool freshlyAssembled = false;         // `normal` holds the assembly, not yet a complement
   int maxResiduals = 0, maxColumns = 0, maxNodes = 0;
   double setupSeconds = 0.0;
   bool factorizationValid = false;  // the numeric factorisation chord steps may reuse
@@ -109,9 +134,15 @@ struct ConstrainedGaussNewton::Impl {
   Impl(const LeastSquaresProblem& p, std::unique_ptr<SparseCholesky> c)
       : problem(p), cholesky(std::move(c)) {}
 
+  bool kept(Index node) const { return freeOffset[node] >= 0 && eliminatedIndex[node] < 0; }
   void build();
   // The gradient J^T W r over the free unknowns and, when `withMatrix`, the normal matrix.
   void assemble(const Vector& x, double alpha, Vector& gradient, bool withMatrix = true);
+  // Adds `shift` to the diagonal of the assembled normal matrix, forms the Schur complement of
+  // the eliminated nodes and factorises it; false when not positive definite.
+  bool factorize(double shift);
+  // The step D with N D = -gradient, through the last factorisation.
+  Vector solveStep(const Vector& gradient) const;
   // J_C(x)^T C(x) over the free unknowns, for the second-order correction.
   void constraintGradient(const Vector& x, Vector& gradient) const;
   // Residual norms at x: sum of squares and L-infinity of the energies, L-infinity of constraints.
@@ -124,11 +155,27 @@ void ConstrainedGaussNewton::Impl::build() {
   const VariableLayout& layout = problem.layout;
   const Index numNodes = layout.numNodes();
   freeOffset.assign(numNodes, -1);
+  eliminatedIndex.assign(numNodes, -1);
   numFree = 0;
   for (Index n = 0; n < numNodes; ++n) {
-    if (layout.isFixed(n)) continue;
+    if (layout.isFixed(n) || layout.isEliminated(n)) continue;
     freeOffset[n] = numFree;
     numFree += layout.nodeSize(n);
+  }
+  numKept = numFree;
+  Index blockSize = 0;
+  for (Index n = 0; n < numNodes; ++n) {
+    if (layout.isFixed(n) || !layout.isEliminated(n)) continue;
+    EliminatedNode e;
+    e.node = n;
+    e.size = layout.nodeSize(n);
+    e.freeBase = numFree;
+    e.blockStart = blockSize;
+    freeOffset[n] = numFree;
+    numFree += e.size;
+    blockSize += static_cast<Index>(e.size) * e.size;
+    eliminatedIndex[n] = static_cast<Index>(eliminated.size());
+    eliminated.push_back(std::move(e));
   }
 
   auto addSets = [&](const std::vector<std::unique_ptr<ResidualSet>>& list, bool constraint) {
@@ -160,7 +207,43 @@ void ConstrainedGaussNewton::Impl::build() {
   addSets(problem.energies, false);
   addSets(problem.constraints, true);
 
-  // Node-level lower pattern: for each free column node, the free row nodes after it.
+  // An eliminated node couples to the kept nodes of its blocks; two in one block would make
+  // the eliminated part of the normal matrix more than block diagonal.
+  for (SetLayout& s : sets) {
+    const Index blocks = s.set->numBlocks();
+    for (Index b = 0; b < blocks; ++b) {
+      const Index* nodes = &s.blockNodes[b * s.nodes];
+      Index found = -1;
+      for (int p = 0; p < s.nodes; ++p) {
+        if (eliminatedIndex[nodes[p]] < 0) continue;
+        if (found >= 0 && found != nodes[p]) {
+          throw InvalidArgumentError("a residual block depends on the eliminated nodes " +
+                                     std::to_string(found) + " and " + std::to_string(nodes[p]));
+        }
+        found = nodes[p];
+      }
+      if (found < 0) continue;
+      EliminatedNode& e = eliminated[eliminatedIndex[found]];
+      for (int p = 0; p < s.nodes; ++p) {
+        if (kept(nodes[p])) e.neighbours.push_back(nodes[p]);
+      }
+    }
+  }
+  Index couplingSize = 0;
+  for (EliminatedNode& e : eliminated) {
+    std::sort(e.neighbours.begin(), e.neighbours.end());
+    e.neighbours.erase(std::unique(e.neighbours.begin(), e.neighbours.end()), e.neighbours.end());
+    for (Index n : e.neighbours) {
+      e.couplingStart.push_back(couplingSize);
+      couplingSize += static_cast<Index>(layout.nodeSize(n)) * e.size;
+    }
+  }
+  coupling.assign(couplingSize, 0.0);
+  eliminatedBlocks.assign(blockSize, 0.0);
+  inverses.assign(blockSize, 0.0);
+
+  // Node-level lower pattern: for each kept column node, the kept row nodes after it, from the
+  // blocks and from the Schur complement of every eliminated node.
   std::vector<std::vector<Index>> rowNodes(numNodes);
   for (const SetLayout& s : sets) {
     const Index blocks = s.set->numBlocks();
@@ -169,11 +252,14 @@ void ConstrainedGaussNewton::Impl::build() {
       for (int p = 0; p < s.nodes; ++p) {
         for (int q = 0; q < s.nodes; ++q) {
           const Index row = nodes[p], col = nodes[q];
-          if (row > col && freeOffset[row] >= 0 && freeOffset[col] >= 0) {
-            rowNodes[col].push_back(row);
-          }
+          if (row > col && kept(row) && kept(col)) rowNodes[col].push_back(row);
         }
       }
+    }
+  }
+  for (const EliminatedNode& e : eliminated) {
+    for (size_t a = 0; a < e.neighbours.size(); ++a) {
+      for (size_t c = 0; c < a; ++c) rowNodes[e.neighbours[c]].push_back(e.neighbours[a]);
     }
   }
   for (Index n = 0; n < numNodes; ++n) {
@@ -183,11 +269,11 @@ void ConstrainedGaussNewton::Impl::build() {
   }
 
   // Scalar CSC of the lower triangle: column j of node b holds rows j.. of b, then each row node.
-  std::vector<int> colPtr(numFree + 1, 0);
+  std::vector<int> colPtr(numKept + 1, 0);
   std::vector<int> rowIdx;
   std::vector<std::vector<int>> rowNodePrefix(numNodes);
   for (Index b = 0; b < numNodes; ++b) {
-    if (freeOffset[b] < 0) continue;
+    if (!kept(b)) continue;
     const int size = layout.nodeSize(b);
     auto& prefix = rowNodePrefix[b];
     prefix.resize(rowNodes[b].size());
@@ -210,37 +296,58 @@ void ConstrainedGaussNewton::Impl::build() {
   if (rowIdx.size() > static_cast<size_t>(std::numeric_limits<int>::max())) {
     throw InvalidArgumentError("the normal matrix is too large for 32-bit indices");
   }
-  normal = SparseMatrix(numFree, numFree);
+  normal = SparseMatrix(numKept, numKept);
   normal.resizeNonZeros(static_cast<Index>(rowIdx.size()));
   std::copy(colPtr.begin(), colPtr.end(), normal.outerIndexPtr());
   std::copy(rowIdx.begin(), rowIdx.end(), normal.innerIndexPtr());
   std::fill(normal.valuePtr(), normal.valuePtr() + rowIdx.size(), 0.0);
-  diagonalIndex.resize(numFree);
-  for (Index c = 0; c < numFree; ++c) diagonalIndex[c] = colPtr[c];
+  diagonalIndex.resize(numKept);
+  for (Index c = 0; c < numKept; ++c) diagonalIndex[c] = colPtr[c];
 
-  // Per block pair offsets into the column node's row list.
+  // Offset of row node `row` in column node `col`'s list (0 on the diagonal).
+  auto rowOffset = [&](Index row, Index col) {
+    if (row == col) return 0;
+    const auto& rows = rowNodes[col];
+    const auto it = std::lower_bound(rows.begin(), rows.end(), row);
+    return rowNodePrefix[col][it - rows.begin()];
+  };
   for (SetLayout& s : sets) {
     const Index blocks = s.set->numBlocks();
     s.pairOffset.assign(blocks * s.nodes * s.nodes, -1);
+    bool touchesEliminated = false;
+    for (Index node : s.blockNodes)
+      touchesEliminated = touchesEliminated || eliminatedIndex[node] >= 0;
+    if (touchesEliminated) {
+      s.couplingOffset.assign(blocks * s.nodes * s.nodes, -1);
+    }
     for (Index b = 0; b < blocks; ++b) {
       const Index* nodes = &s.blockNodes[b * s.nodes];
       for (int p = 0; p < s.nodes; ++p) {
         for (int q = 0; q < s.nodes; ++q) {
           const Index row = nodes[p], col = nodes[q];
-          if (row < col || freeOffset[row] < 0 || freeOffset[col] < 0) continue;
-          int offset = 0;
-          if (row > col) {
-            const auto& rows = rowNodes[col];
-            const auto it = std::lower_bound(rows.begin(), rows.end(), row);
-            offset = rowNodePrefix[col][it - rows.begin()];
+          const Index at = (b * s.nodes + p) * s.nodes + q;
+          if (kept(row) && eliminatedIndex[col] >= 0) {
+            const EliminatedNode& e = eliminated[eliminatedIndex[col]];
+            const auto it = std::lower_bound(e.neighbours.begin(), e.neighbours.end(), row);
+            s.couplingOffset[at] = e.couplingStart[it - e.neighbours.begin()];
           }
-          s.pairOffset[(b * s.nodes + p) * s.nodes + q] = offset;
+          if (row < col || !kept(row) || !kept(col)) continue;
+          s.pairOffset[at] = rowOffset(row, col);
         }
       }
     }
   }
-  // Nothing to factorise when every variable is fixed (back ends reject empty matrices).
-  if (numFree > 0) cholesky->analyzePattern(normal);
+  for (EliminatedNode& e : eliminated) {
+    const size_t m = e.neighbours.size();
+    e.pairOffset.assign(m * m, -1);
+    for (size_t a = 0; a < m; ++a) {
+      for (size_t c = 0; c <= a; ++c) {
+        e.pairOffset[a * m + c] = rowOffset(e.neighbours[a], e.neighbours[c]);
+      }
+    }
+  }
+  // Nothing to factorise when every kept variable is fixed (back ends reject empty matrices).
+  if (numKept > 0) cholesky->analyzePattern(normal);
   setupSeconds = secondsSince(start);
 }
 
@@ -249,15 +356,29 @@ void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vecto
   const VariableLayout& layout = problem.layout;
   double* values = normal.valuePtr();
   const int* colPtr = normal.outerIndexPtr();
-  if (withMatrix) std::fill(values, values + normal.nonZeros(), 0.0);
+  if (withMatrix) {
+    std::fill(values, values + normal.nonZeros(), 0.0);
+    std::fill(coupling.begin(), coupling.end(), 0.0);
+    std::fill(eliminatedBlocks.begin(), eliminatedBlocks.end(), 0.0);
+    appliedShift = 0.0;
+    freshlyAssembled = true;
+  }
   gradient.setZero(numFree);
   std::vector<double> residual(maxResiduals), jacobian(maxResiduals * maxColumns);
   std::vector<int> columnStart(maxNodes + 1), sizes(maxNodes);
   for (const SetLayout& s : sets) {
     const double weight = s.isConstraint ? 1.0 : alpha * alpha;
-    const Index blocks = s.set->numBlocks();
+    const Index numBlocks = s.set->numBlocks();
     const int R = s.residuals, K = s.columns;
-    for (Index b = 0; b < blocks; ++b) {
+    // Entry (r, j) of J_p^T J_q, weighted.
+    auto product = [&](int p, int q, int r, int j) {
+      double sum = 0.0;
+      for (int k = 0; k < R; ++k) {
+        sum += jacobian[k * K + columnStart[p] + r] * jacobian[k * K + columnStart[q] + j];
+      }
+      return weight * sum;
+    };
+    for (Index b = 0; b < numBlocks; ++b) {
       const Index* nodes = &s.blockNodes[b * s.nodes];
       s.set->evaluate(b, x, residual.data(), jacobian.data());
       columnStart[0] = 0;
@@ -274,8 +395,29 @@ void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vecto
           gradient[rowBase + r] += weight * sum;
         }
         if (!withMatrix) continue;
+        const Index rowEliminated = eliminatedIndex[nodes[p]];
+        if (rowEliminated >= 0) {
+          // Its own block, whole; its couplings are stored with the kept node as the row.
+          const EliminatedNode& e = eliminated[rowEliminated];
+          double* block = &eliminatedBlocks[e.blockStart];
+          for (int q = 0; q < s.nodes; ++q) {
+            if (nodes[q] != nodes[p]) continue;
+            for (int r = 0; r < e.size; ++r) {
+              for (int j = 0; j < e.size; ++j) block[r * e.size + j] += product(p, q, r, j);
+            }
+          }
+          continue;
+        }
         for (int q = 0; q < s.nodes; ++q) {
-          const int offset = s.pairOffset[(b * s.nodes + p) * s.nodes + q];
+          const Index at = (b * s.nodes + p) * s.nodes + q;
+          if (!s.couplingOffset.empty() && s.couplingOffset[at] >= 0) {
+            double* block = &coupling[s.couplingOffset[at]];
+            for (int r = 0; r < sizes[p]; ++r) {
+              for (int j = 0; j < sizes[q]; ++j) block[r * sizes[q] + j] += product(p, q, r, j);
+            }
+            continue;
+          }
+          const int offset = s.pairOffset[at];
           if (offset < 0) continue;
           const bool diagonal = nodes[p] == nodes[q];
           const Index colBase = freeOffset[nodes[q]];
@@ -284,18 +426,91 @@ void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vecto
             const int firstRow = diagonal ? j : 0;
             // Row node entries start after the diagonal node's rows j..size-1 in this column.
             const int start = diagonal ? column - j : column + (sizes[q] - j) + offset;
-            for (int r = firstRow; r < sizes[p]; ++r) {
-              double sum = 0.0;
-              for (int k = 0; k < R; ++k) {
-                sum += jacobian[k * K + columnStart[p] + r] * jacobian[k * K + columnStart[q] + j];
-              }
-              values[start + r] += weight * sum;
-            }
+            for (int r = firstRow; r < sizes[p]; ++r) values[start + r] += product(p, q, r, j);
           }
         }
       }
     }
   }
+}
+
+bool ConstrainedGaussNewton::Impl::factorize(double shift) {
+  double* values = normal.valuePtr();
+  if (eliminated.empty()) {
+    for (Index c = 0; c < numKept; ++c) values[diagonalIndex[c]] += shift - appliedShift;
+    appliedShift = shift;
+    return numKept == 0 || cholesky->factorize(normal);
+  }
+  // The complement starts from the assembled kept block each time (retries change the shift).
+  if (freshlyAssembled) {
+    keptValues.assign(values, values + normal.nonZeros());
+    freshlyAssembled = false;
+  } else {
+    std::copy(keptValues.begin(), keptValues.end(), values);
+  }
+  for (Index c = 0; c < numKept; ++c) values[diagonalIndex[c]] += shift;
+  const VariableLayout& layout = problem.layout;
+  const int* colPtr = normal.outerIndexPtr();
+  using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  RowMatrix block, inverse, scaled;
+  for (const EliminatedNode& e : eliminated) {
+    block = Eigen::Map<const RowMatrix>(&eliminatedBlocks[e.blockStart], e.size, e.size);
+    block.diagonal().array() += shift;
+    const Eigen::LLT<RowMatrix> llt(block);
+    if (llt.info() != Eigen::Success) return false;
+    inverse = llt.solve(RowMatrix::Identity(e.size, e.size));
+    Eigen::Map<RowMatrix>(&inverses[e.blockStart], e.size, e.size) = inverse;
+    const size_t m = e.neighbours.size();
+    for (size_t a = 0; a < m; ++a) {
+      const int rows = layout.nodeSize(e.neighbours[a]);
+      scaled = Eigen::Map<const RowMatrix>(&coupling[e.couplingStart[a]], rows, e.size) * inverse;
+      for (size_t c = 0; c <= a; ++c) {
+        const Index colNode = e.neighbours[c];
+        const int cols = layout.nodeSize(colNode);
+        const Eigen::Map<const RowMatrix> other(&coupling[e.couplingStart[c]], cols, e.size);
+        const bool diagonal = a == c;
+        const int offset = e.pairOffset[a * m + c];
+        for (int j = 0; j < cols; ++j) {
+          const int column = colPtr[freeOffset[colNode] + j];
+          const int start = diagonal ? column - j : column + (cols - j) + offset;
+          for (int r = diagonal ? j : 0; r < rows; ++r) {
+            values[start + r] -= scaled.row(r).dot(other.row(j));
+          }
+        }
+      }
+    }
+  }
+  return numKept == 0 || cholesky->factorize(normal);
+}
+
+Vector ConstrainedGaussNewton::Impl::solveStep(const Vector& gradient) const {
+  if (eliminated.empty()) return numKept > 0 ? cholesky->solve(-gradient) : Vector(Vector::Zero(0));
+  const VariableLayout& layout = problem.layout;
+  using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  // Reduced right-hand side -g_k + N_ke N_ee^-1 g_e, then back-substitution for the e's.
+  Vector reduced = -gradient.head(numKept);
+  for (const EliminatedNode& e : eliminated) {
+    const Eigen::Map<const RowMatrix> inverse(&inverses[e.blockStart], e.size, e.size);
+    const Vector t = inverse * gradient.segment(e.freeBase, e.size);
+    for (size_t a = 0; a < e.neighbours.size(); ++a) {
+      const int rows = layout.nodeSize(e.neighbours[a]);
+      const Eigen::Map<const RowMatrix> B(&coupling[e.couplingStart[a]], rows, e.size);
+      reduced.segment(freeOffset[e.neighbours[a]], rows) += B * t;
+    }
+  }
+  Vector step(numFree);
+  if (numKept > 0) step.head(numKept) = cholesky->solve(reduced);
+  for (const EliminatedNode& e : eliminated) {
+    Vector u = gradient.segment(e.freeBase, e.size);
+    for (size_t a = 0; a < e.neighbours.size(); ++a) {
+      const int rows = layout.nodeSize(e.neighbours[a]);
+      const Eigen::Map<const RowMatrix> B(&coupling[e.couplingStart[a]], rows, e.size);
+      u += B.transpose() * step.segment(freeOffset[e.neighbours[a]], rows);
+    }
+    const Eigen::Map<const RowMatrix> inverse(&inverses[e.blockStart], e.size, e.size);
+    step.segment(e.freeBase, e.size) = -(inverse * u);
+  }
+  return step;
 }
 
 void ConstrainedGaussNewton::Impl::constraintGradient(const Vector& x, Vector& gradient) const {
@@ -429,17 +644,11 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       impl_->assemble(x, alpha, gradient, false);
     } else {
       impl_->assemble(x, alpha, gradient);
-      double* values = impl_->normal.valuePtr();
-      for (Index c = 0; c < impl_->numFree; ++c) {
-        values[impl_->diagonalIndex[c]] += beta2 + damping;
-      }
       // Round-off can make a barely definite normal matrix fail; more damping makes it definite.
-      bool factorized = impl_->cholesky->factorize(impl_->normal);
+      bool factorized = impl_->factorize(beta2 + damping);
       for (int retry = 0; !factorized && retry < kFactorizationRetries; ++retry) {
-        const double extra = std::max(damping * 9.0, options_.dampingStart * 1e4);
-        for (Index c = 0; c < impl_->numFree; ++c) values[impl_->diagonalIndex[c]] += extra;
-        damping += extra;
-        factorized = impl_->cholesky->factorize(impl_->normal);
+        damping += std::max(damping * 9.0, options_.dampingStart * 1e4);
+        factorized = impl_->factorize(beta2 + damping);
       }
       impl_->factorizationValid = factorized;
       if (!factorized) {
@@ -447,7 +656,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
         break;
       }
     }
-    const Vector step = impl_->cholesky->solve(-gradient);
+    const Vector step = impl_->solveStep(gradient);
 
     IterationReport it;
     it.iteration = iteration;
@@ -477,7 +686,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
         // Second-order correction: a full step along curved constraints leaves them by the
         // square of its length; one more solve with the same factorisation brings it back.
         impl_->constraintGradient(trial, correction);
-        const Vector back = impl_->cholesky->solve(-correction);
+        const Vector back = impl_->solveStep(correction);
         for (Index c = 0; c < impl_->numFree; ++c) trial[freeToFull[c]] += back[c];
         if (improves()) {
           accepted = true;

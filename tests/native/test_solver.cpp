@@ -4,6 +4,9 @@
 #include <Eigen/QR>
 #include <cmath>
 
+#include "../../native/src/deform_internal.h"
+#include "moebius/generate.h"
+#include "moebius/mesh.h"
 #include "moebius/solver.h"
 
 namespace moebius {
@@ -234,6 +237,125 @@ TEST(SolverTest, JacobianCheckerFindsAWrongJacobian) {
                 }(),
                 Vector::Constant(2, 0.7)),
             1e-8);
+}
+
+// The same layout without eliminated nodes.
+VariableLayout withoutElimination(const VariableLayout& layout) {
+  VariableLayout plain;
+  for (Index n = 0; n < layout.numNodes(); ++n) {
+    plain.addNodes(1, layout.nodeSize(n));
+    if (layout.isFixed(n)) plain.fix(n);
+  }
+  return plain;
+}
+
+// Solves `problem` as built and again with every node in the sparse factorisation: the Schur
+// complement changes only the round-off, so both runs take the same steps.
+void expectEliminationChangesNothing(LeastSquaresProblem& problem, const Vector& start) {
+  Index eliminated = 0;
+  for (Index n = 0; n < problem.layout.numNodes(); ++n)
+    eliminated += problem.layout.isEliminated(n);
+  ASSERT_GT(eliminated, 0);
+  Vector reduced = start;
+  ConstrainedGaussNewton withSchur(problem);
+  const SolveReport a = withSchur.solve(reduced);
+  problem.layout = withoutElimination(problem.layout);
+  Vector full = start;
+  ConstrainedGaussNewton plain(problem);
+  const SolveReport b = plain.solve(full);
+  EXPECT_EQ(withSchur.numFreeVariables(), plain.numFreeVariables());
+  ASSERT_TRUE(a.converged);
+  ASSERT_TRUE(b.converged);
+  EXPECT_EQ(a.iterations, b.iterations);
+  EXPECT_LT((reduced - full).lpNorm<Eigen::Infinity>(), 1e-9);
+}
+
+detail::VertexRoles pinnedRoles(Index numVertices, const std::vector<Index>& pinned) {
+  detail::VertexRoles roles;
+  roles.pinned.assign(numVertices, 0);
+  roles.frozen.assign(numVertices, 0);
+  for (Index v : pinned) roles.pinned[v] = 1;
+  return roles;
+}
+
+TEST(SolverTest, EliminatedDeviationsGiveTheSameSolveInThePlane) {
+  const GeneratedMesh generated = disc(4);
+  const PolygonMesh mesh(generated.positions, generated.faces);
+  const Index V = mesh.numVertices();
+  std::vector<Complex> z(V);
+  for (Index v = 0; v < V; ++v) z[v] = {generated.positions(v, 0), generated.positions(v, 1)};
+  const detail::VertexRoles roles = pinnedRoles(V, {0, V / 2, V - 1});
+  for (DeformMode mode : {DeformMode::MetricConformal, DeformMode::IntersectionAngle}) {
+    LeastSquaresProblem problem = detail::makePlanarProblem(mesh, z, roles, mode, 0.0);
+    // A pulled start: Y = 1, w = z except the pins, e = 1 (node order Y, w, e).
+    Vector start = Vector::Zero(problem.layout.numVariables());
+    for (Index n = 0; n < problem.layout.numNodes(); ++n) start[problem.layout.offset(n)] = 1.0;
+    for (Index v = 0; v < V; ++v) {
+      const Index w = problem.layout.offset(V + v);
+      start[w] = z[v].real() * (roles.pinned[v] ? 1.3 : 1.0);
+      start[w + 1] = z[v].imag();
+    }
+    expectEliminationChangesNothing(problem, start);
+  }
+}
+
+// An orientation-preserving Möbius map of space: inversions in two spheres.
+Vector3 twoInversions(const Vector3& p) {
+  auto invert = [](const Vector3& x, const Vector3& centre, double radius) {
+    const Vector3 d = x - centre;
+    return Vector3(centre + radius * radius * d / d.squaredNorm());
+  };
+  return invert(invert(p, Vector3(2.5, 0.3, -0.4), 2.0), Vector3(-0.7, 3.0, 0.2), 2.6);
+}
+
+TEST(SolverTest, EliminatedDeviationsGiveTheSameSolveInSpace) {
+  const GeneratedMesh generated = uvSphere(6, 10);
+  const PolygonMesh mesh(generated.positions, generated.faces);
+  const Index V = mesh.numVertices();
+  std::vector<Vector3> q(V);
+  for (Index v = 0; v < V; ++v) q[v] = generated.positions.row(v).transpose();
+  // Pins at the images of a Möbius map, not all on one circle (every 5th vertex would be: the
+  // maps fixing a circle leave the normal matrix singular and the steps at round-off's mercy).
+  std::vector<Index> pins;
+  for (Index v = 0; v < V; v += 7) pins.push_back(v);
+  const detail::VertexRoles roles = pinnedRoles(V, pins);
+  LeastSquaresProblem problem = detail::makeSpaceProblem(mesh, q, roles, SpaceSystem::EdgeDeviation,
+                                                         DeformMode::MetricConformal, 0.0);
+  // Y = 1, w = q with the pins moved, e = 1 (node order Y, w, e).
+  Vector start = Vector::Zero(problem.layout.numVariables());
+  for (Index n = 0; n < problem.layout.numNodes(); ++n) {
+    if (problem.layout.nodeSize(n) == 4) start[problem.layout.offset(n)] = 1.0;
+  }
+  for (Index v = 0; v < V; ++v) {
+    const Index w = problem.layout.offset(V + v);
+    start.segment<3>(w) = roles.pinned[v] ? twoInversions(q[v]) : q[v];
+  }
+  expectEliminationChangesNothing(problem, start);
+}
+
+// Two one-real nodes in one block cannot both be eliminated.
+TEST(SolverTest, ABlockWithTwoEliminatedNodesIsRejected) {
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(2, 1);
+  problem.layout.eliminate(0);
+  problem.layout.eliminate(1);
+  problem.constraints.push_back(std::make_unique<CircleConstraint>());
+  EXPECT_THROW(ConstrainedGaussNewton solver(problem), InvalidArgumentError);
+}
+
+// A node eliminated from a problem with nothing else free still solves.
+TEST(SolverTest, OnlyEliminatedNodesFree) {
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(2, 1);
+  problem.layout.fix(0);
+  problem.layout.eliminate(1);
+  problem.energies.push_back(std::make_unique<DistanceResiduals>(Vector2(0.0, 3.0)));
+  Vector x = Vector2(0.5, 0.0);
+  ConstrainedGaussNewton solver(problem);
+  const SolveReport report = solver.solve(x);
+  EXPECT_TRUE(report.converged);
+  EXPECT_EQ(x[0], 0.5);
+  EXPECT_NEAR(x[1], 3.0, 1e-6);
 }
 
 }  // namespace

@@ -14,7 +14,10 @@
 // eliminated.
 //
 // The sparsity pattern of the normal matrix is built and analysed once per problem; each
-// iteration only re-assembles its values and re-factorises.
+// iteration only re-assembles its values and re-factorises. Nodes marked for elimination (each
+// coupled to the rest only through its own blocks, like an edge's deviation e) leave the sparse
+// system through a Schur complement: their normal-matrix block is small and block diagonal, so
+// the factorised matrix keeps the pattern of the other unknowns and the step is the same.
 #pragma once
 
 #include <functional>
@@ -38,10 +41,16 @@ class VariableLayout {
   /// Fixed nodes keep their value in x; the solver never changes them.
   void fix(Index node) { fixed_[node] = 1; }
   bool isFixed(Index node) const { return fixed_[node] != 0; }
+  /// Eliminated nodes are solved for through a Schur complement instead of in the sparse
+  /// factorisation. No residual block may depend on two eliminated nodes (checked when a solver
+  /// is built); fixing takes precedence.
+  void eliminate(Index node) { eliminated_[node] = 1; }
+  bool isEliminated(Index node) const { return eliminated_[node] != 0; }
 
  private:
   std::vector<Index> offsets_{0};
   std::vector<char> fixed_;
+  std::vector<char> eliminated_;
 };
 
 /// A family of residual blocks of one shape: every block has residualsPerBlock() residuals and
