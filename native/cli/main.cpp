@@ -645,20 +645,6 @@ long long countSoftPins(const std::vector<moebius::Pin>& pins) {
 
 // The fields deform and project reports share: mesh size, pins and the solve's outcome.
 // The exit-3 message; the same wording as the Python package's ConvergenceError.
-std::string notConvergedMessage(const moebius::DeformResult& result, const std::string& iterations,
-                                double tolerance) {
-  if (result.degenerate) {
-    return "the result is degenerate after " + iterations + ": vertices " +
-           std::to_string(result.collapsedVertices[0]) + " and " +
-           std::to_string(result.collapsedVertices[1]) +
-           " (an edge or a face diagonal) collapsed to one point; pins that put two vertices of "
-           "a face at one point, or pull the mesh through itself, ask for a shape no Möbius map "
-           "gives";
-  }
-  return "the solver did not converge in " + iterations + " (max constraint error " +
-         format("%.3g", result.maxConstraintError) + ", tolerance " + format("%g", tolerance) + ")";
-}
-
 void addSolveFields(JsonObject& report, const moebius::PolygonMesh& mesh,
                     const std::vector<moebius::Pin>& pins, const moebius::DeformResult& result,
                     const moebius::DeformOptions& options) {
@@ -751,7 +737,7 @@ int runDeform(const std::vector<std::string>& args) {
   if (!result.converged) {
     const std::string reportNote = writeReport ? "; report in " + request.reportPath : "";
     std::fprintf(stderr, "moebius: error: %s; %s was not written%s\n",
-                 notConvergedMessage(result, iterations, request.options.tolerance).c_str(),
+                 moebius::failureMessage(result, request.options.tolerance).c_str(),
                  request.outputPath.c_str(), reportNote.c_str());
     return kExitNotConverged;
   }
@@ -890,7 +876,7 @@ int runProject(const std::vector<std::string>& args) {
   if (!result.converged) {
     const std::string reportNote = writeReport ? "; report in " + request.reportPath : "";
     std::fprintf(stderr, "moebius: error: %s; %s was not written%s\n",
-                 notConvergedMessage(result, iterations, request.options.tolerance).c_str(),
+                 moebius::failureMessage(result, request.options.tolerance).c_str(),
                  request.outputPath.c_str(), reportNote.c_str());
     return kExitNotConverged;
   }

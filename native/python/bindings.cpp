@@ -266,8 +266,9 @@ moebius::DeformOptions deformOptions(const std::string& mode, const std::string&
   return options;
 }
 
-py::dict deformResultToDict(moebius::DeformResult&& result) {
+py::dict deformResultToDict(moebius::DeformResult&& result, double tolerance) {
   py::list history;
+  std::string failure = moebius::failureMessage(result, tolerance);
   for (const moebius::IterationReport& report : result.history) {
     history.append(reportToDict(report));
   }
@@ -283,7 +284,7 @@ py::dict deformResultToDict(moebius::DeformResult&& result) {
           result.degenerate
               ? py::object(py::make_tuple(result.collapsedVertices[0], result.collapsedVertices[1]))
               : py::object(py::none()),
-      "history"_a = std::move(history));
+      "history"_a = std::move(history), "failure"_a = std::move(failure));
 }
 
 py::dict deformMesh(const PolygonMesh& mesh, const IndexArray& pinVertices, PositionsRef pinTargets,
@@ -312,7 +313,7 @@ py::dict deformMesh(const PolygonMesh& mesh, const IndexArray& pinVertices, Posi
     result = moebius::deform(mesh, pins, options);
   }
   bridge.rethrow();
-  return deformResultToDict(std::move(result));
+  return deformResultToDict(std::move(result), options.tolerance);
 }
 
 py::dict projectMesh(const PolygonMesh& mesh, PositionsRef shape, const IndexArray& pinVertices,
@@ -333,7 +334,7 @@ py::dict projectMesh(const PolygonMesh& mesh, PositionsRef shape, const IndexArr
     result = moebius::project(mesh, positions, pins, weight, options);
   }
   bridge.rethrow();
-  return deformResultToDict(std::move(result));
+  return deformResultToDict(std::move(result), options.tolerance);
 }
 
 /// A Deformer with a lock: solve() runs without the GIL, and one object is not thread-safe.
@@ -341,6 +342,7 @@ py::dict projectMesh(const PolygonMesh& mesh, PositionsRef shape, const IndexArr
 /// forwarder set at construction (the library keeps the options of the constructor).
 struct PyDeformer {
   std::unique_ptr<moebius::Deformer> deformer;
+  double tolerance = 0.0;
   moebius::ProgressCallback progress;
   std::mutex mutex;
 };
@@ -362,6 +364,7 @@ std::unique_ptr<PyDeformer> makeDeformer(const PolygonMesh& mesh, const IndexArr
   options.regionRings = regionRings;
   options.regionVertices = toVector(region, "region");
   auto out = std::make_unique<PyDeformer>();
+  out->tolerance = options.tolerance;
   PyDeformer* self = out.get();  // the holder keeps this address for the object's life
   options.progress = [self](const moebius::IterationReport& report) {
     return self->progress ? self->progress(report) : true;
@@ -401,7 +404,7 @@ py::dict deformerSolve(PyDeformer& self, PositionsRef targets, bool useTargets, 
   }
   bridge.rethrow();
   const bool exhausted = result.budgetExhausted;
-  py::dict out = deformResultToDict(std::move(result));
+  py::dict out = deformResultToDict(std::move(result), self.tolerance);
   out["budget_exhausted"] = exhausted;
   return out;
 }

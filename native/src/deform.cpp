@@ -3,6 +3,7 @@
 #include <Eigen/Eigenvalues>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <limits>
 #include <map>
 #include <optional>
@@ -29,6 +30,25 @@ std::string formatPoint(const Vector3& p) {
 }
 
 }  // namespace
+
+std::string failureMessage(const DeformResult& result, double tolerance) {
+  const std::string done =
+      std::to_string(result.iterations) + (result.iterations == 1 ? " iteration" : " iterations");
+  if (result.cancelled) return "the solve was cancelled after " + done;
+  if (result.degenerate) {
+    return "the result is degenerate after " + done + ": vertices " +
+           std::to_string(result.collapsedVertices[0]) + " and " +
+           std::to_string(result.collapsedVertices[1]) +
+           " (an edge or a face diagonal) collapsed to one point; pins that put two vertices of "
+           "a face at one point, or pull the mesh through itself, ask for a shape no Möbius map "
+           "gives";
+  }
+  if (result.converged) return {};
+  char numbers[96];
+  std::snprintf(numbers, sizeof numbers, " (max constraint error %.3g, tolerance %g)",
+                result.maxConstraintError, tolerance);
+  return "the solver did not converge in " + done + numbers;
+}
 
 std::vector<Pin> validatePins(const PolygonMesh& mesh, const std::vector<Pin>& pins) {
   std::map<Index, size_t> first;

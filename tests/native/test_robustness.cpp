@@ -452,5 +452,25 @@ TEST(RobustnessTest, AnEdgeTooShortForItsMeshIsNamed) {
   }
 }
 
+// One wording for the CLI's exit 3 and the Python exceptions, naming what went wrong.
+TEST(RobustnessTest, FailureMessagesSayWhatWentWrong) {
+  DeformResult result;
+  result.converged = true;
+  result.iterations = 7;
+  EXPECT_EQ(failureMessage(result, 1e-10), "");
+  result.converged = false;
+  result.maxConstraintError = 3.25e-4;
+  EXPECT_EQ(failureMessage(result, 1e-10),
+            "the solver did not converge in 7 iterations (max constraint error 0.000325, "
+            "tolerance 1e-10)");
+  result.degenerate = true;
+  result.collapsedVertices[0] = 12;
+  result.collapsedVertices[1] = 40;
+  EXPECT_NE(failureMessage(result, 1e-10).find("vertices 12 and 40"), std::string::npos);
+  result.iterations = 1;
+  result.cancelled = true;
+  EXPECT_EQ(failureMessage(result, 1e-10), "the solve was cancelled after 1 iteration");
+}
+
 }  // namespace
 }  // namespace moebius

@@ -2,6 +2,7 @@
 #pragma once
 
 #include <memory>
+#include <string>
 #include <vector>
 
 #include "moebius/mesh.h"
@@ -71,6 +72,11 @@ struct DeformResult {
   double rmsSoftPinError = 0.0;     ///< root mean square of the soft pins' distances
   std::vector<IterationReport> history;
 };
+
+/// Why a solve does not count as a result, worded for users (the CLI's exit-3 message and the
+/// Python exceptions): cancelled, degenerate (naming the collapsed vertices) or not converged
+/// (with the constraint error against `tolerance`); empty when it converged.
+std::string failureMessage(const DeformResult& result, double tolerance);
 
 /// Checks pins against the mesh: vertex in range and referenced, finite target, weight positive
 /// (infinite = hard), no vertex pinned twice differently (exact duplicates are merged). Throws

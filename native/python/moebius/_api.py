@@ -284,29 +284,18 @@ def deform(
         region=region_array,
         pin_weights=weight_array,
     )
-    return _checked(DeformResult(mode=options.mode, **raw), options.tolerance, checked)
+    return _checked(raw, options.mode, checked)
 
 
-def _checked(result: DeformResult, tolerance: float, check: bool) -> DeformResult:
-    """The result, or (check=True) the error of a cancelled or unconverged solve."""
-    # The same wording as the command-line tool's exit-3 message.
-    done = f"{result.iterations} iteration" + ("" if result.iterations == 1 else "s")
+def _checked(raw: dict, mode: str, check: bool) -> DeformResult:
+    """The result of a native solve, or (check=True) the error of a failed one."""
+    # The native library words the failure, as for the command-line tool's exit-3 message.
+    failure = raw.pop("failure")
+    result = DeformResult(mode=mode, **raw)
     if check and result.cancelled:
-        raise CancelledError(f"the solve was cancelled after {done}", result)
-    if check and result.degenerate:
-        i, k = result.collapsed_vertices
-        raise ConvergenceError(
-            f"the result is degenerate after {done}: vertices {i} and {k} (an edge or a face "
-            "diagonal) collapsed to one point; pins that put two vertices of a face at one "
-            "point, or pull the mesh through itself, ask for a shape no Möbius map gives",
-            result,
-        )
-    if check and not result.converged:
-        raise ConvergenceError(
-            f"the solver did not converge in {done} (max constraint error "
-            f"{result.max_constraint_error:.3g}, tolerance {tolerance:g})",
-            result,
-        )
+        raise CancelledError(failure, result)
+    if check and failure:
+        raise ConvergenceError(failure, result)
     return result
 
 
@@ -387,7 +376,7 @@ def project(
         callback,
         options.system,
     )
-    return _checked(DeformResult(mode=options.mode, **raw), options.tolerance, checked)
+    return _checked(raw, options.mode, checked)
 
 
 def _pins_with_targets(
@@ -448,7 +437,6 @@ class Deformer:
         options = as_solve_options(mode, dim, alpha_inv, max_iters, tolerance, system)
         rings, region_array = as_region_options(region_rings, region)
         self._mode = options.mode
-        self._tolerance = options.tolerance
         self._pins = pin_array
         self._check_duplicates(target_array)
         self._mesh = _native.Mesh(positions, indices, offsets)
@@ -542,7 +530,7 @@ class Deformer:
             chord_steps,
             callback,
         )
-        return _checked(DeformResult(mode=self._mode, **raw), self._tolerance, checked)
+        return _checked(raw, self._mode, checked)
 
     @property
     def mode(self) -> str:
