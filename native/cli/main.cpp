@@ -662,6 +662,13 @@ void addSolveFields(JsonObject& report, const moebius::PolygonMesh& mesh,
       .number("max_soft_pin_error", result.maxSoftPinError)
       .number("rms_soft_pin_error", result.rmsSoftPinError)
       .boolean("degenerate", result.degenerate)
+      .raw("worst_edge", result.worstEdge[0] < 0
+                             ? "null"
+                             : "[" + std::to_string(result.worstEdge[0]) + ", " +
+                                   std::to_string(result.worstEdge[1]) + "]")
+      .raw("worst_face", result.worstFace < 0 ? "null" : std::to_string(result.worstFace))
+      .raw("worst_error",
+           result.worstEdge[0] < 0 && result.worstFace < 0 ? "null" : jsonNumber(result.worstError))
       .number("tolerance", options.tolerance)
       .integer("max_iterations", options.maxIterations);
 }

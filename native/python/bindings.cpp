@@ -284,7 +284,13 @@ py::dict deformResultToDict(moebius::DeformResult&& result, double tolerance) {
           result.degenerate
               ? py::object(py::make_tuple(result.collapsedVertices[0], result.collapsedVertices[1]))
               : py::object(py::none()),
-      "history"_a = std::move(history), "failure"_a = std::move(failure));
+      "worst_edge"_a = result.worstEdge[0] >= 0
+                           ? py::object(py::make_tuple(result.worstEdge[0], result.worstEdge[1]))
+                           : py::object(py::none()),
+      "worst_face"_a =
+          result.worstFace >= 0 ? py::object(py::int_(result.worstFace)) : py::object(py::none()),
+      "worst_error"_a = result.worstError, "history"_a = std::move(history),
+      "failure"_a = std::move(failure));
 }
 
 py::dict deformMesh(const PolygonMesh& mesh, const IndexArray& pinVertices, PositionsRef pinTargets,

@@ -10,6 +10,7 @@
 #include <sstream>
 
 #include "deform_internal.h"
+#include "moebius/measures.h"
 #include "plane_frame.h"
 
 namespace moebius {
@@ -47,8 +48,42 @@ std::string failureMessage(const DeformResult& result, double tolerance) {
   char numbers[96];
   std::snprintf(numbers, sizeof numbers, " (max constraint error %.3g, tolerance %g)",
                 result.maxConstraintError, tolerance);
-  return "the solver did not converge in " + done + numbers;
+  std::string message = "the solver did not converge in " + done + numbers;
+  char error[32];
+  std::snprintf(error, sizeof error, "%.3g", result.worstError);
+  const std::string advice =
+      ": faces there too thin for the mode, or pins asking for a shape it cannot give; remesh "
+      "them, move the pins or use amap";
+  if (result.worstEdge[0] >= 0) {
+    message += "; worst at the edge of vertices " + std::to_string(result.worstEdge[0]) + " and " +
+               std::to_string(result.worstEdge[1]) + " (error " + error + ")" + advice;
+  } else if (result.worstFace >= 0) {
+    message += "; worst at face " + std::to_string(result.worstFace) + " (cross-ratio change " +
+               error + ")" + advice;
+  }
+  return message;
 }
+
+namespace {
+
+// Where a solve that did not converge is furthest from its exact condition (DeformResult).
+void locateWorstElement(const PolygonMesh& mesh, DeformMode mode, DeformResult& result) {
+  const DeformationMeasures measures = measureDeformation(mesh, result.positions);
+  const bool edges = mode != DeformMode::Amap && measures.metricConformal.size() > 0;
+  if (edges) {
+    const Vector& error =
+        mode == DeformMode::MetricConformal ? measures.metricConformal : measures.intersectionAngle;
+    Index worst = 0;
+    result.worstError = error.maxCoeff(&worst);
+    const Flap& flap = mesh.interiorFlaps()[worst];
+    result.worstEdge[0] = flap.i;
+    result.worstEdge[1] = flap.k;
+  } else if (!mesh.isTriangleMesh()) {
+    result.worstError = measures.polygonCrossRatio.maxCoeff(&result.worstFace);
+  }
+}
+
+}  // namespace
 
 std::vector<Pin> validatePins(const PolygonMesh& mesh, const std::vector<Pin>& pins) {
   std::map<Index, size_t> first;
@@ -474,6 +509,11 @@ DeformResult Deformer::solve(const SolveBudget& budget) {
     }
   }
   result.converged = stages.converged && !result.degenerate;
+  // Only a final answer names the worst element: a budgeted drag update is not one.
+  const bool wholeAllowance = budget.maxSeconds <= 0.0 && iterations == d.options.maxIterations;
+  if (!result.converged && !result.degenerate && !stages.cancelled && wholeAllowance) {
+    locateWorstElement(mesh, d.options.mode, result);
+  }
   result.cancelled = stages.cancelled && !outOfTime;
   result.budgetExhausted = outOfTime || (!stages.converged && !stages.cancelled);
   result.iterations = stages.first.iterations + stages.second.iterations;

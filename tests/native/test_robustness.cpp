@@ -230,8 +230,23 @@ TEST(RobustnessTest, NeedleTrianglesInExactModeConvergeOrSayHowFarTheyAre) {
       EXPECT_LT(error, 1e-7);
     } else if (!result.converged) {
       // Aspect ratios of 1e6 stall the exact stage (measured at about 0.6 x the width): the
-      // result says so and reports the constraint error it reached.
+      // result says so, reports the constraint error it reached and names the worst edge,
+      // one of the needles'.
       EXPECT_GT(result.maxConstraintError, DeformOptions().tolerance);
+      ASSERT_GE(result.worstEdge[0], 0);
+      EXPECT_EQ(result.worstError, error);
+      const double needleX = (5.0 + width) / 12.0;
+      bool inTheColumn = false;
+      for (Index v : result.worstEdge) {
+        inTheColumn = inTheColumn || std::abs(grid.positions(v, 0) - needleX) < 1e-12;
+      }
+      EXPECT_TRUE(inTheColumn) << result.worstEdge[0] << " " << result.worstEdge[1];
+      const std::string message = failureMessage(result, DeformOptions().tolerance);
+      EXPECT_NE(
+          message.find("worst at the edge of vertices " + std::to_string(result.worstEdge[0]) +
+                       " and " + std::to_string(result.worstEdge[1])),
+          std::string::npos)
+          << message;
     } else {
       EXPECT_LT(error, 1e-7);
     }
@@ -463,6 +478,10 @@ TEST(RobustnessTest, FailureMessagesSayWhatWentWrong) {
   EXPECT_EQ(failureMessage(result, 1e-10),
             "the solver did not converge in 7 iterations (max constraint error 0.000325, "
             "tolerance 1e-10)");
+  result.worstFace = 5;
+  result.worstError = 0.25;
+  EXPECT_NE(failureMessage(result, 1e-10).find("worst at face 5 (cross-ratio change 0.25)"),
+            std::string::npos);
   result.degenerate = true;
   result.collapsedVertices[0] = 12;
   result.collapsedVertices[1] = 40;

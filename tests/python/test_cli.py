@@ -495,6 +495,7 @@ def test_report_has_required_keys(tmp_path, grid, grid_pins):
     assert report["dimension"] == "2d"
     assert report["system"] is None
     assert report["region_rings"] is None
+    assert report["worst_edge"] is None and report["worst_error"] is None
     assert report["vertices"] == GRID_VERTICES
     assert report["faces"] == GRID_FACES
     assert report["history"]
@@ -541,6 +542,10 @@ def test_not_converged_exits_three_and_writes_only_the_report(tmp_path):
     report = json.loads(report_path.read_text())
     assert report["converged"] is False
     assert report["iterations"] <= 1
+    # The report and the message name the edge furthest from MC.
+    i, k = report["worst_edge"]
+    assert report["worst_face"] is None and report["worst_error"] > 1e-10
+    assert f"worst at the edge of vertices {i} and {k}" in result.stderr
 
 
 # --- space (3D) deformations -------------------------------------------------------------------

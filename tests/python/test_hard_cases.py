@@ -114,3 +114,23 @@ def test_cli_exit_2_for_coordinates_out_of_range(disc, tmp_path):
     assert done.returncode == 2
     assert "scale the input" in done.stderr
     assert not out.exists()
+
+
+def test_needles_that_stall_the_exact_stage_are_named():
+    # A 12 x 12 grid whose middle column sits 1e-6 of a cell from its neighbour: exact MC
+    # stalls there, and the error names an edge of those needles.
+    vertices, faces = generate.triangle_grid(12, 12)
+    column = np.abs(vertices[:, 0] - 0.5) < 1e-12
+    needle_x = (5.0 + 1e-6) / 12.0
+    vertices[column, 0] = needle_x
+    pins = [0, 1, 13, 168]
+    targets = vertices[pins].copy()
+    targets[3] += [0.1, 0.2, 0.0]
+    with pytest.raises(moebius.ConvergenceError) as caught:
+        moebius.deform(vertices, faces, pins, targets, mode="mc")
+    result = caught.value.result
+    i, k = result.worst_edge
+    assert abs(vertices[[i, k], 0] - needle_x).min() < 1e-12
+    measured = moebius.measure(vertices, result.vertices, faces)
+    assert result.worst_error == pytest.approx(measured["mc_max"], rel=1e-12)
+    assert f"worst at the edge of vertices {i} and {k}" in str(caught.value)

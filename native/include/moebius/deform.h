@@ -61,6 +61,12 @@ struct DeformResult {
   Index collapsedVertices[2] = {-1, -1};
   /// The iteration or time budget ran out first (Deformer::solve); a later call continues.
   bool budgetExhausted = false;
+  /// Not converged with the whole iteration allowance: where the result is furthest from the
+  /// mode's exact condition, as an interior edge (MC, IAP: its two vertices) or a polygon face
+  /// (its cross-ratios), with that error (measureDeformation's); -1 where it does not apply.
+  Index worstEdge[2] = {-1, -1};
+  Index worstFace = -1;
+  double worstError = 0.0;
   Dimension dimension = Dimension::Planar;  ///< the one used
   SpaceSystem system = SpaceSystem::Auto;   ///< the one used in space (Auto when planar)
   int iterations = 0;                       ///< over all stages

@@ -146,6 +146,10 @@ class DeformResult:
         degenerate: an edge or face diagonal collapsed to (relatively) zero length, so the
             result does not count as converged even where the constraints hold.
         collapsed_vertices: (i, k) of the first collapsed pair when degenerate, else None.
+        worst_edge: (i, k), the interior edge furthest from the mode's exact condition (MC,
+            IAP) when the solve did not converge with its whole iteration allowance, else None.
+        worst_face: the same for a polygon's cross-ratios (AMAP and MC on polygon meshes).
+        worst_error: the error at worst_edge or worst_face (0 when both are None).
     """
 
     vertices: np.ndarray
@@ -165,6 +169,9 @@ class DeformResult:
     budget_exhausted: bool = False
     degenerate: bool = False
     collapsed_vertices: tuple[int, int] | None = None
+    worst_edge: tuple[int, int] | None = None
+    worst_face: int | None = None
+    worst_error: float = 0.0
 
     @property
     def report(self) -> dict:
