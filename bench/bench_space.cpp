@@ -65,13 +65,13 @@ struct CaseInput {
   std::vector<moebius::Pin> pins;
 };
 
-enum class Source { File, Cheburashka, Sphere };
+enum class Source { File, Cheburashka, Sphere, QuadBand };
 
 struct MeshSpec {
   std::string name;
   Source source = Source::File;
   std::string obj, pins;         // Source::File: file names under shared/meshes and shared/cases
-  Index stacks = 0, slices = 0;  // Source::Sphere
+  Index stacks = 0, slices = 0;  // Source::Sphere; rings and segments for Source::QuadBand
 };
 
 // The vertex nearest to p among those not chosen yet.
@@ -113,6 +113,26 @@ std::vector<moebius::Pin> spherePins(const moebius::Positions& positions) {
   return pins;
 }
 
+// Circular quad band: the vertices nearest the two low corners of the bounding box stay, the two
+// nearest the high ones move sideways by 15% of the diagonal (the pull of the native tests).
+std::vector<moebius::Pin> quadBandPins(const moebius::Positions& p) {
+  const Eigen::Vector3d lower = p.colwise().minCoeff(), upper = p.colwise().maxCoeff();
+  std::vector<Index> chosen;
+  std::vector<moebius::Pin> pins;
+  for (const Eigen::Vector3d& at : {lower, Eigen::Vector3d(upper.x(), lower.y(), lower.z())}) {
+    const Index v = nearestVertex(p, at, chosen);
+    chosen.push_back(v);
+    pins.push_back({v, p.row(v).transpose()});
+  }
+  const Eigen::Vector3d move = 0.15 * (upper - lower).norm() * Eigen::Vector3d(0.6, 0.8, 0.0);
+  for (const Eigen::Vector3d& at : {upper, Eigen::Vector3d(lower.x(), upper.y(), upper.z())}) {
+    const Index v = nearestVertex(p, at, chosen);
+    chosen.push_back(v);
+    pins.push_back({v, p.row(v).transpose() + move});
+  }
+  return pins;
+}
+
 CaseInput loadCase(const MeshSpec& spec, const std::string& shared) {
   CaseInput input;
   if (spec.source == Source::Sphere) {
@@ -120,6 +140,13 @@ CaseInput loadCase(const MeshSpec& spec, const std::string& shared) {
     input.positions = std::move(mesh.positions);
     input.faces = std::move(mesh.faces);
     input.pins = spherePins(input.positions);
+    return input;
+  }
+  if (spec.source == Source::QuadBand) {
+    moebius::GeneratedMesh mesh = moebius::circularQuadBand(spec.stacks, spec.slices);
+    input.positions = std::move(mesh.positions);
+    input.faces = std::move(mesh.faces);
+    input.pins = quadBandPins(input.positions);
     return input;
   }
   moebius::ObjMesh obj = moebius::readObj(shared + "/meshes/" + spec.obj);
@@ -195,6 +222,16 @@ MeshSpec sphereMesh(Index approxFaces) {
   return spec;
 }
 
+// circularQuadBand(rings, segments): rings x segments circular quads.
+MeshSpec quadBandMesh(Index rings, Index segments) {
+  MeshSpec spec;
+  spec.source = Source::QuadBand;
+  spec.stacks = rings;
+  spec.slices = segments;
+  spec.name = "quad_band_" + std::to_string(rings * segments);
+  return spec;
+}
+
 // The default case list, in priority order (the run budget cuts from the end).
 std::vector<Case> defaultCases(int timeoutSeconds, int beastTimeoutSeconds) {
   std::vector<Case> cases;
@@ -222,10 +259,15 @@ std::vector<Case> defaultCases(int timeoutSeconds, int beastTimeoutSeconds) {
   cheburashka.source = Source::Cheburashka;
   cheburashka.obj = "cheburashka.obj";
   all4(cheburashka);
-  // beast is a quad mesh: CV only. The full solve runs once.
+  // beast is a quad-dominant mesh (with pentagons and hexagons). The full CV solve runs once.
   const MeshSpec beast = fileMesh("beast_pull", "beast.obj", "beast_pull.csv");
+  add(beast, SpaceSystem::EdgeDeviation, DeformMode::Amap, 30);
+  add(beast, SpaceSystem::EdgeDeviation, DeformMode::Amap);
   add(beast, SpaceSystem::CornerVariables, DeformMode::Amap, 30);
   add(beast, SpaceSystem::CornerVariables, DeformMode::Amap, -1, beastTimeoutSeconds, 1);
+  add(beast, SpaceSystem::EdgeDeviation, DeformMode::MetricConformal, 30);
+  add(beast, SpaceSystem::EdgeDeviation, DeformMode::MetricConformal, -1, beastTimeoutSeconds, 1);
+  all4(quadBandMesh(40, 160));
   all4(sphereMesh(1000));
   all4(sphereMesh(10000));
   const MeshSpec s50 = sphereMesh(50000), s100 = sphereMesh(100000), s200 = sphereMesh(200000);
@@ -336,6 +378,7 @@ struct CaseResult {
   bool converged = false;
   int systemUsed = 0;
   double maxMetricConformal = 0.0;
+  double maxPolygonCrossRatio = 0.0;  // 0 on triangle meshes
   double maxConstraint = 0.0;
   double maxPinError = 0.0;
   long rssBeforeDeformKiB = 0;
@@ -397,6 +440,8 @@ CaseResult runCase(const Case& c, const Options& options, int limitSeconds) {
       moebius::measureDeformation(mesh, deformed.positions);
   result.maxMetricConformal =
       measures.metricConformal.size() ? measures.metricConformal.maxCoeff() : 0.0;
+  result.maxPolygonCrossRatio =
+      measures.polygonCrossRatio.size() ? measures.polygonCrossRatio.maxCoeff() : 0.0;
   result.ok = true;
   return result;
 }
@@ -537,10 +582,10 @@ int main(int argc, char** argv) {
       options.repeat, options.repeatBelowSeconds, options.budgetMinutes);
   std::printf(
       "| case | V | F | system | mode | region | moved V | iters | conv | runs | mesh s | "
-      "deform s best | deform s median | 1st iter s | s/iter | max MC err | max constraint | "
-      "pin err | peak RSS MiB |\n"
+      "deform s best | deform s median | 1st iter s | s/iter | max MC err | max poly CR err | "
+      "max constraint | pin err | peak RSS MiB |\n"
       "|---|---:|---:|---|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
-      "---:|\n");
+      "---:|---:|\n");
   std::fflush(stdout);
 
   const auto runStart = Clock::now();
@@ -578,7 +623,7 @@ int main(int argc, char** argv) {
       const CaseResult& r = last.result;
       const bool partial = r.ok;  // cancelled by the wall-clock limit, with partial figures
       std::printf(
-          "| %s | %s | %s | %s | %s | %s | %s | %s | no | %zu | %s | %s | | %s | %s | %s | | | "
+          "| %s | %s | %s | %s | %s | %s | %s | %s | no | %zu | %s | %s | | %s | %s | %s | %s | | | "
           "%s |\n",
           c.mesh.name.c_str(), r.vertices ? std::to_string(r.vertices).c_str() : "",
           r.faces ? std::to_string(r.faces).c_str() : "", systemName(c.system), modeName(c.mode),
@@ -588,6 +633,7 @@ int main(int argc, char** argv) {
           partial && r.firstIterSeconds > 0 ? fixed("%.2f", r.firstIterSeconds).c_str() : "",
           partial && r.medianIterSeconds > 0 ? fixed("%.2f", r.medianIterSeconds).c_str() : "",
           partial ? fixed("%.2e", r.maxMetricConformal).c_str() : "",
+          partial ? fixed("%.2e", r.maxPolygonCrossRatio).c_str() : "",
           done.empty() ? "" : fixed("%.0f", last.peakKiB / 1024.0).c_str());
       std::fflush(stdout);
       continue;
@@ -607,7 +653,7 @@ int main(int argc, char** argv) {
     }
     std::printf(
         "| %s | %lld | %lld | %s | %s | %s | %lld | %d%s | %s | %zu | %s | %s | %s | %s | %s | "
-        "%s | %s | %s | %.0f |\n",
+        "%s | %s | %s | %s | %.0f |\n",
         c.mesh.name.c_str(), static_cast<long long>(first.vertices),
         static_cast<long long>(first.faces), systemName(c.system), modeName(c.mode),
         regionText(c).c_str(), static_cast<long long>(first.freeVertices), first.iterations,
@@ -616,7 +662,8 @@ int main(int argc, char** argv) {
         fixed("%.3f", *std::min_element(deform.begin(), deform.end())).c_str(),
         fixed("%.3f", median(deform)).c_str(), fixed("%.2f", first.firstIterSeconds).c_str(),
         fixed("%.2f", first.medianIterSeconds).c_str(),
-        fixed("%.2e", first.maxMetricConformal).c_str(), fixed("%.1e", first.maxConstraint).c_str(),
+        fixed("%.2e", first.maxMetricConformal).c_str(),
+        fixed("%.2e", first.maxPolygonCrossRatio).c_str(), fixed("%.1e", first.maxConstraint).c_str(),
         fixed("%.1e", first.maxPinError).c_str(), peakKiB / 1024.0);
     std::fflush(stdout);
   }
@@ -627,6 +674,8 @@ int main(int argc, char** argv) {
       "(set-up + 1 iteration, first run); s/iter: median time between later iterations (first "
       "run; for ED MC it includes the set-up of the exact stage once); moved V: vertices that "
       "moved at all; max MC err: max |lcr_w/lcr_z - 1| over interior edges (measureDeformation); "
+      "max poly CR err: largest change of a face cross-ratio (measureDeformation's "
+      "polygonCrossRatio, 0 on triangle meshes); "
       "max constraint: DeformResult::maxConstraintError (relative); peak RSS: largest ru_maxrss "
       "of the forked child over the runs (whole process: program, input mesh, solve). A "
       "timed-out case shows the figures of its cancelled solve where it reached an iteration.\n");

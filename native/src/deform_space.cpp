@@ -196,6 +196,90 @@ class UnitDeviationConstraints final : public ResidualSet {
   SpaceNodes n_;
 };
 
+// One Möbius map per polygon (ED): a quadruple (i, j, k, l) of a face keeps the modulus and the
+// real part of its quaternionic cross-ratio A B^-1 C D^-1 (A = w_i - w_j, B = w_j - w_k,
+// C = w_k - w_l, D = w_l - w_i), which a Möbius map of space changes only by conjugation. Both
+// are kept as polynomials, |A|^2 |C|^2 - m0 |B|^2 |D|^2 and
+// Re(A conj(B) C conj(D)) - rho0 |B|^2 |D|^2, divided by the rest |A| |B| |C| |D|.
+class SpaceCrossRatioConstraints final : public ResidualSet {
+ public:
+  struct Quadruple {
+    Index v[4];
+    double modulus;  // |cr|^2 at rest
+    double real;     // Re(cr) at rest
+    double inverseScale;
+  };
+  SpaceCrossRatioConstraints(std::vector<Quadruple> quadruples, SpaceNodes n)
+      : quadruples_(std::move(quadruples)), n_(n) {}
+  Index numBlocks() const override { return static_cast<Index>(quadruples_.size()); }
+  int residualsPerBlock() const override { return 2; }
+  int nodesPerBlock() const override { return 4; }
+  void blockNodes(Index b, Index* nodes) const override {
+    for (int c = 0; c < 4; ++c) nodes[c] = n_.w(quadruples_[b].v[c]);
+  }
+  void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
+    const Quadruple& t = quadruples_[b];
+    Vector3 w[4];
+    for (int c = 0; c < 4; ++c) w[c] = pointAt(x, n_.wOffset(t.v[c]));
+    const Vector3 a = w[0] - w[1], bv = w[1] - w[2], c = w[2] - w[3], d = w[3] - w[0];
+    const Quaternion A = Quaternion::imaginary(a), B = Quaternion::imaginary(bv);
+    const Quaternion C = Quaternion::imaginary(c), D = Quaternion::imaginary(d);
+    const double a2 = a.squaredNorm(), b2 = bv.squaredNorm(), c2 = c.squaredNorm();
+    const double d2 = d.squaredNorm();
+    const double s = t.inverseScale;
+    residual[0] = (a2 * c2 - t.modulus * b2 * d2) * s;
+    residual[1] = ((A * B.conj() * C * D.conj()).r() - t.real * b2 * d2) * s;
+    if (!jacobian) return;
+    // Gradients by A, B, C, D; for imaginary a, Re(a q) = -a . vec(q) and the real part is cyclic.
+    const Vector3 gradient[2][4] = {
+        {2.0 * c2 * a, -2.0 * t.modulus * d2 * bv, 2.0 * a2 * c, -2.0 * t.modulus * b2 * d},
+        {-(B.conj() * C * D.conj()).vec(), (C * D.conj() * A).vec() - 2.0 * t.real * d2 * bv,
+         -(D.conj() * A * B.conj()).vec(), (A * B.conj() * C).vec() - 2.0 * t.real * b2 * d}};
+    for (int r = 0; r < 2; ++r) {
+      const Vector3* g = gradient[r];
+      const Vector3 byVertex[4] = {g[0] - g[3], g[1] - g[0], g[2] - g[1], g[3] - g[2]};
+      for (int v = 0; v < 4; ++v) {
+        for (int k = 0; k < 3; ++k) jacobian[12 * r + 3 * v + k] = byVertex[v][k] * s;
+      }
+    }
+  }
+
+ private:
+  std::vector<Quadruple> quadruples_;
+  SpaceNodes n_;
+};
+
+// The quadruples that make a face of degree n one Möbius image: (v0, v1, v2, vm) for m >= 3 fix
+// every vertex but one rotation about the circle through v0, v1, v2, which (v0, v1, v3, vm) for
+// m >= 4 remove (3n - 10 independent conditions, some rows redundant).
+std::vector<SpaceCrossRatioConstraints::Quadruple> polygonQuadruples(const PolygonMesh& mesh,
+                                                                     const std::vector<Vector3>& q,
+                                                                     const VertexRoles& roles) {
+  std::vector<SpaceCrossRatioConstraints::Quadruple> quadruples;
+  auto add = [&](Index f, Index third, Index m) {
+    SpaceCrossRatioConstraints::Quadruple t;
+    t.v[0] = mesh.faceVertex(f, 0);
+    t.v[1] = mesh.faceVertex(f, 1);
+    t.v[2] = mesh.faceVertex(f, third);
+    t.v[3] = mesh.faceVertex(f, m);
+    Quaternion p[4];
+    for (int c = 0; c < 4; ++c) p[c] = Quaternion::imaginary(q[t.v[c]]);
+    const Quaternion rest = crossRatio(p[0], p[1], p[2], p[3]);
+    t.modulus = rest.squaredNorm();
+    t.real = rest.r();
+    t.inverseScale = 1.0 / ((p[0] - p[1]).norm() * (p[1] - p[2]).norm() * (p[2] - p[3]).norm() *
+                            (p[3] - p[0]).norm());
+    quadruples.push_back(t);
+  };
+  for (Index f = 0; f < mesh.numFaces(); ++f) {
+    const Index degree = mesh.faceDegree(f);
+    if (degree < 4 || faceFrozen(mesh, f, roles)) continue;
+    for (Index m = 3; m < degree; ++m) add(f, 2, m);
+    for (Index m = 4; m < degree; ++m) add(f, 3, m);
+  }
+  return quadruples;
+}
+
 // Soft pins: sqrt(weight) (w_v - target_v).
 class SpaceSoftPins final : public ResidualSet {
  public:
@@ -237,11 +321,6 @@ Index cornerOf(const PolygonMesh& mesh, Index faceHalfedge, Index v) {
 }
 
 SpaceSystem chooseSystem(const PolygonMesh& mesh, SpaceSystem requested) {
-  if (requested == SpaceSystem::EdgeDeviation && !mesh.isTriangleMesh()) {
-    throw InvalidArgumentError(
-        "the ED system handles triangle meshes only (its polygon cross-ratio conditions are not "
-        "quadratic); use the CV system for faces with more than 3 vertices");
-  }
   if (requested != SpaceSystem::Auto) return requested;
   return mesh.isTriangleMesh() ? SpaceSystem::EdgeDeviation : SpaceSystem::CornerVariables;
 }
@@ -286,6 +365,12 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
       problem.constraints.push_back(std::make_unique<SpaceDeviationConstraints>(pairs, q, nodes));
       problem.constraints.push_back(
           std::make_unique<UnitDeviationConstraints>(static_cast<Index>(pairs.size()), nodes));
+    }
+    std::vector<SpaceCrossRatioConstraints::Quadruple> quadruples =
+        polygonQuadruples(mesh, q, roles);
+    if (!quadruples.empty()) {
+      problem.constraints.push_back(
+          std::make_unique<SpaceCrossRatioConstraints>(std::move(quadruples), nodes));
     }
     problem.energies.push_back(
         std::make_unique<EdgeMapResiduals>(std::move(maps), q, nodes, false));
@@ -377,6 +462,13 @@ class SpaceSession final : public SolveSession {
       x_.segment<4>(nodes_.reciprocalOffset(r)) = yv.coeffs();
     }
     positions_ = x_;
+    if (!cv && !first_.constraints.empty()) {
+      relaxed_ = makeSpaceProblem(mesh, q_, roles_, system_, DeformMode::Amap, alphaInversion,
+                                  targets_);
+      relaxed_.constraints.clear();
+      relaxedSolver_ = std::make_unique<ConstrainedGaussNewton>(
+          relaxed_, solverOptions(options, options.maxIterations));
+    }
   }
 
   void setTargets(const std::vector<Vector3>& targets) override {
@@ -389,12 +481,36 @@ class SpaceSession final : public SolveSession {
   StagedSolve solve(const DeformOptions& options, int iterations, bool exact, bool chord,
                     const ProgressCallback& progress) override {
     StagedSolve result;
-    firstSolver_.options().maxIterations = iterations;
-    // The ED AMAP stage has no constraints: chord steps reach its minimiser (to the step
-    // tolerance) at about half the cost. CV's stage has constraints and a falling alpha, which
-    // chord steps only suit for the small moves of a drag.
-    firstSolver_.options().chordSteps = chord || system_ == SpaceSystem::EdgeDeviation;
-    result.first = firstSolver_.solve(x_, progress);
+    // ED with polygon faces: from pins far from the current shape the quartic cross-ratio
+    // constraints start far off and the falling alpha freezes the energy before Gauss-Newton
+    // gets close; the unconstrained minimiser (the triangle-mesh problem) is a start where every
+    // polygon is nearly one Möbius image already. A drag (chord steps) starts close anyway.
+    SolveReport warm;
+    if (relaxedSolver_ && !chord) {
+      relaxedSolver_->options().maxIterations = iterations;
+      relaxedSolver_->options().chordSteps = true;
+      warm = relaxedSolver_->solve(x_, progress);
+      if (warm.cancelled) {
+        result.first = warm;
+        result.cancelled = true;
+        positions_ = x_;
+        return result;
+      }
+    }
+    firstSolver_.options().maxIterations = std::max(1, iterations - warm.iterations);
+    // Without constraints (ED on triangle meshes) chord steps reach the AMAP minimiser (to the
+    // step tolerance) at about half the cost; constraints (CV's compatibility, ED's polygon
+    // cross-ratios) and a falling alpha suit them only for the small moves of a drag.
+    firstSolver_.options().chordSteps = chord || first_.constraints.empty();
+    result.first = firstSolver_.solve(x_, offsetProgress(progress, warm.iterations));
+    if (warm.iterations > 0) {
+      result.first.iterations += warm.iterations;
+      result.first.setupSeconds += warm.setupSeconds;
+      result.first.solveSeconds += warm.solveSeconds;
+      for (IterationReport& it : result.first.history) it.iteration += warm.iterations;
+      result.first.history.insert(result.first.history.begin(), warm.history.begin(),
+                                  warm.history.end());
+    }
     result.converged = result.first.converged;
     result.cancelled = result.first.cancelled;
     positions_ = x_;
@@ -451,6 +567,8 @@ class SpaceSession final : public SolveSession {
   std::vector<Vector3> targets_;
   LeastSquaresProblem first_;
   ConstrainedGaussNewton firstSolver_;
+  LeastSquaresProblem relaxed_;  // ED with polygons: first_ without its constraints
+  std::unique_ptr<ConstrainedGaussNewton> relaxedSolver_;
   LeastSquaresProblem exactProblem_;
   std::vector<VertexPair> exactPairs_;
   std::unique_ptr<ConstrainedGaussNewton> exact_;

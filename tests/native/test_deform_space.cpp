@@ -2,6 +2,7 @@
 #include <gtest/gtest.h>
 
 #include <Eigen/Geometry>
+#include <Eigen/SVD>
 #include <random>
 
 #include "../../native/src/deform_internal.h"
@@ -77,7 +78,6 @@ TEST(DeformSpaceTest, AnalyticJacobiansMatchFiniteDifferences) {
     std::mt19937 random(11);
     std::uniform_real_distribution<double> jitter(-0.5, 0.5);
     for (SpaceSystem system : {SpaceSystem::CornerVariables, SpaceSystem::EdgeDeviation}) {
-      if (system == SpaceSystem::EdgeDeviation && !mesh.isTriangleMesh()) continue;
       for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal}) {
         const LeastSquaresProblem problem =
             detail::makeSpaceProblem(mesh, q, roles, system, mode, 0.4);
@@ -89,6 +89,66 @@ TEST(DeformSpaceTest, AnalyticJacobiansMatchFiniteDifferences) {
         for (const auto& set : problem.constraints) {
           EXPECT_LT(jacobianError(*set, problem.layout, x), 1e-7) << systemName(system);
         }
+      }
+    }
+  }
+}
+
+// n points of space modulo the 10-dimensional Möbius group have 3n - 10 invariants: the ED
+// cross-ratio constraints of one n-gon must pin down exactly that many directions at rest.
+TEST(DeformSpaceTest, PolygonCrossRatioConstraintsHaveTheRankOfTheMoebiusQuotient) {
+  std::mt19937 random(5);
+  std::uniform_real_distribution<double> coordinate(-1.0, 1.0);
+  for (Index n = 4; n <= 7; ++n) {
+    for (int trial = 0; trial < 5; ++trial) {
+      GeneratedMesh polygon;
+      polygon.positions.resize(n, 3);
+      for (Index v = 0; v < n; ++v) {
+        for (int c = 0; c < 3; ++c) polygon.positions(v, c) = coordinate(random);
+      }
+      std::vector<Index> face(n);
+      for (Index v = 0; v < n; ++v) face[v] = v;
+      polygon.faces.add(face);
+      const PolygonMesh mesh(polygon.positions, polygon.faces);
+      std::vector<Vector3> q(n);
+      for (Index v = 0; v < n; ++v) q[v] = polygon.positions.row(v).transpose();
+      detail::VertexRoles roles;
+      roles.pinned.assign(n, 0);
+      roles.frozen.assign(n, 0);
+      const LeastSquaresProblem problem = detail::makeSpaceProblem(
+          mesh, q, roles, SpaceSystem::EdgeDeviation, DeformMode::Amap, 0.5);
+      ASSERT_EQ(problem.constraints.size(), 1u);
+      const ResidualSet& set = *problem.constraints.front();
+      // The rest pose: Y = 1, w = q.
+      Vector x = Vector::Zero(problem.layout.numVariables());
+      for (Index v = 0; v < n; ++v) {
+        x[problem.layout.offset(v)] = 1.0;
+        x.segment<3>(problem.layout.offset(n + v)) = q[v];
+      }
+      Eigen::MatrixXd jacobian =
+          Eigen::MatrixXd::Zero(set.numBlocks() * set.residualsPerBlock(), 3 * n);
+      std::vector<Index> nodes(set.nodesPerBlock());
+      std::vector<double> residual(set.residualsPerBlock());
+      std::vector<double> block(set.residualsPerBlock() * 3 * set.nodesPerBlock());
+      for (Index b = 0; b < set.numBlocks(); ++b) {
+        set.blockNodes(b, nodes.data());
+        set.evaluate(b, x, residual.data(), block.data());
+        for (int r = 0; r < set.residualsPerBlock(); ++r) {
+          EXPECT_LT(std::abs(residual[r]), 1e-12) << n;
+          for (int c = 0; c < set.nodesPerBlock(); ++c) {
+            for (int k = 0; k < 3; ++k) {
+              jacobian(b * set.residualsPerBlock() + r, 3 * (nodes[c] - n) + k) +=
+                  block[r * 3 * set.nodesPerBlock() + 3 * c + k];
+            }
+          }
+        }
+      }
+      const Eigen::VectorXd sigma = Eigen::JacobiSVD<Eigen::MatrixXd>(jacobian).singularValues();
+      const Index rank = 3 * n - 10;
+      ASSERT_GE(sigma.size(), rank);
+      EXPECT_GT(sigma[rank - 1], 1e-6 * sigma[0]) << "n = " << n << " trial " << trial;
+      if (sigma.size() > rank) {
+        EXPECT_LT(sigma[rank], 1e-10 * sigma[0]) << "n = " << n << " trial " << trial;
       }
     }
   }
@@ -121,7 +181,6 @@ TEST(DeformSpaceTest, SimilarityPinsGiveTheSimilarity) {
       }
     }
     for (SpaceSystem system : {SpaceSystem::CornerVariables, SpaceSystem::EdgeDeviation}) {
-      if (system == SpaceSystem::EdgeDeviation && !mesh.isTriangleMesh()) continue;
       for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal}) {
         const DeformResult result = deform(mesh, pins, spaceOptions(mode, system));
         ASSERT_TRUE(result.converged) << name << " " << systemName(system);
@@ -262,21 +321,32 @@ std::vector<Pin> bandPull(const Positions& p) {
   return pins;
 }
 
+// Both systems keep every quad of a circular net circular and one Möbius image, in AMAP and in
+// exact MC.
 TEST(DeformSpaceTest, CircularQuadMeshStaysCircular) {
   const GeneratedMesh band = circularQuadBand(8, 24);
   const PolygonMesh mesh(band.positions, band.faces);
   ASSERT_LT(faceConcyclicity(mesh, band.positions).maxCoeff(), 1e-12);
   const std::vector<Pin> pins = bandPull(band.positions);
-  for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal}) {
-    const DeformResult result = deform(mesh, pins, spaceOptions(mode, SpaceSystem::Auto));
-    ASSERT_TRUE(result.converged) << static_cast<int>(mode);
-    EXPECT_EQ(result.system, SpaceSystem::CornerVariables);
-    const DeformationMeasures measures = measureDeformation(mesh, result.positions);
-    EXPECT_LT(measures.concyclicity.maxCoeff(), 1e-8);
-    EXPECT_LT(measures.polygonCrossRatio.maxCoeff(), 1e-7);
-    EXPECT_GT(measures.quasiconformal.maxCoeff(), 1.01);
-    if (mode == DeformMode::MetricConformal) {
-      EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7);
+  for (SpaceSystem system :
+       {SpaceSystem::Auto, SpaceSystem::EdgeDeviation, SpaceSystem::CornerVariables}) {
+    for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal}) {
+      const std::string label =
+          (system == SpaceSystem::Auto ? std::string("auto") : systemName(system)) + " mode " +
+          std::to_string(static_cast<int>(mode));
+      const DeformResult result = deform(mesh, pins, spaceOptions(mode, system));
+      ASSERT_TRUE(result.converged) << label;
+      EXPECT_EQ(result.system,
+                system == SpaceSystem::Auto ? SpaceSystem::EdgeDeviation : system)
+          << label;
+      const DeformationMeasures measures = measureDeformation(mesh, result.positions);
+      EXPECT_LT(measures.concyclicity.maxCoeff(), 1e-8) << label;
+      EXPECT_LT(measures.polygonCrossRatio.maxCoeff(), 1e-7) << label;
+      EXPECT_GT(measures.quasiconformal.maxCoeff(), 1.01) << label;
+      EXPECT_LT(maxPinError(result.positions, pins), 1e-9 * mesh.boundingBoxDiagonal()) << label;
+      if (mode == DeformMode::MetricConformal) {
+        EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7) << label;
+      }
     }
   }
 }
@@ -287,15 +357,23 @@ TEST(DeformSpaceTest, BeastPullKeepsEveryPolygonsCrossRatiosInARegion) {
   const PolygonMesh mesh(beast.positions, beast.faces);
   const std::vector<Pin> pins = readPins(testing::sharedCase("beast_pull.csv"));
   // The head moves by 8 % of the size: the region must be wide enough to absorb that.
-  for (DeformMode mode : {DeformMode::Amap}) {
-    DeformOptions options = spaceOptions(mode, SpaceSystem::Auto);
-    options.regionRings = 30;
-    const DeformResult result = deform(mesh, pins, options);
-    ASSERT_TRUE(result.converged);
-    const DeformationMeasures measures = measureDeformation(mesh, result.positions);
-    EXPECT_LT(measures.polygonCrossRatio.maxCoeff(), 1e-7);
-    EXPECT_LT(maxPinError(result.positions, pins), 1e-9 * mesh.boundingBoxDiagonal());
-    EXPECT_GT(maxDistance(result.positions, beast.positions), 1e-3 * mesh.boundingBoxDiagonal());
+  for (SpaceSystem system : {SpaceSystem::EdgeDeviation, SpaceSystem::CornerVariables}) {
+    for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal}) {
+      const std::string label = systemName(system) + " mode " + std::to_string(static_cast<int>(mode));
+      DeformOptions options = spaceOptions(mode, system);
+      options.regionRings = 30;
+      const DeformResult result = deform(mesh, pins, options);
+      ASSERT_TRUE(result.converged) << label;
+      EXPECT_EQ(result.system, system);
+      const DeformationMeasures measures = measureDeformation(mesh, result.positions);
+      EXPECT_LT(measures.polygonCrossRatio.maxCoeff(), 1e-7) << label;
+      EXPECT_LT(maxPinError(result.positions, pins), 1e-9 * mesh.boundingBoxDiagonal()) << label;
+      EXPECT_GT(maxDistance(result.positions, beast.positions), 1e-3 * mesh.boundingBoxDiagonal())
+          << label;
+      if (mode == DeformMode::MetricConformal) {
+        EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7) << label;
+      }
+    }
   }
 }
 
@@ -369,8 +447,6 @@ TEST(DeformSpaceTest, SpaceOnlyErrors) {
   const GeneratedMesh band = circularQuadBand(4, 8);
   const PolygonMesh mesh(band.positions, band.faces);
   const std::vector<Pin> pins{{0, band.positions.row(0).transpose()}};
-  EXPECT_THROW(deform(mesh, pins, spaceOptions(DeformMode::Amap, SpaceSystem::EdgeDeviation)),
-               InvalidArgumentError);
   EXPECT_THROW(deform(mesh, pins, spaceOptions(DeformMode::IntersectionAngle, SpaceSystem::Auto)),
                InvalidArgumentError);
   DeformOptions region;
