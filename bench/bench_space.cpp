@@ -261,12 +261,10 @@ std::vector<Case> defaultCases(int timeoutSeconds, int beastTimeoutSeconds) {
   all4(cheburashka);
   // beast is a quad-dominant mesh (with pentagons and hexagons). The full CV solve runs once.
   const MeshSpec beast = fileMesh("beast_pull", "beast.obj", "beast_pull.csv");
-  add(beast, SpaceSystem::EdgeDeviation, DeformMode::Amap, 30);
-  add(beast, SpaceSystem::EdgeDeviation, DeformMode::Amap);
   add(beast, SpaceSystem::CornerVariables, DeformMode::Amap, 30);
   add(beast, SpaceSystem::CornerVariables, DeformMode::Amap, -1, beastTimeoutSeconds, 1);
-  add(beast, SpaceSystem::EdgeDeviation, DeformMode::MetricConformal, 30);
-  add(beast, SpaceSystem::EdgeDeviation, DeformMode::MetricConformal, -1, beastTimeoutSeconds, 1);
+  add(beast, SpaceSystem::EdgeDeviation, DeformMode::Amap, 30);
+  add(beast, SpaceSystem::EdgeDeviation, DeformMode::Amap, -1, -1, 1);
   all4(quadBandMesh(40, 160));
   all4(sphereMesh(1000));
   all4(sphereMesh(10000));
@@ -278,6 +276,7 @@ std::vector<Case> defaultCases(int timeoutSeconds, int beastTimeoutSeconds) {
   add(s50, SpaceSystem::CornerVariables, DeformMode::Amap);
   add(s100, SpaceSystem::CornerVariables, DeformMode::Amap);
   add(beast, SpaceSystem::CornerVariables, DeformMode::MetricConformal, 30);
+  add(beast, SpaceSystem::EdgeDeviation, DeformMode::MetricConformal, 30, -1, 1);
   add(s50, SpaceSystem::CornerVariables, DeformMode::MetricConformal);
   add(s200, SpaceSystem::EdgeDeviation, DeformMode::MetricConformal);
   add(s200, SpaceSystem::CornerVariables, DeformMode::Amap);
@@ -623,7 +622,8 @@ int main(int argc, char** argv) {
       const CaseResult& r = last.result;
       const bool partial = r.ok;  // cancelled by the wall-clock limit, with partial figures
       std::printf(
-          "| %s | %s | %s | %s | %s | %s | %s | %s | no | %zu | %s | %s | | %s | %s | %s | %s | | | "
+          "| %s | %s | %s | %s | %s | %s | %s | %s | no | %zu | %s | %s | | %s | %s | %s | %s | | "
+          "| "
           "%s |\n",
           c.mesh.name.c_str(), r.vertices ? std::to_string(r.vertices).c_str() : "",
           r.faces ? std::to_string(r.faces).c_str() : "", systemName(c.system), modeName(c.mode),
@@ -663,8 +663,9 @@ int main(int argc, char** argv) {
         fixed("%.3f", median(deform)).c_str(), fixed("%.2f", first.firstIterSeconds).c_str(),
         fixed("%.2f", first.medianIterSeconds).c_str(),
         fixed("%.2e", first.maxMetricConformal).c_str(),
-        fixed("%.2e", first.maxPolygonCrossRatio).c_str(), fixed("%.1e", first.maxConstraint).c_str(),
-        fixed("%.1e", first.maxPinError).c_str(), peakKiB / 1024.0);
+        fixed("%.2e", first.maxPolygonCrossRatio).c_str(),
+        fixed("%.1e", first.maxConstraint).c_str(), fixed("%.1e", first.maxPinError).c_str(),
+        peakKiB / 1024.0);
     std::fflush(stdout);
   }
   std::printf(

@@ -1,4 +1,5 @@
 // Quaternionic deformation (paper sections 5 and 6) in the CV and the ED systems.
+#include <Eigen/Eigenvalues>
 #include <cmath>
 
 #include "deform_internal.h"
@@ -19,17 +20,23 @@ inline Eigen::Matrix<double, 4, 3> imaginaryEmbedding() {
 }
 
 // Node numbering shared by both systems: a quaternion node per reciprocal (face corner in CV,
-// vertex in ED), then a 3-real position node per vertex, then (ED exact MC) a quaternion edge
-// deviation per extended edge. Offsets into x follow from the sizes.
+// vertex in ED), then a 3-real position node per vertex, then (ED with polygons) a quaternion
+// conjugator per polygon quadruple, then (ED exact MC) a quaternion edge deviation per extended
+// edge. Offsets into x follow from the sizes; the AMAP layout is a prefix of the exact one.
 struct SpaceNodes {
   Index numReciprocals;
   Index numVertices;
+  Index numConjugators = 0;
   Index reciprocal(Index r) const { return r; }
   Index w(Index v) const { return numReciprocals + v; }
-  Index e(Index p) const { return numReciprocals + numVertices + p; }
+  Index u(Index t) const { return numReciprocals + numVertices + t; }
+  Index e(Index p) const { return numReciprocals + numVertices + numConjugators + p; }
   Index reciprocalOffset(Index r) const { return 4 * r; }
   Index wOffset(Index v) const { return 4 * numReciprocals + 3 * v; }
-  Index eOffset(Index p) const { return 4 * numReciprocals + 3 * numVertices + 4 * p; }
+  Index uOffset(Index t) const { return 4 * numReciprocals + 3 * numVertices + 4 * t; }
+  Index eOffset(Index p) const {
+    return 4 * numReciprocals + 3 * numVertices + 4 * numConjugators + 4 * p;
+  }
 };
 
 // Edge map between two reciprocals A (at i) and B (at k): conj(A) q_ik B - (0, w_k - w_i), in
@@ -176,15 +183,18 @@ class SpaceDeviationConstraints final : public ResidualSet {
   SpaceNodes n_;
 };
 
-class UnitDeviationConstraints final : public ResidualSet {
+// |e|^2 - 1 = 0 for `count` consecutive quaternion nodes from `firstNode` (edge deviations,
+// polygon conjugators).
+class UnitQuaternionConstraints final : public ResidualSet {
  public:
-  UnitDeviationConstraints(Index count, SpaceNodes n) : count_(count), n_(n) {}
+  UnitQuaternionConstraints(Index count, Index firstNode, Index firstOffset)
+      : count_(count), firstNode_(firstNode), firstOffset_(firstOffset) {}
   Index numBlocks() const override { return count_; }
   int residualsPerBlock() const override { return 1; }
   int nodesPerBlock() const override { return 1; }
-  void blockNodes(Index b, Index* nodes) const override { nodes[0] = n_.e(b); }
+  void blockNodes(Index b, Index* nodes) const override { nodes[0] = firstNode_ + b; }
   void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
-    const Vector4 e = quaternionAt(x, n_.eOffset(b)).coeffs();
+    const Vector4 e = quaternionAt(x, firstOffset_ + 4 * b).coeffs();
     residual[0] = e.squaredNorm() - 1.0;
     if (jacobian) {
       for (int c = 0; c < 4; ++c) jacobian[c] = 2.0 * e[c];
@@ -193,61 +203,75 @@ class UnitDeviationConstraints final : public ResidualSet {
 
  private:
   Index count_;
-  SpaceNodes n_;
+  Index firstNode_;
+  Index firstOffset_;
 };
 
-// One Möbius map per polygon (ED): a quadruple (i, j, k, l) of a face keeps the modulus and the
-// real part of its quaternionic cross-ratio A B^-1 C D^-1 (A = w_i - w_j, B = w_j - w_k,
-// C = w_k - w_l, D = w_l - w_i), which a Möbius map of space changes only by conjugation. Both
-// are kept as polynomials, |A|^2 |C|^2 - m0 |B|^2 |D|^2 and
-// Re(A conj(B) C conj(D)) - rho0 |B|^2 |D|^2, divided by the rest |A| |B| |C| |D|.
+// One Möbius map per polygon (ED): a Möbius map of space changes the quaternionic cross-ratio
+// cr = A B^-1 C D^-1 of a quadruple (i, j, k, l) (A = w_i - w_j, B = w_j - w_k, C = w_k - w_l,
+// D = w_l - w_i) only by conjugation, so cr u = u cr0 with a unit conjugator u per quadruple.
+// The invariants |cr| and Re(cr) alone lose rank on concyclic quadruples (real cr0, whose orbit
+// is a point: |vec cr|^2 = 0 is a squared condition), and Gauss-Newton crawls on rectangles. The
+// residual is dimensionless; the polynomial form times |B|^2 |D|^2 grows with the 4th power of
+// the stretch next to a moved pin.
 class SpaceCrossRatioConstraints final : public ResidualSet {
  public:
   struct Quadruple {
     Index v[4];
-    double modulus;  // |cr|^2 at rest
-    double real;     // Re(cr) at rest
-    double inverseScale;
+    Quaternion rest;  // cr0
   };
   SpaceCrossRatioConstraints(std::vector<Quadruple> quadruples, SpaceNodes n)
       : quadruples_(std::move(quadruples)), n_(n) {}
   Index numBlocks() const override { return static_cast<Index>(quadruples_.size()); }
-  int residualsPerBlock() const override { return 2; }
-  int nodesPerBlock() const override { return 4; }
+  int residualsPerBlock() const override { return 4; }
+  int nodesPerBlock() const override { return 5; }
   void blockNodes(Index b, Index* nodes) const override {
     for (int c = 0; c < 4; ++c) nodes[c] = n_.w(quadruples_[b].v[c]);
+    nodes[4] = n_.u(b);
   }
   void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
     const Quadruple& t = quadruples_[b];
     Vector3 w[4];
     for (int c = 0; c < 4; ++c) w[c] = pointAt(x, n_.wOffset(t.v[c]));
-    const Vector3 a = w[0] - w[1], bv = w[1] - w[2], c = w[2] - w[3], d = w[3] - w[0];
-    const Quaternion A = Quaternion::imaginary(a), B = Quaternion::imaginary(bv);
-    const Quaternion C = Quaternion::imaginary(c), D = Quaternion::imaginary(d);
-    const double a2 = a.squaredNorm(), b2 = bv.squaredNorm(), c2 = c.squaredNorm();
-    const double d2 = d.squaredNorm();
-    const double s = t.inverseScale;
-    residual[0] = (a2 * c2 - t.modulus * b2 * d2) * s;
-    residual[1] = ((A * B.conj() * C * D.conj()).r() - t.real * b2 * d2) * s;
+    const Vector3 bv = w[1] - w[2], dv = w[3] - w[0];
+    const Quaternion A = Quaternion::imaginary(w[0] - w[1]), B = Quaternion::imaginary(bv);
+    const Quaternion C = Quaternion::imaginary(w[2] - w[3]), D = Quaternion::imaginary(dv);
+    const Quaternion u = quaternionAt(x, n_.uOffset(b));
+    const double b2 = bv.squaredNorm(), d2 = dv.squaredNorm();
+    const double inverseNorm = 1.0 / (b2 * d2);
+    // cr = A B^-1 C D^-1 = A conj(B) C conj(D) / (|B|^2 |D|^2).
+    const Quaternion cr = A * B.conj() * C * D.conj() * inverseNorm;
+    const Quaternion crU = cr * u;
+    putQuaternion(residual, crU - u * t.rest);
     if (!jacobian) return;
-    // Gradients by A, B, C, D; for imaginary a, Re(a q) = -a . vec(q) and the real part is cyclic.
-    const Vector3 gradient[2][4] = {
-        {2.0 * c2 * a, -2.0 * t.modulus * d2 * bv, 2.0 * a2 * c, -2.0 * t.modulus * b2 * d},
-        {-(B.conj() * C * D.conj()).vec(), (C * D.conj() * A).vec() - 2.0 * t.real * d2 * bv,
-         -(D.conj() * A * B.conj()).vec(), (A * B.conj() * C).vec() - 2.0 * t.real * b2 * d}};
-    for (int r = 0; r < 2; ++r) {
-      const Vector3* g = gradient[r];
-      const Vector3 byVertex[4] = {g[0] - g[3], g[1] - g[0], g[2] - g[1], g[3] - g[2]};
-      for (int v = 0; v < 4; ++v) {
-        for (int k = 0; k < 3; ++k) jacobian[12 * r + 3 * v + k] = byVertex[v][k] * s;
-      }
-    }
+    // By A, B, C, D (conj of an imaginary quaternion is its negative), then by vertex.
+    const Eigen::Matrix<double, 4, 3> E = imaginaryEmbedding();
+    const Eigen::Matrix<double, 4, 3> byA =
+        (B.conj() * C * D.conj() * u).rightMatrix() * E * inverseNorm;
+    const Eigen::Matrix<double, 4, 3> byB =
+        -A.leftMatrix() * (C * D.conj() * u).rightMatrix() * E * inverseNorm -
+        (2.0 / b2) * crU.coeffs() * bv.transpose();
+    const Eigen::Matrix<double, 4, 3> byC =
+        (A * B.conj()).leftMatrix() * (D.conj() * u).rightMatrix() * E * inverseNorm;
+    const Eigen::Matrix<double, 4, 3> byD =
+        -(A * B.conj() * C).leftMatrix() * u.rightMatrix() * E * inverseNorm -
+        (2.0 / d2) * crU.coeffs() * dv.transpose();
+    putBlock(jacobian, 16, 0, 0, byA - byD);
+    putBlock(jacobian, 16, 0, 3, byB - byA);
+    putBlock(jacobian, 16, 0, 6, byC - byB);
+    putBlock(jacobian, 16, 0, 9, byD - byC);
+    putBlock(jacobian, 16, 0, 12, cr.leftMatrix() - t.rest.rightMatrix());
   }
 
  private:
   std::vector<Quadruple> quadruples_;
   SpaceNodes n_;
 };
+
+// Whether face f gets cross-ratio constraints in the ED system.
+bool constrainedPolygon(const PolygonMesh& mesh, Index f, const VertexRoles& roles) {
+  return mesh.faceDegree(f) >= 4 && !faceFrozen(mesh, f, roles);
+}
 
 // The quadruples that make a face of degree n one Möbius image: (v0, v1, v2, vm) for m >= 3 fix
 // every vertex but one rotation about the circle through v0, v1, v2, which (v0, v1, v3, vm) for
@@ -264,20 +288,47 @@ std::vector<SpaceCrossRatioConstraints::Quadruple> polygonQuadruples(const Polyg
     t.v[3] = mesh.faceVertex(f, m);
     Quaternion p[4];
     for (int c = 0; c < 4; ++c) p[c] = Quaternion::imaginary(q[t.v[c]]);
-    const Quaternion rest = crossRatio(p[0], p[1], p[2], p[3]);
-    t.modulus = rest.squaredNorm();
-    t.real = rest.r();
-    t.inverseScale = 1.0 / ((p[0] - p[1]).norm() * (p[1] - p[2]).norm() * (p[2] - p[3]).norm() *
-                            (p[3] - p[0]).norm());
+    t.rest = crossRatio(p[0], p[1], p[2], p[3]);
     quadruples.push_back(t);
   };
   for (Index f = 0; f < mesh.numFaces(); ++f) {
+    if (!constrainedPolygon(mesh, f, roles)) continue;
     const Index degree = mesh.faceDegree(f);
-    if (degree < 4 || faceFrozen(mesh, f, roles)) continue;
     for (Index m = 3; m < degree; ++m) add(f, 2, m);
     for (Index m = 4; m < degree; ++m) add(f, 3, m);
   }
   return quadruples;
+}
+
+// Sets every conjugator to the unit u nearest to solving cr u = u cr0 for the current positions
+// (the least eigenvector of K^T K, K = L(cr) - R(cr0)), signed like the old one, so a solve from
+// a start shape or after moved targets begins with the best conjugators for its positions.
+void alignConjugators(const std::vector<SpaceCrossRatioConstraints::Quadruple>& quadruples,
+                      SpaceNodes n, Vector& x) {
+  for (size_t t = 0; t < quadruples.size(); ++t) {
+    const SpaceCrossRatioConstraints::Quadruple& quadruple = quadruples[t];
+    Quaternion p[4];
+    for (int c = 0; c < 4; ++c) p[c] = Quaternion::imaginary(pointAt(x, n.wOffset(quadruple.v[c])));
+    const Quaternion cr = crossRatio(p[0], p[1], p[2], p[3]);
+    if (!std::isfinite(cr.squaredNorm())) continue;
+    const Eigen::Matrix4d k = cr.leftMatrix() - quadruple.rest.rightMatrix();
+    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix4d> eigen(k.transpose() * k);
+    Vector4 u = eigen.eigenvectors().col(0);
+    const Index offset = n.uOffset(static_cast<Index>(t));
+    if (u.dot(x.segment<4>(offset)) < 0.0) u = -u;
+    x.segment<4>(offset) = u;
+  }
+}
+
+SpaceNodes spaceNodes(const PolygonMesh& mesh, const VertexRoles& roles, SpaceSystem system) {
+  const bool cv = system == SpaceSystem::CornerVariables;
+  SpaceNodes nodes{cv ? mesh.numHalfedges() : mesh.numVertices(), mesh.numVertices()};
+  if (cv) return nodes;
+  for (Index f = 0; f < mesh.numFaces(); ++f) {
+    // (n - 3) + (n - 4) quadruples, as polygonQuadruples makes them.
+    if (constrainedPolygon(mesh, f, roles)) nodes.numConjugators += 2 * mesh.faceDegree(f) - 7;
+  }
+  return nodes;
 }
 
 // Soft pins: sqrt(weight) (w_v - target_v).
@@ -335,7 +386,7 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
   const bool cv = system == SpaceSystem::CornerVariables;
   const std::vector<VertexPair> pairs = activePairs(mesh, roles);
   const bool edDeviations = !cv && exactMode == DeformMode::MetricConformal;
-  const SpaceNodes nodes{cv ? mesh.numHalfedges() : V, V};
+  const SpaceNodes nodes = spaceNodes(mesh, roles, system);
   LeastSquaresProblem problem;
   std::vector<SpaceSoftPins::Pull> pulls;
   for (Index v = 0; v < static_cast<Index>(roles.softWeight.size()); ++v) {
@@ -348,6 +399,7 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
   }
   problem.layout.addNodes(nodes.numReciprocals, 4);
   problem.layout.addNodes(V, 3);
+  problem.layout.addNodes(nodes.numConjugators, 4);
   if (edDeviations) problem.layout.addNodes(static_cast<Index>(pairs.size()), 4);
   for (Index v = 0; v < V; ++v) {
     if (roles.fixedPosition(v)) problem.layout.fix(nodes.w(v));
@@ -363,14 +415,16 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
     }
     if (edDeviations) {
       problem.constraints.push_back(std::make_unique<SpaceDeviationConstraints>(pairs, q, nodes));
-      problem.constraints.push_back(
-          std::make_unique<UnitDeviationConstraints>(static_cast<Index>(pairs.size()), nodes));
+      problem.constraints.push_back(std::make_unique<UnitQuaternionConstraints>(
+          static_cast<Index>(pairs.size()), nodes.e(0), nodes.eOffset(0)));
     }
     std::vector<SpaceCrossRatioConstraints::Quadruple> quadruples =
         polygonQuadruples(mesh, q, roles);
     if (!quadruples.empty()) {
       problem.constraints.push_back(
           std::make_unique<SpaceCrossRatioConstraints>(std::move(quadruples), nodes));
+      problem.constraints.push_back(std::make_unique<UnitQuaternionConstraints>(
+          nodes.numConjugators, nodes.u(0), nodes.uOffset(0)));
     }
     problem.energies.push_back(
         std::make_unique<EdgeMapResiduals>(std::move(maps), q, nodes, false));
@@ -437,8 +491,7 @@ class SpaceSession final : public SolveSession {
         mode_(options.mode),
         alphaInversion_(alphaInversion),
         system_(chooseSystem(mesh, options.system)),
-        nodes_{system_ == SpaceSystem::CornerVariables ? mesh.numHalfedges() : mesh.numVertices(),
-               mesh.numVertices()},
+        nodes_(spaceNodes(mesh, roles_, system_)),
         targets_(targets),
         first_(makeSpaceProblem(mesh, q_, roles_, system_,
                                 system_ == SpaceSystem::CornerVariables ? mode_ : DeformMode::Amap,
@@ -461,14 +514,11 @@ class SpaceSession final : public SolveSession {
       const Quaternion yv = roles_.frozen[v] ? Quaternion::identity() : y[v];
       x_.segment<4>(nodes_.reciprocalOffset(r)) = yv.coeffs();
     }
-    positions_ = x_;
-    if (!cv && !first_.constraints.empty()) {
-      relaxed_ = makeSpaceProblem(mesh, q_, roles_, system_, DeformMode::Amap, alphaInversion,
-                                  targets_);
-      relaxed_.constraints.clear();
-      relaxedSolver_ = std::make_unique<ConstrainedGaussNewton>(
-          relaxed_, solverOptions(options, options.maxIterations));
+    for (Index t = 0; t < nodes_.numConjugators; ++t) {
+      x_.segment<4>(nodes_.uOffset(t)) = Quaternion::identity().coeffs();
     }
+    positions_ = x_;
+    if (!cv) quadruples_ = polygonQuadruples(mesh, q_, roles_);
   }
 
   void setTargets(const std::vector<Vector3>& targets) override {
@@ -481,36 +531,13 @@ class SpaceSession final : public SolveSession {
   StagedSolve solve(const DeformOptions& options, int iterations, bool exact, bool chord,
                     const ProgressCallback& progress) override {
     StagedSolve result;
-    // ED with polygon faces: from pins far from the current shape the quartic cross-ratio
-    // constraints start far off and the falling alpha freezes the energy before Gauss-Newton
-    // gets close; the unconstrained minimiser (the triangle-mesh problem) is a start where every
-    // polygon is nearly one Möbius image already. A drag (chord steps) starts close anyway.
-    SolveReport warm;
-    if (relaxedSolver_ && !chord) {
-      relaxedSolver_->options().maxIterations = iterations;
-      relaxedSolver_->options().chordSteps = true;
-      warm = relaxedSolver_->solve(x_, progress);
-      if (warm.cancelled) {
-        result.first = warm;
-        result.cancelled = true;
-        positions_ = x_;
-        return result;
-      }
-    }
-    firstSolver_.options().maxIterations = std::max(1, iterations - warm.iterations);
+    firstSolver_.options().maxIterations = iterations;
+    alignConjugators(quadruples_, nodes_, x_);
     // Without constraints (ED on triangle meshes) chord steps reach the AMAP minimiser (to the
     // step tolerance) at about half the cost; constraints (CV's compatibility, ED's polygon
     // cross-ratios) and a falling alpha suit them only for the small moves of a drag.
     firstSolver_.options().chordSteps = chord || first_.constraints.empty();
-    result.first = firstSolver_.solve(x_, offsetProgress(progress, warm.iterations));
-    if (warm.iterations > 0) {
-      result.first.iterations += warm.iterations;
-      result.first.setupSeconds += warm.setupSeconds;
-      result.first.solveSeconds += warm.solveSeconds;
-      for (IterationReport& it : result.first.history) it.iteration += warm.iterations;
-      result.first.history.insert(result.first.history.begin(), warm.history.begin(),
-                                  warm.history.end());
-    }
+    result.first = firstSolver_.solve(x_, progress);
     result.converged = result.first.converged;
     result.cancelled = result.first.cancelled;
     positions_ = x_;
@@ -567,8 +594,7 @@ class SpaceSession final : public SolveSession {
   std::vector<Vector3> targets_;
   LeastSquaresProblem first_;
   ConstrainedGaussNewton firstSolver_;
-  LeastSquaresProblem relaxed_;  // ED with polygons: first_ without its constraints
-  std::unique_ptr<ConstrainedGaussNewton> relaxedSolver_;
+  std::vector<SpaceCrossRatioConstraints::Quadruple> quadruples_;  // ED: conjugators' quadruples
   LeastSquaresProblem exactProblem_;
   std::vector<VertexPair> exactPairs_;
   std::unique_ptr<ConstrainedGaussNewton> exact_;

@@ -449,13 +449,14 @@ def test_similarity_oracle_in_space(sphere, system):
     assert error < 1e-6 * bbox_diagonal(vertices)
 
 
-@pytest.mark.parametrize("system", ["auto", "cv"])
+@pytest.mark.parametrize("system", ["auto", "cv", "ed"])
 def test_similarity_oracle_on_a_quad_cube(system):
     vertices, quads = cube()
     expected = similarity_3d(vertices)
     pins = [0, 3, 5, 6]
     result = moebius.deform(vertices, quads, pins, expected[pins], system=system.upper())
-    assert result.converged and result.dimension == "3d" and result.system == "cv"
+    assert result.converged and result.dimension == "3d"
+    assert result.system == ("cv" if system == "auto" else system)
     assert np.abs(result.vertices - expected).max() < 1e-6 * bbox_diagonal(vertices)
 
 
@@ -489,10 +490,29 @@ def test_mc_mode_on_spot(shared_dir):
     assert moebius.measure(mesh.vertices, result.vertices, mesh.faces)["mc_max"] < 1e-7
 
 
-def test_edge_deviation_system_needs_triangles():
-    vertices, quads = cube()
-    with pytest.raises(moebius.InvalidArgumentError, match=r"ED system handles triangle meshes"):
-        moebius.deform(vertices, quads, [0, 7], vertices[[0, 7]] * 1.5, system="ed")
+@pytest.mark.parametrize("mode", ["amap", "mc"])
+def test_both_systems_keep_a_circular_quad_band_circular(mode):
+    vertices, faces = moebius.generate.circular_quad_band(8, 24)
+    lower, upper = vertices.min(axis=0), vertices.max(axis=0)
+    diagonal = np.linalg.norm(upper - lower)
+
+    def nearest(point):
+        return int(np.argmin(np.linalg.norm(vertices - np.asarray(point), axis=1)))
+
+    anchors = [nearest(lower), nearest([upper[0], lower[1], lower[2]])]
+    handles = [nearest(upper), nearest([lower[0], upper[1], upper[2]])]
+    move = 0.15 * diagonal * np.array([0.6, 0.8, 0.0])
+    pins = anchors + handles
+    targets = np.vstack([vertices[anchors], vertices[handles] + move])
+    for system in ("ed", "cv"):
+        result = moebius.deform(vertices, faces, pins, targets, mode=mode, system=system)
+        assert result.converged and result.system == system
+        measures = moebius.measure(vertices, result.vertices, faces)
+        assert measures["concyclicity_max"] < 1e-8, system
+        assert measures["polygon_cross_ratio_max"] < 1e-7, system
+        if mode == "mc":
+            assert measures["mc_max"] < 1e-7, system
+        assert moebius.max_pin_error(result.vertices, pins, targets) < 1e-9 * diagonal
 
 
 def test_intersection_angle_mode_is_planar_only(sphere, sphere_pull):
@@ -500,14 +520,9 @@ def test_intersection_angle_mode_is_planar_only(sphere, sphere_pull):
         moebius.deform(*sphere, *sphere_pull, mode="iap")
 
 
-@pytest.mark.parametrize("case", ["ed on quads", "iap in space"])
-def test_space_error_messages_match_the_cli(tmp_path, cli_path, case):
-    if case == "ed on quads":
-        vertices, faces = cube()
-        pins, targets, options = [0, 7], (vertices[[0, 7]] * 1.5).tolist(), {"system": "ed"}
-    else:
-        vertices, faces = moebius.generate.uv_sphere(6, 8)
-        pins, targets, options = [0, 9], (vertices[[0, 9]] * 1.2).tolist(), {"mode": "iap"}
+def test_space_error_messages_match_the_cli(tmp_path, cli_path):
+    vertices, faces = moebius.generate.uv_sphere(6, 8)
+    pins, targets, options = [0, 9], (vertices[[0, 9]] * 1.2).tolist(), {"mode": "iap"}
     with pytest.raises(ValueError) as raised:
         moebius.deform(vertices, faces, pins, targets, **options)
     obj, csv = write_case(tmp_path, vertices, faces, pins, targets)

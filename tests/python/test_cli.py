@@ -589,13 +589,20 @@ def test_quad_cube_is_solved_with_corner_variables(tmp_path, system):
         assert vertex == pytest.approx(expected, abs=1e-6)
 
 
-def test_edge_deviation_system_needs_triangles(tmp_path):
+def test_quad_cube_is_solved_with_vertex_reciprocals_on_request(tmp_path):
     vertices, quads = cube()
     mesh = write_obj(tmp_path / "cube.obj", vertices, quads)
     pins = similarity_pins(tmp_path / "pins.csv", vertices, [0, 3, 5, 6])
     out = tmp_path / "out.obj"
-    result = run("deform", mesh, pins, "-o", out, "--system", "ed")
-    assert_bad_input(result, "cube.obj", "ED system", "triangle meshes only", output=out)
+    report_path = tmp_path / "report.json"
+    result = run("deform", mesh, pins, "-o", out, "--system", "ed", "--report", report_path)
+    assert result.returncode == 0, result.stderr
+    assert "(3D, amap, ED system)" in result.stdout
+    assert json.loads(report_path.read_text())["system"] == "ed"
+    deformed, _, faces = read_obj(out)
+    assert [len(face) for face in faces] == [4] * 6
+    for vertex, expected in zip(deformed, map(similarity_3d, vertices), strict=True):
+        assert vertex == pytest.approx(expected, abs=1e-6)
 
 
 def test_intersection_angle_mode_is_planar_only(tmp_path, sphere, sphere_pull):

@@ -26,7 +26,10 @@ enum class Dimension {
 enum class SpaceSystem {
   Auto,             ///< ED for triangle meshes, CV when the mesh has larger faces
   CornerVariables,  ///< CV: a quaternion per face corner, compatibility as hard constraints
-  EdgeDeviation,    ///< ED: a quaternion per vertex (triangle meshes only; the fast path)
+  /// ED: a quaternion per vertex (the fast path on triangle meshes); larger faces keep their
+  /// quaternionic cross-ratios as hard constraints, which converge on moderate moves but not on
+  /// beast_pull's (Auto keeps CV for polygon meshes)
+  EdgeDeviation,
 };
 
 struct DeformOptions {
@@ -86,9 +89,10 @@ bool isPlanar(const PolygonMesh& mesh);
 /// positions w, edge deviations e for exact MC/IAP); polygon faces keep their cross-ratios, so
 /// each moves by one Möbius map. Other meshes are solved with quaternions (paper section 5): the
 /// CV system (a reciprocal per face corner, compatibility of every vertex pair of a face as hard
-/// constraints, so every polygon moves by one Möbius map) or, for triangle meshes, the ED
-/// system (a reciprocal per vertex). Exact MC keeps the modulus of the reciprocals equal around
-/// every vertex (CV) or the edge deviations unit (ED); IAP is planar only (paper 5.2).
+/// constraints, so every polygon moves by one Möbius map) or the ED system (a reciprocal per
+/// vertex; a polygon's cross-ratios are hard constraints up to a conjugating unit quaternion per
+/// vertex quadruple). Exact MC keeps the modulus of the reciprocals equal around every vertex
+/// (CV) or the edge deviations unit (ED); IAP is planar only (paper 5.2).
 /// A component without pins stays where it is; one with a single pin translates. Hard pins
 /// (Pin::weight infinite) are met exactly, soft pins are least-squares pulls (see Pin).
 /// Throws InvalidPinsError, InvalidArgumentError or UnsupportedError.

@@ -235,8 +235,9 @@ def deform(
             cancels, an exception it raises cancels and propagates.
         check: raise on a failed or cancelled solve; False returns the result instead.
         system: unknowns of a 3D solve (2D solves ignore it): "ed" (a quaternion per vertex,
-            triangle meshes only, fast), "cv" (a quaternion per face corner, any polygons) or
-            "auto" (ed for triangle meshes, else cv).
+            fast on triangle meshes; larger faces keep their cross-ratios as constraints, less
+            robust than cv for large pin moves), "cv" (a quaternion per face corner, any
+            polygons) or "auto" (ed for triangle meshes, else cv).
         region_rings: only vertices within this many edge rings (>= 0) of a pin move; the
             others stay exactly at rest. None: the whole mesh may move.
         region: (r,) integer array-like of the vertices that may move; with region_rings
@@ -252,9 +253,8 @@ def deform(
 
     Raises:
         InvalidMeshError, InvalidPinsError, InvalidArgumentError: bad input (all ValueError),
-            also mode="iap" in 3D, system="ed" on a mesh with faces larger than triangles, a
-            region vertex out of range, a pin outside the region that has to move and a
-            weight that is not positive (InvalidPinsError naming the pin).
+            also mode="iap" in 3D, a region vertex out of range, a pin outside the region that
+            has to move and a weight that is not positive (InvalidPinsError naming the pin).
         UnsupportedError: the library cannot solve this input yet.
         ConvergenceError: not converged (check=True); the result is in `.result`.
         CancelledError: the callback cancelled (check=True); the result is in `.result`.
