@@ -265,7 +265,7 @@ std::vector<Case> defaultCases(int timeoutSeconds, int beastTimeoutSeconds) {
   add(beast, SpaceSystem::CornerVariables, DeformMode::Amap, -1, beastTimeoutSeconds, 1);
   add(beast, SpaceSystem::EdgeDeviation, DeformMode::Amap, 30);
   add(beast, SpaceSystem::EdgeDeviation, DeformMode::Amap, -1, -1, 1);
-  all4(quadBandMesh(40, 160));
+  all4(quadBandMesh(20, 80));
   all4(sphereMesh(1000));
   all4(sphereMesh(10000));
   const MeshSpec s50 = sphereMesh(50000), s100 = sphereMesh(100000), s200 = sphereMesh(200000);

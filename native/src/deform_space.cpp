@@ -212,8 +212,8 @@ class UnitQuaternionConstraints final : public ResidualSet {
 // D = w_l - w_i) only by conjugation, so cr u = u cr0 with a unit conjugator u per quadruple.
 // The invariants |cr| and Re(cr) alone lose rank on concyclic quadruples (real cr0, whose orbit
 // is a point: |vec cr|^2 = 0 is a squared condition), and Gauss-Newton crawls on rectangles. The
-// residual is dimensionless; the polynomial form times |B|^2 |D|^2 grows with the 4th power of
-// the stretch next to a moved pin.
+// residual is dimensionless: multiplied out by |B|^2 |D|^2 it would grow with the 4th power of the
+// stretch next to a moved pin.
 class SpaceCrossRatioConstraints final : public ResidualSet {
  public:
   struct Quadruple {
