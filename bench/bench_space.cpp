@@ -222,7 +222,8 @@ MeshSpec sphereMesh(Index approxFaces) {
   return spec;
 }
 
-// circularQuadBand(rings, segments): rings x segments circular quads.
+// circularQuadBand(rings, segments): rings x segments vertices, (rings - 1) x segments circular
+// quads; the name gives the vertex count.
 MeshSpec quadBandMesh(Index rings, Index segments) {
   MeshSpec spec;
   spec.source = Source::QuadBand;
