@@ -2,6 +2,7 @@
 #include <gtest/gtest.h>
 
 #include <Eigen/Geometry>
+#include <Eigen/SVD>
 #include <random>
 
 #include "../../native/src/deform_internal.h"
@@ -77,7 +78,6 @@ TEST(DeformSpaceTest, AnalyticJacobiansMatchFiniteDifferences) {
     std::mt19937 random(11);
     std::uniform_real_distribution<double> jitter(-0.5, 0.5);
     for (SpaceSystem system : {SpaceSystem::CornerVariables, SpaceSystem::EdgeDeviation}) {
-      if (system == SpaceSystem::EdgeDeviation && !mesh.isTriangleMesh()) continue;
       for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal}) {
         const LeastSquaresProblem problem =
             detail::makeSpaceProblem(mesh, q, roles, system, mode, 0.4);
@@ -89,6 +89,109 @@ TEST(DeformSpaceTest, AnalyticJacobiansMatchFiniteDifferences) {
         for (const auto& set : problem.constraints) {
           EXPECT_LT(jacobianError(*set, problem.layout, x), 1e-7) << systemName(system);
         }
+      }
+    }
+  }
+}
+
+// Numerical rank: singular values above 1e-9 of the largest.
+Index numericalRank(const Eigen::MatrixXd& m) {
+  if (m.size() == 0) return 0;
+  const Eigen::VectorXd sigma = Eigen::JacobiSVD<Eigen::MatrixXd>(m).singularValues();
+  Index rank = 0;
+  while (rank < sigma.size() && sigma[rank] > 1e-9 * sigma[0]) ++rank;
+  return rank;
+}
+
+// The Möbius orbit of n generic points of space has codimension 3n - 10: the ED cross-ratio
+// constraints of one n-gon (with their conjugators eliminated) must pin down exactly that many
+// directions of the positions at rest, and 3n - 9 for concyclic polygons.
+TEST(DeformSpaceTest, PolygonCrossRatioConstraintsHaveTheRankOfTheMoebiusQuotient) {
+  std::mt19937 random(5);
+  std::uniform_real_distribution<double> coordinate(-1.0, 1.0);
+  for (bool circular : {false, true}) {
+    for (Index n = 4; n <= 7; ++n) {
+      for (int trial = 0; trial < 5; ++trial) {
+        GeneratedMesh polygon;
+        polygon.positions.resize(n, 3);
+        for (Index v = 0; v < n; ++v) {
+          if (circular) {
+            // Random angles on a unit circle, in order, in a random plane of space.
+            const double angle =
+                2.0 * 3.14159265358979 * (v + 0.8 * (coordinate(random) + 1) / 2) / n;
+            polygon.positions.row(v) = Vector3(std::cos(angle), std::sin(angle), 0.0).transpose();
+          } else {
+            for (int c = 0; c < 3; ++c) polygon.positions(v, c) = coordinate(random);
+          }
+        }
+        if (circular) {
+          const Eigen::Matrix3d turn =
+              Eigen::AngleAxisd(coordinate(random) * 3.0,
+                                Vector3(coordinate(random), coordinate(random), 1.0).normalized())
+                  .toRotationMatrix();
+          polygon.positions = (polygon.positions * turn.transpose()).eval();
+        }
+        std::vector<Index> face(n);
+        for (Index v = 0; v < n; ++v) face[v] = v;
+        polygon.faces.add(face);
+        const PolygonMesh mesh(polygon.positions, polygon.faces);
+        std::vector<Vector3> q(n);
+        for (Index v = 0; v < n; ++v) q[v] = polygon.positions.row(v).transpose();
+        detail::VertexRoles roles;
+        roles.pinned.assign(n, 0);
+        roles.frozen.assign(n, 0);
+        const LeastSquaresProblem problem = detail::makeSpaceProblem(
+            mesh, q, roles, SpaceSystem::EdgeDeviation, DeformMode::Amap, 0.5);
+        const VariableLayout& layout = problem.layout;
+        // The rest pose: Y = 1, w = q, conjugators u = 1.
+        Vector x = Vector::Zero(layout.numVariables());
+        for (Index node = 0; node < layout.numNodes(); ++node) {
+          if (node >= n && node < 2 * n) {
+            x.segment<3>(layout.offset(node)) = q[node - n];
+          } else {
+            x[layout.offset(node)] = 1.0;
+          }
+        }
+        // Columns: the positions (3n), then the conjugators; rows: every constraint.
+        Index rows = 0;
+        for (const auto& set : problem.constraints) {
+          rows += set->numBlocks() * set->residualsPerBlock();
+        }
+        const Index wColumns = 3 * n, uColumns = layout.numVariables() - layout.offset(2 * n);
+        Eigen::MatrixXd jacobian = Eigen::MatrixXd::Zero(rows, wColumns + uColumns);
+        Index row = 0;
+        for (const auto& set : problem.constraints) {
+          const int R = set->residualsPerBlock(), N = set->nodesPerBlock();
+          std::vector<Index> nodes(N);
+          for (Index b = 0; b < set->numBlocks(); ++b, row += R) {
+            set->blockNodes(b, nodes.data());
+            int width = 0;
+            for (int c = 0; c < N; ++c) width += layout.nodeSize(nodes[c]);
+            std::vector<double> residual(R), block(R * width);
+            set->evaluate(b, x, residual.data(), block.data());
+            int column = 0;
+            for (int c = 0; c < N; ++c) {
+              const int size = layout.nodeSize(nodes[c]);
+              ASSERT_GE(nodes[c], n);  // no reciprocal in a polygon constraint
+              const Index first = layout.offset(nodes[c]) - layout.offset(n);
+              for (int r = 0; r < R; ++r) {
+                EXPECT_LT(std::abs(residual[r]), 1e-12) << n;
+                for (int k = 0; k < size; ++k) {
+                  jacobian(row + r, first + k) += block[r * width + column + k];
+                }
+              }
+              column += size;
+            }
+          }
+        }
+        // Directions of the positions the constraints allow, conjugators free: the codimension
+        // is rank(J) - rank(J restricted to the conjugators).
+        const Index codimension =
+            numericalRank(jacobian) - numericalRank(jacobian.rightCols(uColumns));
+        // Concyclic points have a 1-dimensional stabiliser (rotations about their circle), so
+        // their orbit is 9-dimensional.
+        EXPECT_EQ(codimension, 3 * n - (circular ? 9 : 10))
+            << "n = " << n << " trial " << trial << (circular ? " circular" : "");
       }
     }
   }
@@ -121,7 +224,6 @@ TEST(DeformSpaceTest, SimilarityPinsGiveTheSimilarity) {
       }
     }
     for (SpaceSystem system : {SpaceSystem::CornerVariables, SpaceSystem::EdgeDeviation}) {
-      if (system == SpaceSystem::EdgeDeviation && !mesh.isTriangleMesh()) continue;
       for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal}) {
         const DeformResult result = deform(mesh, pins, spaceOptions(mode, system));
         ASSERT_TRUE(result.converged) << name << " " << systemName(system);
@@ -262,21 +364,32 @@ std::vector<Pin> bandPull(const Positions& p) {
   return pins;
 }
 
+// Both systems keep every quad of a circular net circular and one Möbius image, in AMAP and in
+// exact MC.
 TEST(DeformSpaceTest, CircularQuadMeshStaysCircular) {
   const GeneratedMesh band = circularQuadBand(8, 24);
   const PolygonMesh mesh(band.positions, band.faces);
   ASSERT_LT(faceConcyclicity(mesh, band.positions).maxCoeff(), 1e-12);
   const std::vector<Pin> pins = bandPull(band.positions);
-  for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal}) {
-    const DeformResult result = deform(mesh, pins, spaceOptions(mode, SpaceSystem::Auto));
-    ASSERT_TRUE(result.converged) << static_cast<int>(mode);
-    EXPECT_EQ(result.system, SpaceSystem::CornerVariables);
-    const DeformationMeasures measures = measureDeformation(mesh, result.positions);
-    EXPECT_LT(measures.concyclicity.maxCoeff(), 1e-8);
-    EXPECT_LT(measures.polygonCrossRatio.maxCoeff(), 1e-7);
-    EXPECT_GT(measures.quasiconformal.maxCoeff(), 1.01);
-    if (mode == DeformMode::MetricConformal) {
-      EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7);
+  for (SpaceSystem system :
+       {SpaceSystem::Auto, SpaceSystem::EdgeDeviation, SpaceSystem::CornerVariables}) {
+    for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal}) {
+      const std::string label =
+          (system == SpaceSystem::Auto ? std::string("auto") : systemName(system)) + " mode " +
+          std::to_string(static_cast<int>(mode));
+      const DeformResult result = deform(mesh, pins, spaceOptions(mode, system));
+      ASSERT_TRUE(result.converged) << label;
+      // Auto keeps CV for polygon meshes: ED does not converge on beast_pull (see deform.h).
+      EXPECT_EQ(result.system, system == SpaceSystem::Auto ? SpaceSystem::CornerVariables : system)
+          << label;
+      const DeformationMeasures measures = measureDeformation(mesh, result.positions);
+      EXPECT_LT(measures.concyclicity.maxCoeff(), 1e-8) << label;
+      EXPECT_LT(measures.polygonCrossRatio.maxCoeff(), 1e-7) << label;
+      EXPECT_GT(measures.quasiconformal.maxCoeff(), 1.01) << label;
+      EXPECT_LT(maxPinError(result.positions, pins), 1e-9 * mesh.boundingBoxDiagonal()) << label;
+      if (mode == DeformMode::MetricConformal) {
+        EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7) << label;
+      }
     }
   }
 }
@@ -369,8 +482,6 @@ TEST(DeformSpaceTest, SpaceOnlyErrors) {
   const GeneratedMesh band = circularQuadBand(4, 8);
   const PolygonMesh mesh(band.positions, band.faces);
   const std::vector<Pin> pins{{0, band.positions.row(0).transpose()}};
-  EXPECT_THROW(deform(mesh, pins, spaceOptions(DeformMode::Amap, SpaceSystem::EdgeDeviation)),
-               InvalidArgumentError);
   EXPECT_THROW(deform(mesh, pins, spaceOptions(DeformMode::IntersectionAngle, SpaceSystem::Auto)),
                InvalidArgumentError);
   DeformOptions region;
