@@ -5,6 +5,7 @@
 
 The regression_*.bin inputs beside them are fuzzer finds, kept as found.
 """
+
 import pathlib
 import struct
 
@@ -30,10 +31,26 @@ def soft(weight):
     return 127 + round(weight * 8)
 
 
-def encode(vertices, faces, pins, mode="amap", dimension="auto", system="auto", flat=False,
-           region=False, iterations=3):
-    out = bytearray([MODES[mode], DIMENSIONS[dimension], SYSTEMS[system],
-                     (1 if flat else 0) | (2 if region else 0), iterations - 1])
+def encode(
+    vertices,
+    faces,
+    pins,
+    mode="amap",
+    dimension="auto",
+    system="auto",
+    flat=False,
+    region=False,
+    iterations=3,
+):
+    out = bytearray(
+        [
+            MODES[mode],
+            DIMENSIONS[dimension],
+            SYSTEMS[system],
+            (1 if flat else 0) | (2 if region else 0),
+            iterations - 1,
+        ]
+    )
     out.append(len(vertices) - 3)
     for vertex in vertices:
         for value in vertex:
@@ -65,8 +82,12 @@ def main():
     folder = pathlib.Path(__file__).resolve().parent / "corpus" / "fuzz_mesh_solve"
     folder.mkdir(parents=True, exist_ok=True)
     strip_v, strip_f = grid(3, 1)
-    corners = [(0, (0, 0, 0), HARD), (3, (0.5, 0.25, 0), HARD), (4, (0, 0, 0), HARD),
-               (7, (0.75, 0, 0), HARD)]
+    corners = [
+        (0, (0, 0, 0), HARD),
+        (3, (0.5, 0.25, 0), HARD),
+        (4, (0, 0, 0), HARD),
+        (7, (0.75, 0, 0), HARD),
+    ]
     dome_v, dome_f = grid(2, 2, lambda x, y: 0.5 if (x, y) == (1, 1) else 0.0)
     cube_v = [(x, y, z) for z in (0, 1) for y in (0, 1) for x in (0, 1)]
     cube_f = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (1, 3, 7, 5), (3, 2, 6, 7), (2, 0, 4, 6)]
@@ -79,27 +100,65 @@ def main():
         "strip_mc_2d": encode(strip_v, strip_f, corners, mode="mc", dimension="2d", flat=True),
         "strip_iap_2d": encode(strip_v, strip_f, corners, mode="iap", flat=True),
         "strip_amap_3d": encode(strip_v, strip_f, corners, dimension="3d", system="cv"),
-        "dome_ed_3d": encode(dome_v, dome_f, [(0, (0, 0, 0), HARD), (2, (0, 0, 0), HARD),
-                                              (6, (0, 0, 0), HARD), (4, (0, 0, 1), HARD)],
-                             system="ed"),
-        "dome_mc_soft_3d": encode(dome_v, dome_f, [(0, (0, 0, 0), HARD), (8, (0, 0, 0), HARD),
-                                                   (4, (0.5, 0, 0.5), soft(2.0))], mode="mc"),
-        "cube_quads_cv": encode(cube_v, cube_f, [(0, (0, 0, 0), HARD), (7, (0.5, 0.5, 0.5), HARD),
-                                                 (3, (0, 0, 0.25), soft(1.0))], system="cv"),
-        "pentagon_2d": encode(pentagon_v, pentagon_f, [(0, (0, 0, 0), HARD), (1, (0, 0, 0), HARD),
-                                                       (3, (0.5, 0.5, 0), HARD)], flat=True),
-        "quads_region": encode(quads_v, quads_f, [(0, (0, 0, 0), HARD), (2, (1, 0, 0), HARD)],
-                               mode="mc", region=True, flat=True),
+        "dome_ed_3d": encode(
+            dome_v,
+            dome_f,
+            [
+                (0, (0, 0, 0), HARD),
+                (2, (0, 0, 0), HARD),
+                (6, (0, 0, 0), HARD),
+                (4, (0, 0, 1), HARD),
+            ],
+            system="ed",
+        ),
+        "dome_mc_soft_3d": encode(
+            dome_v,
+            dome_f,
+            [(0, (0, 0, 0), HARD), (8, (0, 0, 0), HARD), (4, (0.5, 0, 0.5), soft(2.0))],
+            mode="mc",
+        ),
+        "cube_quads_cv": encode(
+            cube_v,
+            cube_f,
+            [(0, (0, 0, 0), HARD), (7, (0.5, 0.5, 0.5), HARD), (3, (0, 0, 0.25), soft(1.0))],
+            system="cv",
+        ),
+        "pentagon_2d": encode(
+            pentagon_v,
+            pentagon_f,
+            [(0, (0, 0, 0), HARD), (1, (0, 0, 0), HARD), (3, (0.5, 0.5, 0), HARD)],
+            flat=True,
+        ),
+        "quads_region": encode(
+            quads_v,
+            quads_f,
+            [(0, (0, 0, 0), HARD), (2, (1, 0, 0), HARD)],
+            mode="mc",
+            region=True,
+            flat=True,
+        ),
         "one_pin_unreferenced": encode(strip_v + [(3, 3, 3)], strip_f, [(1, (0.5, 0.5, 0), HARD)]),
-        "bad_pins": encode(strip_v, strip_f, [(0, (0, 0, 0), HARD), (0, (1, 0, 0), HARD),
-                                              (0xFF, (0, 0, 0), HARD), (2, (0, 0, 0), 253)]),
+        "bad_pins": encode(
+            strip_v,
+            strip_f,
+            [
+                (0, (0, 0, 0), HARD),
+                (0, (1, 0, 0), HARD),
+                (0xFF, (0, 0, 0), HARD),
+                (2, (0, 0, 0), 253),
+            ],
+        ),
         "bad_faces": encode(strip_v, [(0, 1, 0xFE), (0, 1, 1), (0, 1, 5), (1, 0, 5)], []),
-        "huge_coordinates": encode([(0.0, 0.0, 0.0), (1e300, 0.0, 0.0), (0.0, 1e300, 0.0),
-                                    (1e300, 1e300, 0.0)], [(0, 1, 3), (0, 3, 2)],
-                                   [(0, (0, 0, 0), HARD), (3, (0.5, 0, 0), HARD)]),
-        "tiny_coordinates": encode([(0.0, 0.0, 0.0), (1e-300, 0.0, 0.0), (0.0, 1e-300, 0.0),
-                                    (1e-300, 1e-300, 1e-310)], [(0, 1, 3), (0, 3, 2)],
-                                   [(0, (0, 0, 0), HARD), (3, (0.5, 0, 0), HARD)]),
+        "huge_coordinates": encode(
+            [(0.0, 0.0, 0.0), (1e300, 0.0, 0.0), (0.0, 1e300, 0.0), (1e300, 1e300, 0.0)],
+            [(0, 1, 3), (0, 3, 2)],
+            [(0, (0, 0, 0), HARD), (3, (0.5, 0, 0), HARD)],
+        ),
+        "tiny_coordinates": encode(
+            [(0.0, 0.0, 0.0), (1e-300, 0.0, 0.0), (0.0, 1e-300, 0.0), (1e-300, 1e-300, 1e-310)],
+            [(0, 1, 3), (0, 3, 2)],
+            [(0, (0, 0, 0), HARD), (3, (0.5, 0, 0), HARD)],
+        ),
     }
     for name, data in seeds.items():
         (folder / (name + ".bin")).write_bytes(data)

@@ -111,8 +111,10 @@ def main() -> None:
     set_up_scene(scene, obj, points, args)
 
     with tempfile.TemporaryDirectory() as scratch:
-        panels = [render_panel(scene, obj, key, Path(scratch) / f"panel{i}.png")
-                  for i, key in enumerate(args.key)]
+        panels = [
+            render_panel(scene, obj, key, Path(scratch) / f"panel{i}.png")
+            for i, key in enumerate(args.key)
+        ]
     divider = np.ones((panels[0].shape[0], 2, 4), dtype=np.float32)
     row = [panels[0]]
     for panel in panels[1:]:
@@ -126,8 +128,11 @@ def main() -> None:
     image.filepath_raw = str(out)
     image.file_format = "PNG"
     image.save()
-    print(f"render_demo.py: wrote {out} ({picture.shape[1]}x{picture.shape[0]}: "
-          + " | ".join(args.key) + ")")
+    print(
+        f"render_demo.py: wrote {out} ({picture.shape[1]}x{picture.shape[0]}: "
+        + " | ".join(args.key)
+        + ")"
+    )
 
 
 if __name__ == "__main__":
