@@ -99,9 +99,10 @@ struct SetLayout {
   std::vector<Index> couplingOffset;
 };
 
+using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
 // A node solved for through the Schur complement, with the kept nodes it shares blocks with.
 struct EliminatedNode {
-  Index node = 0;
   int size = 0;
   Index freeBase = 0;                // its first free unknown (after all kept ones)
   std::vector<Index> neighbours;     // kept nodes, ascending
@@ -135,6 +136,13 @@ struct ConstrainedGaussNewton::Impl {
       : problem(p), cholesky(std::move(c)) {}
 
   bool kept(Index node) const { return freeOffset[node] >= 0 && eliminatedIndex[node] < 0; }
+  // Index into normal's values of row 0 of row node block (`offset` in column node `colNode`'s
+  // list, `diagonal` when the two are one node) in column j of colNode: add the row.
+  int valueStart(Index colNode, int j, int offset, bool diagonal) const {
+    const int column = normal.outerIndexPtr()[freeOffset[colNode] + j];
+    // Row node entries start after the diagonal node's rows j..size-1 in this column.
+    return diagonal ? column - j : column + (problem.layout.nodeSize(colNode) - j) + offset;
+  }
   void build();
   // The gradient J^T W r over the free unknowns and, when `withMatrix`, the normal matrix.
   void assemble(const Vector& x, double alpha, Vector& gradient, bool withMatrix = true);
@@ -167,7 +175,6 @@ void ConstrainedGaussNewton::Impl::build() {
   for (Index n = 0; n < numNodes; ++n) {
     if (layout.isFixed(n) || !layout.isEliminated(n)) continue;
     EliminatedNode e;
-    e.node = n;
     e.size = layout.nodeSize(n);
     e.freeBase = numFree;
     e.blockStart = blockSize;
@@ -355,7 +362,6 @@ void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vecto
                                             bool withMatrix) {
   const VariableLayout& layout = problem.layout;
   double* values = normal.valuePtr();
-  const int* colPtr = normal.outerIndexPtr();
   if (withMatrix) {
     std::fill(values, values + normal.nonZeros(), 0.0);
     std::fill(coupling.begin(), coupling.end(), 0.0);
@@ -420,13 +426,10 @@ void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vecto
           const int offset = s.pairOffset[at];
           if (offset < 0) continue;
           const bool diagonal = nodes[p] == nodes[q];
-          const Index colBase = freeOffset[nodes[q]];
           for (int j = 0; j < sizes[q]; ++j) {
-            const int column = colPtr[colBase + j];
-            const int firstRow = diagonal ? j : 0;
-            // Row node entries start after the diagonal node's rows j..size-1 in this column.
-            const int start = diagonal ? column - j : column + (sizes[q] - j) + offset;
-            for (int r = firstRow; r < sizes[p]; ++r) values[start + r] += product(p, q, r, j);
+            const int start = valueStart(nodes[q], j, offset, diagonal);
+            for (int r = diagonal ? j : 0; r < sizes[p]; ++r)
+              values[start + r] += product(p, q, r, j);
           }
         }
       }
@@ -450,15 +453,16 @@ bool ConstrainedGaussNewton::Impl::factorize(double shift) {
   }
   for (Index c = 0; c < numKept; ++c) values[diagonalIndex[c]] += shift;
   const VariableLayout& layout = problem.layout;
-  const int* colPtr = normal.outerIndexPtr();
-  using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  // Reused across the eliminated nodes: no allocation per node on this per-iteration path.
   RowMatrix block, inverse, scaled;
+  Eigen::LLT<RowMatrix> llt;
   for (const EliminatedNode& e : eliminated) {
     block = Eigen::Map<const RowMatrix>(&eliminatedBlocks[e.blockStart], e.size, e.size);
     block.diagonal().array() += shift;
-    const Eigen::LLT<RowMatrix> llt(block);
+    llt.compute(block);
     if (llt.info() != Eigen::Success) return false;
-    inverse = llt.solve(RowMatrix::Identity(e.size, e.size));
+    inverse.setIdentity(e.size, e.size);
+    llt.solveInPlace(inverse);
     Eigen::Map<RowMatrix>(&inverses[e.blockStart], e.size, e.size) = inverse;
     const size_t m = e.neighbours.size();
     for (size_t a = 0; a < m; ++a) {
@@ -471,8 +475,7 @@ bool ConstrainedGaussNewton::Impl::factorize(double shift) {
         const bool diagonal = a == c;
         const int offset = e.pairOffset[a * m + c];
         for (int j = 0; j < cols; ++j) {
-          const int column = colPtr[freeOffset[colNode] + j];
-          const int start = diagonal ? column - j : column + (cols - j) + offset;
+          const int start = valueStart(colNode, j, offset, diagonal);
           for (int r = diagonal ? j : 0; r < rows; ++r) {
             values[start + r] -= scaled.row(r).dot(other.row(j));
           }
@@ -486,12 +489,12 @@ bool ConstrainedGaussNewton::Impl::factorize(double shift) {
 Vector ConstrainedGaussNewton::Impl::solveStep(const Vector& gradient) const {
   if (eliminated.empty()) return numKept > 0 ? cholesky->solve(-gradient) : Vector(Vector::Zero(0));
   const VariableLayout& layout = problem.layout;
-  using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
   // Reduced right-hand side -g_k + N_ke N_ee^-1 g_e, then back-substitution for the e's.
   Vector reduced = -gradient.head(numKept);
+  Vector t, u;  // reused across the eliminated nodes
   for (const EliminatedNode& e : eliminated) {
     const Eigen::Map<const RowMatrix> inverse(&inverses[e.blockStart], e.size, e.size);
-    const Vector t = inverse * gradient.segment(e.freeBase, e.size);
+    t.noalias() = inverse * gradient.segment(e.freeBase, e.size);
     for (size_t a = 0; a < e.neighbours.size(); ++a) {
       const int rows = layout.nodeSize(e.neighbours[a]);
       const Eigen::Map<const RowMatrix> B(&coupling[e.couplingStart[a]], rows, e.size);
@@ -501,7 +504,7 @@ Vector ConstrainedGaussNewton::Impl::solveStep(const Vector& gradient) const {
   Vector step(numFree);
   if (numKept > 0) step.head(numKept) = cholesky->solve(reduced);
   for (const EliminatedNode& e : eliminated) {
-    Vector u = gradient.segment(e.freeBase, e.size);
+    u = gradient.segment(e.freeBase, e.size);
     for (size_t a = 0; a < e.neighbours.size(); ++a) {
       const int rows = layout.nodeSize(e.neighbours[a]);
       const Eigen::Map<const RowMatrix> B(&coupling[e.couplingStart[a]], rows, e.size);
