@@ -320,15 +320,11 @@ void alignConjugators(const std::vector<SpaceCrossRatioConstraints::Quadruple>& 
   }
 }
 
-SpaceNodes spaceNodes(const PolygonMesh& mesh, const VertexRoles& roles, SpaceSystem system) {
+// `numQuadruples`: polygonQuadruples' count (ED), one conjugator each.
+SpaceNodes spaceNodes(const PolygonMesh& mesh, SpaceSystem system, size_t numQuadruples) {
   const bool cv = system == SpaceSystem::CornerVariables;
-  SpaceNodes nodes{cv ? mesh.numHalfedges() : mesh.numVertices(), mesh.numVertices()};
-  if (cv) return nodes;
-  for (Index f = 0; f < mesh.numFaces(); ++f) {
-    // (n - 3) + (n - 4) quadruples, as polygonQuadruples makes them.
-    if (constrainedPolygon(mesh, f, roles)) nodes.numConjugators += 2 * mesh.faceDegree(f) - 7;
-  }
-  return nodes;
+  return {cv ? mesh.numHalfedges() : mesh.numVertices(), mesh.numVertices(),
+          static_cast<Index>(numQuadruples)};
 }
 
 // Soft pins: sqrt(weight) (w_v - target_v).
@@ -386,7 +382,9 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
   const bool cv = system == SpaceSystem::CornerVariables;
   const std::vector<VertexPair> pairs = activePairs(mesh, roles);
   const bool edDeviations = !cv && exactMode == DeformMode::MetricConformal;
-  const SpaceNodes nodes = spaceNodes(mesh, roles, system);
+  std::vector<SpaceCrossRatioConstraints::Quadruple> quadruples;
+  if (!cv) quadruples = polygonQuadruples(mesh, q, roles);
+  const SpaceNodes nodes = spaceNodes(mesh, system, quadruples.size());
   LeastSquaresProblem problem;
   std::vector<SpaceSoftPins::Pull> pulls;
   for (Index v = 0; v < static_cast<Index>(roles.softWeight.size()); ++v) {
@@ -426,8 +424,6 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
       problem.constraints.push_back(std::make_unique<UnitQuaternionConstraints>(
           static_cast<Index>(pairs.size()), nodes.e(0), nodes.eOffset(0)));
     }
-    std::vector<SpaceCrossRatioConstraints::Quadruple> quadruples =
-        polygonQuadruples(mesh, q, roles);
     if (!quadruples.empty()) {
       problem.constraints.push_back(
           std::make_unique<SpaceCrossRatioConstraints>(std::move(quadruples), nodes));
@@ -499,7 +495,10 @@ class SpaceSession final : public SolveSession {
         mode_(options.mode),
         alphaInversion_(alphaInversion),
         system_(chooseSystem(mesh, options.system)),
-        nodes_(spaceNodes(mesh, roles_, system_)),
+        quadruples_(system_ == SpaceSystem::CornerVariables
+                        ? std::vector<SpaceCrossRatioConstraints::Quadruple>()
+                        : polygonQuadruples(mesh, q_, roles_)),
+        nodes_(spaceNodes(mesh, system_, quadruples_.size())),
         targets_(targets),
         first_(makeSpaceProblem(mesh, q_, roles_, system_,
                                 system_ == SpaceSystem::CornerVariables ? mode_ : DeformMode::Amap,
@@ -526,7 +525,6 @@ class SpaceSession final : public SolveSession {
       x_.segment<4>(nodes_.uOffset(t)) = Quaternion::identity().coeffs();
     }
     positions_ = x_;
-    if (!cv) quadruples_ = polygonQuadruples(mesh, q_, roles_);
   }
 
   void setTargets(const std::vector<Vector3>& targets) override {
@@ -598,11 +596,11 @@ class SpaceSession final : public SolveSession {
   DeformMode mode_;
   double alphaInversion_;
   SpaceSystem system_;
+  std::vector<SpaceCrossRatioConstraints::Quadruple> quadruples_;  // ED: conjugators' quadruples
   SpaceNodes nodes_;
   std::vector<Vector3> targets_;
   LeastSquaresProblem first_;
   ConstrainedGaussNewton firstSolver_;
-  std::vector<SpaceCrossRatioConstraints::Quadruple> quadruples_;  // ED: conjugators' quadruples
   LeastSquaresProblem exactProblem_;
   std::vector<VertexPair> exactPairs_;
   std::unique_ptr<ConstrainedGaussNewton> exact_;
