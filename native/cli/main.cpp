@@ -645,7 +645,6 @@ long long countSoftPins(const std::vector<moebius::Pin>& pins) {
 }
 
 // The fields deform and project reports share: mesh size, pins and the solve's outcome.
-// The exit-3 message; the same wording as the Python package's ConvergenceError.
 void addSolveFields(JsonObject& report, const moebius::PolygonMesh& mesh,
                     const std::vector<moebius::Pin>& pins, const moebius::DeformResult& result,
                     const moebius::DeformOptions& options) {

@@ -3,7 +3,6 @@
 #include <Eigen/Eigenvalues>
 #include <chrono>
 #include <cmath>
-#include <cstdio>
 #include <limits>
 #include <map>
 #include <optional>
@@ -45,12 +44,10 @@ std::string failureMessage(const DeformResult& result, double tolerance) {
            "gives";
   }
   if (result.converged) return {};
-  char numbers[96];
-  std::snprintf(numbers, sizeof numbers, " (max constraint error %.3g, tolerance %g)",
-                result.maxConstraintError, tolerance);
-  std::string message = "the solver did not converge in " + done + numbers;
-  char error[32];
-  std::snprintf(error, sizeof error, "%.3g", result.worstError);
+  std::string message = "the solver did not converge in " + done + " (max constraint error " +
+                        detail::formatNumber(result.maxConstraintError) + ", tolerance " +
+                        detail::formatNumber(tolerance, 6) + ")";
+  const std::string error = detail::formatNumber(result.worstError);
   const std::string advice =
       ": faces there too thin for the mode, or pins asking for a shape it cannot give; remesh "
       "them, move the pins or use amap";

@@ -6,14 +6,12 @@
 
 namespace moebius::detail {
 
-namespace {
-std::string formatNumber(double value) {
+std::string formatNumber(double value, int digits) {
   std::ostringstream out;
-  out.precision(3);
+  out.precision(digits);
   out << value;
   return out.str();
 }
-}  // namespace
 
 Vector3 referencedCentroid(const PolygonMesh& mesh) {
   Vector3 centroid = Vector3::Zero();

@@ -3,6 +3,7 @@
 
 #include <cmath>
 #include <optional>
+#include <string>
 #include <vector>
 
 #include "moebius/mesh.h"
@@ -11,6 +12,9 @@
 namespace moebius::detail {
 
 constexpr double kPlanarTolerance = 1e-9;  // relative to the mesh size
+
+/// `value` with `digits` significant digits, as printf's %.<digits>g, for error messages.
+std::string formatNumber(double value, int digits = 3);
 
 // An orthonormal frame of the mesh plane; points map to complex numbers (p - origin) / scale.
 struct PlanarFrame {
