@@ -135,18 +135,13 @@ std::vector<moebius::Pin> quadBandPins(const moebius::Positions& p) {
 
 CaseInput loadCase(const MeshSpec& spec, const std::string& shared) {
   CaseInput input;
-  if (spec.source == Source::Sphere) {
-    moebius::GeneratedMesh mesh = moebius::uvSphere(spec.stacks, spec.slices);
+  if (spec.source == Source::Sphere || spec.source == Source::QuadBand) {
+    const bool sphere = spec.source == Source::Sphere;
+    moebius::GeneratedMesh mesh = sphere ? moebius::uvSphere(spec.stacks, spec.slices)
+                                         : moebius::circularQuadBand(spec.stacks, spec.slices);
     input.positions = std::move(mesh.positions);
     input.faces = std::move(mesh.faces);
-    input.pins = spherePins(input.positions);
-    return input;
-  }
-  if (spec.source == Source::QuadBand) {
-    moebius::GeneratedMesh mesh = moebius::circularQuadBand(spec.stacks, spec.slices);
-    input.positions = std::move(mesh.positions);
-    input.faces = std::move(mesh.faces);
-    input.pins = quadBandPins(input.positions);
+    input.pins = sphere ? spherePins(input.positions) : quadBandPins(input.positions);
     return input;
   }
   moebius::ObjMesh obj = moebius::readObj(shared + "/meshes/" + spec.obj);

@@ -577,8 +577,9 @@ def test_space_similarity_pins_give_the_similarity(tmp_path, sphere, system):
         assert vertex == pytest.approx(expected, abs=1e-6)
 
 
-@pytest.mark.parametrize("system", ["auto", "cv"])
-def test_quad_cube_is_solved_with_corner_variables(tmp_path, system):
+# auto and cv use corner variables on quads; ed solves them on request.
+@pytest.mark.parametrize("system, used", [("auto", "cv"), ("cv", "cv"), ("ed", "ed")])
+def test_quad_cube_is_solved_by_the_chosen_system(tmp_path, system, used):
     vertices, quads = cube()
     mesh = write_obj(tmp_path / "cube.obj", vertices, quads)
     pins = similarity_pins(tmp_path / "pins.csv", vertices, [0, 3, 5, 6])
@@ -586,24 +587,8 @@ def test_quad_cube_is_solved_with_corner_variables(tmp_path, system):
     report_path = tmp_path / "report.json"
     result = run("deform", mesh, pins, "-o", out, "--system", system, "--report", report_path)
     assert result.returncode == 0, result.stderr
-    assert "(3D, amap, CV system)" in result.stdout
-    assert json.loads(report_path.read_text())["system"] == "cv"
-    deformed, _, faces = read_obj(out)
-    assert [len(face) for face in faces] == [4] * 6
-    for vertex, expected in zip(deformed, map(similarity_3d, vertices), strict=True):
-        assert vertex == pytest.approx(expected, abs=1e-6)
-
-
-def test_quad_cube_is_solved_with_vertex_reciprocals_on_request(tmp_path):
-    vertices, quads = cube()
-    mesh = write_obj(tmp_path / "cube.obj", vertices, quads)
-    pins = similarity_pins(tmp_path / "pins.csv", vertices, [0, 3, 5, 6])
-    out = tmp_path / "out.obj"
-    report_path = tmp_path / "report.json"
-    result = run("deform", mesh, pins, "-o", out, "--system", "ed", "--report", report_path)
-    assert result.returncode == 0, result.stderr
-    assert "(3D, amap, ED system)" in result.stdout
-    assert json.loads(report_path.read_text())["system"] == "ed"
+    assert f"(3D, amap, {used.upper()} system)" in result.stdout
+    assert json.loads(report_path.read_text())["system"] == used
     deformed, _, faces = read_obj(out)
     assert [len(face) for face in faces] == [4] * 6
     for vertex, expected in zip(deformed, map(similarity_3d, vertices), strict=True):
