@@ -23,6 +23,21 @@ ProgressCallback offsetProgress(const ProgressCallback& progress, int offset) {
   };
 }
 
+SolveReport chained(const SolveReport& earlier, const SolveReport& later) {
+  SolveReport report = later;
+  report.iterations = earlier.iterations + later.iterations;
+  report.setupSeconds = earlier.setupSeconds + later.setupSeconds;
+  report.solveSeconds = earlier.solveSeconds + later.solveSeconds;
+  report.cancelled = earlier.cancelled || later.cancelled;
+  report.factorizationFailed = earlier.factorizationFailed || later.factorizationFailed;
+  report.history = earlier.history;
+  for (IterationReport it : later.history) {
+    it.iteration += earlier.iterations;
+    report.history.push_back(it);
+  }
+  return report;
+}
+
 std::vector<VertexPair> activePairs(const PolygonMesh& mesh, const VertexRoles& roles) {
   std::vector<VertexPair> pairs;
   pairs.reserve(mesh.extendedEdges().size());

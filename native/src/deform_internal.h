@@ -27,6 +27,9 @@ std::vector<VertexPair> activePairs(const PolygonMesh& mesh, const VertexRoles& 
 bool faceFrozen(const PolygonMesh& mesh, Index f, const VertexRoles& roles);
 /// Shifts the iteration numbers a later stage reports by the iterations of the earlier ones.
 ProgressCallback offsetProgress(const ProgressCallback& progress, int offset);
+/// One report for two solves run one after the other: `later`'s outcome, both histories (later's
+/// iterations numbered on), summed iterations and times.
+SolveReport chained(const SolveReport& earlier, const SolveReport& later);
 
 /// Result of a solve in normalised coordinates.
 struct StagedSolve {
@@ -73,10 +76,13 @@ std::unique_ptr<SolveSession> makePlanarSession(const PolygonMesh& mesh, std::ve
                                                 const std::vector<Vector3>& start);
 
 /// The quaternionic problem in the corner-variable (CV) or the vertex-reciprocal (ED) system.
+/// ED with `polygonFaces` false leaves out the cross-ratio constraints of faces with more than
+/// three vertices (and their conjugators): unconstrained AMAP over the extended edges.
 LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<Vector3>& q,
                                      const VertexRoles& roles, SpaceSystem system,
                                      DeformMode exactMode, double alphaInversion,
-                                     const std::vector<Vector3>& targets = {});
+                                     const std::vector<Vector3>& targets = {},
+                                     bool polygonFaces = true);
 
 /// q, targets and start: #V normalised positions (start may be empty for the rest shape).
 std::unique_ptr<SolveSession> makeSpaceSession(const PolygonMesh& mesh, std::vector<Vector3> q,

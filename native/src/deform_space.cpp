@@ -377,13 +377,13 @@ SpaceSystem chooseSystem(const PolygonMesh& mesh, SpaceSystem requested) {
 LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<Vector3>& q,
                                      const VertexRoles& roles, SpaceSystem system,
                                      DeformMode exactMode, double alphaInversion,
-                                     const std::vector<Vector3>& targets) {
+                                     const std::vector<Vector3>& targets, bool polygonFaces) {
   const Index V = mesh.numVertices();
   const bool cv = system == SpaceSystem::CornerVariables;
   const std::vector<VertexPair> pairs = activePairs(mesh, roles);
   const bool edDeviations = !cv && exactMode == DeformMode::MetricConformal;
   std::vector<SpaceCrossRatioConstraints::Quadruple> quadruples;
-  if (!cv) quadruples = polygonQuadruples(mesh, q, roles);
+  if (!cv && polygonFaces) quadruples = polygonQuadruples(mesh, q, roles);
   const SpaceNodes nodes = spaceNodes(mesh, system, quadruples.size());
   LeastSquaresProblem problem;
   std::vector<SpaceSoftPins::Pull> pulls;
@@ -500,6 +500,8 @@ class SpaceSession final : public SolveSession {
                         : polygonQuadruples(mesh, q_, roles_)),
         nodes_(spaceNodes(mesh, system_, quadruples_.size())),
         targets_(targets),
+        // A start shape is the caller's guess: the relaxed start would throw it away.
+        relaxedStart_(!quadruples_.empty() && start.empty()),
         first_(makeSpaceProblem(mesh, q_, roles_, system_,
                                 system_ == SpaceSystem::CornerVariables ? mode_ : DeformMode::Amap,
                                 alphaInversion, targets_)),
@@ -537,13 +539,29 @@ class SpaceSession final : public SolveSession {
   StagedSolve solve(const DeformOptions& options, int iterations, bool exact, bool chord,
                     const ProgressCallback& progress) override {
     StagedSolve result;
-    firstSolver_.options().maxIterations = iterations;
+    SolveReport relaxed;
+    if (relaxedStart_) {
+      // ED polygons, first solve: the cross-ratio constraints start from the unconstrained AMAP
+      // over the extended edges (the faces nearly Moebius already, a similarity exactly), not
+      // from the rest shape with the pins moved, where they fail by the size of the pin moves.
+      relaxedStart_ = false;
+      relaxed = solveRelaxed(options, iterations, progress);
+      if (relaxed.cancelled) {
+        result.first = relaxed;
+        result.cancelled = true;
+        return result;
+      }
+    }
+    firstSolver_.options().maxIterations = iterations - relaxed.iterations;
     alignConjugators(quadruples_, nodes_, x_);
     // Without constraints (ED on triangle meshes) chord steps reach the AMAP minimiser (to the
     // step tolerance) at about half the cost; constraints (CV's compatibility, ED's polygon
     // cross-ratios) and a falling alpha suit them only for the small moves of a drag.
     firstSolver_.options().chordSteps = chord || first_.constraints.empty();
-    result.first = firstSolver_.solve(x_, progress);
+    if (firstSolver_.options().maxIterations > 0) {
+      result.first = firstSolver_.solve(x_, offsetProgress(progress, relaxed.iterations));
+    }
+    if (relaxed.iterations > 0) result.first = chained(relaxed, result.first);
     result.converged = result.first.converged;
     result.cancelled = result.first.cancelled;
     positions_ = x_;
@@ -582,6 +600,21 @@ class SpaceSession final : public SolveSession {
     return result;
   }
 
+  // The unconstrained ED AMAP (no polygon cross-ratios) from x_'s reciprocals and positions,
+  // which lead x_ (the conjugators follow them).
+  SolveReport solveRelaxed(const DeformOptions& options, int iterations,
+                           const ProgressCallback& progress) {
+    const LeastSquaresProblem relaxed = makeSpaceProblem(
+        mesh_, q_, roles_, system_, DeformMode::Amap, alphaInversion_, targets_, false);
+    GaussNewtonOptions gn = solverOptions(options, iterations);
+    gn.chordSteps = true;
+    ConstrainedGaussNewton solver(relaxed, gn);
+    Vector head = x_.head(relaxed.layout.numVariables());
+    const SolveReport report = solver.solve(head, progress);
+    x_.head(head.size()) = head;
+    return report;
+  }
+
   std::vector<Vector3> positions() const override {
     std::vector<Vector3> p(mesh_.numVertices());
     for (Index v = 0; v < mesh_.numVertices(); ++v) p[v] = pointAt(positions_, nodes_.wOffset(v));
@@ -599,6 +632,7 @@ class SpaceSession final : public SolveSession {
   std::vector<SpaceCrossRatioConstraints::Quadruple> quadruples_;  // ED: conjugators' quadruples
   SpaceNodes nodes_;
   std::vector<Vector3> targets_;
+  bool relaxedStart_;  // the next solve begins with solveRelaxed (ED polygons, cold start)
   LeastSquaresProblem first_;
   ConstrainedGaussNewton firstSolver_;
   LeastSquaresProblem exactProblem_;
