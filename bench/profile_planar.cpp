@@ -243,6 +243,7 @@ int main(int argc, char** argv) {
               static_cast<long long>(amapMatrix.rows()), static_cast<long long>(amapMatrix.cols()));
   timeBackEnd(moebius::makeEigenCholesky(), amapMatrix, repeat);
   timeBackEnd(moebius::makeCholmodCholesky(), amapMatrix, repeat);
+  timeBackEnd(moebius::makeComplexStructuredCholesky(), amapMatrix, repeat);
   if (!dump.empty()) {
     Eigen::saveMarket(amapMatrix, dump, Eigen::Symmetric);
     std::printf("wrote %s\n", dump.c_str());

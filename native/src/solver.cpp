@@ -1,10 +1,6 @@
 #include "moebius/solver.h"
 
 #include <Eigen/Cholesky>
-#include <Eigen/SparseCholesky>
-#ifdef MOEBIUS_HAVE_CHOLMOD
-#include <Eigen/CholmodSupport>
-#endif
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -23,66 +19,16 @@ Index VariableLayout::addNodes(Index count, int size) {
 
 namespace {
 
-class EigenCholesky final : public SparseCholesky {
- public:
-  void analyzePattern(const SparseMatrix& lower) override { ldlt_.analyzePattern(lower); }
-  bool factorize(const SparseMatrix& lower) override {
-    ldlt_.factorize(lower);
-    if (ldlt_.info() != Eigen::Success) return false;
-    // A definite normal matrix has a positive D; a non-positive pivot means trouble.
-    return (ldlt_.vectorD().array() > 0.0).all();
-  }
-  Vector solve(const Vector& rhs) const override { return ldlt_.solve(rhs); }
-  const char* name() const override { return "eigen-simplicial-ldlt"; }
-
- private:
-  Eigen::SimplicialLDLT<SparseMatrix, Eigen::Lower, Eigen::AMDOrdering<int>> ldlt_;
-};
-
 constexpr size_t kStallWindow = 10;
 constexpr int kFactorizationRetries = 6;
 // A chord step longer than this fraction of the previous step asks for a fresh factorisation.
 constexpr double kChordContraction = 0.5;
-
-#ifdef MOEBIUS_HAVE_CHOLMOD
-// CHOLMOD's supernodal LL^T: dense BLAS kernels on the supernodes, much faster on 3D meshes.
-class CholmodCholesky final : public SparseCholesky {
- public:
-  // Not positive definite is an expected outcome (the solver adds damping), not a message for
-  // stderr inside Blender.
-  CholmodCholesky() { llt_.cholmod().print = 0; }
-  void analyzePattern(const SparseMatrix& lower) override { llt_.analyzePattern(lower); }
-  bool factorize(const SparseMatrix& lower) override {
-    llt_.factorize(lower);
-    return llt_.info() == Eigen::Success;
-  }
-  Vector solve(const Vector& rhs) const override { return llt_.solve(rhs); }
-  const char* name() const override { return "cholmod-supernodal-llt"; }
-
- private:
-  Eigen::CholmodSupernodalLLT<SparseMatrix, Eigen::Lower> llt_;
-};
-#endif
 
 double secondsSince(std::chrono::steady_clock::time_point start) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
 }
 
 }  // namespace
-
-std::unique_ptr<SparseCholesky> makeEigenCholesky() { return std::make_unique<EigenCholesky>(); }
-std::unique_ptr<SparseCholesky> makeCholmodCholesky() {
-#ifdef MOEBIUS_HAVE_CHOLMOD
-  return std::make_unique<CholmodCholesky>();
-#else
-  return nullptr;
-#endif
-}
-
-std::unique_ptr<SparseCholesky> makeDefaultCholesky() {
-  if (auto cholmod = makeCholmodCholesky()) return cholmod;
-  return makeEigenCholesky();
-}
 
 // Per residual set: the nodes of every block, and for every ordered pair of block positions the
 // offset of the row node inside the column node's list of the lower-triangular pattern.

@@ -96,7 +96,12 @@ class SparseCholesky {
 std::unique_ptr<SparseCholesky> makeEigenCholesky();
 /// CHOLMOD's supernodal LL^T, or null when the build has no CHOLMOD.
 std::unique_ptr<SparseCholesky> makeCholmodCholesky();
-/// The fastest available back end on this build (CHOLMOD when present, else Eigen).
+/// Factorises the half-size complex Hermitian matrix A when the normal matrix is its real form
+/// (2 x 2 blocks [Re a, -Im a; Im a, Re a] on consecutive pairs of unknowns, as residuals
+/// holomorphic in complex unknowns give: the planar AMAP stage), with half the flops; any other
+/// matrix the real way. CHOLMOD when the build has it, else Eigen, in both cases.
+std::unique_ptr<SparseCholesky> makeComplexStructuredCholesky();
+/// The fastest available back end on this build: the complex-structured one.
 std::unique_ptr<SparseCholesky> makeDefaultCholesky();
 
 struct GaussNewtonOptions {

@@ -1,0 +1,257 @@
+// Sparse Cholesky back ends behind moebius::SparseCholesky: Eigen's simplicial LDL^T and
+// CHOLMOD's supernodal LL^T, each templated on the scalar and instantiated for double and
+// std::complex<double>, and the complex-structured wrapper that factorises the half-size
+// complex Hermitian matrix whenever the real normal matrix is the real form of one.
+#include <Eigen/SparseCholesky>
+
+#include "moebius/solver.h"
+#ifdef MOEBIUS_HAVE_CHOLMOD
+#include <Eigen/CholmodSupport>
+#endif
+#include <algorithm>
+#include <cmath>
+
+namespace moebius {
+namespace {
+
+template <typename Scalar>
+using ScalarSparse = Eigen::SparseMatrix<Scalar, Eigen::ColMajor, int>;
+template <typename Scalar>
+using ScalarVector = Eigen::Matrix<Scalar, Eigen::Dynamic, 1>;
+
+// One factorisation of a symmetric (real) or Hermitian (complex) positive definite matrix given
+// by its lower triangle.
+template <typename Scalar>
+class Factorization {
+ public:
+  virtual ~Factorization() = default;
+  virtual void analyzePattern(const ScalarSparse<Scalar>& lower) = 0;
+  virtual bool factorize(const ScalarSparse<Scalar>& lower) = 0;
+  virtual ScalarVector<Scalar> solve(const ScalarVector<Scalar>& rhs) const = 0;
+};
+
+template <typename Scalar>
+class EigenLdlt final : public Factorization<Scalar> {
+ public:
+  void analyzePattern(const ScalarSparse<Scalar>& lower) override { ldlt_.analyzePattern(lower); }
+  bool factorize(const ScalarSparse<Scalar>& lower) override {
+    ldlt_.factorize(lower);
+    if (ldlt_.info() != Eigen::Success) return false;
+    // A definite matrix has a positive D (real also for Hermitian ones); anything else is trouble.
+    return (ldlt_.vectorD().real().array() > 0.0).all();
+  }
+  ScalarVector<Scalar> solve(const ScalarVector<Scalar>& rhs) const override {
+    return ldlt_.solve(rhs);
+  }
+
+ private:
+  Eigen::SimplicialLDLT<ScalarSparse<Scalar>, Eigen::Lower, Eigen::AMDOrdering<int>> ldlt_;
+};
+
+#ifdef MOEBIUS_HAVE_CHOLMOD
+// Dense BLAS kernels on the supernodes: much faster than simplicial on 3D meshes.
+template <typename Scalar>
+class CholmodLlt final : public Factorization<Scalar> {
+ public:
+  // Not positive definite is an expected outcome (the solver adds damping), not a message for
+  // stderr inside Blender.
+  CholmodLlt() { llt_.cholmod().print = 0; }
+  void analyzePattern(const ScalarSparse<Scalar>& lower) override { llt_.analyzePattern(lower); }
+  bool factorize(const ScalarSparse<Scalar>& lower) override {
+    llt_.factorize(lower);
+    return llt_.info() == Eigen::Success;
+  }
+  ScalarVector<Scalar> solve(const ScalarVector<Scalar>& rhs) const override {
+    return llt_.solve(rhs);
+  }
+
+ private:
+  Eigen::CholmodSupernodalLLT<ScalarSparse<Scalar>, Eigen::Lower> llt_;
+};
+#endif
+
+template <typename Scalar>
+std::unique_ptr<Factorization<Scalar>> makeFactorization(bool cholmod) {
+#ifdef MOEBIUS_HAVE_CHOLMOD
+  if (cholmod) return std::make_unique<CholmodLlt<Scalar>>();
+#else
+  (void)cholmod;
+#endif
+  return std::make_unique<EigenLdlt<Scalar>>();
+}
+
+class RealCholesky final : public SparseCholesky {
+ public:
+  RealCholesky(bool cholmod, const char* name)
+      : factor_(makeFactorization<double>(cholmod)), name_(name) {}
+  void analyzePattern(const SparseMatrix& lower) override { factor_->analyzePattern(lower); }
+  bool factorize(const SparseMatrix& lower) override { return factor_->factorize(lower); }
+  Vector solve(const Vector& rhs) const override { return factor_->solve(rhs); }
+  const char* name() const override { return name_; }
+
+ private:
+  std::unique_ptr<Factorization<double>> factor_;
+  const char* name_;
+};
+
+// The real form of a complex n x n matrix A is the 2n x 2n matrix of 2 x 2 blocks
+// [Re a, -Im a; Im a, Re a], one per entry a (the Jacobian of z -> a z in real coordinates).
+// Residuals holomorphic in complex unknowns stored as (re, im) pairs give normal matrices of
+// exactly that form, A = J^H J Hermitian; factorising A costs half the flops and memory of its
+// real form. The structure is checked on every factorisation, so any other matrix, or one that
+// loses the structure (a non-holomorphic residual, an odd count), takes the real path.
+class ComplexStructuredCholesky final : public SparseCholesky {
+ public:
+  explicit ComplexStructuredCholesky(bool cholmod) : cholmod_(cholmod) {}
+
+  void analyzePattern(const SparseMatrix& lower) override {
+    complexMode_ = lower.rows() % 2 == 0 && buildComplexPattern(lower);
+    realAnalysed_ = false;
+    if (complexMode_) {
+      complex_ = makeFactorization<Complex>(cholmod_);
+      complex_->analyzePattern(complexLower_);
+    } else {
+      analyseReal(lower);
+    }
+  }
+
+  bool factorize(const SparseMatrix& lower) override {
+    if (complexMode_ && fillComplexValues(lower)) return complex_->factorize(complexLower_);
+    if (complexMode_) {
+      // Structure lost for good (a later matrix of the same problem is not complex-structured).
+      complexMode_ = false;
+      complex_.reset();
+    }
+    if (!realAnalysed_) analyseReal(lower);
+    return real_->factorize(lower);
+  }
+
+  Vector solve(const Vector& rhs) const override {
+    if (!complexMode_) return real_->solve(rhs);
+    const Index n = rhs.size() / 2;
+    ScalarVector<Complex> packed(n);
+    for (Index i = 0; i < n; ++i) packed[i] = Complex(rhs[2 * i], rhs[2 * i + 1]);
+    const ScalarVector<Complex> solution = complex_->solve(packed);
+    Vector result(rhs.size());
+    for (Index i = 0; i < n; ++i) {
+      result[2 * i] = solution[i].real();
+      result[2 * i + 1] = solution[i].imag();
+    }
+    return result;
+  }
+
+  const char* name() const override {
+    if (complexMode_) return cholmod_ ? "cholmod-supernodal-llt-complex" : "eigen-ldlt-complex";
+    return cholmod_ ? "cholmod-supernodal-llt" : "eigen-simplicial-ldlt";
+  }
+
+ private:
+  void analyseReal(const SparseMatrix& lower) {
+    real_ = makeFactorization<double>(cholmod_);
+    real_->analyzePattern(lower);
+    realAnalysed_ = true;
+  }
+
+  // Complex entry (I, J), I >= J, reads the real entries (2I, 2J), (2I+1, 2J), (2I+1, 2J+1)
+  // and, off the diagonal, (2I, 2J+1). False when the real pattern lacks any of them.
+  bool buildComplexPattern(const SparseMatrix& lower) {
+    const Index n = lower.rows() / 2;
+    auto find = [&](Index row, Index col) -> Index {
+      const int* begin = lower.innerIndexPtr() + lower.outerIndexPtr()[col];
+      const int* end = lower.innerIndexPtr() + lower.outerIndexPtr()[col + 1];
+      const int* it = std::lower_bound(begin, end, static_cast<int>(row));
+      return it != end && *it == row ? it - lower.innerIndexPtr() : -1;
+    };
+    std::vector<Eigen::Triplet<Complex, int>> pattern;
+    sources_.clear();
+    Index covered = 0;  // real entries the complex ones read
+    for (Index J = 0; J < n; ++J) {
+      // Rows of the even column 2J below its diagonal, two per complex row.
+      const int* begin = lower.innerIndexPtr() + lower.outerIndexPtr()[2 * J];
+      const int* end = lower.innerIndexPtr() + lower.outerIndexPtr()[2 * J + 1];
+      Index lastRow = -1;
+      for (const int* it = begin; it != end; ++it) {
+        const Index I = *it / 2;
+        if (I == lastRow) continue;
+        lastRow = I;
+        Source s;
+        s.realReal = find(2 * I, 2 * J);
+        s.imagReal = find(2 * I + 1, 2 * J);
+        s.imagImag = find(2 * I + 1, 2 * J + 1);
+        s.realImag = I == J ? -1 : find(2 * I, 2 * J + 1);
+        if (s.realReal < 0 || s.imagReal < 0 || s.imagImag < 0 || (I != J && s.realImag < 0)) {
+          return false;
+        }
+        pattern.emplace_back(static_cast<int>(I), static_cast<int>(J), Complex(1.0, 0.0));
+        sources_.push_back(s);
+        covered += I == J ? 3 : 4;
+      }
+    }
+    // An entry of an odd column that no complex entry reads (its even twin is absent).
+    if (covered != lower.nonZeros()) return false;
+    complexLower_ = ScalarSparse<Complex>(n, n);
+    complexLower_.setFromTriplets(pattern.begin(), pattern.end());
+    complexLower_.makeCompressed();
+    // Triplets were added column by column with rows ascending: value k is source k.
+    return complexLower_.nonZeros() == static_cast<Index>(sources_.size());
+  }
+
+  // Writes A's values from the real form; false when the real form is not one (beyond
+  // round-off relative to the largest diagonal entry).
+  bool fillComplexValues(const SparseMatrix& lower) {
+    const double* v = lower.valuePtr();
+    double scale = 0.0;
+    for (const Source& s : sources_) scale = std::max(scale, std::abs(v[s.realReal]));
+    const double slack = kStructureTolerance * scale;
+    Complex* out = complexLower_.valuePtr();
+    for (size_t k = 0; k < sources_.size(); ++k) {
+      const Source& s = sources_[k];
+      const double re = v[s.realReal], im = v[s.imagReal];
+      const double otherRe = v[s.imagImag], otherIm = s.realImag < 0 ? 0.0 : -v[s.realImag];
+      if (std::abs(re - otherRe) > slack || std::abs(im - otherIm) > slack) return false;
+      out[k] = Complex(0.5 * (re + otherRe), 0.5 * (im + otherIm));
+    }
+    return true;
+  }
+
+  struct Source {
+    Index realReal, imagReal, imagImag, realImag;
+  };
+  // Assembly round-off between entries that are equal in exact arithmetic stays far below this.
+  static constexpr double kStructureTolerance = 1e-12;
+
+  bool cholmod_;
+  bool complexMode_ = false;
+  bool realAnalysed_ = false;
+  std::vector<Source> sources_;
+  ScalarSparse<Complex> complexLower_;
+  std::unique_ptr<Factorization<Complex>> complex_;
+  std::unique_ptr<Factorization<double>> real_;
+};
+
+bool haveCholmod() {
+#ifdef MOEBIUS_HAVE_CHOLMOD
+  return true;
+#else
+  return false;
+#endif
+}
+
+}  // namespace
+
+std::unique_ptr<SparseCholesky> makeEigenCholesky() {
+  return std::make_unique<RealCholesky>(false, "eigen-simplicial-ldlt");
+}
+
+std::unique_ptr<SparseCholesky> makeCholmodCholesky() {
+  if (!haveCholmod()) return nullptr;
+  return std::make_unique<RealCholesky>(true, "cholmod-supernodal-llt");
+}
+
+std::unique_ptr<SparseCholesky> makeComplexStructuredCholesky() {
+  return std::make_unique<ComplexStructuredCholesky>(haveCholmod());
+}
+
+std::unique_ptr<SparseCholesky> makeDefaultCholesky() { return makeComplexStructuredCholesky(); }
+
+}  // namespace moebius
