@@ -1119,13 +1119,9 @@ int runInterpolate(const std::vector<std::string>& args) {
         results.size() == 1
             ? request.outputPaths[0] + " was not written"
             : "none of the " + std::to_string(results.size()) + " output files was written";
-    std::fprintf(
-        stderr,
-        "moebius: error: the solver did not converge at t = %s in %d iteration%s (max "
-        "constraint error %s, tolerance %s); %s%s\n",
-        format("%g", failed->t).c_str(), failed->iterations, failed->iterations == 1 ? "" : "s",
-        format("%.3g", failed->maxConstraintError).c_str(),
-        format("%g", request.options.tolerance).c_str(), notWritten.c_str(), reportNote.c_str());
+    std::fprintf(stderr, "moebius: error: %s; %s%s\n",
+                 moebius::failureMessage(*failed, request.options.tolerance).c_str(),
+                 notWritten.c_str(), reportNote.c_str());
     return kExitNotConverged;
   }
   std::size_t written = 0;

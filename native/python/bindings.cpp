@@ -429,14 +429,17 @@ moebius::InterpolationOptions interpolationOptions(bool metricConformal,
 /// An Interpolator with a lock: at(t) runs without the GIL, and one object is not thread-safe.
 struct PyInterpolator {
   std::unique_ptr<moebius::Interpolator> interpolator;
+  double tolerance = 0.0;
   std::mutex mutex;
 };
 
-py::dict interpolationToDict(moebius::InterpolationResult&& result, bool cancelled) {
+py::dict interpolationToDict(moebius::InterpolationResult&& result, double tolerance) {
+  std::string failure = moebius::failureMessage(result, tolerance);
   return py::dict("vertices"_a = py::cast(std::move(result.positions)), "t"_a = result.t,
-                  "converged"_a = result.converged && !cancelled, "cancelled"_a = cancelled,
+                  "converged"_a = result.converged, "cancelled"_a = result.cancelled,
                   "iterations"_a = result.iterations, "seconds"_a = result.seconds,
-                  "energy"_a = result.energy, "max_constraint_error"_a = result.maxConstraintError);
+                  "energy"_a = result.energy, "max_constraint_error"_a = result.maxConstraintError,
+                  "failure"_a = std::move(failure));
 }
 
 std::unique_ptr<PyInterpolator> makeInterpolator(const PolygonMesh& mesh, PositionsRef to,
@@ -446,6 +449,7 @@ std::unique_ptr<PyInterpolator> makeInterpolator(const PolygonMesh& mesh, Positi
       interpolationOptions(metricConformal, dimension, maxIterations, tolerance);
   const Positions positions = to;
   auto out = std::make_unique<PyInterpolator>();
+  out->tolerance = tolerance;
   py::gil_scoped_release release;
   out->interpolator = std::make_unique<moebius::Interpolator>(mesh, positions, options);
   return out;
@@ -463,7 +467,7 @@ py::dict interpolatorAt(PyInterpolator& self, double t, const py::object& progre
     result = self.interpolator->at(t, callback);
   }
   bridge.rethrow();
-  return interpolationToDict(std::move(result), bridge.cancelled());
+  return interpolationToDict(std::move(result), self.tolerance);
 }
 
 py::dict interpolateMesh(const PolygonMesh& mesh, PositionsRef to, double t, bool metricConformal,
@@ -476,7 +480,7 @@ py::dict interpolateMesh(const PolygonMesh& mesh, PositionsRef to, double t, boo
     py::gil_scoped_release release;
     result = moebius::interpolate(mesh, positions, t, options);
   }
-  return interpolationToDict(std::move(result), false);
+  return interpolationToDict(std::move(result), tolerance);
 }
 
 py::dict measureMesh(const PolygonMesh& mesh, PositionsRef deformed) {

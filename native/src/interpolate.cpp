@@ -418,7 +418,8 @@ InterpolationResult Interpolator::at(double t, const ProgressCallback& progress)
           (impl_->centre + impl_->scale * Vector3(pose.positions.row(v).transpose())).transpose();
     }
   }
-  result.converged = pose.converged && result.positions.allFinite();
+  result.converged = pose.converged && !pose.cancelled && result.positions.allFinite();
+  result.cancelled = pose.cancelled;
   result.iterations = pose.iterations;
   result.energy = pose.energy;
   result.maxConstraintError = pose.maxConstraintError;
@@ -431,6 +432,17 @@ Vector Interpolator::errorModulus() const { return impl_->engine->errorModulus()
 Vector Interpolator::errorAngle() const { return impl_->engine->errorAngle(); }
 double Interpolator::extractionSeconds() const { return impl_->extractionSeconds; }
 int Interpolator::extractionIterations() const { return impl_->engine->extractionIterations(); }
+
+std::string failureMessage(const InterpolationResult& result, double tolerance) {
+  const std::string done =
+      std::to_string(result.iterations) + (result.iterations == 1 ? " iteration" : " iterations");
+  const std::string at = "at t = " + detail::formatNumber(result.t, 6);
+  if (result.cancelled) return "the solve " + at + " was cancelled after " + done;
+  if (result.converged) return {};
+  return "the reconstruction " + at + " did not converge in " + done + " (max constraint error " +
+         detail::formatNumber(result.maxConstraintError) + ", tolerance " +
+         detail::formatNumber(tolerance, 6) + ")";
+}
 
 InterpolationResult interpolate(const PolygonMesh& from, const Positions& to, double t,
                                 const InterpolationOptions& options) {

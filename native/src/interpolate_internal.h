@@ -86,6 +86,7 @@ GaussNewtonOptions leastSquaresOptions(int maxIterations);
 struct PoseSolve {
   Eigen::MatrixXd positions;  // #V by dimension
   bool converged = false;
+  bool cancelled = false;
   int iterations = 0;
   double energy = 0.0;
   double maxConstraintError = 0.0;

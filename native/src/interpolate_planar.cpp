@@ -210,6 +210,7 @@ class PlanarEngine final : public InterpolationEngine {
       }
     }
     pose.converged = report.converged && pose.positions.allFinite();
+    pose.cancelled = report.cancelled;
     pose.iterations = report.iterations;
     pose.energy = report.energy;
     pose.maxConstraintError = report.maxConstraintError;

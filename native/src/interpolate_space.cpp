@@ -328,6 +328,7 @@ class SpaceEngine final : public InterpolationEngine {
       }
     }
     pose.converged = report.converged && placed && pose.positions.allFinite();
+    pose.cancelled = report.cancelled;
     pose.iterations = report.iterations;
     pose.energy = report.energy;
     pose.maxConstraintError = report.maxConstraintError;

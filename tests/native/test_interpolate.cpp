@@ -179,6 +179,33 @@ TEST(InterpolatePlanarTest, EndPosesAreReproduced) {
   }
 }
 
+// The command-line tool and Python word a failed pose with failureMessage.
+TEST(InterpolatePlanarTest, FailuresSayWhatWentWrong) {
+  const GeneratedMesh d = disc(6);
+  const PolygonMesh mesh(d.positions, d.faces);
+  InterpolationOptions options = mcOptions();
+  options.maxIterations = 1;
+  Interpolator interpolator(mesh, deformed(mesh, discPins(d), DeformMode::Amap), options);
+  const InterpolationResult cut = interpolator.at(0.5);
+  ASSERT_FALSE(cut.converged);
+  EXPECT_FALSE(cut.cancelled);
+  const std::string message = failureMessage(cut, options.tolerance);
+  EXPECT_EQ(message.rfind("the reconstruction at t = 0.5 did not converge in 1 iteration (max "
+                          "constraint error ",
+                          0),
+            0u)
+      << message;
+  EXPECT_NE(message.find(", tolerance 1e-10)"), std::string::npos) << message;
+  const InterpolationResult stopped =
+      interpolator.at(0.25, [](const IterationReport&) { return false; });
+  EXPECT_TRUE(stopped.cancelled);
+  EXPECT_FALSE(stopped.converged);
+  EXPECT_EQ(failureMessage(stopped, options.tolerance),
+            "the solve at t = 0.25 was cancelled after 1 iteration");
+  interpolator.at(0.0);
+  EXPECT_EQ(failureMessage(interpolator.at(0.0), options.tolerance), "");
+}
+
 TEST(InterpolatePlanarTest, MoebiusRelatedPosesStayMoebiusImages) {
   const GeneratedMesh d = disc(6);
   const PolygonMesh mesh(d.positions, d.faces);

@@ -922,7 +922,10 @@ def test_interpolate_not_converged_exits_three(tmp_path, sphere_pair):
     if done.returncode == 0:
         pytest.skip("one iteration was enough for this pair")
     assert done.returncode == 3, done.stderr
-    assert "did not converge" in done.stderr
+    # The wording of Python's ConvergenceError (the native failureMessage), then what was kept.
+    assert "moebius: error: the reconstruction at t = " in done.stderr
+    assert "did not converge in 1 iteration (max constraint error " in done.stderr
+    assert ", tolerance 1e-10); none of the 2 output files was written" in done.stderr
     assert not list(tmp_path.glob("out_*.obj"))
     data = json.loads(report.read_text())
     assert data["converged"] is False

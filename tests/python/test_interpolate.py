@@ -324,7 +324,9 @@ def test_progress_is_called_and_can_cancel(space_pair):
     if not reports:
         pytest.skip("this reconstruction finished without iterations to report")
     assert {"iteration", "energy", "constraint_error"} <= set(reports[0])
-    with pytest.raises(moebius.CancelledError) as raised:
+    with pytest.raises(
+        moebius.CancelledError, match=r"^the solve at t = 0\.5 was cancelled after 1 iteration$"
+    ) as raised:
         interpolator.at(0.5, progress=lambda report: False)
     assert raised.value.result.cancelled and not raised.value.result.converged
     unchecked = interpolator.at(0.5, progress=lambda report: False, check=False)
@@ -351,8 +353,12 @@ def test_not_converged_raises_convergence_error(space_pair):
     result = interpolator.at(0.5, check=False)
     if result.converged:
         pytest.skip("one iteration was enough here")
-    with pytest.raises(moebius.ConvergenceError, match=r"t=0\.5 did not converge") as raised:
+    with pytest.raises(moebius.ConvergenceError) as raised:
         interpolator.at(0.5)
+    assert str(raised.value).startswith(
+        "the reconstruction at t = 0.5 did not converge in 1 iteration (max constraint error "
+    )
+    assert str(raised.value).endswith(", tolerance 1e-10)")
     assert not raised.value.result.converged
     assert raised.value.result.vertices.shape == vertices.shape
     with pytest.raises(moebius.ConvergenceError):

@@ -51,6 +51,7 @@ struct InterpolationResult {
   Positions positions;  ///< #V by 3 (unreferenced vertices blend linearly)
   double t = 0.0;
   bool converged = false;
+  bool cancelled = false;  ///< the progress callback stopped the solve
   int iterations = 0;
   double seconds = 0.0;
   double energy = 0.0;              ///< prescription energy (normalised units)
@@ -87,6 +88,10 @@ class Interpolator {
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };
+
+/// What went wrong in one line (empty when converged), for the command-line tool's exit-3
+/// message and Python's exceptions; `tolerance` is the one the solve was given.
+std::string failureMessage(const InterpolationResult& result, double tolerance);
 
 /// Convenience: one pose at t.
 InterpolationResult interpolate(const PolygonMesh& from, const Positions& to, double t,

@@ -688,10 +688,7 @@ class Interpolator:
         callback = as_progress(progress)
         checked = as_bool(check, "check")
         raw = self._native.at(time, callback)
-        result = InterpolationResult(dimension=self.dimension, mc=self._mc, **raw)
-        if checked:
-            _check_interpolation(result, self._tolerance)
-        return result
+        return _checked_interpolation(raw, self.dimension, self._mc, checked)
 
     def __call__(self, t: float) -> np.ndarray:
         """The (n, 3) float64 positions at t (`at(t).vertices`)."""
@@ -739,17 +736,16 @@ class Interpolator:
         )
 
 
-def _check_interpolation(result: InterpolationResult, tolerance: float) -> None:
-    """Raises what `deform` raises for a cancelled or unconverged solve."""
-    done = f"{result.iterations} iteration" + ("" if result.iterations == 1 else "s")
-    if result.cancelled:
-        raise CancelledError(f"the solve at t={result.t:g} was cancelled after {done}", result)
-    if not result.converged:
-        raise ConvergenceError(
-            f"the reconstruction at t={result.t:g} did not converge in {done} (max constraint "
-            f"error {result.max_constraint_error:.3g}, tolerance {tolerance:g})",
-            result,
-        )
+def _checked_interpolation(raw: dict, dimension: str, mc: bool, check: bool) -> InterpolationResult:
+    """The pose of a native reconstruction, or (check=True) the error of a failed one."""
+    # Worded natively, as the command-line tool's exit-3 message is.
+    failure = raw.pop("failure")
+    result = InterpolationResult(dimension=dimension, mc=mc, **raw)
+    if check and result.cancelled:
+        raise CancelledError(failure, result)
+    if check and failure:
+        raise ConvergenceError(failure, result)
+    return result
 
 
 def interpolate(
