@@ -579,6 +579,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
   // hard (the linear model was poor) and shrinks back when full steps work again.
   double damping = 0.0;
   double previousStep = std::numeric_limits<double>::infinity();
+  int nonFiniteSteps = 0;
   for (int iteration = 1; iteration <= options_.maxIterations; ++iteration) {
     if (impl_->numFree == 0) {
       report.converged = constraintLInf <= tolerance;
@@ -606,6 +607,22 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       }
     }
     const Vector step = impl_->solveStep(gradient);
+    if (!step.allFinite()) {
+      // A factorisation that claimed success yet solves to inf or NaN: redo the iteration with a
+      // fresh, more damped one; never take a failed line search on it for a stationary point.
+      impl_->factorizationValid = false;
+      if (chord) {
+        --iteration;
+        continue;
+      }
+      if (++nonFiniteSteps > kFactorizationRetries) {
+        report.factorizationFailed = true;
+        break;
+      }
+      damping += std::max(damping * 9.0, options_.dampingStart * 1e4);
+      --iteration;
+      continue;
+    }
 
     IterationReport it;
     it.iteration = iteration;

@@ -10,6 +10,7 @@
 #endif
 #include <algorithm>
 #include <cmath>
+#include <string>
 
 namespace moebius {
 namespace {
@@ -49,6 +50,19 @@ class EigenLdlt final : public Factorization<Scalar> {
 };
 
 #ifdef MOEBIUS_HAVE_CHOLMOD
+// CHOLMOD reports running out of memory in its status, not as an exception: without this the
+// solve would go on with a missing or partial factor (a crash, or a step of garbage).
+void throwOnCholmodFailure(int status, Index unknowns) {
+  if (status >= CHOLMOD_OK) return;  // warnings such as "not positive definite" are results
+  const std::string size = std::to_string(unknowns) + " unknowns";
+  if (status == CHOLMOD_OUT_OF_MEMORY || status == CHOLMOD_TOO_LARGE) {
+    throw Error("not enough memory for the sparse factorisation (" + size +
+                "): deform a region around the pins (region rings) or a coarser mesh");
+  }
+  throw Error("the sparse factorisation failed (CHOLMOD status " + std::to_string(status) + ", " +
+              size + ")");
+}
+
 // Dense BLAS kernels on the supernodes: much faster than simplicial on 3D meshes.
 template <typename Scalar>
 class CholmodLlt final : public Factorization<Scalar> {
@@ -56,9 +70,14 @@ class CholmodLlt final : public Factorization<Scalar> {
   // Not positive definite is an expected outcome (the solver adds damping), not a message for
   // stderr inside Blender.
   CholmodLlt() { llt_.cholmod().print = 0; }
-  void analyzePattern(const ScalarSparse<Scalar>& lower) override { llt_.analyzePattern(lower); }
+  void analyzePattern(const ScalarSparse<Scalar>& lower) override {
+    llt_.analyzePattern(lower);
+    // Eigen's wrapper would dereference the missing factor of a failed analysis later.
+    throwOnFailure(lower.rows());
+  }
   bool factorize(const ScalarSparse<Scalar>& lower) override {
     llt_.factorize(lower);
+    throwOnFailure(lower.rows());
     return llt_.info() == Eigen::Success;
   }
   ScalarVector<Scalar> solve(const ScalarVector<Scalar>& rhs) const override {
@@ -66,6 +85,8 @@ class CholmodLlt final : public Factorization<Scalar> {
   }
 
  private:
+  void throwOnFailure(Index unknowns) { throwOnCholmodFailure(llt_.cholmod().status, unknowns); }
+
   Eigen::CholmodSupernodalLLT<ScalarSparse<Scalar>, Eigen::Lower> llt_;
 };
 #endif

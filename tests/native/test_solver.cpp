@@ -3,6 +3,7 @@
 
 #include <Eigen/QR>
 #include <cmath>
+#include <string>
 
 #include "../../native/src/deform_internal.h"
 #include "moebius/generate.h"
@@ -296,6 +297,70 @@ TEST(SolverTest, EliminatedDeviationsGiveTheSameSolveInThePlane) {
       start[w + 1] = z[v].imag();
     }
     expectEliminationChangesNothing(problem, start);
+  }
+}
+
+// Records whether the wrapped back end factorised in complex form.
+class SpyCholesky final : public SparseCholesky {
+ public:
+  SpyCholesky(std::unique_ptr<SparseCholesky> inner, int* complexCount, int* realCount)
+      : inner_(std::move(inner)), complexCount_(complexCount), realCount_(realCount) {}
+  void analyzePattern(const SparseMatrix& lower) override { inner_->analyzePattern(lower); }
+  bool factorize(const SparseMatrix& lower) override {
+    const bool ok = inner_->factorize(lower);
+    const bool complexForm = std::string(inner_->name()).find("complex") != std::string::npos;
+    ++*(complexForm ? complexCount_ : realCount_);
+    return ok;
+  }
+  Vector solve(const Vector& rhs) const override { return inner_->solve(rhs); }
+  const char* name() const override { return inner_->name(); }
+
+ private:
+  std::unique_ptr<SparseCholesky> inner_;
+  int* complexCount_;
+  int* realCount_;
+};
+
+// Planar AMAP residuals are holomorphic in (Y, w): its normal matrix is a real form, and the
+// complex factorisation gives the real one's iterates. The exact stages' |e|^2 = 1 and
+// Im e = 0 are not holomorphic: they take the real path.
+TEST(SparseCholeskyTest, PlanarAmapFactorisesInComplexFormWithTheSameIterates) {
+  const GeneratedMesh generated = disc(6);
+  const PolygonMesh mesh(generated.positions, generated.faces);
+  const Index V = mesh.numVertices();
+  std::vector<Complex> z(V);
+  for (Index v = 0; v < V; ++v) z[v] = {generated.positions(v, 0), generated.positions(v, 1)};
+  const detail::VertexRoles roles = pinnedRoles(V, {0, V / 3, V - 1});
+  for (DeformMode mode :
+       {DeformMode::Amap, DeformMode::MetricConformal, DeformMode::IntersectionAngle}) {
+    const LeastSquaresProblem problem = detail::makePlanarProblem(mesh, z, roles, mode, 0.1);
+    // Y = 1, w = z with the pins pulled (node order Y, w, then e = 1 for the exact modes).
+    Vector start = Vector::Zero(problem.layout.numVariables());
+    for (Index n = 0; n < problem.layout.numNodes(); ++n) start[problem.layout.offset(n)] = 1.0;
+    for (Index v = 0; v < V; ++v) {
+      const Index w = problem.layout.offset(V + v);
+      start[w] = z[v].real() * (roles.pinned[v] ? 1.4 : 1.0);
+      start[w + 1] = z[v].imag() + (roles.pinned[v] ? 0.2 : 0.0);
+    }
+    int complexCount = 0, realCount = 0;
+    Vector viaComplex = start, viaReal = start;
+    ConstrainedGaussNewton complexSolver(
+        problem, {},
+        std::make_unique<SpyCholesky>(makeComplexStructuredCholesky(), &complexCount, &realCount));
+    ConstrainedGaussNewton realSolver(problem, {}, makeEigenCholesky());
+    const SolveReport a = complexSolver.solve(viaComplex);
+    const SolveReport b = realSolver.solve(viaReal);
+    ASSERT_TRUE(a.converged);
+    ASSERT_TRUE(b.converged);
+    EXPECT_EQ(a.iterations, b.iterations);
+    EXPECT_LT((viaComplex - viaReal).lpNorm<Eigen::Infinity>(), 1e-9);
+    if (mode == DeformMode::Amap) {
+      EXPECT_GT(complexCount, 0);
+      EXPECT_EQ(realCount, 0);
+    } else {
+      EXPECT_EQ(complexCount, 0);
+      EXPECT_GT(realCount, 0);
+    }
   }
 }
 

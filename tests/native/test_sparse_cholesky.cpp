@@ -2,14 +2,14 @@
 // what the real back ends solve, factorising the half-size complex matrix only when the real
 // matrix is the real form of a complex Hermitian one.
 #include <gtest/gtest.h>
+#include <sys/resource.h>
+#include <unistd.h>
 
 #include <Eigen/Dense>
+#include <new>
 #include <random>
 #include <string>
 
-#include "../../native/src/deform_internal.h"
-#include "moebius/generate.h"
-#include "moebius/mesh.h"
 #include "moebius/solver.h"
 
 namespace moebius {
@@ -144,75 +144,102 @@ TEST(SparseCholeskyTest, AnIndefiniteComplexMatrixIsReported) {
   EXPECT_FALSE(factor->factorize(lower));
 }
 
-// Records whether the wrapped back end factorised in complex form.
-class SpyCholesky final : public SparseCholesky {
+// A back end that factorises fine and then solves to NaN the first `badSolves` times.
+class NanCholesky final : public SparseCholesky {
  public:
-  SpyCholesky(std::unique_ptr<SparseCholesky> inner, int* complexCount, int* realCount)
-      : inner_(std::move(inner)), complexCount_(complexCount), realCount_(realCount) {}
+  explicit NanCholesky(int badSolves) : inner_(makeEigenCholesky()), badSolves_(badSolves) {}
   void analyzePattern(const SparseMatrix& lower) override { inner_->analyzePattern(lower); }
-  bool factorize(const SparseMatrix& lower) override {
-    const bool ok = inner_->factorize(lower);
-    ++*(isComplexMode(*inner_) ? complexCount_ : realCount_);
-    return ok;
+  bool factorize(const SparseMatrix& lower) override { return inner_->factorize(lower); }
+  Vector solve(const Vector& rhs) const override {
+    if (badSolves_-- > 0) return Vector::Constant(rhs.size(), std::nan(""));
+    return inner_->solve(rhs);
   }
-  Vector solve(const Vector& rhs) const override { return inner_->solve(rhs); }
-  const char* name() const override { return inner_->name(); }
+  const char* name() const override { return "nan"; }
 
  private:
   std::unique_ptr<SparseCholesky> inner_;
-  int* complexCount_;
-  int* realCount_;
+  mutable int badSolves_;
 };
 
-detail::VertexRoles pinnedRoles(Index numVertices, const std::vector<Index>& pinned) {
-  detail::VertexRoles roles;
-  roles.pinned.assign(numVertices, 0);
-  roles.frozen.assign(numVertices, 0);
-  for (Index v : pinned) roles.pinned[v] = 1;
-  return roles;
+// r = x - 1 per one-real node.
+class OffsetResiduals final : public ResidualSet {
+ public:
+  Index numBlocks() const override { return 3; }
+  int residualsPerBlock() const override { return 1; }
+  int nodesPerBlock() const override { return 1; }
+  void blockNodes(Index b, Index* nodes) const override { nodes[0] = b; }
+  void evaluate(Index b, const Vector& x, double* r, double* j) const override {
+    r[0] = x[b] - 1.0;
+    if (j) j[0] = 1.0;
+  }
+};
+
+// A failed line search on a garbage step once meant "stationary": a converged claim at the start.
+TEST(SparseCholeskyTest, AStepOfNanIsRetriedAndNeverTakenForConvergence) {
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(3, 1);
+  problem.energies.push_back(std::make_unique<OffsetResiduals>());
+  {
+    Vector x = Vector::Zero(3);
+    ConstrainedGaussNewton solver(problem, {}, std::make_unique<NanCholesky>(1000));
+    const SolveReport report = solver.solve(x);
+    EXPECT_FALSE(report.converged);
+    EXPECT_TRUE(report.factorizationFailed);
+    EXPECT_TRUE(x.allFinite());
+  }
+  {
+    Vector x = Vector::Zero(3);
+    ConstrainedGaussNewton solver(problem, {}, std::make_unique<NanCholesky>(2));
+    const SolveReport report = solver.solve(x);
+    EXPECT_TRUE(report.converged);
+    EXPECT_LT((x - Vector::Ones(3)).lpNorm<Eigen::Infinity>(), 1e-9);
+  }
 }
 
-// Planar AMAP residuals are holomorphic in (Y, w): its normal matrix is a real form, and the
-// complex factorisation gives the real one's iterates. The exact stages' |e|^2 = 1 and
-// Im e = 0 are not holomorphic: they take the real path.
-TEST(SparseCholeskyTest, PlanarAmapFactorisesInComplexFormWithTheSameIterates) {
-  const GeneratedMesh generated = disc(6);
-  const PolygonMesh mesh(generated.positions, generated.faces);
-  const Index V = mesh.numVertices();
-  std::vector<Complex> z(V);
-  for (Index v = 0; v < V; ++v) z[v] = {generated.positions(v, 0), generated.positions(v, 1)};
-  const detail::VertexRoles roles = pinnedRoles(V, {0, V / 3, V - 1});
-  for (DeformMode mode :
-       {DeformMode::Amap, DeformMode::MetricConformal, DeformMode::IntersectionAngle}) {
-    const LeastSquaresProblem problem = detail::makePlanarProblem(mesh, z, roles, mode, 0.1);
-    // Y = 1, w = z with the pins pulled (node order Y, w, then e = 1 for the exact modes).
-    Vector start = Vector::Zero(problem.layout.numVariables());
-    for (Index n = 0; n < problem.layout.numNodes(); ++n) start[problem.layout.offset(n)] = 1.0;
-    for (Index v = 0; v < V; ++v) {
-      const Index w = problem.layout.offset(V + v);
-      start[w] = z[v].real() * (roles.pinned[v] ? 1.4 : 1.0);
-      start[w + 1] = z[v].imag() + (roles.pinned[v] ? 0.2 : 0.0);
-    }
-    int complexCount = 0, realCount = 0;
-    Vector viaComplex = start, viaReal = start;
-    ConstrainedGaussNewton complexSolver(
-        problem, {},
-        std::make_unique<SpyCholesky>(makeComplexStructuredCholesky(), &complexCount, &realCount));
-    ConstrainedGaussNewton realSolver(problem, {}, makeEigenCholesky());
-    const SolveReport a = complexSolver.solve(viaComplex);
-    const SolveReport b = realSolver.solve(viaReal);
-    ASSERT_TRUE(a.converged);
-    ASSERT_TRUE(b.converged);
-    EXPECT_EQ(a.iterations, b.iterations);
-    EXPECT_LT((viaComplex - viaReal).lpNorm<Eigen::Infinity>(), 1e-9);
-    if (mode == DeformMode::Amap) {
-      EXPECT_GT(complexCount, 0);
-      EXPECT_EQ(realCount, 0);
-    } else {
-      EXPECT_EQ(complexCount, 0);
-      EXPECT_GT(realCount, 0);
-    }
-  }
+#if defined(__SANITIZE_ADDRESS__)
+#define MOEBIUS_UNDER_ASAN 1
+#elif defined(__has_feature)
+#if __has_feature(address_sanitizer)
+#define MOEBIUS_UNDER_ASAN 1
+#endif
+#endif
+
+// Out of memory inside CHOLMOD is reported in its status only; the solve must end in an
+// exception, not a crash (a missing factor) or a converged claim (a step of garbage).
+TEST(SparseCholeskyTest, RunningOutOfMemoryIsAnErrorNotACrash) {
+#ifdef MOEBIUS_UNDER_ASAN
+  GTEST_SKIP() << "AddressSanitizer reserves address space an RLIMIT_AS would starve";
+#else
+  if (makeCholmodCholesky() == nullptr) GTEST_SKIP() << "built without CHOLMOD";
+  GTEST_FLAG_SET(death_test_style, "threadsafe");
+  const SparseMatrix lower = realFormLower(hermitianMatrix(200000, 2));
+  EXPECT_EXIT(
+      {
+        // A third of the address space already in use, more than the factor needs: the
+        // analysis or the factorisation fails for memory.
+        rlimit limit{};
+        getrlimit(RLIMIT_AS, &limit);
+        std::FILE* status = std::fopen("/proc/self/statm", "r");
+        long pages = 0;
+        if (status == nullptr || std::fscanf(status, "%ld", &pages) != 1) _exit(3);
+        std::fclose(status);
+        const rlim_t used = static_cast<rlim_t>(pages) * sysconf(_SC_PAGESIZE);
+        limit.rlim_cur = used + (static_cast<rlim_t>(40) << 20);
+        setrlimit(RLIMIT_AS, &limit);
+        try {
+          auto factor = makeCholmodCholesky();
+          factor->analyzePattern(lower);
+          factor->factorize(lower);
+          factor->solve(Vector::Ones(lower.rows()));
+        } catch (const Error& error) {
+          _exit(std::string(error.what()).find("not enough memory") == 0 ? 0 : 4);
+        } catch (const std::bad_alloc&) {
+          _exit(0);
+        }
+        _exit(5);
+      },
+      testing::ExitedWithCode(0), "");
+#endif
 }
 
 }  // namespace
