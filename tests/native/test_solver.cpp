@@ -279,24 +279,38 @@ detail::VertexRoles pinnedRoles(Index numVertices, const std::vector<Index>& pin
   return roles;
 }
 
+std::vector<Complex> planarRest(const GeneratedMesh& generated) {
+  std::vector<Complex> z(generated.positions.rows());
+  for (size_t v = 0; v < z.size(); ++v) {
+    z[v] = {generated.positions(v, 0), generated.positions(v, 1)};
+  }
+  return z;
+}
+
+// A pulled start for a planar problem (node order Y, w, then e): every node's first real 1
+// (Y = 1, e = 1), w = z except the pins, at stretch * Re z + i (Im z + lift).
+Vector pulledStart(const LeastSquaresProblem& problem, const std::vector<Complex>& z,
+                   const detail::VertexRoles& roles, double stretch, double lift) {
+  const Index V = static_cast<Index>(z.size());
+  Vector start = Vector::Zero(problem.layout.numVariables());
+  for (Index n = 0; n < problem.layout.numNodes(); ++n) start[problem.layout.offset(n)] = 1.0;
+  for (Index v = 0; v < V; ++v) {
+    const Index w = problem.layout.offset(V + v);
+    start[w] = z[v].real() * (roles.pinned[v] ? stretch : 1.0);
+    start[w + 1] = z[v].imag() + (roles.pinned[v] ? lift : 0.0);
+  }
+  return start;
+}
+
 TEST(SolverTest, EliminatedDeviationsGiveTheSameSolveInThePlane) {
   const GeneratedMesh generated = disc(4);
   const PolygonMesh mesh(generated.positions, generated.faces);
   const Index V = mesh.numVertices();
-  std::vector<Complex> z(V);
-  for (Index v = 0; v < V; ++v) z[v] = {generated.positions(v, 0), generated.positions(v, 1)};
+  const std::vector<Complex> z = planarRest(generated);
   const detail::VertexRoles roles = pinnedRoles(V, {0, V / 2, V - 1});
   for (DeformMode mode : {DeformMode::MetricConformal, DeformMode::IntersectionAngle}) {
     LeastSquaresProblem problem = detail::makePlanarProblem(mesh, z, roles, mode, 0.0);
-    // A pulled start: Y = 1, w = z except the pins, e = 1 (node order Y, w, e).
-    Vector start = Vector::Zero(problem.layout.numVariables());
-    for (Index n = 0; n < problem.layout.numNodes(); ++n) start[problem.layout.offset(n)] = 1.0;
-    for (Index v = 0; v < V; ++v) {
-      const Index w = problem.layout.offset(V + v);
-      start[w] = z[v].real() * (roles.pinned[v] ? 1.3 : 1.0);
-      start[w + 1] = z[v].imag();
-    }
-    expectEliminationChangesNothing(problem, start);
+    expectEliminationChangesNothing(problem, pulledStart(problem, z, roles, 1.3, 0.0));
   }
 }
 
@@ -324,24 +338,16 @@ class SpyCholesky final : public SparseCholesky {
 // Planar AMAP residuals are holomorphic in (Y, w): its normal matrix is a real form, and the
 // complex factorisation gives the real one's iterates. The exact stages' |e|^2 = 1 and
 // Im e = 0 are not holomorphic: they take the real path.
-TEST(SparseCholeskyTest, PlanarAmapFactorisesInComplexFormWithTheSameIterates) {
+TEST(SolverTest, PlanarAmapFactorisesInComplexFormWithTheSameIterates) {
   const GeneratedMesh generated = disc(6);
   const PolygonMesh mesh(generated.positions, generated.faces);
   const Index V = mesh.numVertices();
-  std::vector<Complex> z(V);
-  for (Index v = 0; v < V; ++v) z[v] = {generated.positions(v, 0), generated.positions(v, 1)};
+  const std::vector<Complex> z = planarRest(generated);
   const detail::VertexRoles roles = pinnedRoles(V, {0, V / 3, V - 1});
   for (DeformMode mode :
        {DeformMode::Amap, DeformMode::MetricConformal, DeformMode::IntersectionAngle}) {
     const LeastSquaresProblem problem = detail::makePlanarProblem(mesh, z, roles, mode, 0.1);
-    // Y = 1, w = z with the pins pulled (node order Y, w, then e = 1 for the exact modes).
-    Vector start = Vector::Zero(problem.layout.numVariables());
-    for (Index n = 0; n < problem.layout.numNodes(); ++n) start[problem.layout.offset(n)] = 1.0;
-    for (Index v = 0; v < V; ++v) {
-      const Index w = problem.layout.offset(V + v);
-      start[w] = z[v].real() * (roles.pinned[v] ? 1.4 : 1.0);
-      start[w + 1] = z[v].imag() + (roles.pinned[v] ? 0.2 : 0.0);
-    }
+    const Vector start = pulledStart(problem, z, roles, 1.4, 0.2);
     int complexCount = 0, realCount = 0;
     Vector viaComplex = start, viaReal = start;
     ConstrainedGaussNewton complexSolver(
