@@ -544,13 +544,18 @@ class SpaceSession final : public SolveSession {
       // ED polygons, first solve: the cross-ratio constraints start from the unconstrained AMAP
       // over the extended edges (the faces nearly Moebius already, a similarity exactly), not
       // from the rest shape with the pins moved, where they fail by the size of the pin moves.
-      relaxedStart_ = false;
       relaxed = solveRelaxed(options, iterations, progress);
-      if (relaxed.cancelled) {
+      if (!relaxed.converged) {
+        // Cancelled or out of budget: the next call goes on with it, so a budgeted first solve
+        // ends where an unbudgeted one does.
+        alignConjugators(quadruples_, nodes_, x_);
         result.first = relaxed;
-        result.cancelled = true;
+        result.first.maxConstraintError = firstSolver_.evaluate(x_).constraintLInf;
+        result.cancelled = relaxed.cancelled;
+        positions_ = x_;
         return result;
       }
+      relaxedStart_ = false;
     }
     firstSolver_.options().maxIterations = iterations - relaxed.iterations;
     alignConjugators(quadruples_, nodes_, x_);
@@ -560,8 +565,13 @@ class SpaceSession final : public SolveSession {
     firstSolver_.options().chordSteps = chord || first_.constraints.empty();
     if (firstSolver_.options().maxIterations > 0) {
       result.first = firstSolver_.solve(x_, offsetProgress(progress, relaxed.iterations));
+      if (relaxed.iterations > 0) result.first = chained(relaxed, result.first);
+    } else {
+      // The budget went to the relaxed start: its figures, and the constraints still to meet.
+      result.first = relaxed;
+      result.first.converged = false;
+      result.first.maxConstraintError = firstSolver_.evaluate(x_).constraintLInf;
     }
-    if (relaxed.iterations > 0) result.first = chained(relaxed, result.first);
     result.converged = result.first.converged;
     result.cancelled = result.first.cancelled;
     positions_ = x_;

@@ -107,6 +107,37 @@ TEST(DeformerTest, BudgetsReturnTheBestIterateAndLaterCallsContinue) {
   EXPECT_EQ(t.iterations, 1);  // the iteration that passed the deadline is kept
 }
 
+// ED on polygons starts with an unconstrained AMAP: budgets that end inside it must not change
+// where the solve ends (the next calls go on with it).
+TEST(DeformerTest, BudgetedEdPolygonSolvesEndWhereAColdSolveEnds) {
+  const GeneratedMesh band = circularQuadBand(5, 12);
+  const PolygonMesh mesh(band.positions, band.faces);
+  const Index V = mesh.numVertices();
+  std::vector<Pin> pins;
+  for (Index v : {Index(0), V / 3, V - 1}) pins.push_back({v, band.positions.row(v).transpose()});
+  pins.back().target += Vector3(0.2, -0.1, 0.15);
+  DeformOptions options;
+  options.system = SpaceSystem::EdgeDeviation;
+  Deformer deformer(mesh, pins, options);
+  SolveBudget one;
+  one.maxIterations = 1;
+  DeformResult r = deformer.solve(one);
+  EXPECT_FALSE(r.converged);
+  EXPECT_TRUE(r.budgetExhausted);
+  EXPECT_TRUE(r.positions.allFinite());
+  EXPECT_GT(r.maxConstraintError, 0.0);
+  for (int call = 0; call < 5; ++call) {
+    r = deformer.solve(one);
+    EXPECT_FALSE(r.converged);
+    EXPECT_TRUE(r.positions.allFinite());
+  }
+  r = deformer.solve();
+  ASSERT_TRUE(r.converged);
+  const DeformResult cold = deform(mesh, pins, options);
+  ASSERT_TRUE(cold.converged);
+  EXPECT_LT(maxDistance(r.positions, cold.positions), 1e-8 * sizeOf(cold.positions));
+}
+
 TEST(DeformerTest, ChordStepsFollowTheDragAndReleaseExactly) {
   for (bool planar : {true, false}) {
     const Scene s = planar ? planarScene() : spaceScene();
