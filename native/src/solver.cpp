@@ -1,7 +1,6 @@
 #include "moebius/solver.h"
 
 #include <Eigen/Cholesky>
-#include <Eigen/Eigenvalues>
 #include <Eigen/SparseCholesky>
 #ifdef MOEBIUS_HAVE_CHOLMOD
 #include <Eigen/CholmodSupport>
@@ -9,8 +8,6 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <cstdio>
-#include <cstdlib>
 #include <limits>
 
 namespace moebius {
@@ -103,7 +100,6 @@ struct SetLayout {
 };
 
 using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-using RowSparse = Eigen::SparseMatrix<double, Eigen::RowMajor, int>;
 
 // A node solved for through the Schur complement, with the kept nodes it shares blocks with.
 struct EliminatedNode {
@@ -149,8 +145,7 @@ struct ConstrainedGaussNewton::Impl {
   }
   void build();
   // The gradient J^T W r over the free unknowns and, when `withMatrix`, the normal matrix.
-  void assemble(const Vector& x, double alpha, Vector& gradient, bool withMatrix = true,
-                const Vector* curvature = nullptr);
+  void assemble(const Vector& x, double alpha, Vector& gradient, bool withMatrix = true);
   // Adds `shift` to the diagonal of the assembled normal matrix, forms the Schur complement of
   // the eliminated nodes and factorises it; false when not positive definite.
   bool factorize(double shift);
@@ -161,66 +156,7 @@ struct ConstrainedGaussNewton::Impl {
   // Residual norms at x: sum of squares and L-infinity of the energies, L-infinity of constraints.
   void norms(const Vector& x, double& energy, double& energyLInf, double& constraintLInf,
              double& constraintSquares) const;
-  void residuals(const Vector& x, Vector& energyResiduals, Vector& constraintResiduals) const {
-    Index rows[2] = {0, 0};
-    for (const SetLayout& s : sets) rows[s.isConstraint] += s.set->numBlocks() * s.residuals;
-    energyResiduals.resize(rows[0]);
-    constraintResiduals.resize(rows[1]);
-    Vector* out[2] = {&energyResiduals, &constraintResiduals};
-    Index row[2] = {0, 0};
-    for (const SetLayout& s : sets) {
-      const int w = s.isConstraint ? 1 : 0;
-      for (Index b = 0; b < s.set->numBlocks(); ++b) {
-        s.set->evaluate(b, x, out[w]->data() + row[w], nullptr);
-        row[w] += s.residuals;
-      }
-    }
-  }
-  // The Jacobians over the free unknowns at x and the residuals, energies and constraints apart.
-  void jacobians(const Vector& x, RowSparse& energyJacobian, Vector& energyResiduals,
-                 RowSparse& constraintJacobian, Vector& constraintResiduals) const;
 };
-
-void ConstrainedGaussNewton::Impl::jacobians(const Vector& x, RowSparse& energyJacobian,
-                                             Vector& energyResiduals, RowSparse& constraintJacobian,
-                                             Vector& constraintResiduals) const {
-  const VariableLayout& layout = problem.layout;
-  Index rows[2] = {0, 0};
-  for (const SetLayout& s : sets) rows[s.isConstraint] += s.set->numBlocks() * s.residuals;
-  std::vector<Eigen::Triplet<double>> triplets[2];
-  Vector* residuals[2] = {&energyResiduals, &constraintResiduals};
-  energyResiduals.resize(rows[0]);
-  constraintResiduals.resize(rows[1]);
-  Index row[2] = {0, 0};
-  std::vector<double> residual(maxResiduals), jacobian(maxResiduals * maxColumns);
-  for (const SetLayout& s : sets) {
-    const int R = s.residuals, K = s.columns, which = s.isConstraint ? 1 : 0;
-    for (Index b = 0; b < s.set->numBlocks(); ++b) {
-      const Index* nodes = &s.blockNodes[b * s.nodes];
-      s.set->evaluate(b, x, residual.data(), jacobian.data());
-      for (int k = 0; k < R; ++k) (*residuals[which])[row[which] + k] = residual[k];
-      int column = 0;
-      for (int p = 0; p < s.nodes; ++p) {
-        const int size = layout.nodeSize(nodes[p]);
-        const Index base = freeOffset[nodes[p]];
-        if (base >= 0) {
-          for (int k = 0; k < R; ++k) {
-            for (int r = 0; r < size; ++r) {
-              const double value = jacobian[k * K + column + r];
-              if (value != 0.0) triplets[which].emplace_back(row[which] + k, base + r, value);
-            }
-          }
-        }
-        column += size;
-      }
-      row[which] += R;
-    }
-  }
-  energyJacobian.resize(rows[0], numFree);
-  energyJacobian.setFromTriplets(triplets[0].begin(), triplets[0].end());
-  constraintJacobian.resize(rows[1], numFree);
-  constraintJacobian.setFromTriplets(triplets[1].begin(), triplets[1].end());
-}
 
 void ConstrainedGaussNewton::Impl::build() {
   const auto start = std::chrono::steady_clock::now();
@@ -423,15 +359,7 @@ void ConstrainedGaussNewton::Impl::build() {
 }
 
 void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vector& gradient,
-                                            bool withMatrix, const Vector* curvature) {
-  Vector probe = x;
-  RowMatrix W;
-  std::vector<double> jp(maxResiduals * maxColumns), jm(maxResiduals * maxColumns),
-      rp(maxResiduals);
-  Index curvatureRow[2] = {0, 0};
-  Index energyRows = 0;
-  for (const SetLayout& s : sets)
-    if (!s.isConstraint) energyRows += s.set->numBlocks() * s.residuals;
+                                            bool withMatrix) {
   const VariableLayout& layout = problem.layout;
   double* values = normal.valuePtr();
   if (withMatrix) {
@@ -449,15 +377,12 @@ void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vecto
     const Index numBlocks = s.set->numBlocks();
     const int R = s.residuals, K = s.columns;
     // Entry (r, j) of J_p^T J_q, weighted.
-    const bool curved = curvature != nullptr && withMatrix;
     auto product = [&](int p, int q, int r, int j) {
       double sum = 0.0;
       for (int k = 0; k < R; ++k) {
         sum += jacobian[k * K + columnStart[p] + r] * jacobian[k * K + columnStart[q] + j];
       }
-      sum *= weight;
-      if (curved) sum += W(columnStart[p] + r, columnStart[q] + j);
-      return sum;
+      return weight * sum;
     };
     for (Index b = 0; b < numBlocks; ++b) {
       const Index* nodes = &s.blockNodes[b * s.nodes];
@@ -466,32 +391,6 @@ void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vecto
       for (int p = 0; p < s.nodes; ++p) {
         sizes[p] = layout.nodeSize(nodes[p]);
         columnStart[p + 1] = columnStart[p] + sizes[p];
-      }
-      if (curved) {
-        // Sum_k w_k Hess r_k by central differences of the block Jacobian (exact for quadratics).
-        const Index at = (s.isConstraint ? energyRows : 0) + curvatureRow[s.isConstraint];
-        curvatureRow[s.isConstraint] += R;
-        W.setZero(K, K);
-        for (int p = 0; p < s.nodes; ++p) {
-          for (int r = 0; r < sizes[p]; ++r) {
-            const Index full = layout.offset(nodes[p]) + r;
-            const double x0 = x[full];
-            const double h = 1e-4 * (x0 != 0.0 ? std::abs(x0) : 1.0);
-            probe[full] = x0 + h;
-            s.set->evaluate(b, probe, rp.data(), jp.data());
-            probe[full] = x0 - h;
-            s.set->evaluate(b, probe, rp.data(), jm.data());
-            probe[full] = x0;
-            const int c = columnStart[p] + r;
-            for (int i = 0; i < K; ++i) {
-              double sum = 0.0;
-              for (int k = 0; k < R; ++k)
-                sum += (*curvature)[at + k] * (jp[k * K + i] - jm[k * K + i]);
-              W(i, c) = sum / (2.0 * h);
-            }
-          }
-        }
-        W = 0.5 * (W + W.transpose()).eval();
       }
       for (int p = 0; p < s.nodes; ++p) {
         const Index rowBase = freeOffset[nodes[p]];
@@ -734,176 +633,6 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
   // hard (the linear model was poor) and shrinks back when full steps work again.
   double damping = 0.0;
   double previousStep = std::numeric_limits<double>::infinity();
-  auto envDouble = [](const char* name, double fallback) {
-    const char* v = std::getenv(name);
-    return v ? std::atof(v) : fallback;
-  };
-  const bool kktEnabled = envDouble("MOEBIUS_KKT", 0.0) > 0.0;
-  const double kktStart = envDouble("MOEBIUS_KKT_START", 1e-4);
-  const double kktRatio = envDouble("MOEBIUS_KKT_RATIO", 0.0);
-  const int kktMax = static_cast<int>(envDouble("MOEBIUS_KKT_MAX", 40));
-  const int kktInner = static_cast<int>(envDouble("MOEBIUS_KKT_INNER", 30));
-  const double kktDamp0 = envDouble("MOEBIUS_KKT_DAMP0", 1e-4);
-  const bool kktSearch = envDouble("MOEBIUS_KKT_SEARCH", 0.0) > 0.0;
-  const double kktCap = envDouble("MOEBIUS_KKT_CAP", 10.0);
-  const bool kktNewtonOpt = envDouble("MOEBIUS_KKT_NEWTON", 0.0) > 0.0;
-  const int kktNewtonFrom = static_cast<int>(envDouble("MOEBIUS_KKT_NEWTON_FROM", 0));
-  const bool kktDebug = envDouble("MOEBIUS_KKT_DEBUG", 0.0) > 0.0;
-  const double decay = envDouble("MOEBIUS_DECAY", options_.alphaDecay);
-  bool kktFailed = false;
-  // Returns 1 when converged to the KKT point, -1 on a hard stop, 0 to fall back.
-  auto kktPhase = [&](int& iteration) -> int {
-    const Vector saved = x;
-    const double savedE = energy, savedEL = energyLInf, savedC = constraintLInf,
-                 savedCS = constraintSquares;
-    const size_t savedHistory = report.history.size();
-    const int savedIteration = iteration;
-    RowSparse JF, JC;
-    Vector F, C, mu, trialK;
-    double alphaK = alpha;
-    double previousD = std::numeric_limits<double>::infinity();
-    double firstD = 0.0;
-    int slow = 0;
-    double dampK = 0.0;
-    auto restore = [&] {
-      x = saved;
-      energy = savedE;
-      energyLInf = savedEL;
-      constraintLInf = savedC;
-      constraintSquares = savedCS;
-      report.history.resize(savedHistory);
-      iteration = savedIteration;
-      report.iterations = iteration;
-      if (kktDebug) std::fprintf(stderr, "KKT fallback\n");
-      return 0;
-    };
-    for (int k = 0; k < kktMax; ++k) {
-      if (iteration >= options_.maxIterations) return restore();
-      impl_->jacobians(x, JF, F, JC, C);
-      if (k == 0) {
-        mu.setZero(C.size());
-        if (kktRatio > 0.0) {
-          alphaK = std::sqrt(kktRatio * JC.squaredNorm() / std::max(JF.squaredNorm(), 1e-300));
-        }
-      }
-      const double a2 = alphaK * alphaK;
-      Vector curvatureWeights;
-      bool kktNewton = kktNewtonOpt && k >= kktNewtonFrom;
-      if (kktNewton) {
-        curvatureWeights.resize(F.size() + C.size());
-        curvatureWeights.head(F.size()) = a2 * F;
-        curvatureWeights.tail(C.size()) = C + mu;
-      }
-      impl_->assemble(x, alphaK, gradient, true, kktNewton ? &curvatureWeights : nullptr);
-      bool factorized = impl_->factorize(beta2 + dampK);
-      if (kktDebug && std::getenv("MOEBIUS_KKT_DENSE") && impl_->numKept < 4000) {
-        Eigen::MatrixXd D = impl_->normal.toDense();
-        Eigen::MatrixXd S = D.selfadjointView<Eigen::Lower>();
-        Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(S);
-        std::fprintf(stderr, "dense: factorized %d min eig %.3g max eig %.3g (n %d)\n",
-                     (int)factorized, es.eigenvalues()[0], es.eigenvalues()[S.rows() - 1],
-                     (int)S.rows());
-        int small = 0;
-        for (int q = 0; q < S.rows(); ++q) small += es.eigenvalues()[q] < 1e-9;
-        std::fprintf(stderr, "  below 1e-9: %d\n", small);
-        for (int q = 0; q < 3; ++q) {
-          std::fprintf(stderr, "  eig %d %.3g\n", q, es.eigenvalues()[q]);
-        }
-      }
-      if (!factorized && kktNewton) {
-        // Not definite with the curvature (multipliers not yet right): a Gauss-Newton step.
-        kktNewton = false;
-        impl_->assemble(x, alphaK, gradient);
-        factorized = impl_->factorize(beta2 + dampK);
-      }
-      for (int retry = 0; !factorized && retry < kFactorizationRetries; ++retry) {
-        dampK += std::max(dampK * 9.0, kktDamp0);
-        factorized = impl_->factorize(beta2 + dampK);
-      }
-      impl_->factorizationValid = false;
-      if (!factorized) return restore();
-      Vector d = Vector::Zero(impl_->numFree);
-      Vector base = gradient + JC.transpose() * mu;
-      int inner = 0;
-      double cres = 0, ddn = 0;
-      for (; inner < kktInner; ++inner) {
-        const Vector JFd = JF * d, JCd = JC * d;
-        const Vector r = kktNewton
-                             ? Vector(base)
-                             : Vector(base + a2 * (JF.transpose() * JFd) + JC.transpose() * JCd);
-        const Vector dPrev = d;
-        if (kktNewton) d.setZero();
-        const Vector dd = impl_->solveStep(r);
-        d += dd;
-        const Vector c = C + JC * d;
-        mu += c;
-        base += JC.transpose() * c;
-        cres = c.lpNorm<Eigen::Infinity>();
-        ddn = (d - dPrev).lpNorm<Eigen::Infinity>();
-        if (ddn <= 1e-8 * d.lpNorm<Eigen::Infinity>()) break;
-      }
-      double tE, tEL, tC, tCS;
-      double etaK = 1.0;
-      Vector Ft, Ct;
-      auto phi = [&](const Vector& y) {
-        impl_->residuals(y, Ft, Ct);
-        return a2 * Ft.squaredNorm() + (Ct + mu).squaredNorm();
-      };
-      const double phi0 = kktSearch ? phi(x) : 0.0;
-      for (;;) {
-        trialK = x;
-        for (Index c = 0; c < impl_->numFree; ++c) trialK[freeToFull[c]] += etaK * d[c];
-        if (!kktSearch) break;
-        const double p1 = phi(trialK);
-        if (std::isfinite(p1) && p1 <= phi0) break;
-        etaK *= 0.5;
-        if (etaK < 1e-3) return restore();
-      }
-      impl_->norms(trialK, tE, tEL, tC, tCS);
-      d *= etaK;
-      const double dn = d.lpNorm<Eigen::Infinity>();
-      if (kktDebug) {
-        std::fprintf(stderr,
-                     "KKT %d eta %.3g newton %d damp %.2g alpha %.3g inner %d dd %.3g cres %.3g "
-                     "|d| %.3g C %.3g E %.10g\n",
-                     k, etaK, (int)kktNewton, dampK, alphaK, inner, ddn, cres, dn, tC, tE);
-      }
-      if (!std::isfinite(tE) || !std::isfinite(tC) ||
-          tC > kktCap * std::max(kktStart, constraintLInf))
-        return restore();
-      x.swap(trialK);
-      energy = tE;
-      energyLInf = tEL;
-      constraintLInf = tC;
-      constraintSquares = tCS;
-      ++iteration;
-      IterationReport it;
-      it.iteration = iteration;
-      it.alpha = alphaK;
-      it.eta = 1.0;
-      it.stepLInf = dn;
-      it.energy = energy;
-      it.energyLInf = energyLInf;
-      it.constraintLInf = constraintLInf;
-      it.merit = std::max(alphaK * energyLInf, constraintLInf);
-      it.objective = a2 * energy + constraintSquares;
-      report.history.push_back(it);
-      report.iterations = iteration;
-      if (progress && !progress(it)) {
-        report.cancelled = true;
-        return -1;
-      }
-      if (k == 0) firstD = dn;
-      const double xn = x.lpNorm<Eigen::Infinity>();
-      if (constraintLInf <= tolerance &&
-          (dn <= 1e-13 * xn || (dn >= 0.5 * previousD && dn <= 1e-9 * firstD)))
-        return 1;
-      slow = dn > 0.9 * previousD ? slow + 1 : 0;
-      if (slow >= 3) return restore();
-      previousD = dn;
-    }
-    return restore();
-  };
   for (int iteration = 1; iteration <= options_.maxIterations; ++iteration) {
     if (impl_->numFree == 0) {
       report.converged = constraintLInf <= tolerance;
@@ -1013,15 +742,6 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       report.cancelled = true;
       break;
     }
-    if (kktEnabled && !kktFailed && constrained && hasEnergy && accepted &&
-        constraintLInf <= kktStart) {
-      const int status = kktPhase(iteration);
-      if (status != 0) {
-        report.converged = status > 0;
-        break;
-      }
-      kktFailed = true;
-    }
     if (constraintLInf <= tolerance) {
       // Without constraints the energy change alone stops too early on flat minima: the step
       // decides, so warm and cold starts end at the same minimiser.
@@ -1044,7 +764,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     }
     // The weight falls so that the iterates settle on the constraints; without constraints it
     // stays, so the iterates converge to the energy's minimiser whatever the start.
-    if (constrained) alpha = std::max(alpha * decay, options_.alphaMin);
+    if (constrained) alpha = std::max(alpha * options_.alphaDecay, options_.alphaMin);
   }
   report.energy = energy;
   report.maxConstraintError = constraintLInf;
