@@ -338,7 +338,10 @@ class PlanarSession final : public SolveSession {
   }
 
   void setTargets(const std::vector<Vector3>& targets) override {
-    targets_ = toComplex(targets);
+    std::vector<Complex> moved = toComplex(targets);
+    // Other targets start both stages afresh; the same ones continue where the last call stopped.
+    continuing_ = moved == targets_;
+    targets_ = std::move(moved);
     for (Index v = 0; v < mesh_.numVertices(); ++v) {
       if (!roles_.fixedPosition(v)) continue;
       x_[2 * nodes_.w(v)] = targets_[v].real();
@@ -349,17 +352,25 @@ class PlanarSession final : public SolveSession {
   StagedSolve solve(const DeformOptions& options, int iterations, bool exact, bool chord,
                     const ProgressCallback& progress) override {
     StagedSolve result;
-    amapSolver_.options().maxIterations = iterations;
-    // Without constraints (triangle meshes) chord steps reach the AMAP minimiser (to the step
-    // tolerance) at about half the cost; the cross-ratio constraints of larger faces and a
-    // falling alpha suit them only for the small moves of a drag.
-    amapSolver_.options().chordSteps = chord || mesh_.isTriangleMesh();
-    result.first = amapSolver_.solve(x_, progress);
-    result.converged = result.first.converged;
-    result.cancelled = result.first.cancelled;
-    positions_ = x_;
+    const bool exactStage = mode_ != DeformMode::Amap && exact;
+    if (!continuing_) amapConverged_ = exactStarted_ = false;
+    // A budget that ended in the exact stage: go on with it, the AMAP stage is done.
+    const bool resumeExact = exactStage && continuing_ && amapConverged_ && exactStarted_;
+    if (!resumeExact) {
+      amapSolver_.options().maxIterations = iterations;
+      // Without constraints (triangle meshes) chord steps reach the AMAP minimiser (to the step
+      // tolerance) at about half the cost; the cross-ratio constraints of larger faces and a
+      // falling alpha suit them only for the small moves of a drag.
+      amapSolver_.options().chordSteps = chord || mesh_.isTriangleMesh();
+      result.first = amapSolver_.solve(x_, progress, continuing_);
+      amapConverged_ = result.first.converged;
+      exactStarted_ = false;
+      result.converged = result.first.converged;
+      result.cancelled = result.first.cancelled;
+      positions_ = x_;
+    }
     // Without the exact stage (a preview) the result reports the AMAP stage.
-    if (mode_ == DeformMode::Amap || !exact) return result;
+    if (!exactStage) return result;
     if (result.cancelled) return result;
     // Stage 2: exact MC or IAP from the AMAP result, with e_ik = Y_i z_ik Y_k / (w_k - w_i).
     if (!exact_) {
@@ -367,6 +378,7 @@ class PlanarSession final : public SolveSession {
       exact_ = std::make_unique<ConstrainedGaussNewton>(
           exactProblem_, solverOptions(options, options.maxIterations));
     }
+    if (resumeExact) return solveExact(exactIterate_, iterations, 0, true, progress, result);
     Vector xe(exactProblem_.layout.numVariables());
     xe.head(x_.size()) = x_;
     for (size_t p = 0; p < pairs_.size(); ++p) {
@@ -378,11 +390,18 @@ class PlanarSession final : public SolveSession {
       xe[2 * nodes_.e(static_cast<Index>(p))] = e.real();
       xe[2 * nodes_.e(static_cast<Index>(p)) + 1] = e.imag();
     }
-    const int remaining = iterations - result.first.iterations;
     result.converged = false;
-    if (remaining <= 0) return result;
-    exact_->options().maxIterations = remaining;
-    result.second = exact_->solve(xe, offsetProgress(progress, result.first.iterations));
+    if (iterations - result.first.iterations <= 0) return result;
+    return solveExact(xe, iterations - result.first.iterations, result.first.iterations, false,
+                      progress, result);
+  }
+
+  // The exact stage from xe for `iterations`, numbered after `done`; keeps its iterate for a
+  // call that resumes it.
+  StagedSolve solveExact(Vector xe, int iterations, int done, bool resume,
+                         const ProgressCallback& progress, StagedSolve result) {
+    exact_->options().maxIterations = iterations;
+    result.second = exact_->solve(xe, offsetProgress(progress, done), resume);
     result.converged = result.second.converged;
     result.cancelled = result.second.cancelled;
     if (mode_ == DeformMode::IntersectionAngle) {
@@ -393,6 +412,8 @@ class PlanarSession final : public SolveSession {
       }
     }
     positions_ = xe.head(x_.size());
+    exactStarted_ = !result.second.converged;
+    exactIterate_ = std::move(xe);
     return result;
   }
 
@@ -424,8 +445,12 @@ class PlanarSession final : public SolveSession {
   ConstrainedGaussNewton amapSolver_;
   LeastSquaresProblem exactProblem_;
   std::unique_ptr<ConstrainedGaussNewton> exact_;
-  Vector x_;          // the AMAP iterate the next call starts from
-  Vector positions_;  // the last result (AMAP or exact stage)
+  Vector x_;                    // the AMAP iterate the next call starts from
+  Vector positions_;            // the last result (AMAP or exact stage)
+  bool continuing_ = false;     // this call's targets are the last call's
+  bool amapConverged_ = false;  // for the current targets
+  bool exactStarted_ = false;   // the exact stage stopped short for the current targets...
+  Vector exactIterate_;         // ...here
 };
 
 }  // namespace

@@ -77,6 +77,9 @@ struct ConstrainedGaussNewton::Impl {
   int maxResiduals = 0, maxColumns = 0, maxNodes = 0;
   double setupSeconds = 0.0;
   bool factorizationValid = false;  // the numeric factorisation chord steps may reuse
+  // Where the last solve stopped short of convergence, for a solve that resumes it.
+  bool resumable = false;
+  double resumeAlpha = 0.0, resumeDamping = 0.0;
 
   Impl(const LeastSquaresProblem& p, std::unique_ptr<SparseCholesky> c)
       : problem(p), cholesky(std::move(c)) {}
@@ -545,7 +548,8 @@ IterationReport ConstrainedGaussNewton::evaluate(const Vector& x) const {
   return report;
 }
 
-SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& progress) {
+SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& progress,
+                                          bool resume) {
   const auto start = std::chrono::steady_clock::now();
   const VariableLayout& layout = problem_.layout;
   if (x.size() != layout.numVariables()) {
@@ -561,7 +565,8 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
 
   double energy, energyLInf, constraintLInf, constraintSquares;
   impl_->norms(x, energy, energyLInf, constraintLInf, constraintSquares);
-  double alpha = options_.alpha0;
+  const bool resuming = resume && impl_->resumable;
+  double alpha = resuming ? impl_->resumeAlpha : options_.alpha0;
   auto merit = [&](double eLInf, double cLInf) { return std::max(alpha * eLInf, cLInf); };
   auto objective = [&](double e, double cSquares) { return alpha * alpha * e + cSquares; };
 
@@ -577,7 +582,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
   const double beta2 = options_.beta * options_.beta;
   // Extra damping, Levenberg-Marquardt style: grows when the line search had to cut the step
   // hard (the linear model was poor) and shrinks back when full steps work again.
-  double damping = 0.0;
+  double damping = resuming ? impl_->resumeDamping : 0.0;
   double previousStep = std::numeric_limits<double>::infinity();
   int nonFiniteSteps = 0;
   for (int iteration = 1; iteration <= options_.maxIterations; ++iteration) {
@@ -729,6 +734,9 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     // stays, so the iterates converge to the energy's minimiser whatever the start.
     if (constrained) alpha = std::max(alpha * options_.alphaDecay, options_.alphaMin);
   }
+  impl_->resumable = !report.converged && !report.factorizationFailed;
+  impl_->resumeAlpha = alpha;
+  impl_->resumeDamping = damping;
   report.energy = energy;
   report.maxConstraintError = constraintLInf;
   report.solveSeconds = secondsSince(start);

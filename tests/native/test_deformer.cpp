@@ -1,6 +1,8 @@
 // The persistent Deformer: warm starts, budgets, and equality with a cold deform().
 #include <gtest/gtest.h>
 
+#include <string>
+
 #include "moebius/deform.h"
 #include "moebius/generate.h"
 #include "moebius/io.h"
@@ -105,6 +107,46 @@ TEST(DeformerTest, BudgetsReturnTheBestIterateAndLaterCallsContinue) {
   EXPECT_TRUE(t.budgetExhausted);
   EXPECT_FALSE(t.cancelled);
   EXPECT_EQ(t.iterations, 1);  // the iteration that passed the deadline is kept
+}
+
+// Budgets that end inside a constrained stage (the exact MC/IAP stages; CV, whose compatibility
+// is a hard constraint) leave it to the next call with the same targets, which goes on with the
+// same energy weight: calls of a few iterations each reach the cold solve's result.
+TEST(DeformerTest, BudgetedConstrainedStagesContinueToTheColdResult) {
+  struct Case {
+    std::string name;
+    GeneratedMesh mesh;
+    DeformMode mode;
+    SpaceSystem system;
+  };
+  const std::vector<Case> cases{
+      {"planar mc", planarScene().mesh, DeformMode::MetricConformal, SpaceSystem::Auto},
+      {"planar iap", planarScene().mesh, DeformMode::IntersectionAngle, SpaceSystem::Auto},
+      {"space ed mc", spaceScene().mesh, DeformMode::MetricConformal, SpaceSystem::EdgeDeviation},
+      {"space cv amap", spaceScene().mesh, DeformMode::Amap, SpaceSystem::CornerVariables}};
+  for (const Case& c : cases) {
+    const Scene s = c.name.rfind("planar", 0) == 0 ? planarScene() : spaceScene();
+    const PolygonMesh mesh(s.mesh.positions, s.mesh.faces);
+    DeformOptions options;
+    options.mode = c.mode;
+    options.system = c.system;
+    const std::vector<Vector3> targets = dragTargets(s, 1, 1);
+    Deformer deformer(mesh, s.pins, options);
+    SolveBudget few;
+    few.maxIterations = 3;
+    DeformResult r = deformer.solve(targets, few);
+    int calls = 1;
+    while (!r.converged && calls < 100) {
+      EXPECT_LE(r.iterations, 3) << c.name;
+      r = deformer.solve(few);
+      ++calls;
+    }
+    ASSERT_TRUE(r.converged) << c.name << " after " << calls << " calls";
+    EXPECT_GT(calls, 3) << c.name;
+    const DeformResult cold = deform(mesh, withTargets(s.pins, targets), options);
+    ASSERT_TRUE(cold.converged) << c.name;
+    EXPECT_LT(maxDistance(r.positions, cold.positions), 1e-8 * sizeOf(cold.positions)) << c.name;
+  }
 }
 
 // ED on polygons starts with an unconstrained AMAP: budgets that end inside it must not change

@@ -127,8 +127,10 @@ struct SolveBudget {
 /// A deformation kept between solves for interactive use: the topology, the roles of the
 /// vertices, the assembled problems with their analysed sparsity patterns and the last
 /// iterate. Each solve with new targets starts from the last AMAP iterate; a budget returns
-/// the best iterate so far and the next call continues. A converged solve equals a cold
-/// deform() with the same targets (the exact stage always restarts from the AMAP result).
+/// the best iterate so far and the next call with the same targets continues the stage it
+/// stopped in, with the same energy weight (calls of a few iterations each reach what one
+/// unbudgeted call reaches). A converged solve equals a cold deform() with the same targets
+/// (with new targets the exact stage restarts from the AMAP result).
 /// The mesh must outlive the Deformer; not thread-safe per object.
 class Deformer {
  public:

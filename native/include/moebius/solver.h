@@ -167,7 +167,10 @@ class ConstrainedGaussNewton {
   ConstrainedGaussNewton& operator=(const ConstrainedGaussNewton&) = delete;
 
   /// Iterates from x (#numVariables, fixed entries kept) and leaves the best iterate in x.
-  SolveReport solve(Vector& x, const ProgressCallback& progress = {});
+  /// `resume`: go on where the last solve stopped short of convergence (iteration limit,
+  /// cancellation), with its energy weight and damping, from x as that solve left it; a fresh
+  /// solve (and any solve after a converged or failed one) starts at alpha0.
+  SolveReport solve(Vector& x, const ProgressCallback& progress = {}, bool resume = false);
 
   /// Energy and constraint residual norms at x without stepping.
   IterationReport evaluate(const Vector& x) const;
