@@ -269,8 +269,8 @@ std::unique_ptr<SparseCholesky> makeCholmodCholesky() {
   return std::make_unique<RealCholesky>(true, "cholmod-supernodal-llt");
 }
 
-std::unique_ptr<SparseCholesky> makeComplexStructuredCholesky() {
-  return std::make_unique<ComplexStructuredCholesky>(haveCholmod());
+std::unique_ptr<SparseCholesky> makeComplexStructuredCholesky(bool cholmod) {
+  return std::make_unique<ComplexStructuredCholesky>(cholmod && haveCholmod());
 }
 
 std::unique_ptr<SparseCholesky> makeDefaultCholesky() { return makeComplexStructuredCholesky(); }

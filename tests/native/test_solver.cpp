@@ -348,24 +348,27 @@ TEST(SolverTest, PlanarAmapFactorisesInComplexFormWithTheSameIterates) {
        {DeformMode::Amap, DeformMode::MetricConformal, DeformMode::IntersectionAngle}) {
     const LeastSquaresProblem problem = detail::makePlanarProblem(mesh, z, roles, mode, 0.1);
     const Vector start = pulledStart(problem, z, roles, 1.4, 0.2);
-    int complexCount = 0, realCount = 0;
-    Vector viaComplex = start, viaReal = start;
-    ConstrainedGaussNewton complexSolver(
-        problem, {},
-        std::make_unique<SpyCholesky>(makeComplexStructuredCholesky(), &complexCount, &realCount));
-    ConstrainedGaussNewton realSolver(problem, {}, makeEigenCholesky());
-    const SolveReport a = complexSolver.solve(viaComplex);
-    const SolveReport b = realSolver.solve(viaReal);
-    ASSERT_TRUE(a.converged);
-    ASSERT_TRUE(b.converged);
-    EXPECT_EQ(a.iterations, b.iterations);
-    EXPECT_LT((viaComplex - viaReal).lpNorm<Eigen::Infinity>(), 1e-9);
-    if (mode == DeformMode::Amap) {
-      EXPECT_GT(complexCount, 0);
-      EXPECT_EQ(realCount, 0);
-    } else {
-      EXPECT_EQ(complexCount, 0);
-      EXPECT_GT(realCount, 0);
+    for (bool cholmod : {true, false}) {
+      int complexCount = 0, realCount = 0;
+      Vector viaComplex = start, viaReal = start;
+      ConstrainedGaussNewton complexSolver(
+          problem, {},
+          std::make_unique<SpyCholesky>(makeComplexStructuredCholesky(cholmod), &complexCount,
+                                        &realCount));
+      ConstrainedGaussNewton realSolver(problem, {}, makeEigenCholesky());
+      const SolveReport a = complexSolver.solve(viaComplex);
+      const SolveReport b = realSolver.solve(viaReal);
+      ASSERT_TRUE(a.converged);
+      ASSERT_TRUE(b.converged);
+      EXPECT_EQ(a.iterations, b.iterations);
+      EXPECT_LT((viaComplex - viaReal).lpNorm<Eigen::Infinity>(), 1e-9);
+      if (mode == DeformMode::Amap) {
+        EXPECT_GT(complexCount, 0);
+        EXPECT_EQ(realCount, 0);
+      } else {
+        EXPECT_EQ(complexCount, 0);
+        EXPECT_GT(realCount, 0);
+      }
     }
   }
 }

@@ -84,19 +84,22 @@ bool isComplexMode(const SparseCholesky& factor) {
 }
 
 TEST(SparseCholeskyTest, ComplexStructuredSolvesTheRealFormOfAHermitianMatrix) {
-  for (Index n : {1, 2, 7, 60, 400}) {
-    const SparseMatrix lower = realFormLower(hermitianMatrix(n, 11 + static_cast<unsigned>(n)));
-    const Vector rhs = randomVector(2 * n, 5);
-    auto complex = makeComplexStructuredCholesky();
-    complex->analyzePattern(lower);
-    ASSERT_TRUE(complex->factorize(lower)) << n;
-    EXPECT_TRUE(isComplexMode(*complex)) << n;
-    const Vector x = complex->solve(rhs);
-    EXPECT_LT((multiplyLower(lower, x) - rhs).lpNorm<Eigen::Infinity>(), 1e-12) << n;
-    auto real = makeEigenCholesky();
-    real->analyzePattern(lower);
-    ASSERT_TRUE(real->factorize(lower));
-    EXPECT_LT((x - real->solve(rhs)).lpNorm<Eigen::Infinity>(), 1e-12) << n;
+  // CHOLMOD's complex supernodal factorisation, and Eigen's complex LDL^T (builds without it).
+  for (bool cholmod : {true, false}) {
+    for (Index n : {1, 2, 7, 60, 400}) {
+      const SparseMatrix lower = realFormLower(hermitianMatrix(n, 11 + static_cast<unsigned>(n)));
+      const Vector rhs = randomVector(2 * n, 5);
+      auto complex = makeComplexStructuredCholesky(cholmod);
+      complex->analyzePattern(lower);
+      ASSERT_TRUE(complex->factorize(lower)) << n;
+      EXPECT_TRUE(isComplexMode(*complex)) << n;
+      const Vector x = complex->solve(rhs);
+      EXPECT_LT((multiplyLower(lower, x) - rhs).lpNorm<Eigen::Infinity>(), 1e-12) << n;
+      auto real = makeEigenCholesky();
+      real->analyzePattern(lower);
+      ASSERT_TRUE(real->factorize(lower));
+      EXPECT_LT((x - real->solve(rhs)).lpNorm<Eigen::Infinity>(), 1e-12) << n;
+    }
   }
 }
 
@@ -139,9 +142,11 @@ TEST(SparseCholeskyTest, AnIndefiniteComplexMatrixIsReported) {
   ComplexSparse a = hermitianMatrix(30, 6);
   a.coeffRef(12, 12) = Complex(-50.0, 0.0);
   const SparseMatrix lower = realFormLower(a);
-  auto factor = makeComplexStructuredCholesky();
-  factor->analyzePattern(lower);
-  EXPECT_FALSE(factor->factorize(lower));
+  for (bool cholmod : {true, false}) {
+    auto factor = makeComplexStructuredCholesky(cholmod);
+    factor->analyzePattern(lower);
+    EXPECT_FALSE(factor->factorize(lower)) << cholmod;
+  }
 }
 
 // A back end that factorises fine and then solves to NaN the first `badSolves` times.

@@ -99,8 +99,9 @@ std::unique_ptr<SparseCholesky> makeCholmodCholesky();
 /// Factorises the half-size complex Hermitian matrix A when the normal matrix is its real form
 /// (2 x 2 blocks [Re a, -Im a; Im a, Re a] on consecutive pairs of unknowns, as residuals
 /// holomorphic in complex unknowns give: the planar AMAP stage), with half the flops; any other
-/// matrix the real way. CHOLMOD when the build has it, else Eigen, in both cases.
-std::unique_ptr<SparseCholesky> makeComplexStructuredCholesky();
+/// matrix the real way. CHOLMOD when the build has it and `cholmod` is true, else Eigen's
+/// simplicial LDL^T (what a build without CHOLMOD runs), in both cases.
+std::unique_ptr<SparseCholesky> makeComplexStructuredCholesky(bool cholmod = true);
 /// The fastest available back end on this build: the complex-structured one.
 std::unique_ptr<SparseCholesky> makeDefaultCholesky();
 
