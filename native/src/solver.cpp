@@ -584,7 +584,6 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
   // hard (the linear model was poor) and shrinks back when full steps work again.
   double damping = resuming ? impl_->resumeDamping : 0.0;
   double previousStep = std::numeric_limits<double>::infinity();
-  int nonFiniteSteps = 0;
   for (int iteration = 1; iteration <= options_.maxIterations; ++iteration) {
     if (impl_->numFree == 0) {
       report.converged = constraintLInf <= tolerance;
@@ -595,15 +594,24 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       break;
     }
     const bool chord = options_.chordSteps && impl_->factorizationValid;
+    Vector step;
     if (chord) {
       impl_->assemble(x, alpha, gradient, false);
+      step = impl_->solveStep(gradient);
     } else {
       impl_->assemble(x, alpha, gradient);
-      // Round-off can make a barely definite normal matrix fail; more damping makes it definite.
-      bool factorized = impl_->factorize(beta2 + damping);
+      // Round-off can make a barely definite normal matrix fail, or factorise yet solve to inf
+      // or NaN (never a step, nor a failed line search to take for a stationary point); more
+      // damping makes it definite.
+      auto factorizeAndSolve = [&] {
+        if (!impl_->factorize(beta2 + damping)) return false;
+        step = impl_->solveStep(gradient);
+        return step.allFinite();
+      };
+      bool factorized = factorizeAndSolve();
       for (int retry = 0; !factorized && retry < kFactorizationRetries; ++retry) {
         damping += std::max(damping * 9.0, options_.dampingStart * 1e4);
-        factorized = impl_->factorize(beta2 + damping);
+        factorized = factorizeAndSolve();
       }
       impl_->factorizationValid = factorized;
       if (!factorized) {
@@ -611,20 +619,9 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
         break;
       }
     }
-    const Vector step = impl_->solveStep(gradient);
     if (!step.allFinite()) {
-      // A factorisation that claimed success yet solves to inf or NaN: redo the iteration with a
-      // fresh, more damped one; never take a failed line search on it for a stationary point.
+      // The kept factorisation solves to inf or NaN: redo the iteration with a fresh one.
       impl_->factorizationValid = false;
-      if (chord) {
-        --iteration;
-        continue;
-      }
-      if (++nonFiniteSteps > kFactorizationRetries) {
-        report.factorizationFailed = true;
-        break;
-      }
-      damping += std::max(damping * 9.0, options_.dampingStart * 1e4);
       --iteration;
       continue;
     }
