@@ -38,6 +38,16 @@ SolveReport chained(const SolveReport& earlier, const SolveReport& later) {
   return report;
 }
 
+void StageProgress::solveExact(ConstrainedGaussNewton& solver, Vector xe, int iterations, int done,
+                               bool resume, const ProgressCallback& progress, StagedSolve& result) {
+  solver.options().maxIterations = iterations;
+  result.second = solver.solve(xe, offsetProgress(progress, done), resume);
+  result.converged = result.second.converged;
+  result.cancelled = result.second.cancelled;
+  exactStopped_ = !result.second.converged;
+  exactIterate_ = std::move(xe);
+}
+
 std::vector<VertexPair> activePairs(const PolygonMesh& mesh, const VertexRoles& roles) {
   std::vector<VertexPair> pairs;
   pairs.reserve(mesh.extendedEdges().size());

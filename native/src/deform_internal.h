@@ -39,6 +39,39 @@ struct StagedSolve {
   bool cancelled = false;
 };
 
+/// Where a session's two stages stand for its current targets, so that a call with the same
+/// targets (a Deformer budget ran out) goes on with the stage the last call stopped in.
+class StageProgress {
+ public:
+  /// With each call's targets: other targets start both stages afresh.
+  void setTargets(bool same) {
+    continuing_ = same;
+    if (!same) firstConverged_ = exactStopped_ = false;
+  }
+  /// The last call had these targets: a first-stage solve resumes its energy weight.
+  bool continuing() const { return continuing_; }
+  /// The first stage converged and the exact one stopped short: this call resumes the latter.
+  bool resumesExact(bool exactStage) const {
+    return exactStage && continuing_ && firstConverged_ && exactStopped_;
+  }
+  void firstStageEnded(bool converged) {
+    firstConverged_ = converged;
+    exactStopped_ = false;
+  }
+  /// Runs the exact stage in `result.second` from xe for `iterations` (numbered after `done`),
+  /// resuming the solver's last run when `resume`; keeps the iterate for a later resume.
+  void solveExact(ConstrainedGaussNewton& solver, Vector xe, int iterations, int done, bool resume,
+                  const ProgressCallback& progress, StagedSolve& result);
+  /// The exact stage's last iterate.
+  const Vector& exactIterate() const { return exactIterate_; }
+
+ private:
+  bool continuing_ = false;
+  bool firstConverged_ = false;
+  bool exactStopped_ = false;
+  Vector exactIterate_;
+};
+
 /// A solve kept between calls: problems and solvers built once (patterns analysed once), the
 /// last AMAP iterate kept as the start of the next call. Positions are normalised; planar
 /// sessions read and write (Re z, Im z, 0).

@@ -340,7 +340,7 @@ class PlanarSession final : public SolveSession {
   void setTargets(const std::vector<Vector3>& targets) override {
     std::vector<Complex> moved = toComplex(targets);
     // Other targets start both stages afresh; the same ones continue where the last call stopped.
-    continuing_ = moved == targets_;
+    stages_.setTargets(moved == targets_);
     targets_ = std::move(moved);
     for (Index v = 0; v < mesh_.numVertices(); ++v) {
       if (!roles_.fixedPosition(v)) continue;
@@ -353,18 +353,16 @@ class PlanarSession final : public SolveSession {
                     const ProgressCallback& progress) override {
     StagedSolve result;
     const bool exactStage = mode_ != DeformMode::Amap && exact;
-    if (!continuing_) amapConverged_ = exactStarted_ = false;
     // A budget that ended in the exact stage: go on with it, the AMAP stage is done.
-    const bool resumeExact = exactStage && continuing_ && amapConverged_ && exactStarted_;
+    const bool resumeExact = stages_.resumesExact(exactStage);
     if (!resumeExact) {
       amapSolver_.options().maxIterations = iterations;
       // Without constraints (triangle meshes) chord steps reach the AMAP minimiser (to the step
       // tolerance) at about half the cost; the cross-ratio constraints of larger faces and a
       // falling alpha suit them only for the small moves of a drag.
       amapSolver_.options().chordSteps = chord || mesh_.isTriangleMesh();
-      result.first = amapSolver_.solve(x_, progress, continuing_);
-      amapConverged_ = result.first.converged;
-      exactStarted_ = false;
+      result.first = amapSolver_.solve(x_, progress, stages_.continuing());
+      stages_.firstStageEnded(result.first.converged);
       result.converged = result.first.converged;
       result.cancelled = result.first.cancelled;
       positions_ = x_;
@@ -378,7 +376,8 @@ class PlanarSession final : public SolveSession {
       exact_ = std::make_unique<ConstrainedGaussNewton>(
           exactProblem_, solverOptions(options, options.maxIterations));
     }
-    if (resumeExact) return solveExact(exactIterate_, iterations, 0, true, progress, result);
+    if (resumeExact)
+      return solveExact(stages_.exactIterate(), iterations, 0, true, progress, result);
     Vector xe(exactProblem_.layout.numVariables());
     xe.head(x_.size()) = x_;
     for (size_t p = 0; p < pairs_.size(); ++p) {
@@ -396,24 +395,19 @@ class PlanarSession final : public SolveSession {
                       progress, result);
   }
 
-  // The exact stage from xe for `iterations`, numbered after `done`; keeps its iterate for a
-  // call that resumes it.
-  StagedSolve solveExact(Vector xe, int iterations, int done, bool resume,
+  // The exact stage from xe for `iterations`, numbered after `done` (see StageProgress).
+  StagedSolve solveExact(const Vector& xe, int iterations, int done, bool resume,
                          const ProgressCallback& progress, StagedSolve result) {
-    exact_->options().maxIterations = iterations;
-    result.second = exact_->solve(xe, offsetProgress(progress, done), resume);
-    result.converged = result.second.converged;
-    result.cancelled = result.second.cancelled;
+    stages_.solveExact(*exact_, xe, iterations, done, resume, progress, result);
+    const Vector& solved = stages_.exactIterate();
     if (mode_ == DeformMode::IntersectionAngle) {
       // A real but negative deviation turns an intersection angle into its supplement while
       // Im(e) = 0 still holds: such a solution keeps the constraints, not the angles.
       for (size_t p = 0; p < pairs_.size(); ++p) {
-        if (!(xe[2 * nodes_.e(static_cast<Index>(p))] > 0.0)) result.converged = false;
+        if (!(solved[2 * nodes_.e(static_cast<Index>(p))] > 0.0)) result.converged = false;
       }
     }
-    positions_ = xe.head(x_.size());
-    exactStarted_ = !result.second.converged;
-    exactIterate_ = std::move(xe);
+    positions_ = solved.head(x_.size());
     return result;
   }
 
@@ -445,12 +439,9 @@ class PlanarSession final : public SolveSession {
   ConstrainedGaussNewton amapSolver_;
   LeastSquaresProblem exactProblem_;
   std::unique_ptr<ConstrainedGaussNewton> exact_;
-  Vector x_;                    // the AMAP iterate the next call starts from
-  Vector positions_;            // the last result (AMAP or exact stage)
-  bool continuing_ = false;     // this call's targets are the last call's
-  bool amapConverged_ = false;  // for the current targets
-  bool exactStarted_ = false;   // the exact stage stopped short for the current targets...
-  Vector exactIterate_;         // ...here
+  Vector x_;          // the AMAP iterate the next call starts from
+  Vector positions_;  // the last result (AMAP or exact stage)
+  StageProgress stages_;
 };
 
 }  // namespace

@@ -531,7 +531,7 @@ class SpaceSession final : public SolveSession {
 
   void setTargets(const std::vector<Vector3>& targets) override {
     // Other targets start the stages afresh; the same ones continue where the last call stopped.
-    continuing_ = targets == targets_;
+    stages_.setTargets(targets == targets_);
     targets_ = targets;
     for (Index v = 0; v < mesh_.numVertices(); ++v) {
       if (roles_.fixedPosition(v)) x_.segment<3>(nodes_.wOffset(v)) = targets_[v];
@@ -543,9 +543,8 @@ class SpaceSession final : public SolveSession {
     StagedSolve result;
     const bool exactStage =
         system_ == SpaceSystem::EdgeDeviation && mode_ == DeformMode::MetricConformal && exact;
-    if (!continuing_) firstConverged_ = exactStarted_ = false;
     // A budget that ended in the exact stage: go on with it, the first stage is done.
-    const bool resumeExact = exactStage && continuing_ && firstConverged_ && exactStarted_;
+    const bool resumeExact = stages_.resumesExact(exactStage);
     if (!resumeExact) {
       SolveReport relaxed;
       if (relaxedStart_) {
@@ -553,36 +552,31 @@ class SpaceSession final : public SolveSession {
         // over the extended edges (the faces nearly Moebius already, a similarity exactly), not
         // from the rest shape with the pins moved, where they fail by the size of the pin moves.
         relaxed = solveRelaxed(options, iterations, progress);
-        if (!relaxed.converged) {
-          // Cancelled or out of budget: the next call goes on with it, so a budgeted first solve
-          // ends where an unbudgeted one does.
-          alignConjugators(quadruples_, nodes_, x_);
-          result.first = relaxed;
-          result.first.maxConstraintError = firstSolver_.evaluate(x_).constraintLInf;
-          result.cancelled = relaxed.cancelled;
-          positions_ = x_;
-          return result;
-        }
-        relaxedStart_ = false;
+        if (relaxed.converged) relaxedStart_ = false;
       }
-      firstSolver_.options().maxIterations = iterations - relaxed.iterations;
       alignConjugators(quadruples_, nodes_, x_);
+      const int remaining = iterations - relaxed.iterations;
+      if (relaxedStart_ || remaining <= 0) {
+        // The relaxed start was cancelled or took the budget: its figures, the polygon
+        // constraints still to meet; the next call goes on with it, so a budgeted first solve
+        // ends where an unbudgeted one does.
+        result.first = relaxed;
+        result.first.converged = false;
+        result.first.maxConstraintError = firstSolver_.evaluate(x_).constraintLInf;
+        result.cancelled = relaxed.cancelled;
+        stages_.firstStageEnded(false);
+        positions_ = x_;
+        return result;
+      }
+      firstSolver_.options().maxIterations = remaining;
       // Without constraints (ED on triangle meshes) chord steps reach the AMAP minimiser (to the
       // step tolerance) at about half the cost; constraints (CV's compatibility, ED's polygon
       // cross-ratios) and a falling alpha suit them only for the small moves of a drag.
       firstSolver_.options().chordSteps = chord || first_.constraints.empty();
-      if (firstSolver_.options().maxIterations > 0) {
-        result.first =
-            firstSolver_.solve(x_, offsetProgress(progress, relaxed.iterations), continuing_);
-        if (relaxed.iterations > 0) result.first = chained(relaxed, result.first);
-      } else {
-        // The budget went to the relaxed start: its figures, and the constraints still to meet.
-        result.first = relaxed;
-        result.first.converged = false;
-        result.first.maxConstraintError = firstSolver_.evaluate(x_).constraintLInf;
-      }
-      firstConverged_ = result.first.converged;
-      exactStarted_ = false;
+      result.first = firstSolver_.solve(x_, offsetProgress(progress, relaxed.iterations),
+                                        stages_.continuing());
+      if (relaxed.iterations > 0) result.first = chained(relaxed, result.first);
+      stages_.firstStageEnded(result.first.converged);
       result.converged = result.first.converged;
       result.cancelled = result.first.cancelled;
       positions_ = x_;
@@ -597,7 +591,11 @@ class SpaceSession final : public SolveSession {
       exact_ = std::make_unique<ConstrainedGaussNewton>(
           exactProblem_, solverOptions(options, options.maxIterations));
     }
-    if (resumeExact) return solveExact(exactIterate_, iterations, 0, true, progress, result);
+    if (resumeExact) {
+      stages_.solveExact(*exact_, stages_.exactIterate(), iterations, 0, true, progress, result);
+      positions_ = stages_.exactIterate().head(x_.size());
+      return result;
+    }
     Vector xe(exactProblem_.layout.numVariables());
     xe.head(x_.size()) = x_;
     for (size_t p = 0; p < exactPairs_.size(); ++p) {
@@ -613,21 +611,9 @@ class SpaceSession final : public SolveSession {
     }
     result.converged = false;
     if (iterations - result.first.iterations <= 0) return result;
-    return solveExact(xe, iterations - result.first.iterations, result.first.iterations, false,
-                      progress, result);
-  }
-
-  // The exact stage from xe for `iterations`, numbered after `done`; keeps its iterate for a
-  // call that resumes it.
-  StagedSolve solveExact(Vector xe, int iterations, int done, bool resume,
-                         const ProgressCallback& progress, StagedSolve result) {
-    exact_->options().maxIterations = iterations;
-    result.second = exact_->solve(xe, offsetProgress(progress, done), resume);
-    result.converged = result.second.converged;
-    result.cancelled = result.second.cancelled;
-    positions_ = xe.head(x_.size());
-    exactStarted_ = !result.second.converged;
-    exactIterate_ = std::move(xe);
+    stages_.solveExact(*exact_, std::move(xe), iterations - result.first.iterations,
+                       result.first.iterations, false, progress, result);
+    positions_ = stages_.exactIterate().head(x_.size());
     return result;
   }
 
@@ -671,10 +657,7 @@ class SpaceSession final : public SolveSession {
   std::unique_ptr<ConstrainedGaussNewton> exact_;
   Vector x_;
   Vector positions_;
-  bool continuing_ = false;      // this call's targets are the last call's
-  bool firstConverged_ = false;  // for the current targets
-  bool exactStarted_ = false;    // the exact stage stopped short for the current targets...
-  Vector exactIterate_;          // ...here
+  StageProgress stages_;
 };
 
 }  // namespace
