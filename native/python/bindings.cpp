@@ -226,7 +226,6 @@ class ProgressBridge {
         if (answer.is_none()) return true;
         const int keepGoing = PyObject_IsTrue(answer.ptr());
         if (keepGoing < 0) throw py::error_already_set();
-        cancelled_ = cancelled_ || keepGoing == 0;
         return keepGoing != 0;
       } catch (...) {
         error_ = std::current_exception();
@@ -238,13 +237,10 @@ class ProgressBridge {
   void rethrow() const {
     if (error_) std::rethrow_exception(error_);
   }
-  /// The callback answered with a false value (not None).
-  bool cancelled() const { return cancelled_; }
 
  private:
   const py::object& progress_;
   std::exception_ptr error_;
-  bool cancelled_ = false;
 };
 
 void checkProgress(const py::object& progress) {
