@@ -4,11 +4,15 @@ One handle moves in `--steps` small moves (one budgeted solve each with chord st
 Blender operator does per mouse move), then the release solve runs to convergence; prints the
 latency per update (median, p90, max, measured around the Python call), the release time, a
 cold moebius.deform with the same targets and the distance between the two (relative to the
-mesh size). Meshes: a 10k-face disc and a 10k-face sphere (moebius.generate), spot and beast
-from ../shared/meshes (skipped with a message when absent).
+mesh size). With --slices S the release runs as the Blender operator's confirm does, in
+time-budgeted solves of S seconds that each resume the last (the viewport stays responsive in
+between): `slices` counts them and `max_slice_ms` is the longest. Meshes: a 10k-face disc
+and a 10k-face sphere (moebius.generate), spot and beast from ../shared/meshes (skipped with a
+message when absent).
 
     python3 bench/drag.py [--build build] [--shared ../shared] [--only disc,sphere,spot,beast]
                           [--steps 60] [--iterations 1] [--mode amap|mc] [--no-chord]
+                          [--slices 0.1]
 
 The package comes from --build (default $MOEBIUS_BUILD_DIR, else <repo>/build)/python.
 """
@@ -74,6 +78,7 @@ def main() -> int:
     parser.add_argument("--iterations", type=int, default=1, help="per update")
     parser.add_argument("--mode", choices=("amap", "mc"), default="amap")
     parser.add_argument("--no-chord", action="store_true")
+    parser.add_argument("--slices", type=float, default=None, help="release in slices of S s")
     args = parser.parse_args()
     only = [name for name in args.only.split(",") if name]
     unknown = sorted(set(only) - set(SCENES))
@@ -81,6 +86,8 @@ def main() -> int:
         parser.error(f"unknown scene {unknown[0]!r}: choose from {', '.join(SCENES)}")
     if args.steps < 1 or args.iterations < 1:
         parser.error("--steps and --iterations must be at least 1")
+    if args.slices is not None and not args.slices > 0:
+        parser.error("--slices must be positive")
 
     package = Path(args.build).resolve() / "python"
     sys.path.insert(0, str(package))
@@ -102,6 +109,7 @@ def main() -> int:
     header = (
         f"{'mesh':<11} {'faces':>7} {'setup_s':>8} {'median_ms':>9} {'p90_ms':>8} "
         f"{'max_ms':>8} {'native_ms':>9} {'release_s':>9} {'cold_s':>8} {'release-cold':>12}"
+        + (f" {'slices':>6} {'max_slice_ms':>12}" if args.slices else "")
     )
     print(header, flush=True)
     for name, vertices, faces, pins, move in _scenes(moebius, Path(args.shared), only):
@@ -118,7 +126,17 @@ def main() -> int:
             latencies.append(1e3 * (time.perf_counter() - start))
             native.append(1e3 * preview.seconds)
         start = time.perf_counter()
-        released = deformer.solve(targets)
+        slices = []
+        if args.slices:
+            released = None
+            while released is None or (not released.converged and released.budget_exhausted):
+                begin = time.perf_counter()
+                released = deformer.solve(
+                    targets if released is None else None, max_seconds=args.slices
+                )
+                slices.append(1e3 * (time.perf_counter() - begin))
+        else:
+            released = deformer.solve(targets)
         release = time.perf_counter() - start
         start = time.perf_counter()
         cold = moebius.deform(vertices, faces, pins, targets, mode=args.mode, check=False)
@@ -130,7 +148,9 @@ def main() -> int:
             f"{name:<11} {len(faces):>7} {setup:>8.3f} {np.median(latencies):>9.1f} "
             f"{np.percentile(latencies, 90):>8.1f} {max(latencies):>8.1f} "
             f"{np.median(native):>9.1f} {release:>9.3f} {cold_seconds:>8.3f} "
-            f"{distance:>12.2e}{note}",
+            f"{distance:>12.2e}"
+            + (f" {len(slices):>6} {max(slices):>12.1f}" if slices else "")
+            + note,
             flush=True,
         )
     return 0

@@ -539,6 +539,10 @@ DRAG_PREVIEW_ITERATIONS = 2
 DRAG_WARM_SECONDS = 1.0
 """Time budget of the solve for the target as it is when a drag starts."""
 
+DRAG_CONFIRM_SECONDS = 0.1
+"""Time slice of the confirming solve per timer event, so that Blender stays responsive and
+Esc can cancel a long exact solve (the slice ends with the iteration that passes it)."""
+
 
 def drag_handles(
     pins: Any, selected: Any, active_group: Any = None, prefer_selection: bool = True
@@ -596,6 +600,10 @@ def world_to_local(matrix: Any, point: Any, direction: Any) -> tuple[np.ndarray,
     return local[:3] / local[3], inverse[:3, :3] @ np.asarray(direction, dtype=np.float64)
 
 
+def _iterations(count: int) -> str:
+    return f"{count} iteration" + ("" if count == 1 else "s")
+
+
 def _referenced(num_vertices: int, faces: Any) -> np.ndarray:
     if isinstance(faces, moebius.Polygons):
         indices = np.asarray(faces.indices, dtype=np.int64)
@@ -632,8 +640,9 @@ class DragSession:
     pins stay where they were. Every mouse move is one budgeted solve (`update`: chord steps,
     AMAP preview, `preview_iters` iterations) that warm-starts from the last; `refine` keeps
     going while the mouse rests; `confirm` solves fully (with the exact stage of MC and IAP)
-    and equals a cold solve with the same targets. Planar solves keep the handles in the
-    mesh plane (`view_offset`).
+    and equals a cold solve with the same targets, and `confirm_slice` does the same solve
+    in time slices (each resumes where the last stopped, so the result is the same). Planar
+    solves keep the handles in the mesh plane (`view_offset`).
 
     Args:
         rest: (n, 3) the rest shape (the Basis, or the stored rest).
@@ -683,7 +692,10 @@ class DragSession:
             )
         self.moving = moving
         self.mode = mode
+        self.max_iters = int(max_iters)
         self.preview_iters = int(preview_iters)
+        self.confirm_iterations: int | None = None
+        """Iterations of the confirming solve so far; None before `confirm_slice`."""
         self.first_targets = self.start[self.pins].copy()
         self.offset = np.zeros(3)
         options = {}
@@ -784,11 +796,13 @@ class DragSession:
         targets = self.targets_for(offset)
         result = self.deformer.solve(targets, max_iters=self.preview_iters, exact=False, chord=True)
         self.offset = offset
+        self.confirm_iterations = None  # new targets: a confirm in progress is abandoned
         return self._step(result)
 
     def refine(self) -> DragStep | None:
-        """Another budgeted preview solve with the same targets; None when settled."""
-        if self.last.converged:
+        """Another budgeted preview solve with the same targets; None when settled (or while
+        confirming: the confirm's slices refine)."""
+        if self.last.converged or self.confirm_iterations is not None:
             return None
         result = self.deformer.solve(max_iters=self.preview_iters, exact=False, chord=True)
         return self._step(result)
@@ -806,9 +820,55 @@ class DragSession:
         self.total_iterations += result.iterations
         return result
 
+    def confirm_slice(
+        self, max_seconds: float | None = DRAG_CONFIRM_SECONDS, max_iters: int | None = None
+    ) -> moebius.DeformResult | None:
+        """One slice of the full solve for the current targets, as `confirm` does it.
+
+        The first call starts the confirm; each call runs until the iteration that passes
+        `max_seconds` (or for `max_iters` iterations) and continues where the last stopped, so
+        the slices end where one `confirm` ends, within the session's `max_iters` over all of
+        them. `last` shows the iterate between slices; an `update` abandons the confirm.
+
+        Returns:
+            The result once the solve converged; None while it goes on.
+
+        Raises:
+            moebius.ConvergenceError: it did not converge within the session's max_iters
+                (counted over all slices), or stopped short of its budget.
+        """
+        starting = self.confirm_iterations is None
+        done = 0 if starting else self.confirm_iterations
+        remaining = self.max_iters - done
+        budget = remaining if max_iters is None else min(int(max_iters), remaining)
+        targets = self.targets_for(self.offset) if starting else None
+        try:
+            result = self.deformer.solve(
+                targets, max_iters=budget, max_seconds=max_seconds, exact=True, check=True
+            )
+        except moebius.ConvergenceError as exc:
+            result = exc.result
+            self.confirm_iterations = done + result.iterations
+            if result.budget_exhausted and self.confirm_iterations < self.max_iters:
+                self._step(result)
+                return None
+            # The library counts this slice's iterations; the confirm has made more.
+            message = str(exc).replace(
+                _iterations(result.iterations), _iterations(self.confirm_iterations), 1
+            )
+            raise type(exc)(message, result) from None
+        self.confirm_iterations = done + result.iterations
+        self._step(result)
+        return result
+
     def header(self, step: DragStep | None = None) -> str:
-        """The area header while dragging: mode, iteration and error."""
+        """The area header while dragging (mode, iteration and error) or confirming."""
         step = self.last if step is None else step
+        if self.confirm_iterations is not None:
+            return (
+                f"Drag Pins: confirming {self.mode}, {self.dimension} | "
+                f"iteration {step.total_iterations} | error {step.error:.2e} | Esc cancels"
+            )
         preview = " (AMAP preview)" if self.exact else ""
         state = "settled" if step.converged else "solving"
         return (

@@ -426,16 +426,19 @@ class DragPinsModal:
     faces and pins; every mouse move is one budgeted preview solve written into the target
     (the target shape key, or the mesh with a stored rest: never the rest shape); a timer keeps
     refining while the mouse rests. Left click or Enter confirms with the full solve, exact
-    for MC and IAP, as one undo step; right click or Esc writes back the target's coordinates
-    saved at invoke and cancels. Any error is reported and cancels the same way. Tests drive
-    `modal` with stand-in events through a subclass that replaces `viewport_ray` and
-    `add_handler`.
+    for MC and IAP, as one undo step: the solve runs in time slices on the timer events, so
+    Blender stays responsive, the header shows its iteration and error, and Esc still
+    cancels. Right click or Esc writes back the target's coordinates saved at invoke and
+    cancels. Any error is reported and cancels the same way. Tests drive `modal` with
+    stand-in events through a subclass that replaces `viewport_ray` and `add_handler`.
     """
 
     CONFIRM = frozenset({"LEFTMOUSE", "RET", "NUMPAD_ENTER"})
     CANCEL = frozenset({"RIGHTMOUSE", "ESC"})
     MOVES = frozenset({"MOUSEMOVE", "INBETWEEN_MOUSEMOVE"})
     REFINE_SECONDS = 0.05
+    # None: each confirming slice runs for core.DRAG_CONFIRM_SECONDS; tests set a count.
+    confirm_slice_iterations = None
 
     @classmethod
     def poll(cls, context):
@@ -555,6 +558,8 @@ class DragPinsModal:
 
     def modal(self, context, event):
         try:
+            if self._session.confirm_iterations is not None:
+                return self._confirming(context, event)
             if event.type in self.MOVES:
                 self._write(context, self._session.update(self._offset(event)))
             elif event.type == "TIMER":
@@ -595,10 +600,26 @@ class DragPinsModal:
         if context.workspace is not None:
             context.workspace.status_text_set(core.DRAG_STATUS)
 
+    def _confirming(self, context, event):
+        """While the confirm solves: timer events run its slices; Esc cancels; the mouse
+        no longer moves the pins."""
+        if event.type in self.CANCEL and event.value == "PRESS":
+            self._finish(context, restore=True)
+            self.report({"INFO"}, "Drag Pins cancelled while confirming: the shape is as it was")
+            return {"CANCELLED"}
+        if event.type == "TIMER":
+            return self._confirm(context)
+        return {"RUNNING_MODAL"}
+
     def _confirm(self, context):
         session = self._session
-        with blender_data.progress(context.window_manager, self._obj.moebius.max_iters) as callback:
-            result = session.confirm(progress=callback)
+        result = session.confirm_slice(
+            core.DRAG_CONFIRM_SECONDS if self.confirm_slice_iterations is None else None,
+            self.confirm_slice_iterations,
+        )
+        if result is None:
+            self._write(context, session.last)
+            return {"RUNNING_MODAL"}
         self._shapes.write(result.vertices)
         self._finish(context, restore=False)
         self.report(

@@ -45,6 +45,7 @@ void StageProgress::solveExact(ConstrainedGaussNewton& solver, Vector xe, int it
   result.converged = result.second.converged;
   result.cancelled = result.second.cancelled;
   exactStopped_ = !result.second.converged;
+  exactRan_ = true;
   exactIterate_ = std::move(xe);
 }
 

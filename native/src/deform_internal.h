@@ -46,7 +46,7 @@ class StageProgress {
   /// With each call's targets: other targets start both stages afresh.
   void setTargets(bool same) {
     continuing_ = same;
-    if (!same) firstConverged_ = exactStopped_ = false;
+    if (!same) firstConverged_ = exactStopped_ = exactRan_ = false;
   }
   /// The last call had these targets: a first-stage solve resumes its energy weight.
   bool continuing() const { return continuing_; }
@@ -54,9 +54,14 @@ class StageProgress {
   bool resumesExact(bool exactStage) const {
     return exactStage && continuing_ && firstConverged_ && exactStopped_;
   }
+  /// The first stage converged on the last iteration of a budget (or in a preview) and the
+  /// exact one has not run since: this call starts the latter from its result.
+  bool startsExact(bool exactStage) const {
+    return exactStage && continuing_ && firstConverged_ && !exactRan_;
+  }
   void firstStageEnded(bool converged) {
     firstConverged_ = converged;
-    exactStopped_ = false;
+    exactStopped_ = exactRan_ = false;
   }
   /// Runs the exact stage in `result.second` from xe for `iterations` (numbered after `done`),
   /// resuming the solver's last run when `resume`; keeps the iterate for a later resume.
@@ -69,6 +74,7 @@ class StageProgress {
   bool continuing_ = false;
   bool firstConverged_ = false;
   bool exactStopped_ = false;
+  bool exactRan_ = false;
   Vector exactIterate_;
 };
 

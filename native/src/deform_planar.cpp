@@ -353,9 +353,10 @@ class PlanarSession final : public SolveSession {
                     const ProgressCallback& progress) override {
     StagedSolve result;
     const bool exactStage = mode_ != DeformMode::Amap && exact;
-    // A budget that ended in the exact stage: go on with it, the AMAP stage is done.
+    // A budget that ended in the exact stage: go on with it, the AMAP stage is done; one that
+    // ended as the AMAP stage converged: start the exact stage.
     const bool resumeExact = stages_.resumesExact(exactStage);
-    if (!resumeExact) {
+    if (!resumeExact && !stages_.startsExact(exactStage)) {
       amapSolver_.options().maxIterations = iterations;
       // Without constraints (triangle meshes) chord steps reach the AMAP minimiser (to the step
       // tolerance) at about half the cost; the cross-ratio constraints of larger faces and a

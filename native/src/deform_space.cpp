@@ -543,9 +543,10 @@ class SpaceSession final : public SolveSession {
     StagedSolve result;
     const bool exactStage =
         system_ == SpaceSystem::EdgeDeviation && mode_ == DeformMode::MetricConformal && exact;
-    // A budget that ended in the exact stage: go on with it, the first stage is done.
+    // A budget that ended in the exact stage: go on with it, the first stage is done; one that
+    // ended as the first stage converged: start the exact stage.
     const bool resumeExact = stages_.resumesExact(exactStage);
-    if (!resumeExact) {
+    if (!resumeExact && !stages_.startsExact(exactStage)) {
       SolveReport relaxed;
       if (relaxedStart_) {
         // ED polygons, first solve: the cross-ratio constraints start from the unconstrained AMAP

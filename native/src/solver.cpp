@@ -80,6 +80,8 @@ struct ConstrainedGaussNewton::Impl {
   // Where the last solve stopped short of convergence, for a solve that resumes it.
   bool resumable = false;
   double resumeAlpha = 0.0, resumeDamping = 0.0;
+  // The last accepted step, against which a resumed run judges its first chord step.
+  double resumeStep = std::numeric_limits<double>::infinity();
 
   Impl(const LeastSquaresProblem& p, std::unique_ptr<SparseCholesky> c)
       : problem(p), cholesky(std::move(c)) {}
@@ -583,7 +585,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
   // Extra damping, Levenberg-Marquardt style: grows when the line search had to cut the step
   // hard (the linear model was poor) and shrinks back when full steps work again.
   double damping = resuming ? impl_->resumeDamping : 0.0;
-  double previousStep = std::numeric_limits<double>::infinity();
+  double previousStep = resuming ? impl_->resumeStep : std::numeric_limits<double>::infinity();
   for (int iteration = 1; iteration <= options_.maxIterations; ++iteration) {
     if (impl_->numFree == 0) {
       report.converged = constraintLInf <= tolerance;
@@ -734,6 +736,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
   impl_->resumable = !report.converged && !report.factorizationFailed;
   impl_->resumeAlpha = alpha;
   impl_->resumeDamping = damping;
+  impl_->resumeStep = previousStep;
   report.energy = energy;
   report.maxConstraintError = constraintLInf;
   report.solveSeconds = secondsSince(start);

@@ -1016,6 +1016,41 @@ def test_drag_pins_confirm_writes_one_solved_shape():
             assert harness.library().measure(basis, expected, faces)["mc_max"] < 1e-7
 
 
+def test_drag_pins_confirms_in_slices_on_the_timer_and_esc_still_cancels():
+    area = _Area()
+    view = type("Context", (), {"area": area, "workspace": _Workspace()})()
+    for finish in ("ESC", "TIMER"):
+        obj = _gingerbread()
+        obj.moebius.mode = "MC"
+        obj.moebius.active_pin_group = GINGERBREAD_PINS.index("RightHand")
+        handles = _group_pins(obj, "RightHand")
+        expected = _expected_drag(obj, "Wave", handles, [0.12, 0.05, 0.0])
+        before = harness.snapshot(obj)
+        operator = drag_probe(confirm_slice_iterations=1)
+        assert _drag(operator, [(2, 1), (12, 5)], Event("RET", "PRESS")) == {"RUNNING_MODAL"}
+        session = operator._session
+        assert session.confirm_iterations == 1
+        # While confirming the mouse no longer moves the pins, and the header says so.
+        shown = harness.key_co(obj, "Wave")
+        assert operator.modal(view, Event("MOUSEMOVE", x=40, y=40)) == {"RUNNING_MODAL"}
+        assert np.array_equal(harness.key_co(obj, "Wave"), shown)
+        assert operator.modal(view, Event("TIMER")) == {"RUNNING_MODAL"}
+        assert area.header.startswith("Drag Pins: confirming MC, 2d | iteration ")
+        assert "Esc cancels" in area.header and session.confirm_iterations == 2
+        if finish == "ESC":
+            assert operator.modal(view, Event("ESC", "PRESS")) == {"CANCELLED"}
+            assert area.header is None
+            harness.assert_unchanged(before, harness.snapshot(obj))
+            continue
+        slices = 3  # Enter, the timer event above and the one that finishes
+        while (state := operator.modal(view, Event("TIMER"))) == {"RUNNING_MODAL"}:
+            slices += 1
+            assert slices < obj.moebius.max_iters
+        assert state == {"FINISHED"} and slices == session.confirm_iterations > 3
+        assert np.abs(harness.key_co(obj, "Wave") - expected).max() < F32
+        assert any("Dragged" in message for _, message in operator.reports)
+
+
 def test_drag_pins_cancel_restores_the_target_bit_for_bit():
     for cancel in ("RIGHTMOUSE", "ESC"):
         obj = _gingerbread()

@@ -381,6 +381,46 @@ def test_a_drag_then_confirm_equals_a_cold_solve():
             assert moebius.measure(vertices, result.vertices, faces)["mc_max"] < 1e-7
 
 
+def test_a_confirm_in_slices_ends_where_one_confirm_ends():
+    vertices, faces, pins = _drag_grid()
+    results = []
+    for slice_iterations in (None, 1, 3):
+        session = core.DragSession(vertices, vertices, faces, pins, pins[-1:], mode="MC")
+        session.update([0.3, 0.2, 0.0])
+        if slice_iterations is None:
+            results.append(session.confirm())
+            continue
+        slices = 1
+        while (result := session.confirm_slice(None, slice_iterations)) is None:
+            assert session.last.iterations == slice_iterations
+            assert session.header().startswith("Drag Pins: confirming MC, 2d | iteration ")
+            slices += 1
+        assert slices == -(-session.confirm_iterations // slice_iterations) > 1
+        results.append(result)
+    for result in results[1:]:
+        assert np.array_equal(result.vertices, results[0].vertices)
+        assert result.converged
+
+
+def test_a_confirm_in_slices_keeps_the_iteration_limit_over_all_slices():
+    vertices, faces, pins = _drag_grid()
+    session = core.DragSession(vertices, vertices, faces, pins, pins[-1:], mode="MC", max_iters=5)
+    session.update([0.3, 0.2, 0.0])
+    assert session.confirm_slice(None, 2) is None and session.confirm_slice(None, 2) is None
+    _raises(
+        moebius.ConvergenceError,
+        session.confirm_slice,
+        None,
+        2,
+        fragment="did not converge in 5 iterations",
+    )
+    assert session.confirm_iterations == 5
+    # A move of the pins abandons the confirm; the next slice confirms the new targets.
+    session.update([0.2, 0.1, 0.0])
+    assert session.confirm_iterations is None
+    assert session.confirm_slice(None, 1) is None and session.confirm_iterations == 1
+
+
 def test_a_drag_starts_from_the_target_shape_and_holds_the_other_pins():
     vertices, faces, pins = _drag_grid()
     start = vertices.copy()

@@ -261,18 +261,22 @@ def test_cancelled_drag_restores_everything_bit_for_bit():
             assert operator.modal(bpy.context, Event(cancel, "PRESS")) == {"CANCELLED"}
             harness.assert_same_state(before, harness.exact_state(obj), f"{cancel} {mode}")
 
-    # Cancelled while confirming (the progress callback): the same.
-    obj = _gingerbread()
-    obj.moebius.active_pin_group = 1
-    obj.moebius.mode = "MC"
-    before = harness.exact_state(obj)
-    operator = drag_probe()
-    assert operator.invoke(bpy.context, Event("LEFTMOUSE", "PRESS")) == {"RUNNING_MODAL"}
-    operator.modal(bpy.context, Event("MOUSEMOVE", x=12, y=6))
-    with _cancelling_progress(after=1):
-        assert operator.modal(bpy.context, Event("RET", "PRESS")) == {"CANCELLED"}
-    assert any("ERROR" in kinds and "cancelled" in m for kinds, m in operator.reports)
-    harness.assert_same_state(before, harness.exact_state(obj), "confirm cancelled")
+    # Cancelled while confirming (Esc between the confirm's slices, which have written their
+    # iterates): the same.
+    for cancel in ("ESC", "RIGHTMOUSE"):
+        obj = _gingerbread()
+        obj.moebius.active_pin_group = 1
+        obj.moebius.mode = "MC"
+        before = harness.exact_state(obj)
+        operator = drag_probe(confirm_slice_iterations=1)
+        assert operator.invoke(bpy.context, Event("LEFTMOUSE", "PRESS")) == {"RUNNING_MODAL"}
+        operator.modal(bpy.context, Event("MOUSEMOVE", x=12, y=6))
+        assert operator.modal(bpy.context, Event("RET", "PRESS")) == {"RUNNING_MODAL"}
+        for _ in range(3):
+            assert operator.modal(bpy.context, Event("TIMER")) == {"RUNNING_MODAL"}
+        assert operator.modal(bpy.context, Event(cancel, "PRESS")) == {"CANCELLED"}
+        assert any("cancelled while confirming" in m for kinds, m in operator.reports)
+        harness.assert_same_state(before, harness.exact_state(obj), f"confirm {cancel}")
 
 
 # --- (c) unconverged solves --------------------------------------------------------------------

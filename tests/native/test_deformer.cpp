@@ -131,21 +131,28 @@ TEST(DeformerTest, BudgetedConstrainedStagesContinueToTheColdResult) {
     options.mode = c.mode;
     options.system = c.system;
     const std::vector<Vector3> targets = dragTargets(s, 1, 1);
-    Deformer deformer(mesh, s.pins, options);
-    SolveBudget few;
-    few.maxIterations = 3;
-    DeformResult r = deformer.solve(targets, few);
-    int calls = 1;
-    while (!r.converged && calls < 100) {
-      EXPECT_LE(r.iterations, 3) << c.name;
-      r = deformer.solve(few);
-      ++calls;
-    }
-    ASSERT_TRUE(r.converged) << c.name << " after " << calls << " calls";
-    EXPECT_GT(calls, 3) << c.name;
     const DeformResult cold = deform(mesh, withTargets(s.pins, targets), options);
     ASSERT_TRUE(cold.converged) << c.name;
-    EXPECT_LT(maxDistance(r.positions, cold.positions), 1e-8 * sizeOf(cold.positions)) << c.name;
+    // A budget of 1 ends the AMAP stage on the iteration that converges it, with none left
+    // for the exact stage: the next call must start that stage, not redo the converged one.
+    for (int iterations : {1, 3}) {
+      Deformer deformer(mesh, s.pins, options);
+      SolveBudget few;
+      few.maxIterations = iterations;
+      DeformResult r = deformer.solve(targets, few);
+      int calls = 1, total = r.iterations;
+      while (!r.converged && calls < 300) {
+        EXPECT_LE(r.iterations, iterations) << c.name;
+        r = deformer.solve(few);
+        total += r.iterations;
+        ++calls;
+      }
+      ASSERT_TRUE(r.converged) << c.name << " after " << calls << " calls of " << iterations;
+      EXPECT_GT(calls, 3) << c.name;
+      EXPECT_EQ(total, cold.iterations) << c.name << ", budgets of " << iterations;
+      EXPECT_LT(maxDistance(r.positions, cold.positions), 1e-8 * sizeOf(cold.positions))
+          << c.name << ", budgets of " << iterations;
+    }
   }
 }
 

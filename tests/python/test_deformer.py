@@ -118,18 +118,22 @@ def test_an_iteration_budget_stops_and_later_calls_continue():
 )  # fmt: skip
 def test_budgets_in_constrained_stages_continue_to_the_cold_result(scene, mode, system):
     vertices, faces, pins, move = SCENES[scene]()
-    deformer = moebius.Deformer(vertices, faces, pins, mode=mode, system=system)
     targets = _drag(vertices, pins, move, 1, 1)
-    result = deformer.solve(targets, max_iters=2)
-    calls = 1
-    while not result.converged and calls < 200:
-        assert result.iterations <= 2 and result.budget_exhausted
-        result = deformer.solve(max_iters=2)
-        calls += 1
-    assert result.converged, f"not converged after {calls} calls of 2 iterations"
-    assert calls > 3
     cold = moebius.deform(vertices, faces, pins, targets, mode=mode, system=system)
-    assert _distance(result.vertices, cold.vertices) < 1e-8 * _size(cold.vertices)
+    # Budgets of 1 end the AMAP stage on its converging iteration: the next call starts the
+    # exact stage (and chord steps keep judging against the last call's step).
+    for budget in (1, 2):
+        deformer = moebius.Deformer(vertices, faces, pins, mode=mode, system=system)
+        result = deformer.solve(targets, max_iters=budget)
+        calls, total = 1, result.iterations
+        while not result.converged and calls < 300:
+            assert result.iterations <= budget and result.budget_exhausted
+            result = deformer.solve(max_iters=budget)
+            calls += 1
+            total += result.iterations
+        assert result.converged, f"not converged after {calls} calls of {budget} iterations"
+        assert calls > 3 and total == cold.iterations
+        assert _distance(result.vertices, cold.vertices) < 1e-8 * _size(cold.vertices)
 
 
 def test_a_time_budget_keeps_the_iteration_that_passed_it():
