@@ -512,7 +512,10 @@ DeformResult Deformer::solve(const SolveBudget& budget) {
     locateWorstElement(mesh, d.options.mode, result);
   }
   result.cancelled = stages.cancelled && !outOfTime;
-  result.budgetExhausted = outOfTime || (!stages.converged && !stages.cancelled);
+  // A stage that stalled or failed is a result, not a budget to continue.
+  const bool stopped = stages.first.stalled || stages.second.stalled ||
+                       stages.first.factorizationFailed || stages.second.factorizationFailed;
+  result.budgetExhausted = !result.converged && (outOfTime || (!stages.cancelled && !stopped));
   result.iterations = stages.first.iterations + stages.second.iterations;
   result.energy = last.energy;
   result.maxConstraintError = last.maxConstraintError;

@@ -370,7 +370,10 @@ class PlanarSession final : public SolveSession {
     }
     // Without the exact stage (a preview) the result reports the AMAP stage.
     if (!exactStage) return result;
-    if (result.cancelled) return result;
+    if (result.cancelled) {
+      result.converged = false;  // the exact stage is still to run
+      return result;
+    }
     // Stage 2: exact MC or IAP from the AMAP result, with e_ik = Y_i z_ik Y_k / (w_k - w_i).
     if (!exact_) {
       exactProblem_ = makePlanarProblem(mesh_, z_, roles_, mode_, alphaInversion_, targets_);

@@ -557,7 +557,7 @@ class SpaceSession final : public SolveSession {
       }
       alignConjugators(quadruples_, nodes_, x_);
       const int remaining = iterations - relaxed.iterations;
-      if (relaxedStart_ || remaining <= 0) {
+      if (relaxedStart_ || remaining <= 0 || relaxed.cancelled) {
         // The relaxed start was cancelled or took the budget: its figures, the polygon
         // constraints still to meet; the next call goes on with it, so a budgeted first solve
         // ends where an unbudgeted one does.
@@ -584,7 +584,10 @@ class SpaceSession final : public SolveSession {
     }
     // Without the exact stage (a preview) the result reports the AMAP stage.
     if (!exactStage) return result;
-    if (result.cancelled) return result;
+    if (result.cancelled) {
+      result.converged = false;  // the exact stage is still to run
+      return result;
+    }
     if (!exact_) {
       exactProblem_ =
           makeSpaceProblem(mesh_, q_, roles_, system_, mode_, alphaInversion_, targets_);

@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <deque>
 #include <limits>
 
 namespace moebius {
@@ -82,6 +83,8 @@ struct ConstrainedGaussNewton::Impl {
   double resumeAlpha = 0.0, resumeDamping = 0.0;
   // The last accepted step, against which a resumed run judges its first chord step.
   double resumeStep = std::numeric_limits<double>::infinity();
+  // (alpha, constraint error) of the last kStallWindow + 1 iterations, over resumed runs too.
+  std::deque<std::pair<double, double>> recent;
 
   Impl(const LeastSquaresProblem& p, std::unique_ptr<SparseCholesky> c)
       : problem(p), cholesky(std::move(c)) {}
@@ -586,6 +589,8 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
   // hard (the linear model was poor) and shrinks back when full steps work again.
   double damping = resuming ? impl_->resumeDamping : 0.0;
   double previousStep = resuming ? impl_->resumeStep : std::numeric_limits<double>::infinity();
+  auto& recent = impl_->recent;
+  if (!resuming) recent.clear();
   for (int iteration = 1; iteration <= options_.maxIterations; ++iteration) {
     if (impl_->numFree == 0) {
       report.converged = constraintLInf <= tolerance;
@@ -705,10 +710,12 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     it.objective = objective(energy, constraintSquares);
     report.history.push_back(it);
     report.iterations = iteration;
-    if (progress && !progress(it)) {
-      report.cancelled = true;
-      break;
-    }
+    recent.emplace_back(alpha, constraintLInf);
+    if (recent.size() > kStallWindow + 1) recent.pop_front();
+    // A cancel stops before the next iteration: this one still converges, stalls or lowers
+    // alpha, so a run that resumes after it goes on as an uninterrupted run would.
+    const bool goOn = !progress || progress(it);
+    report.cancelled = !goOn;
     if (constraintLInf <= tolerance) {
       // Without constraints the energy change alone stops too early on flat minima: the step
       // decides, so warm and cold starts end at the same minimiser.
@@ -723,15 +730,18 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     } else if (alpha <= options_.alphaMin) {
       // At the smallest energy weight only the constraints drive the steps: no step, or no
       // real progress over a stretch of iterations, means they cannot be met from here.
-      const size_t n = report.history.size();
-      const bool stalled =
-          n > kStallWindow && report.history[n - 1 - kStallWindow].alpha <= options_.alphaMin &&
-          constraintLInf > 0.99 * report.history[n - 1 - kStallWindow].constraintLInf;
-      if (!accepted || stalled) break;
+      const auto& [pastAlpha, pastError] = recent.front();
+      const bool stalled = recent.size() > kStallWindow && pastAlpha <= options_.alphaMin &&
+                           constraintLInf > 0.99 * pastError;
+      if (!accepted || stalled) {
+        report.stalled = true;
+        break;
+      }
     }
     // The weight falls so that the iterates settle on the constraints; without constraints it
     // stays, so the iterates converge to the energy's minimiser whatever the start.
     if (constrained) alpha = std::max(alpha * options_.alphaDecay, options_.alphaMin);
+    if (!goOn) break;
   }
   impl_->resumable = !report.converged && !report.factorizationFailed;
   impl_->resumeAlpha = alpha;

@@ -1,6 +1,7 @@
 // The persistent Deformer: warm starts, budgets, and equality with a cold deform().
 #include <gtest/gtest.h>
 
+#include <random>
 #include <string>
 
 #include "moebius/deform.h"
@@ -135,14 +136,17 @@ TEST(DeformerTest, BudgetedConstrainedStagesContinueToTheColdResult) {
     ASSERT_TRUE(cold.converged) << c.name;
     // A budget of 1 ends the AMAP stage on the iteration that converges it, with none left
     // for the exact stage: the next call must start that stage, not redo the converged one.
-    for (int iterations : {1, 3}) {
+    // A time budget that every iteration passes (1 ns) stops each call after one, by
+    // cancelling from the progress callback: the same as an iteration budget of 1.
+    for (int iterations : {1, 3, 0}) {
       Deformer deformer(mesh, s.pins, options);
       SolveBudget few;
-      few.maxIterations = iterations;
+      few.maxIterations = iterations > 0 ? iterations : -1;
+      if (iterations == 0) few.maxSeconds = 1e-9;
       DeformResult r = deformer.solve(targets, few);
       int calls = 1, total = r.iterations;
       while (!r.converged && calls < 300) {
-        EXPECT_LE(r.iterations, iterations) << c.name;
+        EXPECT_LE(r.iterations, std::max(iterations, 1)) << c.name;
         r = deformer.solve(few);
         total += r.iterations;
         ++calls;
@@ -158,6 +162,38 @@ TEST(DeformerTest, BudgetedConstrainedStagesContinueToTheColdResult) {
 
 // ED on polygons starts with an unconstrained AMAP: budgets that end inside it must not change
 // where the solve ends (the next calls go on with it).
+// Targets no MC map meets (every vertex pinned, jittered): the exact stage stalls at the
+// smallest alpha. Budgets of one iteration must find the stall where a cold solve does, not
+// run on to the iteration limit.
+TEST(DeformerTest, BudgetedSolvesStallWhereAColdSolveStalls) {
+  const GeneratedMesh disc = moebius::disc(4);
+  const PolygonMesh mesh(disc.positions, disc.faces);
+  std::mt19937 random(5);
+  std::uniform_real_distribution<double> jitter(-0.01, 0.01);
+  std::vector<Pin> pins;
+  for (Index v = 0; v < mesh.numVertices(); ++v) {
+    pins.push_back(
+        {v, disc.positions.row(v).transpose() + Vector3(jitter(random), jitter(random), 0.0)});
+  }
+  DeformOptions options;
+  options.mode = DeformMode::MetricConformal;
+  const DeformResult cold = deform(mesh, pins, options);
+  ASSERT_FALSE(cold.converged);
+  ASSERT_LT(cold.iterations, options.maxIterations);
+  Deformer deformer(mesh, pins, options);
+  SolveBudget one;
+  one.maxIterations = 1;
+  DeformResult r = deformer.solve(one);
+  int total = r.iterations;
+  while (r.budgetExhausted && total < 2 * options.maxIterations) {
+    r = deformer.solve(one);
+    total += r.iterations;
+  }
+  EXPECT_FALSE(r.converged);
+  EXPECT_EQ(total, cold.iterations);
+  EXPECT_LT(maxDistance(r.positions, cold.positions), 1e-12 * sizeOf(cold.positions));
+}
+
 TEST(DeformerTest, BudgetedEdPolygonSolvesEndWhereAColdSolveEnds) {
   const GeneratedMesh band = circularQuadBand(5, 12);
   const PolygonMesh mesh(band.positions, band.faces);

@@ -121,14 +121,16 @@ def test_budgets_in_constrained_stages_continue_to_the_cold_result(scene, mode, 
     targets = _drag(vertices, pins, move, 1, 1)
     cold = moebius.deform(vertices, faces, pins, targets, mode=mode, system=system)
     # Budgets of 1 end the AMAP stage on its converging iteration: the next call starts the
-    # exact stage (and chord steps keep judging against the last call's step).
-    for budget in (1, 2):
+    # exact stage (and chord steps keep judging against the last call's step). A time budget
+    # every iteration passes stops each call after one iteration too.
+    for budget in (1, 2, None):
         deformer = moebius.Deformer(vertices, faces, pins, mode=mode, system=system)
-        result = deformer.solve(targets, max_iters=budget)
+        limits = {"max_iters": budget} if budget else {"max_seconds": 1e-9}
+        result = deformer.solve(targets, **limits)
         calls, total = 1, result.iterations
         while not result.converged and calls < 300:
-            assert result.iterations <= budget and result.budget_exhausted
-            result = deformer.solve(max_iters=budget)
+            assert result.iterations <= (budget or 1) and result.budget_exhausted
+            result = deformer.solve(**limits)
             calls += 1
             total += result.iterations
         assert result.converged, f"not converged after {calls} calls of {budget} iterations"

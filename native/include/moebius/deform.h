@@ -63,6 +63,7 @@ struct DeformResult {
   /// The first collapsed vertex pair (an edge or a face diagonal) when degenerate, else -1s.
   Index collapsedVertices[2] = {-1, -1};
   /// The iteration or time budget ran out first (Deformer::solve); a later call continues.
+  /// False when a stage stalled or its factorisation failed: no budget helps there.
   bool budgetExhausted = false;
   /// Not converged with the whole iteration allowance: where the result is furthest from the
   /// mode's exact condition, as an interior edge (MC, IAP: its two vertices) or a polygon face

@@ -143,13 +143,16 @@ struct IterationReport {
   double damping = 0.0;         ///< extra diagonal damping for the next iteration
 };
 
-/// Returns false to cancel the solve.
+/// Called after every iteration; false stops the solve before the next one (the iteration
+/// still counts: a solve can end converged and cancelled both).
 using ProgressCallback = std::function<bool(const IterationReport&)>;
 
 struct SolveReport {
   int iterations = 0;
   bool converged = false;
   bool cancelled = false;
+  /// Stopped at the smallest alpha without a step or without progress (not by the budget).
+  bool stalled = false;
   bool factorizationFailed = false;
   double energy = 0.0;
   double maxConstraintError = 0.0;

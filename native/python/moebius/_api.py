@@ -141,8 +141,8 @@ class DeformResult:
             pins); for `project`, how far the result is from the shape it projected.
         rms_soft_pin_error: root mean square of the soft pins' distances to their targets.
         budget_exhausted: (`Deformer.solve`) the iteration or time budget ran out before
-            convergence; the next solve continues from this iterate. False for `deform` and
-            `project`.
+            convergence; the next solve continues from this iterate. False when the solve
+            stalled or failed (no budget helps), and for `deform` and `project`.
         degenerate: an edge or face diagonal collapsed to (relatively) zero length, so the
             result does not count as converged even where the constraints hold.
         collapsed_vertices: (i, k) of the first collapsed pair when degenerate, else None.
