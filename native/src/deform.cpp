@@ -506,16 +506,18 @@ DeformResult Deformer::solve(const SolveBudget& budget) {
     }
   }
   result.converged = stages.converged && !result.degenerate;
-  // Only a final answer names the worst element: a budgeted drag update is not one.
-  const bool wholeAllowance = budget.maxSeconds <= 0.0 && iterations == d.options.maxIterations;
-  if (!result.converged && !result.degenerate && !stages.cancelled && wholeAllowance) {
-    locateWorstElement(mesh, d.options.mode, result);
-  }
   result.cancelled = stages.cancelled && !outOfTime;
   // A stage that stalled or failed is a result, not a budget to continue.
   const bool stopped = stages.first.stalled || stages.second.stalled ||
                        stages.first.factorizationFailed || stages.second.factorizationFailed;
   result.budgetExhausted = !result.converged && (outOfTime || (!stages.cancelled && !stopped));
+  // Only a final answer names the worst element (a stall is one, in a budgeted call too); a
+  // budgeted drag update is not one.
+  const bool wholeAllowance = budget.maxSeconds <= 0.0 && iterations == d.options.maxIterations;
+  const bool final = !stages.cancelled && (wholeAllowance || stopped);
+  if (!result.converged && !result.degenerate && final) {
+    locateWorstElement(mesh, d.options.mode, result);
+  }
   result.iterations = stages.first.iterations + stages.second.iterations;
   result.energy = last.energy;
   result.maxConstraintError = last.maxConstraintError;

@@ -531,7 +531,9 @@ class SpaceSession final : public SolveSession {
 
   void setTargets(const std::vector<Vector3>& targets) override {
     // Other targets start the stages afresh; the same ones continue where the last call stopped.
-    stages_.setTargets(targets == targets_);
+    const bool same = targets == targets_;
+    stages_.setTargets(same);
+    conjugatorsStale_ = conjugatorsStale_ || !same;
     targets_ = targets;
     for (Index v = 0; v < mesh_.numVertices(); ++v) {
       if (roles_.fixedPosition(v)) x_.segment<3>(nodes_.wOffset(v)) = targets_[v];
@@ -555,7 +557,12 @@ class SpaceSession final : public SolveSession {
         relaxed = solveRelaxed(options, iterations, progress);
         if (relaxed.converged) relaxedStart_ = false;
       }
-      alignConjugators(quadruples_, nodes_, x_);
+      // Before the first stage starts from new positions, not between the calls of one run:
+      // that would change its iterate under it.
+      if (conjugatorsStale_ && !relaxedStart_) {
+        alignConjugators(quadruples_, nodes_, x_);
+        conjugatorsStale_ = false;
+      }
       const int remaining = iterations - relaxed.iterations;
       if (relaxedStart_ || remaining <= 0 || relaxed.cancelled) {
         // The relaxed start was cancelled or took the budget: its figures, the polygon
@@ -623,16 +630,26 @@ class SpaceSession final : public SolveSession {
 
   // The unconstrained ED AMAP (no polygon cross-ratios) from x_'s reciprocals and positions,
   // which lead x_ (the conjugators follow them).
+  // Kept until it converges, so budgets that end inside it resume it (its factorisation and
+  // chord state too), as one call would have gone on.
   SolveReport solveRelaxed(const DeformOptions& options, int iterations,
                            const ProgressCallback& progress) {
-    const LeastSquaresProblem relaxed = makeSpaceProblem(
-        mesh_, q_, roles_, system_, DeformMode::Amap, alphaInversion_, targets_, false);
-    GaussNewtonOptions gn = solverOptions(options, iterations);
-    gn.chordSteps = true;
-    ConstrainedGaussNewton solver(relaxed, gn);
-    Vector head = x_.head(relaxed.layout.numVariables());
-    const SolveReport report = solver.solve(head, progress);
+    const bool resume = relaxedSolver_ != nullptr;
+    if (!resume) {
+      relaxed_ = std::make_unique<LeastSquaresProblem>(makeSpaceProblem(
+          mesh_, q_, roles_, system_, DeformMode::Amap, alphaInversion_, targets_, false));
+      GaussNewtonOptions gn = solverOptions(options, iterations);
+      gn.chordSteps = true;
+      relaxedSolver_ = std::make_unique<ConstrainedGaussNewton>(*relaxed_, gn);
+    }
+    relaxedSolver_->options().maxIterations = iterations;
+    Vector head = x_.head(relaxed_->layout.numVariables());
+    const SolveReport report = relaxedSolver_->solve(head, progress, resume);
     x_.head(head.size()) = head;
+    if (report.converged) {
+      relaxedSolver_.reset();
+      relaxed_.reset();
+    }
     return report;
   }
 
@@ -654,6 +671,9 @@ class SpaceSession final : public SolveSession {
   SpaceNodes nodes_;
   std::vector<Vector3> targets_;
   bool relaxedStart_;  // the next solve begins with solveRelaxed (ED polygons, cold start)
+  bool conjugatorsStale_ = true;                  // positions moved since alignConjugators last ran
+  std::unique_ptr<LeastSquaresProblem> relaxed_;  // solveRelaxed's, while it runs
+  std::unique_ptr<ConstrainedGaussNewton> relaxedSolver_;
   LeastSquaresProblem first_;
   ConstrainedGaussNewton firstSolver_;
   LeastSquaresProblem exactProblem_;

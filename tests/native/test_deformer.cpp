@@ -192,6 +192,10 @@ TEST(DeformerTest, BudgetedSolvesStallWhereAColdSolveStalls) {
   EXPECT_FALSE(r.converged);
   EXPECT_EQ(total, cold.iterations);
   EXPECT_LT(maxDistance(r.positions, cold.positions), 1e-12 * sizeOf(cold.positions));
+  // A stall is a final answer: it names the worst edge, as the cold solve does.
+  ASSERT_GE(cold.worstEdge[0], 0);
+  EXPECT_EQ(r.worstEdge[0], cold.worstEdge[0]);
+  EXPECT_EQ(r.worstEdge[1], cold.worstEdge[1]);
 }
 
 TEST(DeformerTest, BudgetedEdPolygonSolvesEndWhereAColdSolveEnds) {
@@ -221,6 +225,16 @@ TEST(DeformerTest, BudgetedEdPolygonSolvesEndWhereAColdSolveEnds) {
   const DeformResult cold = deform(mesh, pins, options);
   ASSERT_TRUE(cold.converged);
   EXPECT_LT(maxDistance(r.positions, cold.positions), 1e-8 * sizeOf(cold.positions));
+  // Budgets of one iteration all the way: the cold solve's iterations and result.
+  Deformer stepwise(mesh, pins, options);
+  int total = 0;
+  do {
+    r = stepwise.solve(one);
+    total += r.iterations;
+  } while (r.budgetExhausted && total < 2 * options.maxIterations);
+  ASSERT_TRUE(r.converged);
+  EXPECT_EQ(total, cold.iterations);
+  EXPECT_LT(maxDistance(r.positions, cold.positions), 1e-12 * sizeOf(cold.positions));
 }
 
 TEST(DeformerTest, ChordStepsFollowTheDragAndReleaseExactly) {
