@@ -807,18 +807,14 @@ class DragSession:
         result = self.deformer.solve(max_iters=self.preview_iters, exact=False, chord=True)
         return self._step(result)
 
-    def confirm(self, progress: Callable[[dict], Any] | None = None) -> moebius.DeformResult:
-        """The full solve for the current targets (with the exact stage of MC and IAP).
+    def confirm(self) -> moebius.DeformResult:
+        """The full solve for the current targets (with the exact stage of MC and IAP) in one
+        call: `confirm_slice` without a time limit.
 
         Raises:
-            moebius.ConvergenceError: it did not converge (CancelledError: `progress`
-                cancelled it).
+            moebius.ConvergenceError: it did not converge.
         """
-        result = self.deformer.solve(
-            self.targets_for(self.offset), exact=True, progress=progress, check=True
-        )
-        self.total_iterations += result.iterations
-        return result
+        return self.confirm_slice(max_seconds=None)
 
     def confirm_slice(
         self, max_seconds: float | None = DRAG_CONFIRM_SECONDS, max_iters: int | None = None

@@ -514,8 +514,8 @@ DeformResult Deformer::solve(const SolveBudget& budget) {
   // Only a final answer names the worst element (a stall is one, in a budgeted call too); a
   // budgeted drag update is not one.
   const bool wholeAllowance = budget.maxSeconds <= 0.0 && iterations == d.options.maxIterations;
-  const bool final = !stages.cancelled && (wholeAllowance || stopped);
-  if (!result.converged && !result.degenerate && final) {
+  const bool finalAnswer = !stages.cancelled && (wholeAllowance || stopped);
+  if (!result.converged && !result.degenerate && finalAnswer) {
     locateWorstElement(mesh, d.options.mode, result);
   }
   result.iterations = stages.first.iterations + stages.second.iterations;

@@ -44,8 +44,7 @@ void StageProgress::solveExact(ConstrainedGaussNewton& solver, Vector xe, int it
   result.second = solver.solve(xe, offsetProgress(progress, done), resume);
   result.converged = result.second.converged;
   result.cancelled = result.second.cancelled;
-  exactStopped_ = !result.second.converged;
-  exactRan_ = true;
+  exact_ = result.second.converged ? Exact::Converged : Exact::Stopped;
   exactIterate_ = std::move(xe);
 }
 

@@ -46,22 +46,25 @@ class StageProgress {
   /// With each call's targets: other targets start both stages afresh.
   void setTargets(bool same) {
     continuing_ = same;
-    if (!same) firstConverged_ = exactStopped_ = exactRan_ = false;
+    if (!same) {
+      firstConverged_ = false;
+      exact_ = Exact::NotRun;
+    }
   }
   /// The last call had these targets: a first-stage solve resumes its energy weight.
   bool continuing() const { return continuing_; }
   /// The first stage converged and the exact one stopped short: this call resumes the latter.
   bool resumesExact(bool exactStage) const {
-    return exactStage && continuing_ && firstConverged_ && exactStopped_;
+    return exactStage && continuing_ && firstConverged_ && exact_ == Exact::Stopped;
   }
   /// The first stage converged on the last iteration of a budget (or in a preview) and the
   /// exact one has not run since: this call starts the latter from its result.
   bool startsExact(bool exactStage) const {
-    return exactStage && continuing_ && firstConverged_ && !exactRan_;
+    return exactStage && continuing_ && firstConverged_ && exact_ == Exact::NotRun;
   }
   void firstStageEnded(bool converged) {
     firstConverged_ = converged;
-    exactStopped_ = exactRan_ = false;
+    exact_ = Exact::NotRun;
   }
   /// Runs the exact stage in `result.second` from xe for `iterations` (numbered after `done`),
   /// resuming the solver's last run when `resume`; keeps the iterate for a later resume.
@@ -71,10 +74,11 @@ class StageProgress {
   const Vector& exactIterate() const { return exactIterate_; }
 
  private:
+  /// The exact stage since the first stage last ended.
+  enum class Exact { NotRun, Stopped, Converged };
   bool continuing_ = false;
   bool firstConverged_ = false;
-  bool exactStopped_ = false;
-  bool exactRan_ = false;
+  Exact exact_ = Exact::NotRun;
   Vector exactIterate_;
 };
 
