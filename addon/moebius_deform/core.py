@@ -839,8 +839,15 @@ class DragSession:
         budget = remaining if max_iters is None else min(int(max_iters), remaining)
         targets = self.targets_for(self.offset) if starting else None
         try:
+            # The slice that may reach the cap is the confirm's last: its failure names the
+            # worst element, as one confirm's does.
             result = self.deformer.solve(
-                targets, max_iters=budget, max_seconds=max_seconds, exact=True, check=True
+                targets,
+                max_iters=budget,
+                max_seconds=max_seconds,
+                exact=True,
+                check=True,
+                ends_allowance=budget == remaining,
             )
         except moebius.ConvergenceError as exc:
             result = exc.result

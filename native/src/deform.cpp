@@ -512,8 +512,9 @@ DeformResult Deformer::solve(const SolveBudget& budget) {
                        stages.first.factorizationFailed || stages.second.factorizationFailed;
   result.budgetExhausted = !result.converged && (outOfTime || (!stages.cancelled && !stopped));
   // Only a final answer names the worst element (a stall is one, in a budgeted call too); a
-  // budgeted drag update is not one.
-  const bool wholeAllowance = budget.maxSeconds <= 0.0 && iterations == d.options.maxIterations;
+  // budgeted drag update is not one. A call that ran out of time was cancelled.
+  const bool wholeAllowance =
+      budget.endsAllowance || (budget.maxSeconds <= 0.0 && iterations == d.options.maxIterations);
   const bool finalAnswer = !stages.cancelled && (wholeAllowance || stopped);
   if (!result.converged && !result.degenerate && finalAnswer) {
     locateWorstElement(mesh, d.options.mode, result);

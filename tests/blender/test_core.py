@@ -9,13 +9,18 @@ core = harness.core()
 moebius = core.moebius
 
 
-def _raises(error, function, *args, fragment="", **kwargs):
+def _raised(error, function, *args, **kwargs):
+    """The `error` that function(*args, **kwargs) raises."""
     try:
         function(*args, **kwargs)
     except error as exc:
-        assert fragment in str(exc), (fragment, str(exc))
-        return
+        return exc
     raise AssertionError(f"{function.__name__} did not raise {error.__name__}")
+
+
+def _raises(error, function, *args, fragment="", **kwargs):
+    message = str(_raised(error, function, *args, **kwargs))
+    assert fragment in message, (fragment, message)
 
 
 def test_polygons_follow_loop_starts():
@@ -415,6 +420,17 @@ def test_a_confirm_in_slices_keeps_the_iteration_limit_over_all_slices():
         fragment="did not converge in 5 iterations",
     )
     assert session.confirm_iterations == 5
+    # The slice that reaches the limit fails as one confirm with that limit does, naming the
+    # worst edge.
+    whole = core.DragSession(vertices, vertices, faces, pins, pins[-1:], mode="MC", max_iters=5)
+    whole.update([0.3, 0.2, 0.0])
+    one_call = _raised(moebius.ConvergenceError, whole.confirm)
+    sliced = core.DragSession(vertices, vertices, faces, pins, pins[-1:], mode="MC", max_iters=5)
+    sliced.update([0.3, 0.2, 0.0])
+    assert sliced.confirm_slice(None, 2) is None and sliced.confirm_slice(None, 2) is None
+    in_slices = _raised(moebius.ConvergenceError, sliced.confirm_slice, None, 2)
+    assert "worst at the edge of vertices" in str(one_call)
+    assert str(in_slices) == str(one_call)
     # A move of the pins abandons the confirm; the next slice confirms the new targets.
     session.update([0.2, 0.1, 0.0])
     assert session.confirm_iterations is None

@@ -198,6 +198,39 @@ TEST(DeformerTest, BudgetedSolvesStallWhereAColdSolveStalls) {
   EXPECT_EQ(r.worstEdge[1], cold.worstEdge[1]);
 }
 
+// A solve run in slices that reaches its iteration cap unconverged is a final answer like one
+// call with that cap: the slice that ends the allowance names the same worst edge; an ordinary
+// budget does not name one (a drag update is no answer).
+TEST(DeformerTest, TheSliceThatEndsTheAllowanceNamesTheWorstEdge) {
+  const Scene s = planarScene();
+  const PolygonMesh mesh(s.mesh.positions, s.mesh.faces);
+  const std::vector<Pin> pins = withTargets(s.pins, dragTargets(s, 1, 1));
+  DeformOptions options;
+  options.mode = DeformMode::MetricConformal;
+  ASSERT_GT(deform(mesh, pins, options).iterations, 12);
+  options.maxIterations = 12;  // inside the exact stage
+  const DeformResult capped = deform(mesh, pins, options);
+  ASSERT_FALSE(capped.converged);
+  ASSERT_GE(capped.worstEdge[0], 0);
+  Deformer deformer(mesh, pins, options);
+  SolveBudget slice;
+  slice.maxIterations = 4;
+  int total = 0;
+  DeformResult r;
+  for (int call = 0; call < 3; ++call) {
+    slice.endsAllowance = call == 2;
+    r = deformer.solve(slice);
+    total += r.iterations;
+    EXPECT_FALSE(r.converged);
+    if (call < 2) EXPECT_LT(r.worstEdge[0], 0) << "slice " << call;
+  }
+  EXPECT_EQ(total, capped.iterations);
+  EXPECT_LT(maxDistance(r.positions, capped.positions), 1e-12 * sizeOf(capped.positions));
+  EXPECT_EQ(r.worstEdge[0], capped.worstEdge[0]);
+  EXPECT_EQ(r.worstEdge[1], capped.worstEdge[1]);
+  EXPECT_EQ(r.worstError, capped.worstError);
+}
+
 TEST(DeformerTest, BudgetedEdPolygonSolvesEndWhereAColdSolveEnds) {
   const GeneratedMesh band = circularQuadBand(5, 12);
   const PolygonMesh mesh(band.positions, band.faces);

@@ -196,6 +196,27 @@ def test_wrong_targets_raise_typed_errors_and_leave_it_usable():
     assert deformer.solve(good).converged
 
 
+def test_the_slice_that_ends_the_allowance_fails_as_one_capped_call():
+    vertices, faces, pins, move = _planar()
+    targets = _drag(vertices, pins, move, 1, 1)
+    with pytest.raises(moebius.ConvergenceError) as capped:
+        moebius.deform(vertices, faces, pins, targets, mode="mc", max_iters=12)
+    assert "worst at the edge of vertices" in str(capped.value)
+    deformer = moebius.Deformer(vertices, faces, pins, mode="mc", max_iters=12)
+    first = deformer.solve(targets, max_iters=4)
+    second = deformer.solve(max_iters=4)
+    # Budgets are not answers: no worst element while the allowance lasts.
+    assert first.budget_exhausted and second.budget_exhausted
+    assert first.worst_edge is None and second.worst_edge is None
+    with pytest.raises(moebius.ConvergenceError) as last:
+        deformer.solve(max_iters=4, ends_allowance=True, check=True)
+    result = last.value.result
+    assert result.worst_edge == capped.value.result.worst_edge
+    assert result.worst_error == capped.value.result.worst_error
+    assert np.array_equal(result.vertices, capped.value.result.vertices)
+    assert str(last.value).replace("4 iterations", "12 iterations") == str(capped.value)
+
+
 def test_wrong_budgets_and_options_raise_typed_errors():
     vertices, faces, pins, _ = _planar()
     deformer = moebius.Deformer(vertices, faces, pins)
@@ -207,6 +228,7 @@ def test_wrong_budgets_and_options_raise_typed_errors():
         ({"exact": 1}, "exact"),
         ({"chord": "yes"}, "chord"),
         ({"check": None}, "check"),
+        ({"ends_allowance": 2}, "ends_allowance"),
         ({"progress": 3}, "progress"),
     ]:
         with pytest.raises(moebius.InvalidArgumentError, match=fragment):

@@ -152,6 +152,7 @@ ENTRY_POINTS: dict[str, tuple[Callable[..., Any], dict[str, Any], dict[str, str]
             "chord": "flag",
             "progress": "callback",
             "check": "flag",
+            "ends_allowance": "flag",
         },
     ),
     "Interpolator": (

@@ -123,6 +123,10 @@ struct SolveBudget {
   /// Reuse the last factorisation while its steps stay good (chord steps, see
   /// GaussNewtonOptions::chordSteps): much cheaper updates for small target moves.
   bool chordSteps = false;
+  /// These iterations are the last the caller allows (the slice of a longer solve that reaches
+  /// its iteration cap): running out of them without convergence is a final answer, which
+  /// names the worst element as an unbudgeted call does.
+  bool endsAllowance = false;
 };
 
 /// A deformation kept between solves for interactive use: the topology, the roles of the

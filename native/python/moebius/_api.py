@@ -492,6 +492,7 @@ class Deformer:
         chord: bool = False,
         progress: ProgressCallback | None = None,
         check: bool = False,
+        ends_allowance: bool = False,
     ) -> DeformResult:
         """Moves the pins to new targets and solves from the last iterate, within a budget.
 
@@ -510,6 +511,9 @@ class Deformer:
             progress: called after every iteration as for `deform`; False cancels.
             check: raise ConvergenceError (or CancelledError) unless the solve converged;
                 False (the default: budgets are the point) returns the result.
+            ends_allowance: max_iters are the last iterations the caller allows (a solve
+                run in slices, reaching its cap): running out of them is a final answer
+                whose error names the worst element, as a call without a budget does.
 
         Returns:
             DeformResult; `budget_exhausted` says a budget stopped it before convergence.
@@ -527,6 +531,7 @@ class Deformer:
         exact_stage = as_bool(exact, "exact")
         chord_steps = as_bool(chord, "chord")
         checked = as_bool(check, "check")
+        final = as_bool(ends_allowance, "ends_allowance")
         callback = as_progress(progress)
         raw = self._native.solve(
             moved,
@@ -536,6 +541,7 @@ class Deformer:
             exact_stage,
             chord_steps,
             callback,
+            final,
         )
         return _checked(raw, self._mode, checked)
 
