@@ -6,13 +6,17 @@ latency per update (median, p90, max, measured around the Python call), the rele
 cold moebius.deform with the same targets and the distance between the two (relative to the
 mesh size). With --slices S the release runs as the Blender operator's confirm does, in
 time-budgeted solves of S seconds that each resume the last (the viewport stays responsive in
-between): `slices` counts them and `max_slice_ms` is the longest. Meshes: a 10k-face disc
+between): `slices` counts them and `max_slice_ms` is the longest. With --rest R the mouse
+rests R seconds before the release, and the time goes where Drag Pins spends it: refining the
+preview until it settles, then (mode mc) solving the exact stage ahead in slices (of --slices S,
+default 0.1 s) until it converges; `ahead_s` is the time so spent and `release_s` what is
+left for the release. Meshes: a 10k-face disc
 and a 10k-face sphere (moebius.generate), spot and beast from ../shared/meshes (skipped with a
 message when absent).
 
     python3 bench/drag.py [--build build] [--shared ../shared] [--only disc,sphere,spot,beast]
                           [--steps 60] [--iterations 1] [--mode amap|mc] [--no-chord]
-                          [--slices 0.1]
+                          [--slices 0.1] [--rest 1.0]
 
 The package comes from --build (default $MOEBIUS_BUILD_DIR, else <repo>/build)/python.
 """
@@ -79,6 +83,7 @@ def main() -> int:
     parser.add_argument("--mode", choices=("amap", "mc"), default="amap")
     parser.add_argument("--no-chord", action="store_true")
     parser.add_argument("--slices", type=float, default=None, help="release in slices of S s")
+    parser.add_argument("--rest", type=float, default=None, help="rest R s before the release")
     args = parser.parse_args()
     only = [name for name in args.only.split(",") if name]
     unknown = sorted(set(only) - set(SCENES))
@@ -88,6 +93,10 @@ def main() -> int:
         parser.error("--steps and --iterations must be at least 1")
     if args.slices is not None and not args.slices > 0:
         parser.error("--slices must be positive")
+    if args.rest is not None and not args.rest >= 0:
+        parser.error("--rest must not be negative")
+    if args.rest is not None and args.slices is None:
+        args.slices = 0.1
 
     package = Path(args.build).resolve() / "python"
     sys.path.insert(0, str(package))
@@ -110,6 +119,7 @@ def main() -> int:
         f"{'mesh':<11} {'faces':>7} {'setup_s':>8} {'median_ms':>9} {'p90_ms':>8} "
         f"{'max_ms':>8} {'native_ms':>9} {'release_s':>9} {'cold_s':>8} {'release-cold':>12}"
         + (f" {'slices':>6} {'max_slice_ms':>12}" if args.slices else "")
+        + (f" {'ahead_s':>7}" if args.rest is not None else "")
     )
     print(header, flush=True)
     for name, vertices, faces, pins, move in _scenes(moebius, Path(args.shared), only):
@@ -125,10 +135,13 @@ def main() -> int:
             preview = deformer.solve(targets, max_iters=args.iterations, exact=False, chord=chord)
             latencies.append(1e3 * (time.perf_counter() - start))
             native.append(1e3 * preview.seconds)
+        released = None
+        ahead_seconds = 0.0
+        if args.rest is not None:
+            released, ahead_seconds = _rest(deformer, targets, preview, args, chord)
         start = time.perf_counter()
         slices = []
-        if args.slices:
-            released = None
+        if args.slices:  # (a solve finished ahead leaves nothing to do)
             while released is None or (not released.converged and released.budget_exhausted):
                 begin = time.perf_counter()
                 released = deformer.solve(
@@ -149,11 +162,28 @@ def main() -> int:
             f"{np.percentile(latencies, 90):>8.1f} {max(latencies):>8.1f} "
             f"{np.median(native):>9.1f} {release:>9.3f} {cold_seconds:>8.3f} "
             f"{distance:>12.2e}"
-            + (f" {len(slices):>6} {max(slices):>12.1f}" if slices else "")
+            + (f" {len(slices):>6} {max(slices, default=0.0):>12.1f}" if args.slices else "")
+            + (f" {ahead_seconds:>7.3f}" if args.rest is not None else "")
             + note,
             flush=True,
         )
     return 0
+
+
+def _rest(deformer, targets, preview, args, chord):
+    """The mouse at rest for args.rest seconds, as Drag Pins spends it: the preview refined
+    until settled, then (exact modes) the full solve ahead in slices of args.slices; returns
+    the last full-solve result (None when none ran) and the seconds the solve ahead took."""
+    start = time.perf_counter()
+    while not preview.converged and time.perf_counter() - start < args.rest:
+        preview = deformer.solve(max_iters=args.iterations, exact=False, chord=chord)
+    ahead_start = time.perf_counter()
+    ahead = None
+    while args.mode != "amap" and time.perf_counter() - start < args.rest:
+        ahead = deformer.solve(targets if ahead is None else None, max_seconds=args.slices)
+        if ahead.converged or not ahead.budget_exhausted:
+            break
+    return ahead, (time.perf_counter() - ahead_start if ahead is not None else 0.0)
 
 
 if __name__ == "__main__":

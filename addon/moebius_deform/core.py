@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import math
+import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -543,6 +544,11 @@ DRAG_CONFIRM_SECONDS = 0.1
 """Time slice of the confirming solve per timer event, so that Blender stays responsive and
 Esc can cancel a long exact solve (the slice ends with the iteration that passes it)."""
 
+DRAG_AHEAD_DELAY = 0.3
+"""Seconds the mouse must rest, the AMAP preview settled, before a drag in MC or IAP solves
+the exact stage ahead (in slices of DRAG_CONFIRM_SECONDS), so that the confirm only finishes
+what is left."""
+
 
 def drag_handles(
     pins: Any, selected: Any, active_group: Any = None, prefer_selection: bool = True
@@ -641,8 +647,11 @@ class DragSession:
     AMAP preview, `preview_iters` iterations) that warm-starts from the last; `refine` keeps
     going while the mouse rests; `confirm` solves fully (with the exact stage of MC and IAP)
     and equals a cold solve with the same targets, and `confirm_slice` does the same solve
-    in time slices (each resumes where the last stopped, so the result is the same). Planar
-    solves keep the handles in the mesh plane (`view_offset`).
+    in time slices (each resumes where the last stopped, so the result is the same). Once
+    the preview settled and the mouse rested `ahead_delay` seconds, `solve_ahead` runs
+    slices of that full solve while the preview stays on show, so a confirm after a rest
+    only finishes it; a move abandons it. Planar solves keep the handles in the mesh plane
+    (`view_offset`).
 
     Args:
         rest: (n, 3) the rest shape (the Basis, or the stored rest).
@@ -653,6 +662,7 @@ class DragSession:
         handles: the pinned vertices that follow the mouse.
         mode, dimension, alpha_inv, max_iters, tolerance, rings: as for `solve`.
         preview_iters: iterations per update (>= 1).
+        ahead_delay: seconds of rest before `solve_ahead` starts (None: never solve ahead).
 
     Raises:
         AddonError: a handle that is not pinned, no handle.
@@ -675,6 +685,7 @@ class DragSession:
         tolerance: float = 1e-10,
         rings: int | None = None,
         preview_iters: int = DRAG_PREVIEW_ITERATIONS,
+        ahead_delay: float | None = DRAG_AHEAD_DELAY,
     ) -> None:
         self.rest = np.asarray(rest, dtype=np.float64)
         self.start = np.array(start, dtype=np.float64)
@@ -694,8 +705,16 @@ class DragSession:
         self.mode = mode
         self.max_iters = int(max_iters)
         self.preview_iters = int(preview_iters)
+        self.ahead_delay = ahead_delay
         self.confirm_iterations: int | None = None
-        """Iterations of the confirming solve so far; None before `confirm_slice`."""
+        """Iterations of the full solve for the current targets so far (solved ahead or
+        confirming); None before it starts."""
+        self.confirming = False
+        """True from the first `confirm_slice`: the mouse no longer moves the pins."""
+        self.solved: moebius.DeformResult | None = None
+        """The converged full solve for the current targets, once solved ahead or confirmed."""
+        self._ahead_failure: moebius.MoebiusError | None = None
+        self._moved_at = time.monotonic()
         self.first_targets = self.start[self.pins].copy()
         self.offset = np.zeros(3)
         options = {}
@@ -796,7 +815,12 @@ class DragSession:
         targets = self.targets_for(offset)
         result = self.deformer.solve(targets, max_iters=self.preview_iters, exact=False, chord=True)
         self.offset = offset
-        self.confirm_iterations = None  # new targets: a confirm in progress is abandoned
+        # New targets: a full solve in progress (ahead or confirming) is abandoned.
+        self.confirm_iterations = None
+        self.confirming = False
+        self.solved = None
+        self._ahead_failure = None
+        self._moved_at = time.monotonic()
         return self._step(result)
 
     def refine(self) -> DragStep | None:
@@ -806,6 +830,38 @@ class DragSession:
             return None
         result = self.deformer.solve(max_iters=self.preview_iters, exact=False, chord=True)
         return self._step(result)
+
+    def solve_ahead(
+        self, max_seconds: float | None = DRAG_CONFIRM_SECONDS, max_iters: int | None = None
+    ) -> bool:
+        """One slice of the full solve for the current targets while the mouse rests.
+
+        Runs only in MC and IAP, once the AMAP preview settled and the mouse has rested
+        `ahead_delay` seconds, until the solve converged (`solved`) or failed; the preview
+        stays on show (`last` does not change). A failure does not end the drag: the
+        confirm raises it. Slices as for `confirm_slice`.
+
+        Returns:
+            True when it ran a slice.
+        """
+        if (
+            not self.exact
+            or self.ahead_delay is None
+            or self.confirming
+            or self.solved is not None
+            or self._ahead_failure is not None
+            or not self.last.converged
+            or time.monotonic() - self._moved_at < self.ahead_delay
+        ):
+            return False
+        try:
+            result = self._full_slice(max_seconds, max_iters)
+        except moebius.MoebiusError as exc:
+            self._ahead_failure = exc
+            return True
+        if result.converged:
+            self.solved = result
+        return True
 
     def confirm(self) -> moebius.DeformResult:
         """The full solve for the current targets (with the exact stage of MC and IAP) in one
@@ -822,9 +878,10 @@ class DragSession:
         """One slice of the full solve for the current targets, as `confirm` does it.
 
         The first call starts the confirm; each call runs until the iteration that passes
-        `max_seconds` (or for `max_iters` iterations) and continues where the last stopped, so
-        the slices end where one `confirm` ends, within the session's `max_iters` over all of
-        them. `last` shows the iterate between slices; an `update` abandons the confirm.
+        `max_seconds` (or for `max_iters` iterations) and continues where the last stopped
+        (`solve_ahead`'s slices included: a solve it finished returns at once), so the slices
+        end where one `confirm` ends, within the session's `max_iters` over all of them.
+        `last` shows the iterate between slices; an `update` abandons the confirm.
 
         Returns:
             The result once the solve converged; None while it goes on.
@@ -832,6 +889,27 @@ class DragSession:
         Raises:
             moebius.ConvergenceError: it did not converge within the session's max_iters
                 (counted over all slices), or stopped short of its budget.
+            moebius.MoebiusError: what the library raised while solving ahead.
+        """
+        self.confirming = True
+        if self._ahead_failure is not None:
+            raise self._ahead_failure
+        if self.solved is not None:
+            self._step(self.solved)
+            return self.solved
+        result = self._full_slice(max_seconds, max_iters)
+        self._step(result)
+        if not result.converged:
+            return None
+        self.solved = result
+        return result
+
+    def _full_slice(self, max_seconds: float | None, max_iters: int | None) -> moebius.DeformResult:
+        """One slice of the full solve, counted in `confirm_iterations`; its result, which
+        has not converged when the budget stopped it.
+
+        Raises:
+            moebius.ConvergenceError: as `confirm_slice`.
         """
         starting = self.confirm_iterations is None
         done = 0 if starting else self.confirm_iterations
@@ -853,30 +931,35 @@ class DragSession:
             result = exc.result
             self.confirm_iterations = done + result.iterations
             if result.budget_exhausted and self.confirm_iterations < self.max_iters:
-                self._step(result)
-                return None
+                return result
             # The library counts this slice's iterations; the confirm has made more.
             message = str(exc).replace(
                 _iterations(result.iterations), _iterations(self.confirm_iterations), 1
             )
             raise type(exc)(message, result) from None
         self.confirm_iterations = done + result.iterations
-        self._step(result)
         return result
 
     def header(self, step: DragStep | None = None) -> str:
         """The area header while dragging (mode, iteration and error) or confirming."""
         step = self.last if step is None else step
-        if self.confirm_iterations is not None:
+        if self.confirming:
             return (
                 f"Drag Pins: confirming {self.mode}, {self.dimension} | "
                 f"iteration {step.total_iterations} | error {step.error:.2e} | Esc cancels"
             )
         preview = " (AMAP preview)" if self.exact else ""
         state = "settled" if step.converged else "solving"
+        ahead = ""
+        if self.solved is not None:
+            ahead = f" | {self.mode} solved ahead"
+        elif self._ahead_failure is not None:
+            ahead = f" | {self.mode} failed ahead: see the confirm"
+        elif self.confirm_iterations is not None:
+            ahead = f" | {self.mode} ahead: iteration {self.confirm_iterations}"
         return (
             f"Drag Pins: {self.mode}{preview}, {self.dimension}, "
             f"{self.handles.size} pin{'s' if self.handles.size != 1 else ''} | "
             f"iteration {step.total_iterations} ({state}) | error {step.error:.2e} | "
-            f"offset {float(np.linalg.norm(step.offset)):.4g}"
+            f"offset {float(np.linalg.norm(step.offset)):.4g}{ahead}"
         )

@@ -425,10 +425,12 @@ class DragPinsModal:
     Invoke builds one core.DragSession (one moebius.Deformer) from the object's rest, target,
     faces and pins; every mouse move is one budgeted preview solve written into the target
     (the target shape key, or the mesh with a stored rest: never the rest shape); a timer keeps
-    refining while the mouse rests. Left click or Enter confirms with the full solve, exact
-    for MC and IAP, as one undo step: the solve runs in time slices on the timer events, so
-    Blender stays responsive, the header shows its iteration and error, and Esc still
-    cancels. Right click or Esc writes back the target's coordinates saved at invoke and
+    refining while the mouse rests and, in MC and IAP once the preview settled, solves the
+    exact stage ahead in slices (the setting drag_solve_ahead), so a confirm after a rest has
+    little or nothing left to do (the preview stays on show; the header says how far it got).
+    Left click or Enter confirms with the full solve, exact for MC and IAP, as one undo step:
+    the solve runs in time slices on the timer events, so Blender stays responsive, the header
+    shows its iteration and error, and Esc still cancels. Right click or Esc writes back the target's coordinates saved at invoke and
     cancels. Any error is reported and cancels the same way. Tests drive `modal` with
     stand-in events through a subclass that replaces `viewport_ray` and `add_handler`.
     """
@@ -437,8 +439,11 @@ class DragPinsModal:
     CANCEL = frozenset({"RIGHTMOUSE", "ESC"})
     MOVES = frozenset({"MOUSEMOVE", "INBETWEEN_MOUSEMOVE"})
     REFINE_SECONDS = 0.05
-    # None: each confirming slice runs for core.DRAG_CONFIRM_SECONDS; tests set a count.
+    # None: each confirming slice (and each slice solved ahead) runs for
+    # core.DRAG_CONFIRM_SECONDS; tests set a count.
     confirm_slice_iterations = None
+    # Rest before the exact stage is solved ahead (None: never); tests set their own.
+    ahead_delay = core.DRAG_AHEAD_DELAY
 
     @classmethod
     def poll(cls, context):
@@ -552,13 +557,14 @@ class DragPinsModal:
             tolerance=settings.tolerance,
             rings=settings.rings if settings.region == "RINGS" else None,
             preview_iters=getattr(self, "preview_iterations", core.DRAG_PREVIEW_ITERATIONS),
+            ahead_delay=self.ahead_delay if settings.drag_solve_ahead else None,
         )
         self._ray = self.viewport_ray(context, obj, self._session.anchor)
         self._start = self._ray(event)
 
     def modal(self, context, event):
         try:
-            if self._session.confirm_iterations is not None:
+            if self._session.confirming:
                 return self._confirming(context, event)
             if event.type in self.MOVES:
                 self._write(context, self._session.update(self._offset(event)))
@@ -566,6 +572,8 @@ class DragPinsModal:
                 step = self._session.refine()
                 if step is not None:
                     self._write(context, step)
+                elif self._session.solve_ahead(*self._slice()):
+                    self._show(context)  # the preview stays; the header shows the progress
             elif event.type in self.CONFIRM and event.value == "PRESS":
                 return self._confirm(context)
             elif event.type in self.CANCEL and event.value == "PRESS":
@@ -613,10 +621,7 @@ class DragPinsModal:
 
     def _confirm(self, context):
         session = self._session
-        result = session.confirm_slice(
-            core.DRAG_CONFIRM_SECONDS if self.confirm_slice_iterations is None else None,
-            self.confirm_slice_iterations,
-        )
+        result = session.confirm_slice(*self._slice())
         if result is None:
             self._write(context, session.last)
             return {"RUNNING_MODAL"}
@@ -626,10 +631,16 @@ class DragPinsModal:
             {"INFO"},
             f"Dragged {session.handles.size} pins of '{self._obj.name}' in "
             f"{self._shapes.label} ({result.mode.upper()}, {result.dimension}): "
-            f"{result.iterations} iterations to confirm, max pin error "
+            f"{session.confirm_iterations} iterations to confirm, max pin error "
             f"{result.max_pin_error:.2g}",
         )
         return {"FINISHED"}
+
+    def _slice(self):
+        """(max_seconds, max_iters) of one slice of the full solve."""
+        if self.confirm_slice_iterations is None:
+            return core.DRAG_CONFIRM_SECONDS, None
+        return None, self.confirm_slice_iterations
 
     def _finish(self, context, restore):
         """Ends the run: the saved target back (restore), header, status bar, timer, mode."""

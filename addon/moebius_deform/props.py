@@ -107,6 +107,14 @@ class MOEBIUS_PG_settings(bpy.types.PropertyGroup):
         max=-1,
         default=-10,
     )
+    drag_solve_ahead: BoolProperty(
+        name="Solve Ahead",
+        description=(
+            "Drag Pins in MC or IAP: solve the exact stage while the mouse rests, so the confirm "
+            "has little left to do (on big meshes a move then waits for one exact iteration)"
+        ),
+        default=True,
+    )
     region: EnumProperty(
         name="Region",
         items=(

@@ -1051,6 +1051,49 @@ def test_drag_pins_confirms_in_slices_on_the_timer_and_esc_still_cancels():
         assert any("Dragged" in message for _, message in operator.reports)
 
 
+def test_drag_pins_solves_ahead_while_the_mouse_rests():
+    area = _Area()
+    view = type("Context", (), {"area": area, "workspace": _Workspace()})()
+    obj = _gingerbread()
+    obj.moebius.mode = "MC"
+    obj.moebius.active_pin_group = GINGERBREAD_PINS.index("RightHand")
+    handles = _group_pins(obj, "RightHand")
+    expected = _expected_drag(obj, "Wave", handles, [0.12, 0.05, 0.0])
+    operator = drag_probe(confirm_slice_iterations=1, ahead_delay=0.0)
+    assert _drag(operator, [(2, 1), (12, 5)], Event("TIMER")) == {"RUNNING_MODAL"}
+    session = operator._session
+    events = 1
+    while session.solved is None:
+        shown = harness.key_co(obj, "Wave")
+        assert operator.modal(view, Event("TIMER")) == {"RUNNING_MODAL"}
+        events += 1
+        assert events < 2 * obj.moebius.max_iters
+        if session.confirm_iterations is not None:
+            # Solving ahead: the preview stays, the header counts the exact stage.
+            assert np.array_equal(harness.key_co(obj, "Wave"), shown)
+            assert " | MC ahead: iteration " in area.header or session.solved is not None
+    assert area.header.endswith(" | MC solved ahead") and session.confirm_iterations > 3
+    # The confirm has nothing left to solve: Enter finishes at once.
+    assert operator.modal(view, Event("RET", "PRESS")) == {"FINISHED"}
+    assert np.abs(harness.key_co(obj, "Wave") - expected).max() < F32
+    assert any(
+        f"{session.confirm_iterations} iterations to confirm" in message
+        for _, message in operator.reports
+    )
+    # Switched off in the settings, the timer only refines the preview.
+    obj = _gingerbread()
+    obj.moebius.mode = "MC"
+    obj.moebius.active_pin_group = GINGERBREAD_PINS.index("RightHand")
+    obj.moebius.drag_solve_ahead = False
+    operator = drag_probe(confirm_slice_iterations=1, ahead_delay=0.0)
+    assert _drag(operator, [(2, 1), (12, 5)], Event("TIMER")) == {"RUNNING_MODAL"}
+    for _ in range(40):
+        assert operator.modal(view, Event("TIMER")) == {"RUNNING_MODAL"}
+    session = operator._session
+    assert session.last.converged and session.confirm_iterations is None
+    assert "ahead" not in area.header
+
+
 def test_drag_pins_cancel_restores_the_target_bit_for_bit():
     for cancel in ("RIGHTMOUSE", "ESC"):
         obj = _gingerbread()

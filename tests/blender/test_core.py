@@ -500,6 +500,103 @@ def test_refine_continues_until_settled():
     assert rounds > 1
 
 
+def _settled(session):
+    """Refines the preview until it settled; the session."""
+    rounds = 0
+    while session.refine() is not None and rounds < 100:
+        rounds += 1
+    assert session.last.converged
+    return session
+
+
+def test_solving_ahead_while_the_mouse_rests_leaves_the_confirm_nothing_to_do():
+    vertices, faces, pins = _drag_grid()
+    offset = [0.3, 0.2, 0.0]
+    # The same drag confirmed without solving ahead, after the same rest.
+    plain = core.DragSession(vertices, vertices, faces, pins, pins[-1:], mode="MC")
+    plain.update(offset)
+    expected = _settled(plain).confirm()
+    for slice_iterations in (1, 4, None):
+        session = core.DragSession(
+            vertices, vertices, faces, pins, pins[-1:], mode="MC", ahead_delay=0.0
+        )
+        session.update(offset)
+        preview = _settled(session).last
+        slices = 0
+        while session.solved is None and slices < 200:
+            assert session.solve_ahead(None, slice_iterations)
+            slices += 1
+            # The preview stays on show while the exact stage runs ahead.
+            assert session.last is preview
+            assert f"MC ahead: iteration {session.confirm_iterations}" in session.header() or (
+                session.solved is not None
+            )
+        assert slices == -(-session.confirm_iterations // (slice_iterations or 10**9))
+        assert "MC solved ahead" in session.header() and not session.solve_ahead(None, 1)
+        assert session.confirm_iterations == plain.confirm_iterations
+        result = session.confirm_slice(None, 1)
+        assert result is session.solved and session.confirming
+        assert np.array_equal(result.vertices, expected.vertices)
+        assert np.array_equal(session.last.positions, expected.vertices)
+
+
+def test_solving_ahead_waits_for_a_settled_preview_and_a_resting_mouse():
+    vertices, faces, pins = _drag_grid()
+    for mode, delay in (("MC", 3600.0), ("MC", None), ("AMAP", 0.0)):
+        session = core.DragSession(
+            vertices, vertices, faces, pins, pins[-1:], mode=mode, ahead_delay=delay
+        )
+        session.update([0.3, 0.2, 0.0])
+        assert not _settled(session).solve_ahead(None, 1)
+        assert session.confirm_iterations is None
+    session = core.DragSession(
+        vertices, vertices, faces, pins, pins[-1:], mode="IAP", preview_iters=1, ahead_delay=0.0
+    )
+    session.update([0.3, 0.2, 0.0])
+    assert not session.last.converged and not session.solve_ahead(None, 1)
+    assert _settled(session).solve_ahead(None, 1) and session.confirm_iterations == 1
+
+
+def test_a_move_abandons_what_was_solved_ahead():
+    vertices, faces, pins = _drag_grid()
+    session = core.DragSession(
+        vertices, vertices, faces, pins, pins[-1:], mode="MC", ahead_delay=0.0
+    )
+    session.update([0.3, 0.2, 0.0])
+    assert _settled(session).solve_ahead(None, 2) and session.confirm_iterations == 2
+    session.update([0.2, 0.1, 0.0])
+    assert session.confirm_iterations is None and session.solved is None
+    assert "ahead" not in session.header()
+    # Where one drag to the new targets ends (the warm starts differ within the tolerances).
+    result = _settled(session).confirm()
+    cold = moebius.deform(
+        vertices, faces, pins, session.targets_for([0.2, 0.1, 0.0]), mode="mc", check=True
+    )
+    size = float(np.linalg.norm(np.ptp(vertices, axis=0)))
+    assert result.converged and np.abs(result.vertices - cold.vertices).max() < 1e-8 * size
+
+
+def test_a_failure_ahead_keeps_the_drag_and_the_confirm_reports_it():
+    vertices, faces, pins = _drag_grid()
+    whole = core.DragSession(vertices, vertices, faces, pins, pins[-1:], mode="MC", max_iters=5)
+    whole.update([0.3, 0.2, 0.0])
+    expected = str(_raised(moebius.ConvergenceError, _settled(whole).confirm))
+    session = core.DragSession(
+        vertices, vertices, faces, pins, pins[-1:], mode="MC", max_iters=5, ahead_delay=0.0
+    )
+    session.update([0.3, 0.2, 0.0])
+    _settled(session)
+    slices = 0
+    while session.solve_ahead(None, 2) and slices < 10:
+        slices += 1
+    assert slices == 3 and session.solved is None
+    assert "MC failed ahead" in session.header()
+    assert str(_raised(moebius.ConvergenceError, session.confirm)) == expected
+    # A move before the confirm starts afresh.
+    session.update([0.3, 0.25, 0.0])
+    assert "ahead" not in session.header() and _settled(session).solve_ahead(None, 2)
+
+
 def test_the_drag_header_shows_mode_iteration_and_error():
     vertices, faces, pins = _drag_grid()
     session = core.DragSession(vertices, vertices, faces, pins, pins[-1:], mode="MC")
