@@ -4,19 +4,20 @@ One handle moves in `--steps` small moves (one budgeted solve each with chord st
 Blender operator does per mouse move), then the release solve runs to convergence; prints the
 latency per update (median, p90, max, measured around the Python call), the release time, a
 cold moebius.deform with the same targets and the distance between the two (relative to the
-mesh size). With --slices S the release runs as the Blender operator's confirm does, in
-time-budgeted solves of S seconds that each resume the last (the viewport stays responsive in
-between): `slices` counts them and `max_slice_ms` is the longest. With --rest R the mouse
-rests R seconds before the release, and the time goes where Drag Pins spends it: refining the
-preview until it settles, then (mode mc) solving the exact stage ahead in slices (of --slices S,
-default 0.1 s) until it converges; `ahead_s` is the time so spent and `release_s` what is
-left for the release. Meshes: a 10k-face disc
-and a 10k-face sphere (moebius.generate), spot and beast from ../shared/meshes (skipped with a
-message when absent).
+mesh size; the release starts cold, as Drag Pins' confirm does, so that distance is 0 unless
+--warm-release starts it from the drag's iterate). With --slices S the release runs as the
+Blender operator's confirm does, in time-budgeted solves of S seconds that each resume the last
+(the viewport stays responsive in between): `slices` counts them and `max_slice_ms` is the
+longest. With --rest R the mouse rests R seconds before the release, and the time goes where
+Drag Pins spends it: refining the preview until it settles, then (mode mc) solving the exact
+stage ahead in slices (of --slices S, default 0.1 s) until it converges; `ahead_s` is the time
+so spent and `release_s` what is left for the release. Meshes: a 10k-face disc and a 10k-face
+sphere (moebius.generate), spot and beast from ../shared/meshes (skipped with a message when
+absent).
 
     python3 bench/drag.py [--build build] [--shared ../shared] [--only disc,sphere,spot,beast]
                           [--steps 60] [--iterations 1] [--mode amap|mc] [--no-chord]
-                          [--slices 0.1] [--rest 1.0]
+                          [--slices 0.1] [--rest 1.0] [--warm-release]
 
 The package comes from --build (default $MOEBIUS_BUILD_DIR, else <repo>/build)/python.
 """
@@ -84,6 +85,11 @@ def main() -> int:
     parser.add_argument("--no-chord", action="store_true")
     parser.add_argument("--slices", type=float, default=None, help="release in slices of S s")
     parser.add_argument("--rest", type=float, default=None, help="rest R s before the release")
+    parser.add_argument(
+        "--warm-release",
+        action="store_true",
+        help="release from the drag's iterate (not cold, as Drag Pins confirms)",
+    )
     args = parser.parse_args()
     only = [name for name in args.only.split(",") if name]
     unknown = sorted(set(only) - set(SCENES))
@@ -145,11 +151,13 @@ def main() -> int:
             while released is None or (not released.converged and released.budget_exhausted):
                 begin = time.perf_counter()
                 released = deformer.solve(
-                    targets if released is None else None, max_seconds=args.slices
+                    targets if released is None else None,
+                    max_seconds=args.slices,
+                    cold=released is None and not args.warm_release,
                 )
                 slices.append(1e3 * (time.perf_counter() - begin))
         else:
-            released = deformer.solve(targets)
+            released = deformer.solve(targets, cold=not args.warm_release)
         release = time.perf_counter() - start
         start = time.perf_counter()
         cold = moebius.deform(vertices, faces, pins, targets, mode=args.mode, check=False)
@@ -180,7 +188,11 @@ def _rest(deformer, targets, preview, args, chord):
     ahead_start = time.perf_counter()
     ahead = None
     while args.mode != "amap" and time.perf_counter() - start < args.rest:
-        ahead = deformer.solve(targets if ahead is None else None, max_seconds=args.slices)
+        ahead = deformer.solve(
+            targets if ahead is None else None,
+            max_seconds=args.slices,
+            cold=ahead is None and not args.warm_release,
+        )
         if ahead.converged or not ahead.budget_exhausted:
             break
     return ahead, (time.perf_counter() - ahead_start if ahead is not None else 0.0)

@@ -646,7 +646,8 @@ class DragSession:
     pins stay where they were. Every mouse move is one budgeted solve (`update`: chord steps,
     AMAP preview, `preview_iters` iterations) that warm-starts from the last; `refine` keeps
     going while the mouse rests; `confirm` solves fully (with the exact stage of MC and IAP)
-    and equals a cold solve with the same targets, and `confirm_slice` does the same solve
+    and equals a cold solve with the same targets bit for bit (it starts cold, whatever the
+    drag did), and `confirm_slice` does the same solve
     in time slices (each resumes where the last stopped, so the result is the same). Once
     the preview settled and the mouse rested `ahead_delay` seconds, `solve_ahead` runs
     slices of that full solve while the preview stays on show, so a confirm after a rest
@@ -918,7 +919,8 @@ class DragSession:
         targets = self.targets_for(self.offset) if starting else None
         try:
             # The slice that may reach the cap is the confirm's last: its failure names the
-            # worst element, as one confirm's does.
+            # worst element, as one confirm's does. The first starts cold: the confirm ends
+            # where Deform ends, bit for bit, whatever the drag did before.
             result = self.deformer.solve(
                 targets,
                 max_iters=budget,
@@ -926,6 +928,7 @@ class DragSession:
                 exact=True,
                 check=True,
                 ends_allowance=budget == remaining,
+                cold=starting,
             )
         except moebius.ConvergenceError as exc:
             result = exc.result

@@ -430,9 +430,10 @@ class DragPinsModal:
     little or nothing left to do (the preview stays on show; the header says how far it got).
     Left click or Enter confirms with the full solve, exact for MC and IAP, as one undo step:
     the solve runs in time slices on the timer events, so Blender stays responsive, the header
-    shows its iteration and error, and Esc still cancels. Right click or Esc writes back the target's coordinates saved at invoke and
-    cancels. Any error is reported and cancels the same way. Tests drive `modal` with
-    stand-in events through a subclass that replaces `viewport_ray` and `add_handler`.
+    shows its iteration and error, and Esc still cancels. Right click or Esc writes back the
+    target's coordinates saved at invoke and cancels. Any error is reported and cancels the
+    same way. Tests drive `modal` with stand-in events through a subclass that replaces
+    `viewport_ray` and `add_handler`.
     """
 
     CONFIRM = frozenset({"LEFTMOUSE", "RET", "NUMPAD_ENTER"})

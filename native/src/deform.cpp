@@ -269,6 +269,37 @@ struct Deformer::Impl {
     return frame->toPoint({sessionValue.x(), sessionValue.y()});
   }
 
+  // A session at the start a cold solve with the current targets takes (the options' start
+  // shape, else the rest with the pins moved), its problems and patterns built afresh.
+  std::unique_ptr<detail::SolveSession> buildSession() const {
+    const Index V = mesh.numVertices();
+    std::vector<Vector3> shift;
+    const std::vector<Vector3> targets = targetsFor(shift);
+    std::vector<Vector3> startShape;
+    if (options.start.rows() > 0) {
+      startShape.resize(V);
+      for (Index v = 0; v < V; ++v) {
+        startShape[v] = sessionPoint(
+            roles.frozen[v] ? targets[v] : normalised(options.start.row(v).transpose()));
+      }
+    }
+    std::vector<Vector3> sessionTargets(V), sessionRest(V);
+    for (Index v = 0; v < V; ++v) {
+      sessionTargets[v] = sessionPoint(targets[v]);
+      sessionRest[v] = sessionPoint(rest[v]);
+    }
+    const double alphaInversion =
+        options.alphaInversion >= 0.0 ? options.alphaInversion : (frame ? 0.1 : 0.5);
+    if (frame) {
+      std::vector<Complex> z(V);
+      for (Index v = 0; v < V; ++v) z[v] = {sessionRest[v].x(), sessionRest[v].y()};
+      return detail::makePlanarSession(mesh, std::move(z), roles, options, alphaInversion,
+                                       sessionTargets, startShape);
+    }
+    return detail::makeSpaceSession(mesh, rest, roles, options, alphaInversion, sessionTargets,
+                                    startShape);
+  }
+
   // Normalised targets of every vertex (rest, pin targets, shifts of one-pin components).
   std::vector<Vector3> targetsFor(std::vector<Vector3>& componentShift) const {
     std::vector<Vector3> targets = rest;
@@ -376,40 +407,19 @@ Deformer::Deformer(const PolygonMesh& mesh, const std::vector<Pin>& rawPins,
       d.roles.softWeight[pin.vertex] = pin.weight * areaShare[pin.vertex];
     }
   }
-  std::vector<Vector3> shift;
-  const std::vector<Vector3> targets = d.targetsFor(shift);
-  std::vector<Vector3> startShape;
   if (options.start.rows() > 0) {
     if (options.start.rows() != V) {
       throw InvalidArgumentError("the start shape has " + std::to_string(options.start.rows()) +
                                  " vertices, the mesh " + std::to_string(V));
     }
-    startShape.resize(V);
     for (Index v = 0; v < V; ++v) {
       if (!options.start.row(v).allFinite()) {
         throw InvalidArgumentError("vertex " + std::to_string(v) +
                                    " of the start shape has a non-finite coordinate");
       }
-      startShape[v] = d.sessionPoint(
-          d.roles.frozen[v] ? targets[v] : d.normalised(options.start.row(v).transpose()));
     }
   }
-  std::vector<Vector3> sessionTargets(V), sessionRest(V);
-  for (Index v = 0; v < V; ++v) {
-    sessionTargets[v] = d.sessionPoint(targets[v]);
-    sessionRest[v] = d.sessionPoint(d.rest[v]);
-  }
-  const double alphaInversion =
-      options.alphaInversion >= 0.0 ? options.alphaInversion : (planar ? 0.1 : 0.5);
-  if (planar) {
-    std::vector<Complex> z(V);
-    for (Index v = 0; v < V; ++v) z[v] = {sessionRest[v].x(), sessionRest[v].y()};
-    d.session = detail::makePlanarSession(mesh, std::move(z), d.roles, options, alphaInversion,
-                                          sessionTargets, startShape);
-  } else {
-    d.session = detail::makeSpaceSession(mesh, d.rest, d.roles, options, alphaInversion,
-                                         sessionTargets, startShape);
-  }
+  d.session = d.buildSession();
 }
 
 Deformer::~Deformer() = default;
@@ -446,6 +456,8 @@ DeformResult Deformer::solve(const SolveBudget& budget) {
   const auto start = std::chrono::steady_clock::now();
   const PolygonMesh& mesh = d.mesh;
   const Index V = mesh.numVertices();
+  // Built before the old one goes, so a failure (out of memory) leaves the deformer as it was.
+  if (budget.cold) d.session = d.buildSession();
   std::vector<Vector3> shift;
   const std::vector<Vector3> targets = d.targetsFor(shift);
   std::vector<Vector3> sessionTargets(V);

@@ -369,9 +369,9 @@ def test_world_to_local_inverts_the_object_matrix():
 
 def test_a_drag_then_confirm_equals_a_cold_solve():
     vertices, faces, pins = _drag_grid()
-    for mode in ("AMAP", "MC"):
+    for mode in ("AMAP", "MC", "IAP"):
         session = core.DragSession(vertices, vertices, faces, pins, pins[-1:], mode=mode)
-        assert session.dimension == "2d" and session.exact == (mode == "MC")
+        assert session.dimension == "2d" and session.exact == (mode != "AMAP")
         for step in range(1, 11):
             preview = session.update([0.03 * step, 0.02 * step, 0.0])
             assert preview.iterations <= core.DRAG_PREVIEW_ITERATIONS
@@ -380,7 +380,8 @@ def test_a_drag_then_confirm_equals_a_cold_solve():
         result = session.confirm()
         targets = session.targets_for([0.3, 0.2, 0.0])
         cold = core.solve(vertices, faces, pins, targets, mode=mode)
-        assert np.abs(result.vertices - cold.vertices).max() < 1e-8 * _extent(vertices), mode
+        # The confirm starts cold: Deform's result bit for bit, whatever the drag did.
+        assert np.array_equal(result.vertices, cold.vertices), mode
         assert session.total_iterations >= 10
         if mode == "MC":
             assert moebius.measure(vertices, result.vertices, faces)["mc_max"] < 1e-7
@@ -567,13 +568,11 @@ def test_a_move_abandons_what_was_solved_ahead():
     session.update([0.2, 0.1, 0.0])
     assert session.confirm_iterations is None and session.solved is None
     assert "ahead" not in session.header()
-    # Where one drag to the new targets ends (the warm starts differ within the tolerances).
     result = _settled(session).confirm()
     cold = moebius.deform(
         vertices, faces, pins, session.targets_for([0.2, 0.1, 0.0]), mode="mc", check=True
     )
-    size = float(np.linalg.norm(np.ptp(vertices, axis=0)))
-    assert result.converged and np.abs(result.vertices - cold.vertices).max() < 1e-8 * size
+    assert result.converged and np.array_equal(result.vertices, cold.vertices)
 
 
 def test_a_failure_ahead_keeps_the_drag_and_the_confirm_reports_it():

@@ -78,6 +78,41 @@ TEST(DeformerTest, DragThenReleaseEqualsAColdSolve) {
   }
 }
 
+// A cold solve after a drag takes deform()'s path: the same result bit for bit, in one call or
+// in budgets whose first call is the cold one.
+TEST(DeformerTest, AColdSolveAfterADragEqualsDeformBitForBit) {
+  for (bool planar : {true, false}) {
+    const Scene s = planar ? planarScene() : spaceScene();
+    const PolygonMesh mesh(s.mesh.positions, s.mesh.faces);
+    DeformOptions options;
+    options.mode = DeformMode::MetricConformal;
+    const std::vector<Vector3> last = dragTargets(s, 5, 5);
+    const DeformResult cold = deform(mesh, withTargets(s.pins, last), options);
+    ASSERT_TRUE(cold.converged);
+    for (int slice : {0, 3}) {
+      Deformer deformer(mesh, s.pins, options);
+      SolveBudget drag;
+      drag.maxIterations = 2;
+      drag.exactStage = false;
+      drag.chordSteps = true;
+      for (int step = 1; step <= 5; ++step) deformer.solve(dragTargets(s, step, 5), drag);
+      SolveBudget release;
+      release.cold = true;
+      release.maxIterations = slice;
+      DeformResult r = deformer.solve(last, release);
+      int total = r.iterations;
+      release.cold = false;
+      while (!r.converged && r.budgetExhausted && total < options.maxIterations) {
+        r = deformer.solve(release);
+        total += r.iterations;
+      }
+      ASSERT_TRUE(r.converged) << planar << " slices of " << slice;
+      EXPECT_EQ(total, cold.iterations) << planar << " slices of " << slice;
+      EXPECT_EQ(maxDistance(r.positions, cold.positions), 0.0) << planar << " slices of " << slice;
+    }
+  }
+}
+
 TEST(DeformerTest, BudgetsReturnTheBestIterateAndLaterCallsContinue) {
   const Scene s = spaceScene();
   const PolygonMesh mesh(s.mesh.positions, s.mesh.faces);

@@ -196,6 +196,22 @@ def test_wrong_targets_raise_typed_errors_and_leave_it_usable():
     assert deformer.solve(good).converged
 
 
+@pytest.mark.parametrize("dim", ["2d", "3d"])
+def test_a_cold_solve_after_a_drag_is_deform_bit_for_bit(dim):
+    vertices, faces, pins, move = SCENES[dim]()
+    deformer = moebius.Deformer(vertices, faces, pins, mode="mc")
+    for step in range(1, 6):
+        deformer.solve(_drag(vertices, pins, move, step, 5), max_iters=2, exact=False, chord=True)
+    targets = _drag(vertices, pins, move, 1, 1)
+    cold = moebius.deform(vertices, faces, pins, targets, mode="mc", check=True)
+    released = deformer.solve(targets, cold=True, check=True)
+    assert np.array_equal(released.vertices, cold.vertices)
+    assert released.iterations == cold.iterations
+    # The deformer goes on from there: the next drag update warm-starts as before.
+    preview = deformer.solve(_drag(vertices, pins, move, 4, 5), max_iters=2, exact=False)
+    assert np.isfinite(preview.vertices).all() and preview.iterations <= 2
+
+
 def test_the_slice_that_ends_the_allowance_fails_as_one_capped_call():
     vertices, faces, pins, move = _planar()
     targets = _drag(vertices, pins, move, 1, 1)
@@ -229,6 +245,7 @@ def test_wrong_budgets_and_options_raise_typed_errors():
         ({"chord": "yes"}, "chord"),
         ({"check": None}, "check"),
         ({"ends_allowance": 2}, "ends_allowance"),
+        ({"cold": "no"}, "cold"),
         ({"progress": 3}, "progress"),
     ]:
         with pytest.raises(moebius.InvalidArgumentError, match=fragment):

@@ -153,6 +153,7 @@ ENTRY_POINTS: dict[str, tuple[Callable[..., Any], dict[str, Any], dict[str, str]
             "progress": "callback",
             "check": "flag",
             "ends_allowance": "flag",
+            "cold": "flag",
         },
     ),
     "Interpolator": (

@@ -127,6 +127,11 @@ struct SolveBudget {
   /// its iteration cap): running out of them without convergence is a final answer, which
   /// names the worst element as an unbudgeted call does.
   bool endsAllowance = false;
+  /// Start from where a cold deform() with these targets starts (the solver rebuilt, the last
+  /// iterate dropped): the solve then takes deform()'s path and ends where it ends, bit for
+  /// bit, which warm starts only promise to the tolerances (the exact stages' end point moves
+  /// with the start). Costs a setup, and the old and new solver are held together meanwhile.
+  bool cold = false;
 };
 
 /// A deformation kept between solves for interactive use: the topology, the roles of the
@@ -134,8 +139,10 @@ struct SolveBudget {
 /// iterate. Each solve with new targets starts from the last AMAP iterate; a budget returns
 /// the best iterate so far and the next call with the same targets continues the stage it
 /// stopped in, with the same energy weight (calls of a few iterations each reach what one
-/// unbudgeted call reaches). A converged solve equals a cold deform() with the same targets
-/// (with new targets the exact stage restarts from the AMAP result).
+/// unbudgeted call reaches). A converged solve equals a cold deform() with the same targets up
+/// to where the start moves the end point (AMAP: to its tolerances; the exact stages restart
+/// from the AMAP result, and their end point can move by 1e-5 of the size with it); a solve
+/// with SolveBudget::cold equals deform() bit for bit.
 /// The mesh must outlive the Deformer; not thread-safe per object.
 class Deformer {
  public:

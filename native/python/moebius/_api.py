@@ -493,6 +493,7 @@ class Deformer:
         progress: ProgressCallback | None = None,
         check: bool = False,
         ends_allowance: bool = False,
+        cold: bool = False,
     ) -> DeformResult:
         """Moves the pins to new targets and solves from the last iterate, within a budget.
 
@@ -514,6 +515,10 @@ class Deformer:
             ends_allowance: max_iters are the last iterations the caller allows (a solve
                 run in slices, reaching its cap): running out of them is a final answer
                 whose error names the worst element, as a call without a budget does.
+            cold: start from where `deform` starts with these targets, the solver rebuilt
+                (a setup's cost): the solve then ends where `deform` ends, bit for bit;
+                a warm start ends there only to the tolerances (the exact stages' end point
+                moves with the start, by up to 1e-5 of the size on some meshes).
 
         Returns:
             DeformResult; `budget_exhausted` says a budget stopped it before convergence.
@@ -532,6 +537,7 @@ class Deformer:
         chord_steps = as_bool(chord, "chord")
         checked = as_bool(check, "check")
         final = as_bool(ends_allowance, "ends_allowance")
+        restart = as_bool(cold, "cold")
         callback = as_progress(progress)
         raw = self._native.solve(
             moved,
@@ -542,6 +548,7 @@ class Deformer:
             chord_steps,
             callback,
             final,
+            restart,
         )
         return _checked(raw, self._mode, checked)
 
