@@ -3,7 +3,9 @@
 // latency per update, the release time and the distance to a cold solve with the same targets.
 //
 //   build/bin/bench_drag [--shared ../shared] [--only disc,sphere,spot,beast] [--steps 60]
-//                        [--iterations 1] [--mode amap|mc] [--no-chord]
+//                        [--iterations 1] [--mode amap|mc] [--no-chord] [--warm-release]
+// The release starts cold (SolveBudget::cold, as Drag Pins confirms), so it equals the cold
+// solve bit for bit; --warm-release starts it from the drag's last iterate instead.
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -58,7 +60,7 @@ int main(int argc, char** argv) {
   std::string shared = "../shared";
   std::vector<std::string> only;
   int steps = 60, iterations = 1;
-  bool chord = true;
+  bool chord = true, warmRelease = false;
   moebius::DeformMode mode = moebius::DeformMode::Amap;
   for (int a = 1; a < argc; ++a) {
     const std::string arg = argv[a];
@@ -79,6 +81,8 @@ int main(int argc, char** argv) {
       iterations = std::atoi(value().c_str());
     } else if (arg == "--no-chord") {
       chord = false;
+    } else if (arg == "--warm-release") {
+      warmRelease = true;
     } else if (arg == "--mode") {
       const std::string m = value();
       mode = m == "mc" ? moebius::DeformMode::MetricConformal : moebius::DeformMode::Amap;
@@ -139,7 +143,9 @@ int main(int argc, char** argv) {
       latencies.push_back(1e3 * since(start));
     }
     start = std::chrono::steady_clock::now();
-    const moebius::DeformResult released = deformer.solve(targets);
+    moebius::SolveBudget releaseBudget;
+    releaseBudget.cold = !warmRelease;
+    const moebius::DeformResult released = deformer.solve(targets, releaseBudget);
     const double release = since(start);
     std::vector<moebius::Pin> pins = s.pins;
     pins.back().target = targets.back();
