@@ -4,8 +4,9 @@
 //
 //   build/bin/bench_drag [--shared ../shared] [--only disc,sphere,spot,beast] [--steps 60]
 //                        [--iterations 1] [--mode amap|mc] [--no-chord] [--warm-release]
-// The release starts cold (SolveBudget::cold, as Drag Pins confirms), so it equals the cold
-// solve bit for bit; --warm-release starts it from the drag's last iterate instead.
+// In mode mc the release starts cold (SolveBudget::cold, as Drag Pins confirms an exact stage
+// after AMAP), so it equals the cold solve bit for bit; --warm-release starts it from the
+// drag's last iterate instead. AMAP and CV solves go on from the drag.
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -136,15 +137,17 @@ int main(int argc, char** argv) {
     std::vector<Vector3> targets;
     for (const moebius::Pin& pin : s.pins) targets.push_back(pin.target);
     const Vector3 handle = targets.back();
+    moebius::SpaceSystem system = moebius::SpaceSystem::Auto;
     for (int step = 1; step <= steps; ++step) {
       targets.back() = handle + s.move * (static_cast<double>(step) / steps);
       start = std::chrono::steady_clock::now();
-      deformer.solve(targets, budget);
+      system = deformer.solve(targets, budget).system;
       latencies.push_back(1e3 * since(start));
     }
     start = std::chrono::steady_clock::now();
     moebius::SolveBudget releaseBudget;
-    releaseBudget.cold = !warmRelease;
+    releaseBudget.cold = !warmRelease && mode != moebius::DeformMode::Amap &&
+                         system != moebius::SpaceSystem::CornerVariables;
     const moebius::DeformResult released = deformer.solve(targets, releaseBudget);
     const double release = since(start);
     std::vector<moebius::Pin> pins = s.pins;

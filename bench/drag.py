@@ -4,8 +4,9 @@ One handle moves in `--steps` small moves (one budgeted solve each with chord st
 Blender operator does per mouse move), then the release solve runs to convergence; prints the
 latency per update (median, p90, max, measured around the Python call), the release time, a
 cold moebius.deform with the same targets and the distance between the two (relative to the
-mesh size; the release starts cold, as Drag Pins' confirm does, so that distance is 0 unless
---warm-release starts it from the drag's iterate). With --slices S the release runs as the
+mesh size; in mode mc the release starts cold, as Drag Pins' confirm does, so that distance is
+0 unless --warm-release starts it from the drag's iterate; AMAP and CV solves go on from the
+drag). With --slices S the release runs as the
 Blender operator's confirm does, in time-budgeted solves of S seconds that each resume the last
 (the viewport stays responsive in between): `slices` counts them and `max_slice_ms` is the
 longest. With --rest R the mouse rests R seconds before the release, and the time goes where
@@ -141,10 +142,12 @@ def main() -> int:
             preview = deformer.solve(targets, max_iters=args.iterations, exact=False, chord=chord)
             latencies.append(1e3 * (time.perf_counter() - start))
             native.append(1e3 * preview.seconds)
+        # As Drag Pins: an exact stage after AMAP starts cold; AMAP and CV go on from the drag.
+        cold = args.mode != "amap" and preview.system != "cv" and not args.warm_release
         released = None
         ahead_seconds = 0.0
         if args.rest is not None:
-            released, ahead_seconds = _rest(deformer, targets, preview, args, chord)
+            released, ahead_seconds = _rest(deformer, targets, preview, args, chord, cold)
         start = time.perf_counter()
         slices = []
         if args.slices:  # (a solve finished ahead leaves nothing to do)
@@ -153,11 +156,11 @@ def main() -> int:
                 released = deformer.solve(
                     targets if released is None else None,
                     max_seconds=args.slices,
-                    cold=released is None and not args.warm_release,
+                    cold=cold and released is None,
                 )
                 slices.append(1e3 * (time.perf_counter() - begin))
         else:
-            released = deformer.solve(targets, cold=not args.warm_release)
+            released = deformer.solve(targets, cold=cold)
         release = time.perf_counter() - start
         start = time.perf_counter()
         cold = moebius.deform(vertices, faces, pins, targets, mode=args.mode, check=False)
@@ -178,7 +181,7 @@ def main() -> int:
     return 0
 
 
-def _rest(deformer, targets, preview, args, chord):
+def _rest(deformer, targets, preview, args, chord, cold):
     """The mouse at rest for args.rest seconds, as Drag Pins spends it: the preview refined
     until settled, then (exact modes) the full solve ahead in slices of args.slices; returns
     the last full-solve result (None when none ran) and the seconds the solve ahead took."""
@@ -191,7 +194,7 @@ def _rest(deformer, targets, preview, args, chord):
         ahead = deformer.solve(
             targets if ahead is None else None,
             max_seconds=args.slices,
-            cold=ahead is None and not args.warm_release,
+            cold=cold and ahead is None,
         )
         if ahead.converged or not ahead.budget_exhausted:
             break

@@ -646,8 +646,9 @@ class DragSession:
     pins stay where they were. Every mouse move is one budgeted solve (`update`: chord steps,
     AMAP preview, `preview_iters` iterations) that warm-starts from the last; `refine` keeps
     going while the mouse rests; `confirm` solves fully (with the exact stage of MC and IAP)
-    and equals a cold solve with the same targets bit for bit (it starts cold, whatever the
-    drag did), and `confirm_slice` does the same solve
+    and equals a cold solve with the same targets (bit for bit for an exact stage after AMAP,
+    which the confirm starts cold; to the tolerances where it goes on from the drag: AMAP and
+    CV), and `confirm_slice` does the same solve
     in time slices (each resumes where the last stopped, so the result is the same). Once
     the preview settled and the mouse rested `ahead_delay` seconds, `solve_ahead` runs
     slices of that full solve while the preview stays on show, so a confirm after a rest
@@ -740,6 +741,11 @@ class DragSession:
         # On a large mesh far from it the time budget hands over to the updates and `refine`.
         warm = self.deformer.solve(exact=False, max_seconds=DRAG_WARM_SECONDS)
         self.dimension = warm.dimension
+        # An exact stage after AMAP ends where its start puts it (to 1e-5 of the size on some
+        # meshes): such a confirm starts cold, where Deform starts. AMAP, and the exact CV
+        # solve (one stage, which the drag has been converging), end at one minimiser within
+        # the tolerances from any start: they go on from the drag.
+        self.cold_confirm = self.exact and warm.system != "cv"
         self.total_iterations = warm.iterations
         self.last = DragStep(
             warm.vertices,
@@ -919,8 +925,8 @@ class DragSession:
         targets = self.targets_for(self.offset) if starting else None
         try:
             # The slice that may reach the cap is the confirm's last: its failure names the
-            # worst element, as one confirm's does. The first starts cold: the confirm ends
-            # where Deform ends, bit for bit, whatever the drag did before.
+            # worst element, as one confirm's does. With cold_confirm the first starts cold:
+            # the confirm ends where Deform ends, bit for bit, whatever the drag did.
             result = self.deformer.solve(
                 targets,
                 max_iters=budget,
@@ -928,7 +934,7 @@ class DragSession:
                 exact=True,
                 check=True,
                 ends_allowance=budget == remaining,
-                cold=starting,
+                cold=starting and self.cold_confirm,
             )
         except moebius.ConvergenceError as exc:
             result = exc.result

@@ -380,11 +380,29 @@ def test_a_drag_then_confirm_equals_a_cold_solve():
         result = session.confirm()
         targets = session.targets_for([0.3, 0.2, 0.0])
         cold = core.solve(vertices, faces, pins, targets, mode=mode)
-        # The confirm starts cold: Deform's result bit for bit, whatever the drag did.
-        assert np.array_equal(result.vertices, cold.vertices), mode
+        if session.cold_confirm:
+            # An exact stage after AMAP starts cold: Deform's result bit for bit.
+            assert np.array_equal(result.vertices, cold.vertices), mode
+        else:
+            # AMAP goes on from the drag to its one minimiser.
+            assert np.abs(result.vertices - cold.vertices).max() < 1e-8 * _extent(vertices)
+        assert session.cold_confirm == (mode != "AMAP")
         assert session.total_iterations >= 10
         if mode == "MC":
             assert moebius.measure(vertices, result.vertices, faces)["mc_max"] < 1e-7
+
+
+def test_a_corner_variable_confirm_goes_on_from_the_drag():
+    # CV solves MC in one stage, which the drag has been converging: no cold start.
+    vertices, faces = moebius.generate.circular_quad_band(3, 8)
+    pins = np.array([0, len(vertices) // 2, len(vertices) - 1])
+    session = core.DragSession(vertices, vertices, faces, pins, pins[-1:], mode="MC")
+    assert session.dimension == "3d" and not session.cold_confirm
+    for sphere_mode, cold in (("MC", True), ("AMAP", False)):
+        sphere, sphere_faces = moebius.generate.uv_sphere(6, 8)
+        ends = np.array([0, len(sphere) - 1])
+        other = core.DragSession(sphere, sphere, sphere_faces, ends, ends[-1:], mode=sphere_mode)
+        assert other.cold_confirm == cold, sphere_mode
 
 
 def test_a_confirm_in_slices_ends_where_one_confirm_ends():
