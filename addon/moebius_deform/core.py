@@ -742,9 +742,9 @@ class DragSession:
         warm = self.deformer.solve(exact=False, max_seconds=DRAG_WARM_SECONDS)
         self.dimension = warm.dimension
         # An exact stage after AMAP ends where its start puts it (to 1e-5 of the size on some
-        # meshes): such a confirm starts cold, where Deform starts. AMAP, and the exact CV
-        # solve (one stage, which the drag has been converging), end at one minimiser within
-        # the tolerances from any start: they go on from the drag.
+        # meshes): such a confirm starts cold, where Deform starts. AMAP and CV solves (one
+        # stage, which the drag has been converging) end near a cold solve from any start
+        # (bench/RESULTS.md) and a cold start would redo them: they go on from the drag.
         self.cold_confirm = self.exact and warm.system != "cv"
         self.total_iterations = warm.iterations
         self.last = DragStep(
