@@ -308,6 +308,35 @@ def test_unconverged_drag_restores_everything_bit_for_bit():
     harness.assert_same_state(before, harness.exact_state(obj), "unconverged drag")
 
 
+def test_a_drag_whose_solve_ahead_fails_goes_on_and_its_confirm_restores_everything():
+    obj = _gingerbread()
+    obj.moebius.active_pin_group = 2
+    obj.moebius.mode = "MC"
+    obj.moebius.max_iters = 12
+    before = harness.exact_state(obj)
+    operator = drag_probe(preview_iterations=20, confirm_slice_iterations=1, ahead_delay=0.0)
+    assert operator.invoke(bpy.context, Event("LEFTMOUSE", "PRESS")) == {"RUNNING_MODAL"}
+    operator.modal(bpy.context, Event("MOUSEMOVE", x=-10, y=14))
+    session = operator._session
+    for _ in range(40):
+        assert operator.modal(bpy.context, Event("TIMER")) == {"RUNNING_MODAL"}
+    # The failure ahead left the drag running: the mouse still moves the pins.
+    assert session.confirm_iterations == 12 and session.solved is None
+    shown = harness.key_co(obj, obj.moebius.target_key) if obj.moebius.target_key else None
+    assert operator.modal(bpy.context, Event("MOUSEMOVE", x=-12, y=15)) == {"RUNNING_MODAL"}
+    assert session.confirm_iterations is None
+    if shown is not None:
+        assert not np.array_equal(harness.key_co(obj, obj.moebius.target_key), shown)
+    for _ in range(40):
+        assert operator.modal(bpy.context, Event("TIMER")) == {"RUNNING_MODAL"}
+    assert operator.modal(bpy.context, Event("LEFTMOUSE", "PRESS")) == {"CANCELLED"}
+    assert any(
+        "ERROR" in kinds and "did not converge in 12 iterations" in m
+        for kinds, m in operator.reports
+    )
+    harness.assert_same_state(before, harness.exact_state(obj), "failed solve ahead")
+
+
 # --- (d) settings saved in the .blend ----------------------------------------------------------
 
 
