@@ -724,18 +724,26 @@ class DragSession:
             options["region_rings"] = rings
         if pin_weights is not None and not np.all(np.isinf(pin_weights)):
             options["pin_weights"] = pin_weights
-        self.deformer = moebius.Deformer(
-            self.rest,
-            faces,
-            self.pins,
-            targets=self.first_targets,
-            mode=MODES[mode],
-            dim=DIMENSIONS[dimension],
-            alpha_inv=alpha_inv,
-            max_iters=max_iters,
-            tolerance=tolerance,
-            **options,
-        )
+
+        def make_deformer(targets: np.ndarray) -> moebius.Deformer:
+            return moebius.Deformer(
+                self.rest,
+                faces,
+                self.pins,
+                targets=targets,
+                mode=MODES[mode],
+                dim=DIMENSIONS[dimension],
+                alpha_inv=alpha_inv,
+                max_iters=max_iters,
+                tolerance=tolerance,
+                **options,
+            )
+
+        self._make_deformer = make_deformer
+        self.deformer = make_deformer(self.first_targets)
+        # With cold_confirm the full solves run on their own deformer, built at the first:
+        # the drag's keeps its iterate and factorisation for the moves after a rest.
+        self._full_deformer: moebius.Deformer | None = None
         # The drag starts from the solution for the targets as they are (AMAP; cheap when the
         # pins are still at rest), so that the first updates are previews of a settled shape.
         # On a large mesh far from it the time budget hands over to the updates and `refine`.
@@ -923,18 +931,27 @@ class DragSession:
         remaining = self.max_iters - done
         budget = remaining if max_iters is None else min(int(max_iters), remaining)
         targets = self.targets_for(self.offset) if starting else None
+        solver, cold = self.deformer, False
+        if self.cold_confirm:
+            # Started where Deform starts (a new deformer, or its own restarted cold): the
+            # confirm ends where Deform ends, bit for bit, whatever the drag did.
+            if self._full_deformer is None:
+                self._full_deformer = self._make_deformer(targets)
+                targets = None
+            else:
+                cold = starting
+            solver = self._full_deformer
         try:
             # The slice that may reach the cap is the confirm's last: its failure names the
-            # worst element, as one confirm's does. With cold_confirm the first starts cold:
-            # the confirm ends where Deform ends, bit for bit, whatever the drag did.
-            result = self.deformer.solve(
+            # worst element, as one confirm's does.
+            result = solver.solve(
                 targets,
                 max_iters=budget,
                 max_seconds=max_seconds,
                 exact=True,
                 check=True,
                 ends_allowance=budget == remaining,
-                cold=starting and self.cold_confirm,
+                cold=cold,
             )
         except moebius.ConvergenceError as exc:
             result = exc.result

@@ -583,8 +583,12 @@ def test_a_move_abandons_what_was_solved_ahead():
     )
     session.update([0.3, 0.2, 0.0])
     assert _settled(session).solve_ahead(None, 2) and session.confirm_iterations == 2
-    session.update([0.2, 0.1, 0.0])
+    moved = session.update([0.2, 0.1, 0.0])
     assert session.confirm_iterations is None and session.solved is None
+    # The drag goes on as if nothing had been solved ahead (its deformer was not touched).
+    plain = core.DragSession(vertices, vertices, faces, pins, pins[-1:], mode="MC")
+    plain.update([0.3, 0.2, 0.0])
+    assert np.array_equal(_settled(plain).update([0.2, 0.1, 0.0]).positions, moved.positions)
     assert "ahead" not in session.header()
     result = _settled(session).confirm()
     cold = moebius.deform(
