@@ -648,12 +648,11 @@ class DragSession:
     going while the mouse rests; `confirm` solves fully (with the exact stage of MC and IAP)
     and equals a cold solve with the same targets (bit for bit for an exact stage after AMAP,
     which the confirm starts cold; to the tolerances where it goes on from the drag: AMAP and
-    CV), and `confirm_slice` does the same solve
-    in time slices (each resumes where the last stopped, so the result is the same). Once
-    the preview settled and the mouse rested `ahead_delay` seconds, `solve_ahead` runs
-    slices of that full solve while the preview stays on show, so a confirm after a rest
-    only finishes it; a move abandons it. Planar solves keep the handles in the mesh plane
-    (`view_offset`).
+    CV), and `confirm_slice` does the same solve in time slices (each resumes where the last
+    stopped, so the result is the same). Once the preview settled and the mouse rested
+    `ahead_delay` seconds, `solve_ahead` runs slices of that full solve while the preview
+    stays on show, so a confirm after a rest only finishes it; a move abandons it. Planar
+    solves keep the handles in the mesh plane (`view_offset`).
 
     Args:
         rest: (n, 3) the rest shape (the Basis, or the stored rest).
