@@ -322,11 +322,10 @@ def test_a_drag_whose_solve_ahead_fails_goes_on_and_its_confirm_restores_everyth
         assert operator.modal(bpy.context, Event("TIMER")) == {"RUNNING_MODAL"}
     # The failure ahead left the drag running: the mouse still moves the pins.
     assert session.confirm_iterations == 12 and session.solved is None
-    shown = harness.key_co(obj, obj.moebius.target_key) if obj.moebius.target_key else None
+    shown = harness.exact_state(obj)
     assert operator.modal(bpy.context, Event("MOUSEMOVE", x=-12, y=15)) == {"RUNNING_MODAL"}
     assert session.confirm_iterations is None
-    if shown is not None:
-        assert not np.array_equal(harness.key_co(obj, obj.moebius.target_key), shown)
+    assert harness.exact_state(obj) != shown
     for _ in range(40):
         assert operator.modal(bpy.context, Event("TIMER")) == {"RUNNING_MODAL"}
     assert operator.modal(bpy.context, Event("LEFTMOUSE", "PRESS")) == {"CANCELLED"}
