@@ -181,7 +181,7 @@ int main(int argc, char** argv) {
     } else {
       std::fprintf(stderr,
                    "usage: profile_planar [--faces N] [--generator disc|delaunay] "
-                   "[--repeat N] [--dump A.mtx]\n");
+                   "[--repeat N] [--dump A.mtx (the MC matrix goes to A.mtx.mc.mtx)]\n");
       return 2;
     }
   }
@@ -239,6 +239,39 @@ int main(int argc, char** argv) {
   std::printf("  largest distance to deform()'s result: %.2e of the size\n", difference);
   const SparseMatrix& amapMatrix = stage.cholesky.firstMatrix;
 
+  // The exact MC stage from the AMAP result, started as deform() starts it:
+  // e_ik = Y_i z_ik Y_k / (w_k - w_i) on every active pair.
+  const moebius::LeastSquaresProblem mc =
+      moebius::detail::makePlanarProblem(mesh, z, roles, moebius::DeformMode::MetricConformal, 0.1);
+  const std::vector<moebius::VertexPair> pairs = moebius::detail::activePairs(mesh, roles);
+  Vector xe(mc.layout.numVariables());
+  xe.head(x.size()) = x;
+  for (size_t p = 0; p < pairs.size(); ++p) {
+    const Index i = pairs[p].i, k = pairs[p].k;
+    const Complex image = complexAt(x, i) * (z[k] - z[i]) * complexAt(x, k);
+    const Complex edge = complexAt(x, V + k) - complexAt(x, V + i);
+    const Complex e = std::abs(edge) > 0.0 ? image / edge : Complex(1.0, 0.0);
+    xe[2 * (2 * V + static_cast<Index>(p))] = e.real();
+    xe[2 * (2 * V + static_cast<Index>(p)) + 1] = e.imag();
+  }
+  StageProfile exact =
+      runStage("mc", mc, options, options.maxIterations - stage.report.iterations, xe);
+  printStage(exact);
+  moebius::DeformOptions mcOptions = options;
+  mcOptions.mode = moebius::DeformMode::MetricConformal;
+  const moebius::DeformResult mcReference = moebius::deform(mesh, input.pins, mcOptions);
+  double exactDifference = 0.0;
+  for (Index v = 0; v < V; ++v) {
+    const Complex ref = toComplex(mcReference.positions(v, 0), mcReference.positions(v, 1));
+    exactDifference = std::max(exactDifference, std::abs(complexAt(xe, V + v) - ref));
+  }
+  std::printf("  largest distance to deform()'s MC result: %.2e of the size\n", exactDifference);
+  std::printf("standalone factorisations of the first MC normal matrix (%lld x %lld):\n",
+              static_cast<long long>(exact.cholesky.firstMatrix.rows()),
+              static_cast<long long>(exact.cholesky.firstMatrix.cols()));
+  timeBackEnd(moebius::makeEigenCholesky(), exact.cholesky.firstMatrix, repeat);
+  timeBackEnd(moebius::makeCholmodCholesky(), exact.cholesky.firstMatrix, repeat);
+
   std::printf("standalone factorisations of the first AMAP normal matrix (%lld x %lld):\n",
               static_cast<long long>(amapMatrix.rows()), static_cast<long long>(amapMatrix.cols()));
   timeBackEnd(moebius::makeEigenCholesky(), amapMatrix, repeat);
@@ -246,7 +279,9 @@ int main(int argc, char** argv) {
   timeBackEnd(moebius::makeComplexStructuredCholesky(), amapMatrix, repeat);
   if (!dump.empty()) {
     Eigen::saveMarket(amapMatrix, dump, Eigen::Symmetric);
-    std::printf("wrote %s\n", dump.c_str());
+    const std::string mcDump = dump + ".mc.mtx";
+    Eigen::saveMarket(exact.cholesky.firstMatrix, mcDump, Eigen::Symmetric);
+    std::printf("wrote %s and %s\n", dump.c_str(), mcDump.c_str());
   }
   return 0;
 }

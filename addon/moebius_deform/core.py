@@ -807,8 +807,11 @@ class DragSession:
         targets[self.moving] += np.asarray(offset, dtype=np.float64)
         return targets
 
-    def _step(self, result: moebius.DeformResult) -> DragStep:
-        self.total_iterations += result.iterations
+    def _step(self, result: moebius.DeformResult, counted: bool = False) -> DragStep:
+        """`last` from a result; `counted`: its iterations are in total_iterations already
+        (the full solve's slices count as they run, shown or not)."""
+        if not counted:
+            self.total_iterations += result.iterations
         self.last = DragStep(
             result.vertices,
             result.iterations,
@@ -909,10 +912,10 @@ class DragSession:
         if self._ahead_failure is not None:
             raise self._ahead_failure
         if self.solved is not None:
-            self._step(self.solved)
+            self._step(self.solved, counted=True)
             return self.solved
         result = self._full_slice(max_seconds, max_iters)
-        self._step(result)
+        self._step(result, counted=True)
         if not result.converged:
             return None
         self.solved = result
@@ -954,6 +957,7 @@ class DragSession:
             )
         except moebius.ConvergenceError as exc:
             result = exc.result
+            self.total_iterations += result.iterations
             self.confirm_iterations = done + result.iterations
             if result.budget_exhausted and self.confirm_iterations < self.max_iters:
                 return result
@@ -962,6 +966,7 @@ class DragSession:
                 _iterations(result.iterations), _iterations(self.confirm_iterations), 1
             )
             raise type(exc)(message, result) from None
+        self.total_iterations += result.iterations
         self.confirm_iterations = done + result.iterations
         return result
 

@@ -410,9 +410,10 @@ def test_a_confirm_in_slices_ends_where_one_confirm_ends():
     results = []
     for slice_iterations in (None, 1, 3):
         session = core.DragSession(vertices, vertices, faces, pins, pins[-1:], mode="MC")
-        session.update([0.3, 0.2, 0.0])
+        previews = session.update([0.3, 0.2, 0.0]).total_iterations
         if slice_iterations is None:
             results.append(session.confirm())
+            assert session.total_iterations == previews + session.confirm_iterations
             continue
         slices = 1
         while (result := session.confirm_slice(None, slice_iterations)) is None:
@@ -420,6 +421,7 @@ def test_a_confirm_in_slices_ends_where_one_confirm_ends():
             assert session.header().startswith("Drag Pins: confirming MC, 2d | iteration ")
             slices += 1
         assert slices == -(-session.confirm_iterations // slice_iterations) > 1
+        assert session.last.total_iterations == previews + session.confirm_iterations
         results.append(result)
     for result in results[1:]:
         assert np.array_equal(result.vertices, results[0].vertices)
@@ -553,8 +555,12 @@ def test_solving_ahead_while_the_mouse_rests_leaves_the_confirm_nothing_to_do():
         assert slices == -(-session.confirm_iterations // (slice_iterations or 10**9))
         assert "MC solved ahead" in session.header() and not session.solve_ahead(None, 1)
         assert session.confirm_iterations == plain.confirm_iterations
+        # The drag's count has every iteration it ran: the previews' and those solved ahead.
+        previews = preview.total_iterations
+        assert session.total_iterations == previews + session.confirm_iterations
         result = session.confirm_slice(None, 1)
         assert result is session.solved and session.confirming
+        assert session.last.total_iterations == previews + session.confirm_iterations
         assert np.array_equal(result.vertices, expected.vertices)
         assert np.array_equal(session.last.positions, expected.vertices)
 
