@@ -11,6 +11,7 @@
 #include <algorithm>
 #include <cmath>
 #include <string>
+#include <type_traits>
 
 namespace moebius {
 namespace {
@@ -63,6 +64,26 @@ void throwOnCholmodFailure(int status, Index unknowns) {
               size + ")");
 }
 
+// Eigen's CHOLMOD wrapper, which keeps the analysed factor to itself, with the factor's size.
+template <typename Scalar>
+class SupernodalLlt final : public Eigen::CholmodSupernodalLLT<ScalarSparse<Scalar>, Eigen::Lower> {
+ public:
+  /// Values CHOLMOD will allocate for the supernodal factor (0 before an analysis).
+  size_t factorEntries() const { return this->m_cholmodFactor ? this->m_cholmodFactor->xsize : 0; }
+};
+
+// Supernode amalgamation (CHOLMOD's nrelax / zrelax): CHOLMOD's defaults, and a relaxed setting
+// that merges more small supernodes at the price of explicit zeros in the factor.
+struct Amalgamation {
+  size_t nrelax[3];
+  double zrelax[3];
+};
+constexpr Amalgamation kDefaultAmalgamation{{4, 16, 48}, {0.8, 0.1, 0.05}};
+constexpr Amalgamation kRelaxedAmalgamation{{16, 64, 192}, {0.9, 0.3, 0.1}};
+// The relaxed factor is kept up to this many values (128 MiB): past it, memory comes first and
+// the supernodes are large enough anyway (CV on spot: 20% more memory for no time).
+constexpr size_t kRelaxedFactorBudget = size_t{1} << 24;
+
 // Dense BLAS kernels on the supernodes: much faster than simplicial on 3D meshes.
 template <typename Scalar>
 class CholmodLlt final : public Factorization<Scalar> {
@@ -71,9 +92,14 @@ class CholmodLlt final : public Factorization<Scalar> {
   // stderr inside Blender.
   CholmodLlt() { llt_.cholmod().print = 0; }
   void analyzePattern(const ScalarSparse<Scalar>& lower) override {
-    llt_.analyzePattern(lower);
-    // Eigen's wrapper would dereference the missing factor of a failed analysis later.
-    throwOnFailure(lower.rows());
+    if constexpr (std::is_same_v<Scalar, double>) {
+      // Real normal matrices of meshes (2- and 4-real nodes) split into many small supernodes
+      // whose BLAS calls cost more than their flops: relaxed amalgamation factorised them 13 to
+      // 26% faster from 9k to 200k unknowns; complex ones gained nothing (bench/RESULTS.md).
+      analyse(lower, kRelaxedAmalgamation);
+      if (llt_.factorEntries() <= kRelaxedFactorBudget) return;
+    }
+    analyse(lower, kDefaultAmalgamation);
   }
   bool factorize(const ScalarSparse<Scalar>& lower) override {
     llt_.factorize(lower);
@@ -85,9 +111,20 @@ class CholmodLlt final : public Factorization<Scalar> {
   }
 
  private:
+  void analyse(const ScalarSparse<Scalar>& lower, const Amalgamation& amalgamation) {
+    cholmod_common& common = llt_.cholmod();
+    for (int k = 0; k < 3; ++k) {
+      common.nrelax[k] = amalgamation.nrelax[k];
+      common.zrelax[k] = amalgamation.zrelax[k];
+    }
+    llt_.analyzePattern(lower);
+    // Eigen's wrapper would dereference the missing factor of a failed analysis later.
+    throwOnFailure(lower.rows());
+  }
+
   void throwOnFailure(Index unknowns) { throwOnCholmodFailure(llt_.cholmod().status, unknowns); }
 
-  Eigen::CholmodSupernodalLLT<ScalarSparse<Scalar>, Eigen::Lower> llt_;
+  SupernodalLlt<Scalar> llt_;
 };
 #endif
 

@@ -138,6 +138,64 @@ TEST(SparseCholeskyTest, LosingTheStructureLaterSwitchesToTheRealFactorisation) 
   EXPECT_LT((multiplyLower(structured, factor->solve(rhs)) - rhs).lpNorm<Eigen::Infinity>(), 1e-12);
 }
 
+// Lower triangle of a mesh-like normal matrix: a rows x cols grid of nodes of 4 reals, each
+// coupled to its right, lower and diagonal neighbours by a random 4 x 4 block (not a real form),
+// made diagonally dominant: small supernodes, which CHOLMOD amalgamates with explicit zeros.
+SparseMatrix gridNormalMatrix(Index rows, Index cols, unsigned seed) {
+  std::mt19937 random(seed);
+  std::uniform_real_distribution<double> uniform(-1.0, 1.0);
+  const Index n = 4 * rows * cols;
+  std::vector<Eigen::Triplet<double, int>> entries;
+  Vector rowSum = Vector::Zero(n);
+  auto couple = [&](Index a, Index b) {
+    for (int r = 0; r < 4; ++r) {
+      for (int c = 0; c < 4; ++c) {
+        const double value = uniform(random);
+        entries.emplace_back(static_cast<int>(4 * b + r), static_cast<int>(4 * a + c), value);
+        rowSum[4 * a + c] += std::abs(value);
+        rowSum[4 * b + r] += std::abs(value);
+      }
+    }
+  };
+  for (Index i = 0; i < rows; ++i) {
+    for (Index j = 0; j < cols; ++j) {
+      const Index node = i * cols + j;
+      if (j + 1 < cols) couple(node, node + 1);
+      if (i + 1 < rows) couple(node, node + cols);
+      if (i + 1 < rows && j + 1 < cols) couple(node, node + cols + 1);
+    }
+  }
+  for (Index k = 0; k < n; ++k) {
+    entries.emplace_back(static_cast<int>(k), static_cast<int>(k), rowSum[k] + 1.0);
+  }
+  SparseMatrix lower(n, n);
+  lower.setFromTriplets(entries.begin(), entries.end());
+  return lower;
+}
+
+TEST(SparseCholeskyTest, CholmodSolvesMeshMatricesAsEigenDoes) {
+  if (makeCholmodCholesky() == nullptr) GTEST_SKIP() << "built without CHOLMOD";
+  for (Index side : {1, 5, 40}) {
+    const SparseMatrix lower = gridNormalMatrix(side, side + 3, 21 + static_cast<unsigned>(side));
+    const Vector rhs = randomVector(lower.rows(), 13);
+    auto cholmod = makeCholmodCholesky();
+    cholmod->analyzePattern(lower);
+    ASSERT_TRUE(cholmod->factorize(lower)) << side;
+    const Vector x = cholmod->solve(rhs);
+    EXPECT_LT((multiplyLower(lower, x) - rhs).lpNorm<Eigen::Infinity>(), 1e-12) << side;
+    auto eigen = makeEigenCholesky();
+    eigen->analyzePattern(lower);
+    ASSERT_TRUE(eigen->factorize(lower));
+    EXPECT_LT((x - eigen->solve(rhs)).lpNorm<Eigen::Infinity>(), 1e-12) << side;
+    // The explicit zeros of merged supernodes do not hide a matrix that is not definite.
+    SparseMatrix indefinite = lower;
+    indefinite.coeffRef(lower.rows() / 2, lower.rows() / 2) = -1e3;
+    EXPECT_FALSE(cholmod->factorize(indefinite)) << side;
+    ASSERT_TRUE(cholmod->factorize(lower)) << side;
+    EXPECT_LT((cholmod->solve(rhs) - x).lpNorm<Eigen::Infinity>(), 1e-15) << side;
+  }
+}
+
 TEST(SparseCholeskyTest, AnIndefiniteComplexMatrixIsReported) {
   ComplexSparse a = hermitianMatrix(30, 6);
   a.coeffRef(12, 12) = Complex(-50.0, 0.0);
