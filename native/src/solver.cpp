@@ -21,6 +21,9 @@ Index VariableLayout::addNodes(Index count, int size) {
 namespace {
 
 constexpr size_t kStallWindow = 10;
+// A step is on the geometric tail when it differs from alphaDecay^2 times the last one by at
+// most this fraction of its length (direction and ratio both).
+constexpr double kTailDeviation = 0.1;
 constexpr int kFactorizationRetries = 6;
 // A chord step longer than this fraction of the previous step asks for a fresh factorisation.
 constexpr double kChordContraction = 0.5;
@@ -85,6 +88,10 @@ struct ConstrainedGaussNewton::Impl {
   double resumeStep = std::numeric_limits<double>::infinity();
   // (alpha, constraint error) of the last kStallWindow + 1 iterations, over resumed runs too.
   std::deque<std::pair<double, double>> recent;
+  // The last full step (x before minus after, all variables; empty after any other step) and
+  // whether it was alphaDecay^2 times the one before: the tail of the path, over resumed runs.
+  Vector tailStep;
+  bool tailRatioHeld = false;
 
   Impl(const LeastSquaresProblem& p, std::unique_ptr<SparseCholesky> c)
       : problem(p), cholesky(std::move(c)) {}
@@ -590,7 +597,16 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
   double damping = resuming ? impl_->resumeDamping : 0.0;
   double previousStep = resuming ? impl_->resumeStep : std::numeric_limits<double>::infinity();
   auto& recent = impl_->recent;
-  if (!resuming) recent.clear();
+  if (!resuming) {
+    recent.clear();
+    impl_->tailStep.resize(0);
+    impl_->tailRatioHeld = false;
+  }
+  // The path's tail: once the iterates follow the penalty minimiser, which moves with alpha^2,
+  // each step is rho times the last one and what is left of the path sums to rho / (1 - rho)
+  // times the last step.
+  const double rho = options_.alphaDecay * options_.alphaDecay;
+  const bool tailIsGeometric = options_.sumTail && constrained && rho > 0.0 && rho < 1.0;
   for (int iteration = 1; iteration <= options_.maxIterations; ++iteration) {
     if (impl_->numFree == 0) {
       report.converged = constraintLInf <= tolerance;
@@ -703,6 +719,39 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       if (!usedCorrection) it.stepLInf = stepLength;
       it.corrected = usedCorrection;
     }
+    bool tailSummed = false;
+    if (tailIsGeometric && accepted && eta == 1.0 && !usedCorrection && !chord) {
+      Vector delta = x - trial;
+      const double length = delta.lpNorm<Eigen::Infinity>();
+      double deviation = std::numeric_limits<double>::infinity();
+      if (impl_->tailStep.size() == delta.size()) {
+        deviation = (delta - rho * impl_->tailStep).lpNorm<Eigen::Infinity>() / (1.0 - rho);
+      }
+      const bool ratioHeld = deviation <= kTailDeviation * length;
+      // Two steps on the tail, and the sum's error (the deviation, summed over the rest of the
+      // tail) below what the step test leaves of the tail undone: the same end, sooner.
+      if (ratioHeld && impl_->tailRatioHeld && constraintLInf <= tolerance &&
+          deviation <= options_.stepTolerance * rho / (1.0 - rho)) {
+        trial = x + (rho / (1.0 - rho)) * delta;
+        double sumEnergy, sumELInf, sumCLInf, sumCSquares;
+        impl_->norms(trial, sumEnergy, sumELInf, sumCLInf, sumCSquares);
+        if (sumCLInf <= tolerance && std::isfinite(sumEnergy)) {
+          x.swap(trial);
+          energy = sumEnergy;
+          energyLInf = sumELInf;
+          constraintLInf = sumCLInf;
+          constraintSquares = sumCSquares;
+          it.stepLInf = length / (1.0 - rho);
+          tailSummed = true;
+        }
+      }
+      impl_->tailStep = std::move(delta);
+      impl_->tailRatioHeld = ratioHeld;
+    } else {
+      impl_->tailStep.resize(0);
+      impl_->tailRatioHeld = false;
+    }
+    it.tailSummed = tailSummed;
     it.energy = energy;
     it.energyLInf = energyLInf;
     it.constraintLInf = constraintLInf;
@@ -720,7 +769,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       // Without constraints the energy change alone stops too early on flat minima: the step
       // decides, so warm and cold starts end at the same minimiser.
       const bool stationary =
-          !accepted || it.stepLInf <= options_.stepTolerance ||
+          !accepted || tailSummed || it.stepLInf <= options_.stepTolerance ||
           (constrained && std::abs(previousEnergy - energy) <=
                               options_.energyTolerance * std::max(previousEnergy, 1e-300));
       if (stationary) {

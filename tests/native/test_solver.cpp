@@ -314,6 +314,38 @@ TEST(SolverTest, EliminatedDeviationsGiveTheSameSolveInThePlane) {
   }
 }
 
+// On the tail of the alpha-halving path each step is alphaDecay^2 times the last; summing the
+// rest of it ends where iterating on ends (to what the step test leaves), iterations sooner.
+TEST(SolverTest, SummingThePathsTailEndsWhereIteratingEnds) {
+  const GeneratedMesh generated = disc(6);
+  const PolygonMesh mesh(generated.positions, generated.faces);
+  const Index V = mesh.numVertices();
+  const std::vector<Complex> z = planarRest(generated);
+  // Five pins no Moebius map meets: the energy stays positive and the path has a tail.
+  const detail::VertexRoles roles = pinnedRoles(V, {0, V / 4, V / 2, 3 * V / 4, V - 1});
+  for (DeformMode mode : {DeformMode::MetricConformal, DeformMode::IntersectionAngle}) {
+    LeastSquaresProblem problem = detail::makePlanarProblem(mesh, z, roles, mode, 0.0);
+    const Vector start = pulledStart(problem, z, roles, 1.3, 0.2);
+    GaussNewtonOptions options;
+    Vector summed = start, iterated = start;
+    const SolveReport withSum = ConstrainedGaussNewton(problem, options).solve(summed);
+    options.sumTail = false;
+    const SolveReport without = ConstrainedGaussNewton(problem, options).solve(iterated);
+    ASSERT_TRUE(withSum.converged && without.converged);
+    ASSERT_TRUE(withSum.history.back().tailSummed);
+    for (size_t n = 0; n + 1 < withSum.history.size(); ++n) {
+      EXPECT_FALSE(withSum.history[n].tailSummed);
+    }
+    EXPECT_LT(withSum.iterations, without.iterations);
+    EXPECT_LE(withSum.maxConstraintError, options.constraintTolerance);
+    // Both ends are within the tail the step test leaves, stepTolerance rho / (1 - rho), and
+    // the tail past the plain end (its last step times the same factor) of the path's limit.
+    const double rho = options.alphaDecay * options.alphaDecay;
+    const double left = (options.stepTolerance + without.history.back().stepLInf) * rho / (1 - rho);
+    EXPECT_LE((summed - iterated).lpNorm<Eigen::Infinity>(), 2.0 * left) << static_cast<int>(mode);
+  }
+}
+
 // Records whether the wrapped back end factorised in complex form.
 class SpyCholesky final : public SparseCholesky {
  public:

@@ -10,8 +10,11 @@
 // system definite (closeness to the previous iterate). As alpha shrinks the energy freezes and
 // the last iterations project onto the constraints: the result meets them to the tolerance but
 // is not an exact constrained minimiser. Converged: constraints met and the step or the relative
-// energy change below its tolerance. Variables can be fixed (hard pins, region solves): they are
-// eliminated.
+// energy change below its tolerance. On the path's tail the iterates follow the penalty
+// minimiser, which moves with alpha^2, so each full step is alphaDecay^2 times the last; once two
+// steps confirm that and the constraints are met, the rest of the tail is summed into one step
+// (to the precision the step test leaves) and the solve ends there. Variables can be fixed (hard
+// pins, region solves): they are eliminated.
 //
 // The sparsity pattern of the normal matrix is built and analysed once per problem; each
 // iteration only re-assembles its values and re-factorises. Nodes marked for elimination (each
@@ -126,6 +129,9 @@ struct GaussNewtonOptions {
   /// re-assemble the gradient, while full steps keep being accepted; a step that has to be cut
   /// refactorises and redoes the iteration. For interactive updates with small target moves.
   bool chordSteps = false;
+  /// Ends a constrained solve once two full steps confirm the path's geometric tail, its rest
+  /// summed into one step (the end the step test would reach, iterations sooner).
+  bool sumTail = true;
 };
 
 /// State after one iteration, passed to the progress callback.
@@ -140,7 +146,9 @@ struct IterationReport {
   double eta = 0.0;             ///< accepted step length, 0 when the line search failed
   double stepLInf = 0.0;        ///< L-infinity of the accepted step
   bool corrected = false;       ///< the full step took a second-order correction
-  double damping = 0.0;         ///< extra diagonal damping for the next iteration
+  /// The rest of the path's geometric tail was summed into this iteration's step (converged).
+  bool tailSummed = false;
+  double damping = 0.0;  ///< extra diagonal damping for the next iteration
 };
 
 /// Called after every iteration; false stops the solve before the next one (the iteration
