@@ -110,6 +110,10 @@ struct ConstrainedGaussNewton::Impl {
   // Adds `shift` to the diagonal of the assembled normal matrix, forms the Schur complement of
   // the eliminated nodes and factorises it; false when not positive definite.
   bool factorize(double shift);
+  // Subtracts eliminated node e's part of the Schur complement from the kept values and keeps
+  // (N_ee + shift)^-1; false when that block is not positive definite. E: e's size, or Dynamic.
+  template <int E>
+  bool complementNode(const EliminatedNode& e, double shift, double* values);
   // The step D with N D = -gradient, through the last factorisation.
   Vector solveStep(const Vector& gradient) const;
   // J_C(x)^T C(x) over the free unknowns, for the second-order correction.
@@ -398,6 +402,42 @@ void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vecto
   }
 }
 
+template <int E>
+bool ConstrainedGaussNewton::Impl::complementNode(const EliminatedNode& e, double shift,
+                                                  double* values) {
+  using Block = Eigen::Matrix<double, E, E, E == 1 ? Eigen::ColMajor : Eigen::RowMajor>;
+  // A kept node's coupling to e: at most 4 rows (a quaternion) with a fixed E, no allocation.
+  using Coupling = Eigen::Matrix<double, Eigen::Dynamic, E, Eigen::RowMajor,
+                                 E == Eigen::Dynamic ? Eigen::Dynamic : 4, E>;
+  using CouplingMap = Eigen::Map<const Eigen::Matrix<double, Eigen::Dynamic, E, Eigen::RowMajor>>;
+  const VariableLayout& layout = problem.layout;
+  Block block = Eigen::Map<const Block>(&eliminatedBlocks[e.blockStart], e.size, e.size);
+  block.diagonal().array() += shift;
+  const Eigen::LLT<Block> llt(block);
+  if (llt.info() != Eigen::Success) return false;
+  const Block inverse = llt.solve(Block::Identity(e.size, e.size));
+  Eigen::Map<Block>(&inverses[e.blockStart], e.size, e.size) = inverse;
+  const size_t m = e.neighbours.size();
+  for (size_t a = 0; a < m; ++a) {
+    const int rows = layout.nodeSize(e.neighbours[a]);
+    const Coupling scaled = CouplingMap(&coupling[e.couplingStart[a]], rows, e.size) * inverse;
+    for (size_t c = 0; c <= a; ++c) {
+      const Index colNode = e.neighbours[c];
+      const int cols = layout.nodeSize(colNode);
+      const CouplingMap other(&coupling[e.couplingStart[c]], cols, e.size);
+      const bool diagonal = a == c;
+      const int offset = e.pairOffset[a * m + c];
+      for (int j = 0; j < cols; ++j) {
+        const int start = valueStart(colNode, j, offset, diagonal);
+        for (int r = diagonal ? j : 0; r < rows; ++r) {
+          values[start + r] -= scaled.row(r).dot(other.row(j));
+        }
+      }
+    }
+  }
+  return true;
+}
+
 bool ConstrainedGaussNewton::Impl::factorize(double shift) {
   double* values = normal.valuePtr();
   if (eliminated.empty()) {
@@ -414,35 +454,15 @@ bool ConstrainedGaussNewton::Impl::factorize(double shift) {
   }
   for (Index c = 0; c < numKept; ++c) values[diagonalIndex[c]] += shift;
   const VariableLayout& layout = problem.layout;
-  // Reused across the eliminated nodes: no allocation per node on this per-iteration path.
-  RowMatrix block, inverse, scaled;
-  Eigen::LLT<RowMatrix> llt;
   for (const EliminatedNode& e : eliminated) {
-    block = Eigen::Map<const RowMatrix>(&eliminatedBlocks[e.blockStart], e.size, e.size);
-    block.diagonal().array() += shift;
-    llt.compute(block);
-    if (llt.info() != Eigen::Success) return false;
-    inverse.setIdentity(e.size, e.size);
-    llt.solveInPlace(inverse);
-    Eigen::Map<RowMatrix>(&inverses[e.blockStart], e.size, e.size) = inverse;
-    const size_t m = e.neighbours.size();
-    for (size_t a = 0; a < m; ++a) {
-      const int rows = layout.nodeSize(e.neighbours[a]);
-      scaled = Eigen::Map<const RowMatrix>(&coupling[e.couplingStart[a]], rows, e.size) * inverse;
-      for (size_t c = 0; c <= a; ++c) {
-        const Index colNode = e.neighbours[c];
-        const int cols = layout.nodeSize(colNode);
-        const Eigen::Map<const RowMatrix> other(&coupling[e.couplingStart[c]], cols, e.size);
-        const bool diagonal = a == c;
-        const int offset = e.pairOffset[a * m + c];
-        for (int j = 0; j < cols; ++j) {
-          const int start = valueStart(colNode, j, offset, diagonal);
-          for (int r = diagonal ? j : 0; r < rows; ++r) {
-            values[start + r] -= scaled.row(r).dot(other.row(j));
-          }
-        }
-      }
-    }
+    // Fixed-size kernels for the deviations' 2 (planar) and 4 (quaternion) reals next to nodes
+    // of at most 4 reals; anything else the general way.
+    const bool small = std::all_of(e.neighbours.begin(), e.neighbours.end(),
+                                   [&](Index n) { return layout.nodeSize(n) <= 4; });
+    const bool ok = small && e.size == 2   ? complementNode<2>(e, shift, values)
+                    : small && e.size == 4 ? complementNode<4>(e, shift, values)
+                                           : complementNode<Eigen::Dynamic>(e, shift, values);
+    if (!ok) return false;
   }
   return numKept == 0 || cholesky->factorize(normal);
 }
