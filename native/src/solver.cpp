@@ -405,7 +405,7 @@ void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vecto
 template <int E>
 bool ConstrainedGaussNewton::Impl::complementNode(const EliminatedNode& e, double shift,
                                                   double* values) {
-  using Block = Eigen::Matrix<double, E, E, E == 1 ? Eigen::ColMajor : Eigen::RowMajor>;
+  using Block = Eigen::Matrix<double, E, E, Eigen::RowMajor>;
   // A kept node's coupling to e: at most 4 rows (a quaternion) with a fixed E, no allocation.
   using Coupling = Eigen::Matrix<double, Eigen::Dynamic, E, Eigen::RowMajor,
                                  E == Eigen::Dynamic ? Eigen::Dynamic : 4, E>;

@@ -72,13 +72,13 @@ class SupernodalLlt final : public Eigen::CholmodSupernodalLLT<ScalarSparse<Scal
   size_t factorEntries() const { return this->m_cholmodFactor ? this->m_cholmodFactor->xsize : 0; }
 };
 
-// Supernode amalgamation (CHOLMOD's nrelax / zrelax): CHOLMOD's defaults, and a relaxed setting
-// that merges more small supernodes at the price of explicit zeros in the factor.
+// Supernode amalgamation (CHOLMOD's nrelax / zrelax). The relaxed setting merges more small
+// supernodes than CHOLMOD's defaults (4, 16, 48 / 0.8, 0.1, 0.05) at the price of explicit
+// zeros in the factor.
 struct Amalgamation {
   size_t nrelax[3];
   double zrelax[3];
 };
-constexpr Amalgamation kDefaultAmalgamation{{4, 16, 48}, {0.8, 0.1, 0.05}};
 constexpr Amalgamation kRelaxedAmalgamation{{16, 64, 192}, {0.9, 0.3, 0.1}};
 // The relaxed factor is kept up to this many values (128 MiB): past it, memory comes first and
 // the supernodes are large enough anyway (CV on spot: 20% more memory for no time).
@@ -90,7 +90,14 @@ class CholmodLlt final : public Factorization<Scalar> {
  public:
   // Not positive definite is an expected outcome (the solver adds damping), not a message for
   // stderr inside Blender.
-  CholmodLlt() { llt_.cholmod().print = 0; }
+  CholmodLlt() {
+    cholmod_common& common = llt_.cholmod();
+    common.print = 0;
+    for (int k = 0; k < 3; ++k) {
+      defaults_.nrelax[k] = common.nrelax[k];
+      defaults_.zrelax[k] = common.zrelax[k];
+    }
+  }
   void analyzePattern(const ScalarSparse<Scalar>& lower) override {
     if constexpr (std::is_same_v<Scalar, double>) {
       // Real normal matrices of meshes (2- and 4-real nodes) split into many small supernodes
@@ -99,7 +106,7 @@ class CholmodLlt final : public Factorization<Scalar> {
       analyse(lower, kRelaxedAmalgamation);
       if (llt_.factorEntries() <= kRelaxedFactorBudget) return;
     }
-    analyse(lower, kDefaultAmalgamation);
+    analyse(lower, defaults_);
   }
   bool factorize(const ScalarSparse<Scalar>& lower) override {
     llt_.factorize(lower);
@@ -125,6 +132,7 @@ class CholmodLlt final : public Factorization<Scalar> {
   void throwOnFailure(Index unknowns) { throwOnCholmodFailure(llt_.cholmod().status, unknowns); }
 
   SupernodalLlt<Scalar> llt_;
+  Amalgamation defaults_;  // CHOLMOD's, as cholmod_start set them
 };
 #endif
 
