@@ -955,20 +955,20 @@ class DragSession:
                 ends_allowance=budget == remaining,
                 cold=cold,
             )
+            failure = None
         except moebius.ConvergenceError as exc:
-            result = exc.result
-            self.total_iterations += result.iterations
-            self.confirm_iterations = done + result.iterations
-            if result.budget_exhausted and self.confirm_iterations < self.max_iters:
-                return result
-            # The library counts this slice's iterations; the confirm has made more.
-            message = str(exc).replace(
-                _iterations(result.iterations), _iterations(self.confirm_iterations), 1
-            )
-            raise type(exc)(message, result) from None
+            result, failure = exc.result, exc
         self.total_iterations += result.iterations
         self.confirm_iterations = done + result.iterations
-        return result
+        if failure is None or (
+            result.budget_exhausted and self.confirm_iterations < self.max_iters
+        ):
+            return result
+        # The library counts this slice's iterations; the confirm has made more.
+        message = str(failure).replace(
+            _iterations(result.iterations), _iterations(self.confirm_iterations), 1
+        )
+        raise type(failure)(message, result) from None
 
     def header(self, step: DragStep | None = None) -> str:
         """The area header while dragging (mode, iteration and error) or confirming."""
