@@ -343,6 +343,21 @@ TEST(SolverTest, SummingThePathsTailEndsWhereIteratingEnds) {
     const double rho = options.alphaDecay * options.alphaDecay;
     const double left = (options.stepTolerance + without.history.back().stepLInf) * rho / (1 - rho);
     EXPECT_LE((summed - iterated).lpNorm<Eigen::Infinity>(), 2.0 * left) << static_cast<int>(mode);
+    // The tail's state lives over resumed calls: one iteration a call sums the same tail and
+    // ends bit for bit where one call ends.
+    options.sumTail = true;
+    options.maxIterations = 1;
+    ConstrainedGaussNewton sliced(problem, options);
+    Vector x = start;
+    SolveReport slice = sliced.solve(x);
+    int calls = 1;
+    while (!slice.converged && calls < 200) {
+      slice = sliced.solve(x, {}, true);
+      ++calls;
+    }
+    EXPECT_EQ(calls, withSum.iterations);
+    EXPECT_TRUE(slice.converged && slice.history.back().tailSummed);
+    EXPECT_EQ(x, summed);
   }
 }
 
