@@ -223,6 +223,31 @@ def main() -> None:
                 )
             add(f"disc, {label}, {mode}", what, measured)
 
+    # Targets as Blender stores them (float32) on closed loops of pinned edges: a similarity of
+    # the whole disc, and the Möbius image of two flaps; rounding contradicts the exact modes'
+    # conditions on the loops by about 1e-8, which the solver must treat as round-off.
+    turned = disc @ np.array([[0.8, 0.6, 0.0], [-0.6, 0.8, 0.0], [0.0, 0.0, 1.0]]).T * 1.3
+    flaps = [
+        int(v) for v in np.unique(disc_faces[[0, 1, len(disc_faces) - 2, len(disc_faces) - 1]])
+    ]
+    for label, pins, targets in [
+        ("every vertex pinned, similarity targets in float32", np.arange(len(disc)), turned),
+        (
+            f"two flaps pinned ({len(flaps)} vertices), Möbius targets in float32",
+            flaps,
+            planar_moebius(disc)[flaps],
+        ),
+    ]:
+        rounded = np.asarray(targets, np.float32).astype(float)
+        for mode in ("mc", "iap"):
+            what, result = outcome(disc, disc_faces, pins, rounded, mode=mode)
+            measured = ""
+            if result is not None:
+                measured = f"constraint error {result.max_constraint_error:.1e}, " + errors(
+                    disc, disc_faces, result, pins, rounded, np.arange(len(disc))
+                )
+            add(f"disc, {label}, {mode}", what, measured)
+
     for scale in (1e-160, 1e160):
         what, _ = outcome(disc * scale, disc_faces, [0, 7], disc[[0, 7]] * scale)
         add(f"disc x{scale:g}", what)

@@ -57,6 +57,96 @@ std::vector<VertexPair> activePairs(const PolygonMesh& mesh, const VertexRoles& 
   return pairs;
 }
 
+namespace {
+
+// Union-find over the pinned vertices' unknowns t_v (log-moduli or angles) with t_v = sign_v
+// t_parent + offset_v; a root may be determined (an odd loop fixed it).
+class PinnedConditions {
+ public:
+  PinnedConditions(Index numVertices, double period)
+      : parent_(numVertices),
+        sign_(numVertices, 1),
+        offset_(numVertices, 0.0),
+        determined_(numVertices, 0),
+        value_(numVertices, 0.0),
+        period_(period) {
+    for (Index v = 0; v < numVertices; ++v) parent_[v] = v;
+  }
+  // Adds t_i + t_k = s; returns whether it follows from the earlier conditions, and if so by how
+  // much the data contradicts them.
+  bool add(Index i, Index k, double s, double& contradiction) {
+    const Index ri = find(i), rk = find(k);
+    const int si = sign_[i], sk = sign_[k];
+    const double rest = s - offset_[i] - offset_[k];
+    if (ri != rk) {
+      if (determined_[ri] && determined_[rk]) {
+        contradiction = wrap(si * value_[ri] + sk * value_[rk] - rest);
+        return true;
+      }
+      // t_rk = -sk si t_ri + sk rest.
+      parent_[rk] = ri;
+      sign_[rk] = -sk * si;
+      offset_[rk] = sk * rest;
+      if (determined_[rk] && !determined_[ri]) {
+        determined_[ri] = 1;
+        value_[ri] = wrap(sign_[rk] * (value_[rk] - offset_[rk]));
+      }
+      return false;
+    }
+    const int coefficient = si + sk;
+    if (coefficient == 0) {
+      contradiction = wrap(rest);
+      return true;
+    }
+    if (determined_[ri]) {
+      contradiction = wrap(coefficient * value_[ri] - rest);
+      return true;
+    }
+    determined_[ri] = 1;
+    value_[ri] = wrap(rest / coefficient);
+    return false;
+  }
+
+ private:
+  Index find(Index v) {
+    if (parent_[v] == v) return v;
+    const Index p = parent_[v];
+    const Index root = find(p);
+    offset_[v] = wrap(sign_[v] * offset_[p] + offset_[v]);
+    sign_[v] *= sign_[p];
+    parent_[v] = root;
+    return root;
+  }
+  // Angles count modulo the period; the representative nearest zero.
+  double wrap(double t) const { return period_ > 0.0 ? t - period_ * std::round(t / period_) : t; }
+
+  std::vector<Index> parent_;
+  std::vector<int> sign_;
+  std::vector<double> offset_;
+  std::vector<char> determined_;
+  std::vector<double> value_;
+  double period_;
+};
+
+}  // namespace
+
+std::vector<Index> keptPinnedConditions(const std::vector<VertexPair>& pairs,
+                                        const VertexRoles& roles, const std::vector<double>& values,
+                                        double period, double tolerance) {
+  std::vector<Index> kept;
+  PinnedConditions conditions(static_cast<Index>(roles.pinned.size()), period);
+  for (size_t p = 0; p < pairs.size(); ++p) {
+    const Index i = pairs[p].i, k = pairs[p].k;
+    double contradiction = 0.0;
+    // A frozen end's reciprocal is fixed too, at a value this count does not know: kept.
+    const bool implied = roles.pinned[i] && roles.pinned[k] && !roles.frozen[i] &&
+                         !roles.frozen[k] && conditions.add(i, k, values[p], contradiction) &&
+                         std::abs(contradiction) <= tolerance;
+    if (!implied) kept.push_back(static_cast<Index>(p));
+  }
+  return kept;
+}
+
 bool faceFrozen(const PolygonMesh& mesh, Index f, const VertexRoles& roles) {
   for (Index c = 0; c < mesh.faceDegree(f); ++c) {
     if (!roles.frozen[mesh.faceVertex(f, c)]) return false;

@@ -23,6 +23,23 @@ struct VertexRoles {
 GaussNewtonOptions solverOptions(const DeformOptions& options, int maxIterations);
 /// The extended edges with at least one vertex that is not frozen.
 std::vector<VertexPair> activePairs(const PolygonMesh& mesh, const VertexRoles& roles);
+/// The exact stages' condition on the edge between two hard-pinned vertices i, k involves their
+/// reciprocals alone: MC keeps log|Y_i| + log|Y_k| = log(|w_k - w_i| / |z_k - z_i|), IAP
+/// arg Y_i + arg Y_k = arg((w_k - w_i) / (z_k - z_i)) mod pi (`period` pi; 0 for MC). Closed
+/// loops of pinned edges make some of these combinations of the others; targets rounded in a
+/// file or to Blender's float32 then contradict them by the round-off, and no solve meets them
+/// all. `values[p]` is that right-hand side for pair p (ignored unless both ends are pinned and
+/// neither is frozen). Returns the indices of the pairs whose condition stays: all but those
+/// that follow from the earlier ones and that the targets meet to `tolerance` (dropping them
+/// keeps the feasible set up to the round-off). A larger contradiction stays for the solve to
+/// report.
+std::vector<Index> keptPinnedConditions(const std::vector<VertexPair>& pairs,
+                                        const VertexRoles& roles, const std::vector<double>& values,
+                                        double period, double tolerance);
+inline constexpr double kPi = 3.14159265358979323846;
+/// Pin targets inconsistent by less than this (relative lengths, radians) count as round-off.
+inline constexpr double kPinnedRoundOff = 1e-4;
+
 /// True when every vertex of face f is frozen, so the face takes no part in the solve.
 bool faceFrozen(const PolygonMesh& mesh, Index f, const VertexRoles& roles);
 /// Shifts the iteration numbers a later stage reports by the iterations of the earlier ones.
@@ -104,11 +121,22 @@ class SolveSession {
 /// constraints and, with `exactMode` MC or IAP, edge deviations e with their constraints.
 /// Fixed positions and frozen vertices are fixed nodes; blocks touching only frozen vertices
 /// are left out. `targets` (#V, or empty without soft pins) holds the soft pins' targets and
-/// must outlive the problem.
+/// must outlive the problem; the hard pins' targets in it decide which pinned edges keep their
+/// shape condition (exactShapedEdges; all of them when it is empty).
 LeastSquaresProblem makePlanarProblem(const PolygonMesh& mesh, const std::vector<Complex>& z,
                                       const VertexRoles& roles, DeformMode exactMode,
                                       double alphaInversion,
                                       const std::vector<Complex>& targets = {});
+/// The indices into `pairs` whose deviation keeps the mode's shape (|e| = 1 for MC, e real for
+/// IAP): all but the pinned edges whose condition the others imply (keptPinnedConditions),
+/// judged with the hard pins' `targets` (#V; empty: all pairs).
+std::vector<Index> exactShapedEdges(const std::vector<VertexPair>& pairs,
+                                    const std::vector<Complex>& z, const VertexRoles& roles,
+                                    DeformMode mode, const std::vector<Complex>& targets);
+/// The same for the space ED system's exact MC (q: #V normalised rest positions).
+std::vector<Index> exactShapedEdges(const std::vector<VertexPair>& pairs,
+                                    const std::vector<Vector3>& q, const VertexRoles& roles,
+                                    const std::vector<Vector3>& targets);
 
 /// z: #V normalised complex rest positions; targets and start (#V, start may be empty for the
 /// rest shape) as (Re, Im, 0).

@@ -128,17 +128,17 @@ class DeviationConstraints final : public ResidualSet {
   EdNodes n_;
 };
 
-// Exact MC: |e|^2 - 1 = 0; exact IAP: Im(e) = 0.
+// Exact MC: |e|^2 - 1 = 0; exact IAP: Im(e) = 0; for the listed extended edges.
 class DeviationShapeConstraints final : public ResidualSet {
  public:
-  DeviationShapeConstraints(Index count, DeformMode mode, EdNodes n)
-      : count_(count), metric_(mode == DeformMode::MetricConformal), n_(n) {}
-  Index numBlocks() const override { return count_; }
+  DeviationShapeConstraints(std::vector<Index> edges, DeformMode mode, EdNodes n)
+      : edges_(std::move(edges)), metric_(mode == DeformMode::MetricConformal), n_(n) {}
+  Index numBlocks() const override { return static_cast<Index>(edges_.size()); }
   int residualsPerBlock() const override { return 1; }
   int nodesPerBlock() const override { return 1; }
-  void blockNodes(Index b, Index* nodes) const override { nodes[0] = n_.e(b); }
+  void blockNodes(Index b, Index* nodes) const override { nodes[0] = n_.e(edges_[b]); }
   void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
-    const Complex e = complexAt(x, n_.e(b));
+    const Complex e = complexAt(x, n_.e(edges_[b]));
     if (metric_) {
       residual[0] = std::norm(e) - 1.0;
       if (jacobian) {
@@ -155,7 +155,7 @@ class DeviationShapeConstraints final : public ResidualSet {
   }
 
  private:
-  Index count_;
+  std::vector<Index> edges_;
   bool metric_;
   EdNodes n_;
 };
@@ -257,6 +257,23 @@ void fixNodes(VariableLayout& layout, const PolygonMesh& mesh, const VertexRoles
 
 }  // namespace
 
+std::vector<Index> exactShapedEdges(const std::vector<VertexPair>& pairs,
+                                    const std::vector<Complex>& z, const VertexRoles& roles,
+                                    DeformMode mode, const std::vector<Complex>& targets) {
+  const bool metric = mode == DeformMode::MetricConformal;
+  std::vector<double> values(pairs.size(), 0.0);
+  const bool known = targets.size() == z.size();
+  for (size_t p = 0; known && p < pairs.size(); ++p) {
+    const Index i = pairs[p].i, k = pairs[p].k;
+    if (!roles.pinned[i] || !roles.pinned[k]) continue;
+    const Complex ratio = (targets[k] - targets[i]) / (z[k] - z[i]);
+    values[p] = metric ? std::log(std::abs(ratio)) : std::arg(ratio);
+  }
+  // Without targets nothing is known to hold: every condition stays.
+  return keptPinnedConditions(pairs, roles, values, metric ? 0.0 : kPi,
+                              known ? kPinnedRoundOff : -1.0);
+}
+
 LeastSquaresProblem makePlanarProblem(const PolygonMesh& mesh, const std::vector<Complex>& z,
                                       const VertexRoles& roles, DeformMode exactMode,
                                       double alphaInversion, const std::vector<Complex>& targets) {
@@ -289,7 +306,7 @@ LeastSquaresProblem makePlanarProblem(const PolygonMesh& mesh, const std::vector
   if (deviations) {
     problem.constraints.push_back(std::make_unique<DeviationConstraints>(pairs, z, nodes));
     problem.constraints.push_back(std::make_unique<DeviationShapeConstraints>(
-        static_cast<Index>(pairs.size()), exactMode, nodes));
+        exactShapedEdges(pairs, z, roles, exactMode, targets), exactMode, nodes));
   }
   std::vector<CrossRatioConstraints::Run> runs = polygonRuns(mesh, z, roles);
   if (!runs.empty()) {
@@ -375,7 +392,11 @@ class PlanarSession final : public SolveSession {
       return result;
     }
     // Stage 2: exact MC or IAP from the AMAP result, with e_ik = Y_i z_ik Y_k / (w_k - w_i).
-    if (!exact_) {
+    // Targets that move a closed loop of pins by more than round-off change which pinned edges
+    // keep their condition: a new problem then.
+    std::vector<Index> shaped = exactShapedEdges(pairs_, z_, roles_, mode_, targets_);
+    if (!exact_ || shaped != shapedEdges_) {
+      shapedEdges_ = std::move(shaped);
       exactProblem_ = makePlanarProblem(mesh_, z_, roles_, mode_, alphaInversion_, targets_);
       exact_ = std::make_unique<ConstrainedGaussNewton>(
           exactProblem_, solverOptions(options, options.maxIterations));
@@ -439,6 +460,7 @@ class PlanarSession final : public SolveSession {
   EdNodes nodes_;
   std::vector<VertexPair> pairs_;
   std::vector<Complex> targets_;
+  std::vector<Index> shapedEdges_;  // the exact problem's (exactShapedEdges)
   LeastSquaresProblem amap_;
   ConstrainedGaussNewton amapSolver_;
   LeastSquaresProblem exactProblem_;

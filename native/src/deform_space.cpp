@@ -183,18 +183,18 @@ class SpaceDeviationConstraints final : public ResidualSet {
   SpaceNodes n_;
 };
 
-// |e|^2 - 1 = 0 for `count` consecutive quaternion nodes from `firstNode` (edge deviations,
-// polygon conjugators).
+// |e|^2 - 1 = 0 for the listed ones of the consecutive quaternion nodes from `firstNode` (edge
+// deviations, polygon conjugators).
 class UnitQuaternionConstraints final : public ResidualSet {
  public:
-  UnitQuaternionConstraints(Index count, Index firstNode, Index firstOffset)
-      : count_(count), firstNode_(firstNode), firstOffset_(firstOffset) {}
-  Index numBlocks() const override { return count_; }
+  UnitQuaternionConstraints(std::vector<Index> members, Index firstNode, Index firstOffset)
+      : members_(std::move(members)), firstNode_(firstNode), firstOffset_(firstOffset) {}
+  Index numBlocks() const override { return static_cast<Index>(members_.size()); }
   int residualsPerBlock() const override { return 1; }
   int nodesPerBlock() const override { return 1; }
-  void blockNodes(Index b, Index* nodes) const override { nodes[0] = firstNode_ + b; }
+  void blockNodes(Index b, Index* nodes) const override { nodes[0] = firstNode_ + members_[b]; }
   void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
-    const Vector4 e = quaternionAt(x, firstOffset_ + 4 * b).coeffs();
+    const Vector4 e = quaternionAt(x, firstOffset_ + 4 * members_[b]).coeffs();
     residual[0] = e.squaredNorm() - 1.0;
     if (jacobian) {
       for (int c = 0; c < 4; ++c) jacobian[c] = 2.0 * e[c];
@@ -202,7 +202,7 @@ class UnitQuaternionConstraints final : public ResidualSet {
   }
 
  private:
-  Index count_;
+  std::vector<Index> members_;
   Index firstNode_;
   Index firstOffset_;
 };
@@ -374,6 +374,19 @@ SpaceSystem chooseSystem(const PolygonMesh& mesh, SpaceSystem requested) {
 
 }  // namespace
 
+std::vector<Index> exactShapedEdges(const std::vector<VertexPair>& pairs,
+                                    const std::vector<Vector3>& q, const VertexRoles& roles,
+                                    const std::vector<Vector3>& targets) {
+  std::vector<double> values(pairs.size(), 0.0);
+  const bool known = targets.size() == q.size();
+  for (size_t p = 0; known && p < pairs.size(); ++p) {
+    const Index i = pairs[p].i, k = pairs[p].k;
+    if (!roles.pinned[i] || !roles.pinned[k]) continue;
+    values[p] = std::log((targets[k] - targets[i]).norm() / (q[k] - q[i]).norm());
+  }
+  return keptPinnedConditions(pairs, roles, values, 0.0, known ? kPinnedRoundOff : -1.0);
+}
+
 LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<Vector3>& q,
                                      const VertexRoles& roles, SpaceSystem system,
                                      DeformMode exactMode, double alphaInversion,
@@ -422,13 +435,15 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
     if (edDeviations) {
       problem.constraints.push_back(std::make_unique<SpaceDeviationConstraints>(pairs, q, nodes));
       problem.constraints.push_back(std::make_unique<UnitQuaternionConstraints>(
-          static_cast<Index>(pairs.size()), nodes.e(0), nodes.eOffset(0)));
+          exactShapedEdges(pairs, q, roles, targets), nodes.e(0), nodes.eOffset(0)));
     }
     if (!quadruples.empty()) {
       problem.constraints.push_back(
           std::make_unique<SpaceCrossRatioConstraints>(std::move(quadruples), nodes));
+      std::vector<Index> conjugators(nodes.numConjugators);
+      for (Index t = 0; t < nodes.numConjugators; ++t) conjugators[t] = t;
       problem.constraints.push_back(std::make_unique<UnitQuaternionConstraints>(
-          nodes.numConjugators, nodes.u(0), nodes.uOffset(0)));
+          std::move(conjugators), nodes.u(0), nodes.uOffset(0)));
     }
     problem.energies.push_back(
         std::make_unique<EdgeMapResiduals>(std::move(maps), q, nodes, false));
@@ -595,10 +610,16 @@ class SpaceSession final : public SolveSession {
       result.converged = false;  // the exact stage is still to run
       return result;
     }
-    if (!exact_) {
+    // As in the plane: other pinned edges keeping their condition need a new problem.
+    std::vector<VertexPair> pairs = activePairs(mesh_, roles_);
+    std::vector<Index> shaped = system_ != SpaceSystem::CornerVariables
+                                    ? exactShapedEdges(pairs, q_, roles_, targets_)
+                                    : std::vector<Index>{};
+    if (!exact_ || shaped != shapedEdges_) {
+      shapedEdges_ = std::move(shaped);
       exactProblem_ =
           makeSpaceProblem(mesh_, q_, roles_, system_, mode_, alphaInversion_, targets_);
-      exactPairs_ = activePairs(mesh_, roles_);
+      exactPairs_ = std::move(pairs);
       exact_ = std::make_unique<ConstrainedGaussNewton>(
           exactProblem_, solverOptions(options, options.maxIterations));
     }
@@ -670,6 +691,7 @@ class SpaceSession final : public SolveSession {
   std::vector<SpaceCrossRatioConstraints::Quadruple> quadruples_;  // ED: conjugators' quadruples
   SpaceNodes nodes_;
   std::vector<Vector3> targets_;
+  std::vector<Index> shapedEdges_;  // the exact problem's deviations with |e| = 1 (ED)
   bool relaxedStart_;  // the next solve begins with solveRelaxed (ED polygons, cold start)
   bool conjugatorsStale_ = true;                  // positions moved since alignConjugators last ran
   std::unique_ptr<LeastSquaresProblem> relaxed_;  // solveRelaxed's, while it runs

@@ -2,6 +2,7 @@
 #include <gtest/gtest.h>
 
 #include <Eigen/Geometry>
+#include <array>
 #include <cmath>
 #include <random>
 
@@ -218,6 +219,146 @@ TEST(DeformPlanarTest, ExactModesHoldOnGeneratedTriangleMeshes) {
       EXPECT_EQ(measures.flippedFaces, 0);
     }
   }
+}
+
+// z -> (a z + b) / (c z + d) with its pole well outside the unit disc.
+Complex moebiusImage(Complex z) {
+  return (Complex(1.0, 0.2) * z + 0.1) / (Complex(0.35, -0.25) * z + Complex(1.0, 0.1));
+}
+
+// Pins on the four vertices of the flaps nearest (-0.6, 0) and (0.6, 0): two pinned triangles
+// each, a closed loop of five pinned edges whose fifth MC and IAP condition the others imply.
+// Targets: the Möbius image (which keeps every condition), rounded to float32 as Blender stores
+// coordinates; `stretch` first scales the second flap along x about its centre (no Möbius image).
+std::vector<Pin> pinnedFlaps(const PolygonMesh& mesh, double stretch = 1.0) {
+  const Positions& p = mesh.positions();
+  auto corners = [&](const Flap& f) { return std::array<Index, 4>{f.i, f.j, f.k, f.l}; };
+  auto centre = [&](const Flap& f) {
+    Complex sum = 0.0;
+    for (Index v : corners(f)) sum += planar(p, v);
+    return 0.25 * sum;
+  };
+  std::vector<Pin> pins;
+  for (const Complex at : {Complex(-0.6, 0.0), Complex(0.6, 0.0)}) {
+    const Flap* nearest = &mesh.interiorFlaps().front();
+    for (const Flap& f : mesh.interiorFlaps()) {
+      if (std::abs(centre(f) - at) < std::abs(centre(*nearest) - at)) nearest = &f;
+    }
+    const Complex middle = centre(*nearest);
+    for (Index v : corners(*nearest)) {
+      Complex z = planar(p, v);
+      if (at.real() > 0.0) z = middle + Complex(stretch * (z - middle).real(), (z - middle).imag());
+      const Complex w = moebiusImage(z);
+      pins.push_back({v, Vector3(testing::toFloat32(w.real()), testing::toFloat32(w.imag()), 0.0)});
+    }
+  }
+  return pins;
+}
+
+bool hasPinnedSide(const Flap& f, const std::vector<char>& pinned) {
+  const Index sides[4][2] = {{f.i, f.j}, {f.j, f.k}, {f.k, f.l}, {f.l, f.i}};
+  for (const auto& side : sides) {
+    if (pinned[side[0]] && pinned[side[1]]) return true;
+  }
+  return false;
+}
+
+TEST(DeformPlanarTest, RoundedTargetsOfPinnedLoopsStillGiveExactModes) {
+  const GeneratedMesh generated = disc(10);
+  const PolygonMesh mesh(generated.positions, generated.faces);
+  const std::vector<Pin> pins = pinnedFlaps(mesh);
+  std::vector<char> pinned(mesh.numVertices(), 0);
+  for (const Pin& pin : pins) pinned[pin.vertex] = 1;
+  for (DeformMode mode : {DeformMode::MetricConformal, DeformMode::IntersectionAngle}) {
+    const DeformResult result = deform(mesh, pins, withMode(mode));
+    ASSERT_TRUE(result.converged) << failureMessage(result, 1e-10);
+    EXPECT_LT(result.maxPinError, 1e-12);
+    const DeformationMeasures measures = measureDeformation(mesh, result.positions);
+    const Vector& error =
+        mode == DeformMode::MetricConformal ? measures.metricConformal : measures.intersectionAngle;
+    const auto& flaps = mesh.interiorFlaps();
+    int free = 0;
+    for (size_t e = 0; e < flaps.size(); ++e) {
+      // Where two pins make a side, the error is the targets' round-off; elsewhere exact.
+      const double bound = hasPinnedSide(flaps[e], pinned) ? 1e-5 : 1e-9;
+      free += bound < 1e-5;
+      EXPECT_LT(error[static_cast<Index>(e)], bound) << "flap " << e;
+    }
+    EXPECT_GT(free, 100);
+    double worst = 0.0;
+    for (Index v = 0; v < mesh.numVertices(); ++v) {
+      const Complex image = moebiusImage(planar(generated.positions, v));
+      worst = std::max(worst, std::abs(planar(result.positions, v) - image));
+    }
+    EXPECT_LT(worst, 1e-4 * mesh.boundingBoxDiagonal());
+  }
+}
+
+TEST(DeformPlanarTest, PinnedLoopsThatAreNoMoebiusImageStillFailExactMetric) {
+  const GeneratedMesh generated = disc(6);
+  const PolygonMesh mesh(generated.positions, generated.faces);
+  DeformOptions options = withMode(DeformMode::MetricConformal);
+  options.maxIterations = 80;
+  const DeformResult result = deform(mesh, pinnedFlaps(mesh, 1.1), options);
+  EXPECT_FALSE(result.converged);
+  EXPECT_NE(failureMessage(result, options.tolerance).find("edge of vertices"), std::string::npos);
+}
+
+TEST(DeformPlanarTest, ADeformerKeepsTheConditionsItsCurrentTargetsNeed) {
+  const GeneratedMesh generated = disc(6);
+  const PolygonMesh mesh(generated.positions, generated.faces);
+  const std::vector<Pin> rounded = pinnedFlaps(mesh);
+  const std::vector<Pin> stretched = pinnedFlaps(mesh, 1.1);
+  ASSERT_EQ(rounded.size(), stretched.size());
+  DeformOptions options = withMode(DeformMode::MetricConformal);
+  options.maxIterations = 80;
+  auto targets = [](const std::vector<Pin>& pins) {
+    std::vector<Vector3> t;
+    for (const Pin& pin : pins) t.push_back(pin.target);
+    return t;
+  };
+  Deformer deformer(mesh, rounded, options);
+  EXPECT_TRUE(deformer.solve(targets(rounded)).converged);
+  // Targets that are no Möbius image of the flap: its implied condition is kept again.
+  EXPECT_FALSE(deformer.solve(targets(stretched)).converged);
+  const DeformResult back = deformer.solve(targets(rounded));
+  EXPECT_TRUE(back.converged);
+  const DeformResult cold = deform(mesh, rounded, options);
+  EXPECT_LT(maxDistance(back.positions, cold.positions), 1e-6 * mesh.boundingBoxDiagonal());
+}
+
+// Conditions t_i + t_k = s on the edges of pinned vertices, as the exact stages see them.
+TEST(KeptPinnedConditionsTest, OnlyClosedLoopsThatAlreadyHoldAreDropped) {
+  detail::VertexRoles roles;
+  roles.pinned.assign(6, 1);
+  roles.frozen.assign(6, 0);
+  roles.pinned[5] = 0;
+  // Triangle 0-1-2 (an odd loop fixes t_0, t_1, t_2), then 1-3 and 2-3 close a second odd loop
+  // (implied), 0-3 once more (implied), 3-5 has a free end.
+  const std::vector<VertexPair> pairs = {{0, 1}, {1, 2}, {2, 0}, {1, 3}, {2, 3}, {0, 3}, {3, 5}};
+  const std::vector<double> t = {0.1, -0.2, 0.3, 0.05};
+  std::vector<double> values;
+  for (const VertexPair& p : pairs) values.push_back(p.k == 5 ? 7.0 : t[p.i] + t[p.k]);
+  EXPECT_EQ(detail::keptPinnedConditions(pairs, roles, values, 0.0, 1e-12),
+            (std::vector<Index>{0, 1, 2, 3, 6}));
+  // Contradicted beyond the tolerance: kept.
+  values[5] += 1e-3;
+  EXPECT_EQ(detail::keptPinnedConditions(pairs, roles, values, 0.0, 1e-4),
+            (std::vector<Index>{0, 1, 2, 3, 5, 6}));
+  // An even loop (square 0-1-3-2) implies its last side without fixing anything.
+  const std::vector<VertexPair> square = {{0, 1}, {1, 3}, {3, 2}, {2, 0}};
+  std::vector<double> squareValues;
+  for (const VertexPair& p : square) squareValues.push_back(t[p.i] + t[p.k]);
+  EXPECT_EQ(detail::keptPinnedConditions(square, roles, squareValues, 0.0, 1e-12),
+            (std::vector<Index>{0, 1, 2}));
+  // Angles count modulo the period: a condition off by pi holds.
+  squareValues[3] += detail::kPi;
+  EXPECT_EQ(detail::keptPinnedConditions(square, roles, squareValues, detail::kPi, 1e-12),
+            (std::vector<Index>{0, 1, 2}));
+  // A frozen end's reciprocal is fixed elsewhere: its edges are never dropped.
+  roles.frozen[3] = 1;
+  EXPECT_EQ(detail::keptPinnedConditions(square, roles, squareValues, detail::kPi, 1e-12),
+            (std::vector<Index>{0, 1, 2, 3}));
 }
 
 INSTANTIATE_TEST_SUITE_P(AllModes, WoodyPullTest,

@@ -296,6 +296,44 @@ TEST(DeformSpaceTest, SingleInversionIsNotClaimedAsAMoebiusImage) {
   }
 }
 
+TEST(DeformSpaceTest, RoundedTargetsOfPinnedLoopsStillGiveExactMetric) {
+  // An ellipsoid, and the four vertices of two far-apart flaps pinned to their image under a
+  // Möbius map of space, rounded to float32: each flap is a closed loop of five pinned edges,
+  // one of whose MC conditions the others imply (and the rounding contradicts).
+  GeneratedMesh sphere = uvSphere(12, 18);
+  sphere.positions.col(1) *= 0.7;
+  const PolygonMesh mesh(sphere.positions, sphere.faces);
+  const Positions expected = mapped(sphere.positions, testing::spaceMoebius);
+  const auto& flaps = mesh.interiorFlaps();
+  std::vector<char> pinned(mesh.numVertices(), 0);
+  std::vector<Pin> pins;
+  for (const Flap* f : {&flaps[flaps.size() / 3], &flaps[2 * flaps.size() / 3]}) {
+    for (Index v : {f->i, f->j, f->k, f->l}) {
+      const Vector3 t = expected.row(v).transpose();
+      pins.push_back({v, Vector3(testing::toFloat32(t.x()), testing::toFloat32(t.y()),
+                                 testing::toFloat32(t.z()))});
+      pinned[v] = 1;
+    }
+  }
+  const DeformResult result =
+      deform(mesh, pins, spaceOptions(DeformMode::MetricConformal, SpaceSystem::EdgeDeviation));
+  ASSERT_TRUE(result.converged) << failureMessage(result, 1e-10);
+  const DeformationMeasures measures = measureDeformation(mesh, result.positions);
+  int free = 0;
+  for (size_t e = 0; e < flaps.size(); ++e) {
+    const Flap& f = flaps[e];
+    const Index sides[4][2] = {{f.i, f.j}, {f.j, f.k}, {f.k, f.l}, {f.l, f.i}};
+    bool pinnedSide = false;
+    for (const auto& side : sides) pinnedSide = pinnedSide || (pinned[side[0]] && pinned[side[1]]);
+    // Where two pins make a side, the error is the targets' round-off; elsewhere exact.
+    EXPECT_LT(measures.metricConformal[static_cast<Index>(e)], pinnedSide ? 1e-5 : 1e-9)
+        << "flap " << e;
+    free += !pinnedSide;
+  }
+  EXPECT_GT(free, 100);
+  EXPECT_LT(maxDistance(result.positions, expected), 1e-4 * testing::sizeOf(expected));
+}
+
 class SharedMetricConformalTest
     : public ::testing::TestWithParam<std::tuple<std::string, std::string, SpaceSystem>> {};
 
@@ -307,7 +345,10 @@ TEST_P(SharedMetricConformalTest, EveryInteriorEdgeKeepsItsLengthCrossRatio) {
   const std::vector<Pin> pins = readPins(testing::sharedCase(caseName));
   // The pins alone can break MC: targets rounded to 6 digits change the length cross-ratio of
   // flaps whose four vertices are all pinned (cow_twist: 4.45e-8). That floor is the best any
-  // solver can reach, so the tolerance sits just above it and the error must meet it.
+  // solver can reach. CV's constraints include it, so its tolerance sits just above it and the
+  // error must meet it; ED drops the pinned edges' conditions that closed loops of pins imply
+  // (keptPinnedConditions), so it converges at the default tolerance, exact on every flap
+  // without a side between two pins.
   const DeformationMeasures pinnedOnly = measureDeformation(mesh, [&] {
     Positions p = mesh.positions();
     for (const Pin& pin : pins) p.row(pin.vertex) = pin.target.transpose();
@@ -324,12 +365,26 @@ TEST_P(SharedMetricConformalTest, EveryInteriorEdgeKeepsItsLengthCrossRatio) {
     }
   }
   DeformOptions options = spaceOptions(DeformMode::MetricConformal, system);
-  options.tolerance = std::max(options.tolerance, 1.5 * floor);
+  const bool cv = system == SpaceSystem::CornerVariables;
+  if (cv) options.tolerance = std::max(options.tolerance, 1.5 * floor);
   const DeformResult result = deform(mesh, pins, options);
   ASSERT_TRUE(result.converged);
   const DeformationMeasures measures = measureDeformation(mesh, result.positions);
   EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7);
-  EXPECT_LE(measures.metricConformal.maxCoeff(), std::max(1e-9, 1.01 * floor));
+  if (cv) {
+    EXPECT_LE(measures.metricConformal.maxCoeff(), std::max(1e-9, 1.01 * floor));
+  } else {
+    for (size_t e = 0; e < flaps.size(); ++e) {
+      const Flap& f = flaps[e];
+      const Index sides[4][2] = {{f.i, f.j}, {f.j, f.k}, {f.k, f.l}, {f.l, f.i}};
+      bool pinnedSide = false;
+      for (const auto& side : sides)
+        pinnedSide = pinnedSide || (pinned[side[0]] && pinned[side[1]]);
+      if (!pinnedSide) {
+        EXPECT_LT(measures.metricConformal[static_cast<Index>(e)], 1e-9) << "flap " << e;
+      }
+    }
+  }
   EXPECT_LT(maxPinError(result.positions, pins), 1e-9 * mesh.boundingBoxDiagonal());
   EXPECT_GT(measures.quasiconformal.maxCoeff(), 1.01);  // a real deformation
 }

@@ -60,6 +60,12 @@ inline Vector3 spaceMoebius(const Vector3& p) {
   return 0.8 * invert(invert(p, Vector3(2.1, 0.4, -0.3), 1.7), Vector3(-0.5, 2.4, 0.9), 2.2) +
          Vector3(0.1, 0.2, -0.4);
 }
+/// x as float32 stores it (Blender's coordinates); through a volatile, as GCC 12 at -O3 dropped a
+/// plain static_cast<float> round trip in a test.
+inline double toFloat32(double x) {
+  volatile float stored = static_cast<float>(x);
+  return stored;
+}
 /// A Möbius map of the plane z = const.
 inline Vector3 planarMoebius(const Vector3& p) {
   const MoebiusMap map{{0, 0}, {1, 0}, {0, 1}, {0.1, -0.05}, {1.2, 0.1}, {-0.1, 0.9}};
