@@ -248,6 +248,34 @@ def main() -> None:
                 )
             add(f"disc, {label}, {mode}", what, measured)
 
+    # Blocks of four fully pinned quads, the second turned and moved rigidly, in float32: their
+    # cross-ratios are the targets' alone, off by the rounding.
+    grid, grid_faces = generate.quad_grid(12, 10, 1.2, 1.0)
+    grid = np.asarray(grid, float)
+    turn = np.array([[np.cos(0.3), -np.sin(0.3), 0.0], [np.sin(0.3), np.cos(0.3), 0.0], [0, 0, 1]])
+    for label, lift, systems in [("planar", 0.0, [None]), ("bumpy", 0.05, ["cv", "ed"])]:
+        points = grid.copy()
+        if lift:
+            points[:, 2] = 0.15 * np.sin(3 * points[:, 0]) * np.cos(2 * points[:, 1])
+        first, second = points[5 * 13 + 2], points[5 * 13 + 10]
+        near = [
+            [v for v in range(len(points)) if np.all(np.abs(points[v, :2] - c[:2]) <= 0.105)]
+            for c in (first, second)
+        ]
+        targets = np.vstack(
+            [points[near[0]], (points[near[1]] - second) @ turn.T + second + [0, 0.1, lift]]
+        )
+        rounded = np.asarray(targets, np.float32).astype(float)
+        for system in systems:
+            kwargs = {"system": system} if system else {}
+            pins = near[0] + near[1]
+            what, result = outcome(points, grid_faces, pins, rounded, mode="amap", **kwargs)
+            measured = ""
+            if result is not None:
+                measured = f"constraint error {result.max_constraint_error:.1e}"
+            name = f"{label} quad grid, 8 fully pinned quads moved rigidly in float32, amap"
+            add(name + (f" {system}" if system else ""), what, measured)
+
     for scale in (1e-160, 1e160):
         what, _ = outcome(disc * scale, disc_faces, [0, 7], disc[[0, 7]] * scale)
         add(f"disc x{scale:g}", what)

@@ -1,3 +1,4 @@
+#include <algorithm>
 #include <cmath>
 
 #include "deform_internal.h"
@@ -162,12 +163,15 @@ class DeviationShapeConstraints final : public ResidualSet {
 
 // One Möbius map per polygon: each run (i, j, k, l) of consecutive vertices keeps its rest
 // cross-ratio, (w_j - w_i)(w_l - w_k) - CR0 (w_i - w_l)(w_k - w_j) = 0, scaled to be relative.
+// A run of four pinned vertices has no unknown: the targets alone meet it or not, and within
+// kPinnedRoundOff (targets rounded to float32 or in a file) it counts as met.
 class CrossRatioConstraints final : public ResidualSet {
  public:
   struct Run {
     Index v[4];
     Complex restCrossRatio;
     double inverseScale;
+    bool pinned;  // all four positions fixed
   };
   CrossRatioConstraints(std::vector<Run> runs, EdNodes n) : runs_(std::move(runs)), n_(n) {}
   Index numBlocks() const override { return static_cast<Index>(runs_.size()); }
@@ -183,7 +187,11 @@ class CrossRatioConstraints final : public ResidualSet {
     const Complex a = wj - wi, bb = wl - wk, c = wi - wl, d = wk - wj;
     const Complex cr = run.restCrossRatio;
     const double s = run.inverseScale;
-    putResidual(residual, (a * bb - cr * c * d) * s);
+    const Complex mismatch = a * bb - cr * c * d;
+    const bool roundOff =
+        run.pinned &&
+        std::abs(mismatch) <= kPinnedRoundOff * std::max(1.0, std::abs(cr)) * std::abs(c * d);
+    putResidual(residual, roundOff ? Complex(0.0) : mismatch * s);
     if (!jacobian) return;
     putComplex(jacobian, 8, 0, (-bb - cr * d) * s);
     putComplex(jacobian, 8, 2, (bb + cr * c) * s);
@@ -241,6 +249,8 @@ std::vector<CrossRatioConstraints::Run> polygonRuns(const PolygonMesh& mesh,
       const Complex denominator = (zi - zl) * (zk - zj);
       run.restCrossRatio = (zj - zi) * (zl - zk) / denominator;
       run.inverseScale = 1.0 / std::abs(denominator);
+      run.pinned = true;
+      for (Index v : run.v) run.pinned = run.pinned && roles.fixedPosition(v);
       runs.push_back(run);
     }
   }

@@ -207,6 +207,14 @@ class UnitQuaternionConstraints final : public ResidualSet {
   Index firstOffset_;
 };
 
+// Whether some unit u gives cr u = u rest up to kPinnedRoundOff: conjugate quaternions share
+// their real part and the length of their imaginary part.
+bool conjugateToRoundOff(const Quaternion& cr, const Quaternion& rest) {
+  const double scale = kPinnedRoundOff * std::max(1.0, rest.coeffs().norm());
+  return std::abs(cr.r() - rest.r()) <= scale &&
+         std::abs(cr.coeffs().tail<3>().norm() - rest.coeffs().tail<3>().norm()) <= scale;
+}
+
 // One Möbius map per polygon (ED): a Möbius map of space changes the quaternionic cross-ratio
 // cr = A B^-1 C D^-1 of a quadruple (i, j, k, l) (A = w_i - w_j, B = w_j - w_k, C = w_k - w_l,
 // D = w_l - w_i) only by conjugation, so cr u = u cr0 with a unit conjugator u per quadruple.
@@ -219,6 +227,7 @@ class SpaceCrossRatioConstraints final : public ResidualSet {
   struct Quadruple {
     Index v[4];
     Quaternion rest;  // cr0
+    bool pinned;      // all four positions fixed
   };
   SpaceCrossRatioConstraints(std::vector<Quadruple> quadruples, SpaceNodes n)
       : quadruples_(std::move(quadruples)), n_(n) {}
@@ -241,6 +250,12 @@ class SpaceCrossRatioConstraints final : public ResidualSet {
     const double inverseNorm = 1.0 / (b2 * d2);
     // cr = A B^-1 C D^-1 = A conj(B) C conj(D) / (|B|^2 |D|^2).
     const Quaternion cr = A * B.conj() * C * D.conj() * inverseNorm;
+    if (t.pinned && conjugateToRoundOff(cr, t.rest)) {
+      // Four pins and no unknown but u: the targets meet the condition up to their round-off.
+      std::fill(residual, residual + 4, 0.0);
+      if (jacobian) std::fill(jacobian, jacobian + 4 * 16, 0.0);
+      return;
+    }
     const Quaternion crU = cr * u;
     putQuaternion(residual, crU - u * t.rest);
     if (!jacobian) return;
@@ -289,6 +304,8 @@ std::vector<SpaceCrossRatioConstraints::Quadruple> polygonQuadruples(const Polyg
     Quaternion p[4];
     for (int c = 0; c < 4; ++c) p[c] = Quaternion::imaginary(q[t.v[c]]);
     t.rest = crossRatio(p[0], p[1], p[2], p[3]);
+    t.pinned = true;
+    for (Index v : t.v) t.pinned = t.pinned && roles.fixedPosition(v);
     quadruples.push_back(t);
   };
   for (Index f = 0; f < mesh.numFaces(); ++f) {

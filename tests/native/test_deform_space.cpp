@@ -334,6 +334,33 @@ TEST(DeformSpaceTest, RoundedTargetsOfPinnedLoopsStillGiveExactMetric) {
   EXPECT_LT(maxDistance(result.positions, expected), 1e-4 * testing::sizeOf(expected));
 }
 
+TEST(DeformSpaceTest, RoundedTargetsOfPinnedQuadsStillGiveOneMoebiusMapPerFace) {
+  // A bumpy quad grid with two blocks of four fully pinned quads, the second turned and lifted
+  // rigidly, targets rounded to float32: ED counts those quads' cross-ratios, which only the
+  // targets decide, as kept to their round-off; every other face keeps its cross-ratios.
+  GeneratedMesh grid = quadGrid(12, 10, 1.2, 1.0);
+  for (Index v = 0; v < grid.positions.rows(); ++v) {
+    grid.positions(v, 2) =
+        0.15 * std::sin(3.0 * grid.positions(v, 0)) * std::cos(2.0 * grid.positions(v, 1));
+  }
+  const PolygonMesh mesh(grid.positions, grid.faces);
+  const Vector3 first = grid.positions.row(5 * 13 + 2).transpose();
+  const Vector3 second = grid.positions.row(5 * 13 + 10).transpose();
+  const std::vector<Pin> pins = testing::pinnedQuadBlocks(grid.positions, 0.1, first, second, 0.05);
+  std::vector<char> pinned(mesh.numVertices(), 0);
+  for (const Pin& pin : pins) pinned[pin.vertex] = 1;
+  const DeformResult result =
+      deform(mesh, pins, spaceOptions(DeformMode::Amap, SpaceSystem::EdgeDeviation));
+  ASSERT_TRUE(result.converged) << failureMessage(result, 1e-10);
+  const DeformationMeasures measures = measureDeformation(mesh, result.positions);
+  for (Index f = 0; f < mesh.numFaces(); ++f) {
+    bool allPinned = true;
+    for (Index c = 0; c < mesh.faceDegree(f); ++c)
+      allPinned = allPinned && pinned[mesh.faceVertex(f, c)];
+    EXPECT_LT(measures.polygonCrossRatio[f], allPinned ? 1e-5 : 1e-9) << "face " << f;
+  }
+}
+
 class SharedMetricConformalTest
     : public ::testing::TestWithParam<std::tuple<std::string, std::string, SpaceSystem>> {};
 

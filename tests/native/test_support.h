@@ -3,6 +3,7 @@
 
 #include <gtest/gtest.h>
 
+#include <Eigen/Geometry>
 #include <complex>
 #include <filesystem>
 #include <string>
@@ -65,6 +66,25 @@ inline Vector3 spaceMoebius(const Vector3& p) {
 inline double toFloat32(double x) {
   volatile float stored = static_cast<float>(x);
   return stored;
+}
+/// Pins on the vertices of a quad grid `p` with square cells of side `cell` within 1.05 cells
+/// of two grid vertices: four quads each, fully pinned. The first block stays, the second turns
+/// by 0.3 about z and moves by a cell along y and `lift` along z; targets rounded to float32 as
+/// Blender stores them.
+inline std::vector<Pin> pinnedQuadBlocks(const Positions& p, double cell, const Vector3& first,
+                                         const Vector3& second, double lift) {
+  const Eigen::Matrix3d turn = Eigen::AngleAxisd(0.3, Vector3::UnitZ()).toRotationMatrix();
+  std::vector<Pin> pins;
+  for (const Vector3* centre : {&first, &second}) {
+    for (Index v = 0; v < p.rows(); ++v) {
+      const Vector3 d = p.row(v).transpose() - *centre;
+      if (std::abs(d.x()) > 1.05 * cell || std::abs(d.y()) > 1.05 * cell) continue;
+      const Vector3 t = centre == &first ? Vector3(p.row(v).transpose())
+                                         : Vector3(second + turn * d + Vector3(0.0, cell, lift));
+      pins.push_back({v, Vector3(toFloat32(t.x()), toFloat32(t.y()), toFloat32(t.z()))});
+    }
+  }
+  return pins;
 }
 /// A Möbius map of the plane z = const.
 inline Vector3 planarMoebius(const Vector3& p) {
