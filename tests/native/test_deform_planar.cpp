@@ -335,17 +335,10 @@ TEST(DeformPlanarTest, RoundedTargetsOfPinnedQuadsStillGiveOneMoebiusMapPerFace)
   const std::vector<Pin> pins = testing::pinnedQuadBlocks(
       grid.positions, 0.1, Vector3(0.2, 0.5, 0.0), Vector3(1.0, 0.5, 0.0), 0.0);
   ASSERT_EQ(pins.size(), 18u);
-  std::vector<char> pinned(mesh.numVertices(), 0);
-  for (const Pin& pin : pins) pinned[pin.vertex] = 1;
   const DeformResult result = deform(mesh, pins, withMode(DeformMode::Amap));
   ASSERT_TRUE(result.converged) << failureMessage(result, 1e-10);
   const DeformationMeasures measures = measureDeformation(mesh, result.positions);
-  for (Index f = 0; f < mesh.numFaces(); ++f) {
-    bool allPinned = true;
-    for (Index c = 0; c < mesh.faceDegree(f); ++c)
-      allPinned = allPinned && pinned[mesh.faceVertex(f, c)];
-    EXPECT_LT(measures.polygonCrossRatio[f], allPinned ? 1e-5 : 1e-9) << "face " << f;
-  }
+  testing::expectCrossRatiosKept(mesh, measures.polygonCrossRatio, pins, 1e-5, 1e-9);
 }
 
 // Conditions t_i + t_k = s on the edges of pinned vertices, as the exact stages see them.

@@ -347,18 +347,11 @@ TEST(DeformSpaceTest, RoundedTargetsOfPinnedQuadsStillGiveOneMoebiusMapPerFace) 
   const Vector3 first = grid.positions.row(5 * 13 + 2).transpose();
   const Vector3 second = grid.positions.row(5 * 13 + 10).transpose();
   const std::vector<Pin> pins = testing::pinnedQuadBlocks(grid.positions, 0.1, first, second, 0.05);
-  std::vector<char> pinned(mesh.numVertices(), 0);
-  for (const Pin& pin : pins) pinned[pin.vertex] = 1;
   const DeformResult result =
       deform(mesh, pins, spaceOptions(DeformMode::Amap, SpaceSystem::EdgeDeviation));
   ASSERT_TRUE(result.converged) << failureMessage(result, 1e-10);
   const DeformationMeasures measures = measureDeformation(mesh, result.positions);
-  for (Index f = 0; f < mesh.numFaces(); ++f) {
-    bool allPinned = true;
-    for (Index c = 0; c < mesh.faceDegree(f); ++c)
-      allPinned = allPinned && pinned[mesh.faceVertex(f, c)];
-    EXPECT_LT(measures.polygonCrossRatio[f], allPinned ? 1e-5 : 1e-9) << "face " << f;
-  }
+  testing::expectCrossRatiosKept(mesh, measures.polygonCrossRatio, pins, 1e-5, 1e-9);
 }
 
 class SharedMetricConformalTest

@@ -9,6 +9,7 @@
 #include <string>
 
 #include "moebius/io.h"
+#include "moebius/mesh.h"
 #include "moebius/types.h"
 
 namespace moebius::testing {
@@ -85,6 +86,21 @@ inline std::vector<Pin> pinnedQuadBlocks(const Positions& p, double cell, const 
     }
   }
   return pins;
+}
+/// Every face's largest cross-ratio change (`errors`, #F) below `freeBound`, or below
+/// `pinnedBound` where all of its vertices are pinned (the targets alone decide those).
+inline void expectCrossRatiosKept(const PolygonMesh& mesh, const Vector& errors,
+                                  const std::vector<Pin>& pins, double pinnedBound,
+                                  double freeBound) {
+  std::vector<char> pinned(mesh.numVertices(), 0);
+  for (const Pin& pin : pins) pinned[pin.vertex] = 1;
+  for (Index f = 0; f < mesh.numFaces(); ++f) {
+    bool allPinned = true;
+    for (Index c = 0; c < mesh.faceDegree(f); ++c) {
+      allPinned = allPinned && pinned[mesh.faceVertex(f, c)];
+    }
+    EXPECT_LT(errors[f], allPinned ? pinnedBound : freeBound) << "face " << f;
+  }
 }
 /// A Möbius map of the plane z = const.
 inline Vector3 planarMoebius(const Vector3& p) {
