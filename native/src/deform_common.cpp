@@ -108,13 +108,22 @@ class PinnedConditions {
   }
 
  private:
+  // The root of v, every node on the way re-expressed against it (iterative: a chain of pins
+  // can be as long as the mesh).
   Index find(Index v) {
-    if (parent_[v] == v) return v;
-    const Index p = parent_[v];
-    const Index root = find(p);
-    offset_[v] = wrap(sign_[v] * offset_[p] + offset_[v]);
-    sign_[v] *= sign_[p];
-    parent_[v] = root;
+    path_.clear();
+    Index root = v;
+    while (parent_[root] != root) {
+      path_.push_back(root);
+      root = parent_[root];
+    }
+    for (auto node = path_.rbegin(); node != path_.rend(); ++node) {
+      const Index p = parent_[*node];
+      if (p == root) continue;
+      offset_[*node] = wrap(sign_[*node] * offset_[p] + offset_[*node]);
+      sign_[*node] *= sign_[p];
+      parent_[*node] = root;
+    }
     return root;
   }
   // Angles count modulo the period; the representative nearest zero.
@@ -126,6 +135,7 @@ class PinnedConditions {
   std::vector<char> determined_;
   std::vector<double> value_;
   double period_;
+  std::vector<Index> path_;
 };
 
 }  // namespace

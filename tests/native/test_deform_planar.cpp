@@ -369,6 +369,16 @@ TEST(KeptPinnedConditionsTest, OnlyClosedLoopsThatAlreadyHoldAreDropped) {
   squareValues[3] += detail::kPi;
   EXPECT_EQ(detail::keptPinnedConditions(square, roles, squareValues, detail::kPi, 1e-12),
             (std::vector<Index>{0, 1, 2}));
+  // A chain of pins as long as a big mesh, in the order that builds the deepest tree.
+  const Index n = 2000001;
+  detail::VertexRoles chainRoles;
+  chainRoles.pinned.assign(n + 1, 1);
+  chainRoles.frozen.assign(n + 1, 0);
+  std::vector<VertexPair> chain;
+  for (Index v = 0; v < n; ++v) chain.push_back({v + 1, v});
+  chain.push_back({n, 0});  // closes an even loop: one condition follows from the others
+  const std::vector<double> zeros(chain.size(), 0.0);
+  EXPECT_EQ(detail::keptPinnedConditions(chain, chainRoles, zeros, 0.0, 1e-12).size(), n);
   // A frozen end's reciprocal is fixed elsewhere: its edges are never dropped.
   roles.frozen[3] = 1;
   EXPECT_EQ(detail::keptPinnedConditions(square, roles, squareValues, detail::kPi, 1e-12),
