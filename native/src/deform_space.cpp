@@ -1,5 +1,6 @@
 // Quaternionic deformation (paper sections 5 and 6) in the CV and the ED systems.
 #include <Eigen/Eigenvalues>
+#include <Eigen/Geometry>
 #include <cmath>
 
 #include "deform_internal.h"
@@ -44,13 +45,66 @@ struct SpaceNodes {
 struct EdgeMapBlock {
   Index a, b;  // reciprocal indices
   Index i, k;  // vertices
+  // CV: the polygon (index into EdgeMapResiduals' pinned polygons) when all its vertices are
+  // pinned, -1 otherwise; a and b are its corners ca and cb.
+  Index pinnedPolygon = -1;
+  int ca = 0, cb = 0;
 };
+
+// A polygon with every vertex pinned: its targets decide whether one Möbius map takes the rest
+// polygon to them, and rounding (float32, a file) breaks that by ~1e-8. The map M with M(q_c) =
+// w_c for c = 0, 1, 2 that brings q_3 nearest w_3: inverted about q_0 and w_0 it is a similarity
+// fixed by two points up to a rotation about their axis, fitted to the third. Writes M(q_c) for
+// every corner when each is within kPinnedRoundOff of the face's size of w_c (the face's
+// compatibility then holds exactly for M), else the targets themselves.
+void roundOffMoebiusTargets(const std::vector<Vector3>& q, const std::vector<Vector3>& w,
+                            std::vector<Vector3>& fitted) {
+  fitted = w;
+  const size_t n = q.size();
+  auto invert = [](const Vector3& centre, const Vector3& p) {
+    const Vector3 d = p - centre;
+    return Vector3(centre + d / d.squaredNorm());
+  };
+  std::vector<Vector3> restImage(n), targetImage(n);
+  for (size_t c = 1; c < n; ++c) {
+    restImage[c] = invert(q[0], q[c]);
+    targetImage[c] = invert(w[0], w[c]);
+  }
+  const Vector3 restAxis = restImage[2] - restImage[1];
+  const Vector3 targetAxis = targetImage[2] - targetImage[1];
+  if (restAxis.norm() == 0.0 || targetAxis.norm() == 0.0) return;
+  const double scale = targetAxis.norm() / restAxis.norm();
+  const Eigen::Quaterniond align = Eigen::Quaterniond::FromTwoVectors(restAxis, targetAxis);
+  const Vector3 axis = targetAxis.normalized();
+  auto across = [&](const Vector3& v) { return Vector3(v - v.dot(axis) * axis); };
+  const Vector3 from = across(align * (restImage[3] - restImage[1]));
+  const Vector3 to = across(targetImage[3] - targetImage[1]);
+  // On a circle through the first three the fourth point fixes no rotation, nor needs one.
+  const double turn = from.norm() > 0.0 && to.norm() > 0.0
+                          ? std::atan2(axis.dot(from.cross(to)), from.dot(to))
+                          : 0.0;
+  const Eigen::Quaterniond rotation = Eigen::AngleAxisd(turn, axis) * align;
+  double size = 0.0;
+  for (size_t c = 1; c < n; ++c) size = std::max(size, (w[c] - w[0]).norm());
+  std::vector<Vector3> mapped(n);
+  mapped[0] = w[0];
+  for (size_t c = 1; c < n; ++c) {
+    const Vector3 similar = targetImage[1] + scale * (rotation * (restImage[c] - restImage[1]));
+    mapped[c] = invert(w[0], similar);
+    if (!((mapped[c] - w[c]).norm() <= kPinnedRoundOff * size)) return;
+  }
+  fitted = mapped;
+}
 
 class EdgeMapResiduals final : public ResidualSet {
  public:
   EdgeMapResiduals(std::vector<EdgeMapBlock> blocks, const std::vector<Vector3>& q, SpaceNodes n,
-                   bool relative)
-      : blocks_(std::move(blocks)), q_(q), n_(n), relative_(relative) {}
+                   bool relative, std::vector<std::vector<Index>> pinnedPolygons = {})
+      : blocks_(std::move(blocks)),
+        q_(q),
+        n_(n),
+        relative_(relative),
+        pinnedPolygons_(std::move(pinnedPolygons)) {}
   Index numBlocks() const override { return static_cast<Index>(blocks_.size()); }
   int residualsPerBlock() const override { return 4; }
   int nodesPerBlock() const override { return 4; }
@@ -68,7 +122,17 @@ class EdgeMapResiduals final : public ResidualSet {
     const Quaternion qik = Quaternion::imaginary(edge);
     const Quaternion A = quaternionAt(x, n_.reciprocalOffset(m.a));
     const Quaternion B = quaternionAt(x, n_.reciprocalOffset(m.b));
-    const Vector3 w = pointAt(x, n_.wOffset(m.k)) - pointAt(x, n_.wOffset(m.i));
+    Vector3 w = pointAt(x, n_.wOffset(m.k)) - pointAt(x, n_.wOffset(m.i));
+    if (m.pinnedPolygon >= 0) {
+      const std::vector<Index>& polygon = pinnedPolygons_[m.pinnedPolygon];
+      std::vector<Vector3> rest(polygon.size()), targets(polygon.size()), fitted;
+      for (size_t c = 0; c < polygon.size(); ++c) {
+        rest[c] = q_[polygon[c]];
+        targets[c] = pointAt(x, n_.wOffset(polygon[c]));
+      }
+      roundOffMoebiusTargets(rest, targets, fitted);
+      w = fitted[m.cb] - fitted[m.ca];
+    }
     putQuaternion(residual, (A.conj() * qik * B - Quaternion::imaginary(w)) * scale);
     if (!jacobian) return;
     putBlock(jacobian, 14, 0, 0, (qik * B).rightMatrix() * conjugationMatrix() * scale);
@@ -82,6 +146,7 @@ class EdgeMapResiduals final : public ResidualSet {
   const std::vector<Vector3>& q_;
   SpaceNodes n_;
   bool relative_;
+  std::vector<std::vector<Index>> pinnedPolygons_;  // vertices in face order
 };
 
 // weight (X_b - X_a) for pairs of reciprocals: CV AMAP (corners of one vertex in neighbouring
@@ -477,15 +542,26 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
     if (roles.frozen[mesh.tail(h)]) problem.layout.fix(nodes.reciprocal(h));
   }
   std::vector<EdgeMapBlock> compatibility;
+  std::vector<std::vector<Index>> pinnedPolygons;
   std::vector<std::pair<Index, Index>> inversion, neighbours;
   for (Index f = 0; f < mesh.numFaces(); ++f) {
     if (faceFrozen(mesh, f, roles)) continue;
     const Index first = mesh.faces().offsets[f];
     const Index degree = mesh.faceDegree(f);
+    bool pinned = degree >= 4;
+    for (Index c = 0; c < degree; ++c) {
+      pinned = pinned && roles.fixedPosition(mesh.faceVertex(f, c));
+    }
+    Index polygon = -1;
+    if (pinned) {
+      polygon = static_cast<Index>(pinnedPolygons.size());
+      pinnedPolygons.emplace_back();
+      for (Index c = 0; c < degree; ++c) pinnedPolygons.back().push_back(mesh.faceVertex(f, c));
+    }
     for (Index a = 0; a < degree; ++a) {
       for (Index b = a + 1; b < degree; ++b) {
-        compatibility.push_back(
-            {first + a, first + b, mesh.faceVertex(f, a), mesh.faceVertex(f, b)});
+        compatibility.push_back({first + a, first + b, mesh.faceVertex(f, a), mesh.faceVertex(f, b),
+                                 polygon, static_cast<int>(a), static_cast<int>(b)});
       }
       inversion.emplace_back(first + a, first + (a + 1) % degree);
     }
@@ -498,8 +574,8 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
     if (!roles.frozen[flap.i]) neighbours.emplace_back(hf, hg);
     if (!roles.frozen[flap.k]) neighbours.emplace_back(kf, kg);
   }
-  problem.constraints.push_back(
-      std::make_unique<EdgeMapResiduals>(std::move(compatibility), q, nodes, true));
+  problem.constraints.push_back(std::make_unique<EdgeMapResiduals>(
+      std::move(compatibility), q, nodes, true, std::move(pinnedPolygons)));
   if (exactMode == DeformMode::MetricConformal) {
     problem.constraints.push_back(std::make_unique<EqualModulusConstraints>(neighbours, nodes));
   }

@@ -337,7 +337,8 @@ TEST(DeformSpaceTest, RoundedTargetsOfPinnedLoopsStillGiveExactMetric) {
 TEST(DeformSpaceTest, RoundedTargetsOfPinnedQuadsStillGiveOneMoebiusMapPerFace) {
   // A bumpy quad grid with two blocks of four fully pinned quads, the second turned and lifted
   // rigidly, targets rounded to float32: ED counts those quads' cross-ratios, which only the
-  // targets decide, as kept to their round-off; every other face keeps its cross-ratios.
+  // targets decide, as kept to their round-off, CV fits their Möbius maps to the targets; every
+  // other face keeps its cross-ratios.
   GeneratedMesh grid = quadGrid(12, 10, 1.2, 1.0);
   for (Index v = 0; v < grid.positions.rows(); ++v) {
     grid.positions(v, 2) =
@@ -347,11 +348,21 @@ TEST(DeformSpaceTest, RoundedTargetsOfPinnedQuadsStillGiveOneMoebiusMapPerFace) 
   const Vector3 first = grid.positions.row(5 * 13 + 2).transpose();
   const Vector3 second = grid.positions.row(5 * 13 + 10).transpose();
   const std::vector<Pin> pins = testing::pinnedQuadBlocks(grid.positions, 0.1, first, second, 0.05);
-  const DeformResult result =
-      deform(mesh, pins, spaceOptions(DeformMode::Amap, SpaceSystem::EdgeDeviation));
-  ASSERT_TRUE(result.converged) << failureMessage(result, 1e-10);
-  const DeformationMeasures measures = measureDeformation(mesh, result.positions);
-  testing::expectCrossRatiosKept(mesh, measures.polygonCrossRatio, pins, 1e-5, 1e-9);
+  for (SpaceSystem system : {SpaceSystem::EdgeDeviation, SpaceSystem::CornerVariables}) {
+    const DeformResult result = deform(mesh, pins, spaceOptions(DeformMode::Amap, system));
+    ASSERT_TRUE(result.converged) << systemName(system) << ": " << failureMessage(result, 1e-10);
+    const DeformationMeasures measures = measureDeformation(mesh, result.positions);
+    testing::expectCrossRatiosKept(mesh, measures.polygonCrossRatio, pins, 1e-5, 1e-9);
+  }
+  // Stretched along x (no Möbius image of the rest quads): a real contradiction, reported.
+  std::vector<Pin> stretched = pins;
+  const Vector3 centre = stretched.back().target;
+  for (size_t p = stretched.size() / 2; p < stretched.size(); ++p) {
+    stretched[p].target.x() = centre.x() + 1.1 * (stretched[p].target.x() - centre.x());
+  }
+  DeformOptions options = spaceOptions(DeformMode::Amap, SpaceSystem::CornerVariables);
+  options.maxIterations = 60;
+  EXPECT_FALSE(deform(mesh, stretched, options).converged);
 }
 
 class SharedMetricConformalTest
