@@ -2,6 +2,7 @@
 #include <Eigen/SVD>
 #include <cmath>
 #include <deque>
+#include <numeric>
 
 #include "deform_internal.h"
 
@@ -141,16 +142,22 @@ class PinnedConditions {
 }  // namespace
 
 std::vector<Index> keptPinnedConditions(const std::vector<VertexPair>& pairs,
-                                        const VertexRoles& roles, const std::vector<double>& values,
-                                        double period, double tolerance) {
+                                        const VertexRoles& roles,
+                                        const std::function<double(size_t)>& value, double period,
+                                        double tolerance) {
   std::vector<Index> kept;
+  if (!value) {
+    kept.resize(pairs.size());
+    std::iota(kept.begin(), kept.end(), Index{0});
+    return kept;
+  }
   PinnedConditions conditions(static_cast<Index>(roles.pinned.size()), period);
   for (size_t p = 0; p < pairs.size(); ++p) {
     const Index i = pairs[p].i, k = pairs[p].k;
     double contradiction = 0.0;
     // A frozen end's reciprocal is fixed too, at a value this count does not know: kept.
     const bool implied = roles.pinned[i] && roles.pinned[k] && !roles.frozen[i] &&
-                         !roles.frozen[k] && conditions.add(i, k, values[p], contradiction) &&
+                         !roles.frozen[k] && conditions.add(i, k, value(p), contradiction) &&
                          std::abs(contradiction) <= tolerance;
     if (!implied) kept.push_back(static_cast<Index>(p));
   }

@@ -1,6 +1,7 @@
 // Internal pieces of the deformation shared by the planar and the space solvers.
 #pragma once
 
+#include <functional>
 #include <memory>
 #include <vector>
 
@@ -18,6 +19,14 @@ struct VertexRoles {
   /// Per vertex the scaled weight of its soft pin (0: none); its target is in `targets`.
   std::vector<double> softWeight;
   bool fixedPosition(Index v) const { return pinned[v] || frozen[v]; }
+  /// Whether every vertex of `vertices` keeps its position (their constraints have no unknown).
+  template <typename Vertices>
+  bool fixedPositions(const Vertices& vertices) const {
+    for (Index v : vertices) {
+      if (!fixedPosition(v)) return false;
+    }
+    return true;
+  }
 };
 
 GaussNewtonOptions solverOptions(const DeformOptions& options, int maxIterations);
@@ -28,15 +37,15 @@ std::vector<VertexPair> activePairs(const PolygonMesh& mesh, const VertexRoles& 
 /// arg Y_i + arg Y_k = arg((w_k - w_i) / (z_k - z_i)) mod pi (`period` pi; 0 for MC). Closed
 /// loops of pinned edges make some of these combinations of the others; targets rounded in a
 /// file or to Blender's float32 then contradict them by the round-off, and no solve meets them
-/// all. `values[p]` is that right-hand side for pair p (ignored unless both ends are pinned and
-/// neither is frozen). Returns the indices of the pairs whose condition stays: all but those
-/// that follow from the earlier ones and that the targets meet to `tolerance` (dropping them
-/// keeps the feasible set up to the round-off). A larger contradiction stays for the solve to
-/// report.
+/// all. `value(p)` gives that right-hand side for pair p (asked only when both ends are pinned
+/// and neither is frozen; an empty `value` keeps every condition). Returns the indices of the pairs
+/// whose condition stays: all but those that follow from the earlier ones and that the targets meet
+/// to `tolerance` (dropping them keeps the feasible set up to the round-off). A larger
+/// contradiction stays for the solve to report.
 std::vector<Index> keptPinnedConditions(const std::vector<VertexPair>& pairs,
-                                        const VertexRoles& roles, const std::vector<double>& values,
-                                        double period, double tolerance);
-inline constexpr double kPi = 3.14159265358979323846;
+                                        const VertexRoles& roles,
+                                        const std::function<double(size_t)>& value, double period,
+                                        double tolerance);
 /// Pin targets inconsistent by less than this (relative lengths, radians) count as round-off.
 inline constexpr double kPinnedRoundOff = 1e-4;
 

@@ -249,8 +249,7 @@ std::vector<CrossRatioConstraints::Run> polygonRuns(const PolygonMesh& mesh,
       const Complex denominator = (zi - zl) * (zk - zj);
       run.restCrossRatio = (zj - zi) * (zl - zk) / denominator;
       run.inverseScale = 1.0 / std::abs(denominator);
-      run.pinned = true;
-      for (Index v : run.v) run.pinned = run.pinned && roles.fixedPosition(v);
+      run.pinned = roles.fixedPositions(run.v);
       runs.push_back(run);
     }
   }
@@ -271,17 +270,16 @@ std::vector<Index> exactShapedEdges(const std::vector<VertexPair>& pairs,
                                     const std::vector<Complex>& z, const VertexRoles& roles,
                                     DeformMode mode, const std::vector<Complex>& targets) {
   const bool metric = mode == DeformMode::MetricConformal;
-  std::vector<double> values(pairs.size(), 0.0);
-  const bool known = targets.size() == z.size();
-  for (size_t p = 0; known && p < pairs.size(); ++p) {
-    const Index i = pairs[p].i, k = pairs[p].k;
-    if (!roles.pinned[i] || !roles.pinned[k]) continue;
-    const Complex ratio = (targets[k] - targets[i]) / (z[k] - z[i]);
-    values[p] = metric ? std::log(std::abs(ratio)) : std::arg(ratio);
+  // Without targets nothing is known to hold: no value, every condition stays.
+  std::function<double(size_t)> value;
+  if (targets.size() == z.size()) {
+    value = [&](size_t p) {
+      const Index i = pairs[p].i, k = pairs[p].k;
+      const Complex ratio = (targets[k] - targets[i]) / (z[k] - z[i]);
+      return metric ? std::log(std::abs(ratio)) : std::arg(ratio);
+    };
   }
-  // Without targets nothing is known to hold: every condition stays.
-  return keptPinnedConditions(pairs, roles, values, metric ? 0.0 : kPi,
-                              known ? kPinnedRoundOff : -1.0);
+  return keptPinnedConditions(pairs, roles, value, metric ? 0.0 : kPi, kPinnedRoundOff);
 }
 
 LeastSquaresProblem makePlanarProblem(const PolygonMesh& mesh, const std::vector<Complex>& z,

@@ -2,6 +2,7 @@
 #include <Eigen/Eigenvalues>
 #include <Eigen/Geometry>
 #include <cmath>
+#include <numeric>
 
 #include "deform_internal.h"
 #include "moebius/algebra.h"
@@ -369,8 +370,7 @@ std::vector<SpaceCrossRatioConstraints::Quadruple> polygonQuadruples(const Polyg
     Quaternion p[4];
     for (int c = 0; c < 4; ++c) p[c] = Quaternion::imaginary(q[t.v[c]]);
     t.rest = crossRatio(p[0], p[1], p[2], p[3]);
-    t.pinned = true;
-    for (Index v : t.v) t.pinned = t.pinned && roles.fixedPosition(v);
+    t.pinned = roles.fixedPositions(t.v);
     quadruples.push_back(t);
   };
   for (Index f = 0; f < mesh.numFaces(); ++f) {
@@ -459,14 +459,14 @@ SpaceSystem chooseSystem(const PolygonMesh& mesh, SpaceSystem requested) {
 std::vector<Index> exactShapedEdges(const std::vector<VertexPair>& pairs,
                                     const std::vector<Vector3>& q, const VertexRoles& roles,
                                     const std::vector<Vector3>& targets) {
-  std::vector<double> values(pairs.size(), 0.0);
-  const bool known = targets.size() == q.size();
-  for (size_t p = 0; known && p < pairs.size(); ++p) {
-    const Index i = pairs[p].i, k = pairs[p].k;
-    if (!roles.pinned[i] || !roles.pinned[k]) continue;
-    values[p] = std::log((targets[k] - targets[i]).norm() / (q[k] - q[i]).norm());
+  std::function<double(size_t)> value;  // none without targets: every condition stays
+  if (targets.size() == q.size()) {
+    value = [&](size_t p) {
+      const Index i = pairs[p].i, k = pairs[p].k;
+      return std::log((targets[k] - targets[i]).norm() / (q[k] - q[i]).norm());
+    };
   }
-  return keptPinnedConditions(pairs, roles, values, 0.0, known ? kPinnedRoundOff : -1.0);
+  return keptPinnedConditions(pairs, roles, value, 0.0, kPinnedRoundOff);
 }
 
 LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<Vector3>& q,
@@ -523,7 +523,7 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
       problem.constraints.push_back(
           std::make_unique<SpaceCrossRatioConstraints>(std::move(quadruples), nodes));
       std::vector<Index> conjugators(nodes.numConjugators);
-      for (Index t = 0; t < nodes.numConjugators; ++t) conjugators[t] = t;
+      std::iota(conjugators.begin(), conjugators.end(), Index{0});
       problem.constraints.push_back(std::make_unique<UnitQuaternionConstraints>(
           std::move(conjugators), nodes.u(0), nodes.uOffset(0)));
     }
@@ -548,15 +548,12 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
     if (faceFrozen(mesh, f, roles)) continue;
     const Index first = mesh.faces().offsets[f];
     const Index degree = mesh.faceDegree(f);
-    bool pinned = degree >= 4;
-    for (Index c = 0; c < degree; ++c) {
-      pinned = pinned && roles.fixedPosition(mesh.faceVertex(f, c));
-    }
+    std::vector<Index> corners(degree);
+    for (Index c = 0; c < degree; ++c) corners[c] = mesh.faceVertex(f, c);
     Index polygon = -1;
-    if (pinned) {
+    if (degree >= 4 && roles.fixedPositions(corners)) {
       polygon = static_cast<Index>(pinnedPolygons.size());
-      pinnedPolygons.emplace_back();
-      for (Index c = 0; c < degree; ++c) pinnedPolygons.back().push_back(mesh.faceVertex(f, c));
+      pinnedPolygons.push_back(std::move(corners));
     }
     for (Index a = 0; a < degree; ++a) {
       for (Index b = a + 1; b < degree; ++b) {
@@ -703,16 +700,16 @@ class SpaceSession final : public SolveSession {
       result.converged = false;  // the exact stage is still to run
       return result;
     }
-    // As in the plane: other pinned edges keeping their condition need a new problem.
-    std::vector<VertexPair> pairs = activePairs(mesh_, roles_);
+    // As in the plane: other pinned edges keeping their condition need a new problem. The pairs
+    // depend on the roles alone: found once, at the first exact stage.
+    if (exactPairs_.empty()) exactPairs_ = activePairs(mesh_, roles_);
     std::vector<Index> shaped = system_ != SpaceSystem::CornerVariables
-                                    ? exactShapedEdges(pairs, q_, roles_, targets_)
+                                    ? exactShapedEdges(exactPairs_, q_, roles_, targets_)
                                     : std::vector<Index>{};
     if (!exact_ || shaped != shapedEdges_) {
       shapedEdges_ = std::move(shaped);
       exactProblem_ =
           makeSpaceProblem(mesh_, q_, roles_, system_, mode_, alphaInversion_, targets_);
-      exactPairs_ = std::move(pairs);
       exact_ = std::make_unique<ConstrainedGaussNewton>(
           exactProblem_, solverOptions(options, options.maxIterations));
     }

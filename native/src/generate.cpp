@@ -8,10 +8,10 @@
 #include <string>
 #include <utility>
 
+#include "moebius/algebra.h"
+
 namespace moebius {
 namespace {
-
-constexpr double kPi = 3.14159265358979323846;
 
 void requireAtLeast(const char* function, const char* name, Index value, Index minimum) {
   if (value < minimum) {

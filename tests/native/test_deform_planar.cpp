@@ -255,14 +255,6 @@ std::vector<Pin> pinnedFlaps(const PolygonMesh& mesh, double stretch = 1.0) {
   return pins;
 }
 
-bool hasPinnedSide(const Flap& f, const std::vector<char>& pinned) {
-  const Index sides[4][2] = {{f.i, f.j}, {f.j, f.k}, {f.k, f.l}, {f.l, f.i}};
-  for (const auto& side : sides) {
-    if (pinned[side[0]] && pinned[side[1]]) return true;
-  }
-  return false;
-}
-
 TEST(DeformPlanarTest, RoundedTargetsOfPinnedLoopsStillGiveExactModes) {
   const GeneratedMesh generated = disc(10);
   const PolygonMesh mesh(generated.positions, generated.faces);
@@ -280,7 +272,7 @@ TEST(DeformPlanarTest, RoundedTargetsOfPinnedLoopsStillGiveExactModes) {
     int free = 0;
     for (size_t e = 0; e < flaps.size(); ++e) {
       // Where two pins make a side, the error is the targets' round-off; elsewhere exact.
-      const double bound = hasPinnedSide(flaps[e], pinned) ? 1e-5 : 1e-9;
+      const double bound = testing::hasPinnedSide(flaps[e], pinned) ? 1e-5 : 1e-9;
       free += bound < 1e-5;
       EXPECT_LT(error[static_cast<Index>(e)], bound) << "flap " << e;
     }
@@ -341,6 +333,11 @@ TEST(DeformPlanarTest, RoundedTargetsOfPinnedQuadsStillGiveOneMoebiusMapPerFace)
   testing::expectCrossRatiosKept(mesh, measures.polygonCrossRatio, pins, 1e-5, 1e-9);
 }
 
+// The right-hand sides of keptPinnedConditions read from a list.
+std::function<double(size_t)> at(const std::vector<double>& values) {
+  return [&values](size_t p) { return values[p]; };
+}
+
 // Conditions t_i + t_k = s on the edges of pinned vertices, as the exact stages see them.
 TEST(KeptPinnedConditionsTest, OnlyClosedLoopsThatAlreadyHoldAreDropped) {
   detail::VertexRoles roles;
@@ -353,21 +350,21 @@ TEST(KeptPinnedConditionsTest, OnlyClosedLoopsThatAlreadyHoldAreDropped) {
   const std::vector<double> t = {0.1, -0.2, 0.3, 0.05};
   std::vector<double> values;
   for (const VertexPair& p : pairs) values.push_back(p.k == 5 ? 7.0 : t[p.i] + t[p.k]);
-  EXPECT_EQ(detail::keptPinnedConditions(pairs, roles, values, 0.0, 1e-12),
+  EXPECT_EQ(detail::keptPinnedConditions(pairs, roles, at(values), 0.0, 1e-12),
             (std::vector<Index>{0, 1, 2, 3, 6}));
   // Contradicted beyond the tolerance: kept.
   values[5] += 1e-3;
-  EXPECT_EQ(detail::keptPinnedConditions(pairs, roles, values, 0.0, 1e-4),
+  EXPECT_EQ(detail::keptPinnedConditions(pairs, roles, at(values), 0.0, 1e-4),
             (std::vector<Index>{0, 1, 2, 3, 5, 6}));
   // An even loop (square 0-1-3-2) implies its last side without fixing anything.
   const std::vector<VertexPair> square = {{0, 1}, {1, 3}, {3, 2}, {2, 0}};
   std::vector<double> squareValues;
   for (const VertexPair& p : square) squareValues.push_back(t[p.i] + t[p.k]);
-  EXPECT_EQ(detail::keptPinnedConditions(square, roles, squareValues, 0.0, 1e-12),
+  EXPECT_EQ(detail::keptPinnedConditions(square, roles, at(squareValues), 0.0, 1e-12),
             (std::vector<Index>{0, 1, 2}));
   // Angles count modulo the period: a condition off by pi holds.
-  squareValues[3] += detail::kPi;
-  EXPECT_EQ(detail::keptPinnedConditions(square, roles, squareValues, detail::kPi, 1e-12),
+  squareValues[3] += kPi;
+  EXPECT_EQ(detail::keptPinnedConditions(square, roles, at(squareValues), kPi, 1e-12),
             (std::vector<Index>{0, 1, 2}));
   // A chain of pins as long as a big mesh, in the order that builds the deepest tree.
   const Index n = 2000001;
@@ -378,10 +375,13 @@ TEST(KeptPinnedConditionsTest, OnlyClosedLoopsThatAlreadyHoldAreDropped) {
   for (Index v = 0; v < n; ++v) chain.push_back({v + 1, v});
   chain.push_back({n, 0});  // closes an even loop: one condition follows from the others
   const std::vector<double> zeros(chain.size(), 0.0);
-  EXPECT_EQ(detail::keptPinnedConditions(chain, chainRoles, zeros, 0.0, 1e-12).size(), n);
+  EXPECT_EQ(detail::keptPinnedConditions(chain, chainRoles, at(zeros), 0.0, 1e-12).size(), n);
+  // Without right-hand sides (no targets known) nothing is dropped.
+  EXPECT_EQ(detail::keptPinnedConditions(square, roles, {}, 0.0, 1e-12),
+            (std::vector<Index>{0, 1, 2, 3}));
   // A frozen end's reciprocal is fixed elsewhere: its edges are never dropped.
   roles.frozen[3] = 1;
-  EXPECT_EQ(detail::keptPinnedConditions(square, roles, squareValues, detail::kPi, 1e-12),
+  EXPECT_EQ(detail::keptPinnedConditions(square, roles, at(squareValues), kPi, 1e-12),
             (std::vector<Index>{0, 1, 2, 3}));
 }
 

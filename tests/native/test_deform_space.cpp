@@ -321,10 +321,7 @@ TEST(DeformSpaceTest, RoundedTargetsOfPinnedLoopsStillGiveExactMetric) {
   const DeformationMeasures measures = measureDeformation(mesh, result.positions);
   int free = 0;
   for (size_t e = 0; e < flaps.size(); ++e) {
-    const Flap& f = flaps[e];
-    const Index sides[4][2] = {{f.i, f.j}, {f.j, f.k}, {f.k, f.l}, {f.l, f.i}};
-    bool pinnedSide = false;
-    for (const auto& side : sides) pinnedSide = pinnedSide || (pinned[side[0]] && pinned[side[1]]);
+    const bool pinnedSide = testing::hasPinnedSide(flaps[e], pinned);
     // Where two pins make a side, the error is the targets' round-off; elsewhere exact.
     EXPECT_LT(measures.metricConformal[static_cast<Index>(e)], pinnedSide ? 1e-5 : 1e-9)
         << "flap " << e;
@@ -406,12 +403,7 @@ TEST_P(SharedMetricConformalTest, EveryInteriorEdgeKeepsItsLengthCrossRatio) {
     EXPECT_LE(measures.metricConformal.maxCoeff(), std::max(1e-9, 1.01 * floor));
   } else {
     for (size_t e = 0; e < flaps.size(); ++e) {
-      const Flap& f = flaps[e];
-      const Index sides[4][2] = {{f.i, f.j}, {f.j, f.k}, {f.k, f.l}, {f.l, f.i}};
-      bool pinnedSide = false;
-      for (const auto& side : sides)
-        pinnedSide = pinnedSide || (pinned[side[0]] && pinned[side[1]]);
-      if (!pinnedSide) {
+      if (!testing::hasPinnedSide(flaps[e], pinned)) {
         EXPECT_LT(measures.metricConformal[static_cast<Index>(e)], 1e-9) << "flap " << e;
       }
     }

@@ -87,6 +87,15 @@ inline std::vector<Pin> pinnedQuadBlocks(const Positions& p, double cell, const 
   }
   return pins;
 }
+/// Whether a side of flap f (ij, jk, kl, li: the edges its length cross-ratio uses) joins two
+/// pinned vertices, so that the pins alone decide part of its cross-ratio.
+inline bool hasPinnedSide(const Flap& f, const std::vector<char>& pinned) {
+  const Index sides[4][2] = {{f.i, f.j}, {f.j, f.k}, {f.k, f.l}, {f.l, f.i}};
+  for (const auto& side : sides) {
+    if (pinned[side[0]] && pinned[side[1]]) return true;
+  }
+  return false;
+}
 /// Every face's largest cross-ratio change (`errors`, #F) below `freeBound`, or below
 /// `pinnedBound` where all of its vertices are pinned (the targets alone decide those).
 inline void expectCrossRatiosKept(const PolygonMesh& mesh, const Vector& errors,

@@ -18,6 +18,8 @@
 
 namespace moebius {
 
+inline constexpr double kPi = 3.14159265358979323846;
+
 /// 2x2 real matrix of multiplication by the complex number a: vec(a z) = complexMatrix(a) vec(z).
 inline Eigen::Matrix2d complexMatrix(Complex a) {
   Eigen::Matrix2d m;
