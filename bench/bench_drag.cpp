@@ -4,9 +4,11 @@
 //
 //   build/bin/bench_drag [--shared ../shared] [--only disc,sphere,spot,beast] [--steps 60]
 //                        [--iterations 1] [--mode amap|mc] [--no-chord] [--warm-release]
+//                        [--no-release] [--each]
 // In mode mc the release starts cold (SolveBudget::cold, as Drag Pins confirms an exact stage
 // after AMAP), so it equals the cold solve bit for bit; --warm-release starts it from the
-// drag's last iterate instead. AMAP and CV solves go on from the drag.
+// drag's last iterate instead. AMAP and CV solves go on from the drag. --no-release times the
+// updates only (beast's release and cold solves take minutes); --each prints every update.
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -61,7 +63,7 @@ int main(int argc, char** argv) {
   std::string shared = "../shared";
   std::vector<std::string> only;
   int steps = 60, iterations = 1;
-  bool chord = true, warmRelease = false;
+  bool chord = true, warmRelease = false, release = true, each = false;
   moebius::DeformMode mode = moebius::DeformMode::Amap;
   for (int a = 1; a < argc; ++a) {
     const std::string arg = argv[a];
@@ -84,6 +86,10 @@ int main(int argc, char** argv) {
       chord = false;
     } else if (arg == "--warm-release") {
       warmRelease = true;
+    } else if (arg == "--no-release") {
+      release = false;
+    } else if (arg == "--each") {
+      each = true;
     } else if (arg == "--mode") {
       const std::string m = value();
       mode = m == "mc" ? moebius::DeformMode::MetricConformal : moebius::DeformMode::Amap;
@@ -141,15 +147,29 @@ int main(int argc, char** argv) {
     for (int step = 1; step <= steps; ++step) {
       targets.back() = handle + s.move * (static_cast<double>(step) / steps);
       start = std::chrono::steady_clock::now();
-      system = deformer.solve(targets, budget).system;
+      const moebius::DeformResult update = deformer.solve(targets, budget);
+      system = update.system;
       latencies.push_back(1e3 * since(start));
+      if (each)
+        std::printf("  update %d: %.1f ms, constraint error %.2e\n", step, latencies.back(),
+                    update.maxConstraintError);
+    }
+    std::vector<double> sorted = latencies;
+    std::sort(sorted.begin(), sorted.end());
+    std::printf("%-11s %7ld %9.3f %9.1f %9.1f %9.1f", s.name.c_str(),
+                static_cast<long>(mesh.numFaces()), setup, moebius_bench::median(latencies),
+                sorted[sorted.size() * 9 / 10], sorted.back());
+    if (!release) {
+      std::printf(" %10s %10s %12s\n", "-", "-", "-");
+      std::fflush(stdout);
+      continue;
     }
     start = std::chrono::steady_clock::now();
     moebius::SolveBudget releaseBudget;
     releaseBudget.cold = !warmRelease && mode != moebius::DeformMode::Amap &&
                          system != moebius::SpaceSystem::CornerVariables;
     const moebius::DeformResult released = deformer.solve(targets, releaseBudget);
-    const double release = since(start);
+    const double releaseSeconds = since(start);
     std::vector<moebius::Pin> pins = s.pins;
     pins.back().target = targets.back();
     start = std::chrono::steady_clock::now();
@@ -157,11 +177,7 @@ int main(int argc, char** argv) {
     const double coldSeconds = since(start);
     const double size =
         (cold.positions.colwise().maxCoeff() - cold.positions.colwise().minCoeff()).norm();
-    std::vector<double> sorted = latencies;
-    std::sort(sorted.begin(), sorted.end());
-    std::printf("%-11s %7ld %9.3f %9.1f %9.1f %9.1f %10.3f %10.3f %12.2e%s\n", s.name.c_str(),
-                static_cast<long>(mesh.numFaces()), setup, moebius_bench::median(latencies),
-                sorted[sorted.size() * 9 / 10], sorted.back(), release, coldSeconds,
+    std::printf(" %10.3f %10.3f %12.2e%s\n", releaseSeconds, coldSeconds,
                 (released.positions - cold.positions).rowwise().norm().maxCoeff() / size,
                 released.converged && cold.converged ? "" : "  (not converged)");
     std::fflush(stdout);

@@ -113,6 +113,9 @@ def main() -> None:
             ("spot", "spot_pull", "amap", "ed"),
             ("spot", "spot_pull", "amap", "cv"),
             ("spot", "spot_pull", "mc", "ed"),
+            # Pinned triangles closing loops, targets rounded to 8 digits in the file.
+            ("cow", "cow_twist", "mc", "ed"),
+            ("cow", "cow_twist", "mc", "cv"),
         ]:
             obj = moebius.read_obj(shared / "meshes" / f"{mesh}.obj")
             pins = moebius.read_pins(shared / "cases" / f"{case}.csv")

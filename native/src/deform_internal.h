@@ -158,11 +158,27 @@ std::unique_ptr<SolveSession> makePlanarSession(const PolygonMesh& mesh, std::ve
 /// The quaternionic problem in the corner-variable (CV) or the vertex-reciprocal (ED) system.
 /// ED with `polygonFaces` false leaves out the cross-ratio constraints of faces with more than
 /// three vertices (and their conjugators): unconstrained AMAP over the extended edges.
+/// CV exact MC with `pinnedPairScales` (pinnedPairScales' vector, which must outlive the
+/// problem and is read at every evaluation) scales each compatibility block's w_b - w_a by it.
 LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<Vector3>& q,
                                      const VertexRoles& roles, SpaceSystem system,
                                      DeformMode exactMode, double alphaInversion,
                                      const std::vector<Vector3>& targets = {},
-                                     bool polygonFaces = true);
+                                     bool polygonFaces = true,
+                                     const std::vector<double>* pinnedPairScales = nullptr);
+/// CV exact MC: the compatibility of two hard-pinned corners a, b of a face fixes |X_a| |X_b| =
+/// |w_b - w_a| / |q_b - q_a|, and the equal moduli around each vertex tie the corners of
+/// neighbouring faces together. Pinned triangles sharing vertices close loops of these
+/// conditions, which targets rounded in a file or to float32 contradict by ~1e-8 (cow_twist:
+/// constraints stuck at 4e-9 to 1.2e-8), so no solve meets them all. Returns per compatibility
+/// block (makeSpaceProblem's order) the factor for its target difference: exp(s_a + s_b -
+/// log ratio) on triangles between two pins, with s the least-squares log conformal factors of
+/// the pins of its cluster (pinned vertices joined by such pairs) when every pair of the cluster
+/// is fitted to kPinnedRoundOff, and 1 elsewhere (a larger contradiction stays for the solve to
+/// report; fully pinned polygons have their fitted Möbius targets). With the factors the
+/// conditions are consistent, and the positions stay the pins'.
+std::vector<double> pinnedPairScales(const PolygonMesh& mesh, const std::vector<Vector3>& q,
+                                     const VertexRoles& roles, const std::vector<Vector3>& targets);
 
 /// q, targets and start: #V normalised positions (start may be empty for the rest shape).
 std::unique_ptr<SolveSession> makeSpaceSession(const PolygonMesh& mesh, std::vector<Vector3> q,

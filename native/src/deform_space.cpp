@@ -1,6 +1,7 @@
 // Quaternionic deformation (paper sections 5 and 6) in the CV and the ED systems.
 #include <Eigen/Eigenvalues>
 #include <Eigen/Geometry>
+#include <Eigen/SparseCholesky>
 #include <cmath>
 #include <numeric>
 
@@ -99,13 +100,17 @@ void roundOffMoebiusTargets(const std::vector<Vector3>& q, const std::vector<Vec
 
 class EdgeMapResiduals final : public ResidualSet {
  public:
+  // `targetScales` (per block, or null for none) is read at every evaluation, so a persistent
+  // solve can update it with its targets.
   EdgeMapResiduals(std::vector<EdgeMapBlock> blocks, const std::vector<Vector3>& q, SpaceNodes n,
-                   bool relative, std::vector<std::vector<Index>> pinnedPolygons = {})
+                   bool relative, std::vector<std::vector<Index>> pinnedPolygons = {},
+                   const std::vector<double>* targetScales = nullptr)
       : blocks_(std::move(blocks)),
         q_(q),
         n_(n),
         relative_(relative),
-        pinnedPolygons_(std::move(pinnedPolygons)) {}
+        pinnedPolygons_(std::move(pinnedPolygons)),
+        targetScales_(targetScales) {}
   Index numBlocks() const override { return static_cast<Index>(blocks_.size()); }
   int residualsPerBlock() const override { return 4; }
   int nodesPerBlock() const override { return 4; }
@@ -133,6 +138,8 @@ class EdgeMapResiduals final : public ResidualSet {
       }
       roundOffMoebiusTargets(rest, targets, fitted);
       w = fitted[m.cb] - fitted[m.ca];
+    } else if (targetScales_) {
+      w *= (*targetScales_)[b];
     }
     putQuaternion(residual, (A.conj() * qik * B - Quaternion::imaginary(w)) * scale);
     if (!jacobian) return;
@@ -148,6 +155,7 @@ class EdgeMapResiduals final : public ResidualSet {
   SpaceNodes n_;
   bool relative_;
   std::vector<std::vector<Index>> pinnedPolygons_;  // vertices in face order
+  const std::vector<double>* targetScales_;
 };
 
 // weight (X_b - X_a) for pairs of reciprocals: CV AMAP (corners of one vertex in neighbouring
@@ -449,6 +457,35 @@ Index cornerOf(const PolygonMesh& mesh, Index faceHalfedge, Index v) {
   return -1;
 }
 
+// Diagonal shift of pinnedPairScales' normal equations (their diagonal counts pairs, >= 1).
+constexpr double kSigmaShift = 1e-10;
+
+// CV: compatibility of every vertex pair of each face not frozen, face by face; fully pinned
+// polygons of degree 4 or more are listed in `pinnedPolygons` and marked in their blocks.
+std::vector<EdgeMapBlock> compatibilityBlocks(const PolygonMesh& mesh, const VertexRoles& roles,
+                                              std::vector<std::vector<Index>>* pinnedPolygons) {
+  std::vector<EdgeMapBlock> blocks;
+  for (Index f = 0; f < mesh.numFaces(); ++f) {
+    if (faceFrozen(mesh, f, roles)) continue;
+    const Index first = mesh.faces().offsets[f];
+    const Index degree = mesh.faceDegree(f);
+    std::vector<Index> corners(degree);
+    for (Index c = 0; c < degree; ++c) corners[c] = mesh.faceVertex(f, c);
+    Index polygon = -1;
+    if (degree >= 4 && roles.fixedPositions(corners)) {
+      polygon = static_cast<Index>(pinnedPolygons->size());
+      pinnedPolygons->push_back(std::move(corners));
+    }
+    for (Index a = 0; a < degree; ++a) {
+      for (Index b = a + 1; b < degree; ++b) {
+        blocks.push_back({first + a, first + b, mesh.faceVertex(f, a), mesh.faceVertex(f, b),
+                          polygon, static_cast<int>(a), static_cast<int>(b)});
+      }
+    }
+  }
+  return blocks;
+}
+
 SpaceSystem chooseSystem(const PolygonMesh& mesh, SpaceSystem requested) {
   if (requested != SpaceSystem::Auto) return requested;
   return mesh.isTriangleMesh() ? SpaceSystem::EdgeDeviation : SpaceSystem::CornerVariables;
@@ -469,10 +506,80 @@ std::vector<Index> exactShapedEdges(const std::vector<VertexPair>& pairs,
   return keptPinnedConditions(pairs, roles, value, 0.0, kPinnedRoundOff);
 }
 
+std::vector<double> pinnedPairScales(const PolygonMesh& mesh, const std::vector<Vector3>& q,
+                                     const VertexRoles& roles,
+                                     const std::vector<Vector3>& targets) {
+  std::vector<std::vector<Index>> polygons;
+  const std::vector<EdgeMapBlock> blocks = compatibilityBlocks(mesh, roles, &polygons);
+  std::vector<double> scales(blocks.size(), 1.0);
+  if (targets.size() != q.size()) return scales;
+  auto counted = [&](Index v) { return roles.pinned[v] && !roles.frozen[v]; };
+  std::vector<Index> column(mesh.numVertices(), -1);
+  Index unknowns = 0;
+  std::vector<size_t> rows;
+  std::vector<double> ratios;
+  for (size_t b = 0; b < blocks.size(); ++b) {
+    const EdgeMapBlock& m = blocks[b];
+    if (!counted(m.i) || !counted(m.k) || mesh.faceDegree(mesh.halfedgeFace(m.a)) != 3) continue;
+    // Two pins on one point are no rounding to fit (the solve reports them).
+    const double ratio = std::log((targets[m.k] - targets[m.i]).norm() / (q[m.k] - q[m.i]).norm());
+    if (!std::isfinite(ratio)) continue;
+    for (Index v : {m.i, m.k}) {
+      if (column[v] < 0) column[v] = unknowns++;
+    }
+    rows.push_back(b);
+    ratios.push_back(ratio);
+  }
+  if (rows.empty()) return scales;
+  std::vector<Eigen::Triplet<double>> entries;
+  const Vector logRatio =
+      Eigen::Map<const Vector>(ratios.data(), static_cast<Index>(ratios.size()));
+  std::vector<Index> component(unknowns);
+  std::iota(component.begin(), component.end(), Index{0});
+  auto root = [&](Index c) {
+    while (component[c] != c) c = component[c] = component[component[c]];
+    return c;
+  };
+  for (size_t r = 0; r < rows.size(); ++r) {
+    const EdgeMapBlock& m = blocks[rows[r]];
+    entries.emplace_back(static_cast<int>(r), static_cast<int>(column[m.i]), 1.0);
+    entries.emplace_back(static_cast<int>(r), static_cast<int>(column[m.k]), 1.0);
+    component[root(column[m.i])] = root(column[m.k]);
+  }
+  SparseMatrix incidence(static_cast<Index>(rows.size()), unknowns);
+  incidence.setFromTriplets(entries.begin(), entries.end());
+  // Clusters without an odd loop leave sigma free along +-1; the shift fixes it and the
+  // refinement steps remove its bias from the fit.
+  SparseMatrix normal = incidence.transpose() * incidence;
+  for (Index j = 0; j < unknowns; ++j) normal.coeffRef(j, j) += kSigmaShift;
+  const Eigen::SimplicialLDLT<SparseMatrix> factor(normal);
+  if (factor.info() != Eigen::Success) return scales;
+  Vector sigma = Vector::Zero(unknowns);
+  Vector misfit = logRatio;
+  for (int step = 0; step < 3; ++step) {
+    sigma += factor.solve(incidence.transpose() * misfit);
+    misfit = logRatio - incidence * sigma;
+  }
+  // Per cluster: rounding is fitted away, a real contradiction stays for the solve to report.
+  std::vector<double> worst(unknowns, 0.0);
+  for (size_t r = 0; r < rows.size(); ++r) {
+    const Index c = root(column[blocks[rows[r]].i]);
+    const double size = std::abs(misfit[static_cast<Index>(r)]);
+    if (!(size <= worst[c])) worst[c] = size;  // NaN too
+  }
+  for (size_t r = 0; r < rows.size(); ++r) {
+    if (worst[root(column[blocks[rows[r]].i])] <= kPinnedRoundOff) {
+      scales[rows[r]] = std::exp(-misfit[static_cast<Index>(r)]);
+    }
+  }
+  return scales;
+}
+
 LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<Vector3>& q,
                                      const VertexRoles& roles, SpaceSystem system,
                                      DeformMode exactMode, double alphaInversion,
-                                     const std::vector<Vector3>& targets, bool polygonFaces) {
+                                     const std::vector<Vector3>& targets, bool polygonFaces,
+                                     const std::vector<double>* pinnedPairScales) {
   const Index V = mesh.numVertices();
   const bool cv = system == SpaceSystem::CornerVariables;
   const std::vector<VertexPair> pairs = activePairs(mesh, roles);
@@ -541,27 +648,14 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
   for (Index h = 0; h < mesh.numHalfedges(); ++h) {
     if (roles.frozen[mesh.tail(h)]) problem.layout.fix(nodes.reciprocal(h));
   }
-  std::vector<EdgeMapBlock> compatibility;
   std::vector<std::vector<Index>> pinnedPolygons;
+  std::vector<EdgeMapBlock> compatibility = compatibilityBlocks(mesh, roles, &pinnedPolygons);
   std::vector<std::pair<Index, Index>> inversion, neighbours;
   for (Index f = 0; f < mesh.numFaces(); ++f) {
     if (faceFrozen(mesh, f, roles)) continue;
     const Index first = mesh.faces().offsets[f];
     const Index degree = mesh.faceDegree(f);
-    std::vector<Index> corners(degree);
-    for (Index c = 0; c < degree; ++c) corners[c] = mesh.faceVertex(f, c);
-    Index polygon = -1;
-    if (degree >= 4 && roles.fixedPositions(corners)) {
-      polygon = static_cast<Index>(pinnedPolygons.size());
-      pinnedPolygons.push_back(std::move(corners));
-    }
-    for (Index a = 0; a < degree; ++a) {
-      for (Index b = a + 1; b < degree; ++b) {
-        compatibility.push_back({first + a, first + b, mesh.faceVertex(f, a), mesh.faceVertex(f, b),
-                                 polygon, static_cast<int>(a), static_cast<int>(b)});
-      }
-      inversion.emplace_back(first + a, first + (a + 1) % degree);
-    }
+    for (Index a = 0; a < degree; ++a) inversion.emplace_back(first + a, first + (a + 1) % degree);
   }
   for (const Flap& flap : mesh.interiorFlaps()) {
     const Index hf = cornerOf(mesh, mesh.faces().offsets[flap.f], flap.i);
@@ -571,8 +665,11 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
     if (!roles.frozen[flap.i]) neighbours.emplace_back(hf, hg);
     if (!roles.frozen[flap.k]) neighbours.emplace_back(kf, kg);
   }
+  const bool scaled = exactMode == DeformMode::MetricConformal && pinnedPairScales &&
+                      pinnedPairScales->size() == compatibility.size();
   problem.constraints.push_back(std::make_unique<EdgeMapResiduals>(
-      std::move(compatibility), q, nodes, true, std::move(pinnedPolygons)));
+      std::move(compatibility), q, nodes, true, std::move(pinnedPolygons),
+      scaled ? pinnedPairScales : nullptr));
   if (exactMode == DeformMode::MetricConformal) {
     problem.constraints.push_back(std::make_unique<EqualModulusConstraints>(neighbours, nodes));
   }
@@ -605,11 +702,12 @@ class SpaceSession final : public SolveSession {
                         : polygonQuadruples(mesh, q_, roles_)),
         nodes_(spaceNodes(mesh, system_, quadruples_.size())),
         targets_(targets),
+        pinnedPairScales_(cornerPairScales()),
         // A start shape is the caller's guess: the relaxed start would throw it away.
         relaxedStart_(!quadruples_.empty() && start.empty()),
         first_(makeSpaceProblem(mesh, q_, roles_, system_,
                                 system_ == SpaceSystem::CornerVariables ? mode_ : DeformMode::Amap,
-                                alphaInversion, targets_)),
+                                alphaInversion, targets_, true, &pinnedPairScales_)),
         firstSolver_(first_, solverOptions(options, options.maxIterations)) {
     const Index V = mesh.numVertices();
     const bool cv = system_ == SpaceSystem::CornerVariables;
@@ -640,6 +738,7 @@ class SpaceSession final : public SolveSession {
     stages_.setTargets(same);
     conjugatorsStale_ = conjugatorsStale_ || !same;
     targets_ = targets;
+    if (!same) pinnedPairScales_ = cornerPairScales();
     for (Index v = 0; v < mesh_.numVertices(); ++v) {
       if (roles_.fixedPosition(v)) x_.segment<3>(nodes_.wOffset(v)) = targets_[v];
     }
@@ -764,6 +863,12 @@ class SpaceSession final : public SolveSession {
     return report;
   }
 
+  // CV exact MC reads them in its compatibility; no other problem does.
+  std::vector<double> cornerPairScales() const {
+    if (system_ != SpaceSystem::CornerVariables || mode_ != DeformMode::MetricConformal) return {};
+    return pinnedPairScales(mesh_, q_, roles_, targets_);
+  }
+
   std::vector<Vector3> positions() const override {
     std::vector<Vector3> p(mesh_.numVertices());
     for (Index v = 0; v < mesh_.numVertices(); ++v) p[v] = pointAt(positions_, nodes_.wOffset(v));
@@ -781,7 +886,8 @@ class SpaceSession final : public SolveSession {
   std::vector<SpaceCrossRatioConstraints::Quadruple> quadruples_;  // ED: conjugators' quadruples
   SpaceNodes nodes_;
   std::vector<Vector3> targets_;
-  std::vector<Index> shapedEdges_;  // the exact problem's deviations with |e| = 1 (ED)
+  std::vector<double> pinnedPairScales_;  // CV MC: per compatibility block (pinnedPairScales)
+  std::vector<Index> shapedEdges_;        // the exact problem's deviations with |e| = 1 (ED)
   bool relaxedStart_;  // the next solve begins with solveRelaxed (ED polygons, cold start)
   bool conjugatorsStale_ = true;                  // positions moved since alignConjugators last ran
   std::unique_ptr<LeastSquaresProblem> relaxed_;  // solveRelaxed's, while it runs

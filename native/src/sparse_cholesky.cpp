@@ -12,6 +12,7 @@
 #include <cmath>
 #include <string>
 #include <type_traits>
+#include <vector>
 
 namespace moebius {
 namespace {
@@ -70,6 +71,34 @@ class SupernodalLlt final : public Eigen::CholmodSupernodalLLT<ScalarSparse<Scal
  public:
   /// Values CHOLMOD will allocate for the supernodal factor (0 before an analysis).
   size_t factorEntries() const { return this->m_cholmodFactor ? this->m_cholmodFactor->xsize : 0; }
+  /// The last analysis' fill-reducing ordering (postordered), #n.
+  std::vector<int> permutation() const {
+    const cholmod_factor* factor = this->m_cholmodFactor;
+    const int* perm = static_cast<const int*>(factor->Perm);
+    return std::vector<int>(perm, perm + factor->n);
+  }
+  /// analyzePattern with the ordering given: CHOLMOD computes none (on the large matrices
+  /// where this is used AMD and METIS take seconds).
+  void analyzePatternWithOrdering(const ScalarSparse<Scalar>& matrix,
+                                  std::vector<int>& permutation) {
+    cholmod_common& common = this->cholmod();
+    if (this->m_cholmodFactor) {
+      cholmod_free_factor(&this->m_cholmodFactor, &common);
+      this->m_cholmodFactor = nullptr;
+    }
+    cholmod_sparse view = Eigen::viewAsCholmod(matrix.template selfadjointView<Eigen::Lower>());
+    const int methods = common.nmethods;
+    const int ordering = common.method[0].ordering;
+    common.nmethods = 1;
+    common.method[0].ordering = CHOLMOD_GIVEN;
+    this->m_cholmodFactor = cholmod_analyze_p(&view, permutation.data(), nullptr, 0, &common);
+    common.nmethods = methods;
+    common.method[0].ordering = ordering;
+    this->m_isInitialized = true;
+    this->m_info = Eigen::Success;
+    this->m_analysisIsOk = true;
+    this->m_factorizationIsOk = false;
+  }
 };
 
 // Supernode amalgamation (CHOLMOD's nrelax / zrelax). The relaxed setting merges more small
@@ -105,6 +134,12 @@ class CholmodLlt final : public Factorization<Scalar> {
       // 26% faster from 9k to 200k unknowns; complex ones gained nothing (bench/RESULTS.md).
       analyse(lower, kRelaxedAmalgamation);
       if (llt_.factorEntries() <= kRelaxedFactorBudget) return;
+      // Too large relaxed: CHOLMOD's amalgamation on the same ordering.
+      std::vector<int> ordering = llt_.permutation();
+      amalgamate(defaults_);
+      llt_.analyzePatternWithOrdering(lower, ordering);
+      throwOnFailure(lower.rows());
+      return;
     }
     analyse(lower, defaults_);
   }
@@ -118,12 +153,15 @@ class CholmodLlt final : public Factorization<Scalar> {
   }
 
  private:
-  void analyse(const ScalarSparse<Scalar>& lower, const Amalgamation& amalgamation) {
+  void amalgamate(const Amalgamation& amalgamation) {
     cholmod_common& common = llt_.cholmod();
     for (int k = 0; k < 3; ++k) {
       common.nrelax[k] = amalgamation.nrelax[k];
       common.zrelax[k] = amalgamation.zrelax[k];
     }
+  }
+  void analyse(const ScalarSparse<Scalar>& lower, const Amalgamation& amalgamation) {
+    amalgamate(amalgamation);
     llt_.analyzePattern(lower);
     // Eigen's wrapper would dereference the missing factor of a failed analysis later.
     throwOnFailure(lower.rows());

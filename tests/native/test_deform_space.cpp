@@ -299,7 +299,8 @@ TEST(DeformSpaceTest, SingleInversionIsNotClaimedAsAMoebiusImage) {
 TEST(DeformSpaceTest, RoundedTargetsOfPinnedLoopsStillGiveExactMetric) {
   // An ellipsoid, and the four vertices of two far-apart flaps pinned to their image under a
   // Möbius map of space, rounded to float32: each flap is a closed loop of five pinned edges,
-  // one of whose MC conditions the others imply (and the rounding contradicts).
+  // one of whose MC conditions the others imply (and the rounding contradicts). ED drops that
+  // condition, CV scales the pinned pairs' targets to consistent moduli.
   GeneratedMesh sphere = uvSphere(12, 18);
   sphere.positions.col(1) *= 0.7;
   const PolygonMesh mesh(sphere.positions, sphere.faces);
@@ -315,20 +316,54 @@ TEST(DeformSpaceTest, RoundedTargetsOfPinnedLoopsStillGiveExactMetric) {
       pinned[v] = 1;
     }
   }
-  const DeformResult result =
-      deform(mesh, pins, spaceOptions(DeformMode::MetricConformal, SpaceSystem::EdgeDeviation));
-  ASSERT_TRUE(result.converged) << failureMessage(result, 1e-10);
-  const DeformationMeasures measures = measureDeformation(mesh, result.positions);
-  int free = 0;
-  for (size_t e = 0; e < flaps.size(); ++e) {
-    const bool pinnedSide = testing::hasPinnedSide(flaps[e], pinned);
-    // Where two pins make a side, the error is the targets' round-off; elsewhere exact.
-    EXPECT_LT(measures.metricConformal[static_cast<Index>(e)], pinnedSide ? 1e-5 : 1e-9)
-        << "flap " << e;
-    free += !pinnedSide;
+  for (SpaceSystem system : {SpaceSystem::EdgeDeviation, SpaceSystem::CornerVariables}) {
+    SCOPED_TRACE(systemName(system));
+    const DeformResult result =
+        deform(mesh, pins, spaceOptions(DeformMode::MetricConformal, system));
+    ASSERT_TRUE(result.converged) << failureMessage(result, 1e-10);
+    const DeformationMeasures measures = measureDeformation(mesh, result.positions);
+    int free = 0;
+    for (size_t e = 0; e < flaps.size(); ++e) {
+      const bool pinnedSide = testing::hasPinnedSide(flaps[e], pinned);
+      // Where two pins make a side, the error is the targets' round-off; elsewhere exact.
+      EXPECT_LT(measures.metricConformal[static_cast<Index>(e)], pinnedSide ? 1e-5 : 1e-9)
+          << "flap " << e;
+      free += !pinnedSide;
+    }
+    EXPECT_GT(free, 100);
+    EXPECT_EQ(maxPinError(result.positions, pins), 0.0);
+    // ED finds the Möbius image; CV, from its identity start, another MC deformation of these
+    // eight pins (also with exact targets and no inversion term).
+    if (system == SpaceSystem::EdgeDeviation) {
+      EXPECT_LT(maxDistance(result.positions, expected), 1e-4 * testing::sizeOf(expected));
+    }
   }
-  EXPECT_GT(free, 100);
-  EXPECT_LT(maxDistance(result.positions, expected), 1e-4 * testing::sizeOf(expected));
+  // One flap stretched by 1% along x (no Möbius image of the rest flap): a real contradiction of
+  // the pinned lengths, which neither system may fit away.
+  std::vector<Pin> stretched = pins;
+  const Vector3 centre = stretched[0].target;
+  for (size_t p = 0; p < 4; ++p) {
+    stretched[p].target.x() = centre.x() + 1.01 * (stretched[p].target.x() - centre.x());
+  }
+  for (SpaceSystem system : {SpaceSystem::EdgeDeviation, SpaceSystem::CornerVariables}) {
+    DeformOptions options = spaceOptions(DeformMode::MetricConformal, system);
+    options.maxIterations = 80;
+    EXPECT_FALSE(deform(mesh, stretched, options).converged) << systemName(system);
+  }
+  // A CV deformer fits the pins of its current targets: rounded, stretched, rounded again.
+  auto targets = [](const std::vector<Pin>& list) {
+    std::vector<Vector3> t;
+    for (const Pin& pin : list) t.push_back(pin.target);
+    return t;
+  };
+  DeformOptions options = spaceOptions(DeformMode::MetricConformal, SpaceSystem::CornerVariables);
+  options.maxIterations = 80;
+  Deformer deformer(mesh, stretched, options);
+  EXPECT_FALSE(deformer.solve(targets(stretched)).converged);
+  const DeformResult back = deformer.solve(targets(pins));
+  ASSERT_TRUE(back.converged) << failureMessage(back, 1e-10);
+  EXPECT_EQ(maxPinError(back.positions, pins), 0.0);
+  EXPECT_LT(measureDeformation(mesh, back.positions).metricConformal.maxCoeff(), 1e-5);
 }
 
 TEST(DeformSpaceTest, RoundedTargetsOfPinnedQuadsStillGiveOneMoebiusMapPerFace) {
@@ -371,41 +406,22 @@ TEST_P(SharedMetricConformalTest, EveryInteriorEdgeKeepsItsLengthCrossRatio) {
   const GeneratedMesh loaded = loadOrGenerate(meshName);
   const PolygonMesh mesh(loaded.positions, loaded.faces);
   const std::vector<Pin> pins = readPins(testing::sharedCase(caseName));
-  // The pins alone can break MC: targets rounded to 6 digits change the length cross-ratio of
-  // flaps whose four vertices are all pinned (cow_twist: 4.45e-8). That floor is the best any
-  // solver can reach. CV's constraints include it, so its tolerance sits just above it and the
-  // error must meet it; ED drops the pinned edges' conditions that closed loops of pins imply
-  // (keptPinnedConditions), so it converges at the default tolerance, exact on every flap
-  // without a side between two pins.
-  const DeformationMeasures pinnedOnly = measureDeformation(mesh, [&] {
-    Positions p = mesh.positions();
-    for (const Pin& pin : pins) p.row(pin.vertex) = pin.target.transpose();
-    return p;
-  }());
-  double floor = 0.0;
-  const auto& flaps = mesh.interiorFlaps();
+  // The pins alone can break MC: targets rounded to 6 decimals change the length cross-ratio of
+  // flaps whose four vertices are all pinned (cow_twist: 4.45e-8), the best any solver can reach
+  // there. Closed loops of pinned edges make the rounding contradict the exact conditions: ED
+  // drops the pinned edges' conditions the others imply (keptPinnedConditions), CV scales the
+  // pinned pairs' targets to consistent moduli (pinnedPairScales). Both converge at the default
+  // tolerance, exact on every flap without a side between two pins.
   std::vector<char> pinned(mesh.numVertices(), 0);
   for (const Pin& pin : pins) pinned[pin.vertex] = 1;
-  for (size_t e = 0; e < flaps.size(); ++e) {
-    const Flap& f = flaps[e];
-    if (pinned[f.i] && pinned[f.j] && pinned[f.k] && pinned[f.l]) {
-      floor = std::max(floor, pinnedOnly.metricConformal[static_cast<Index>(e)]);
-    }
-  }
-  DeformOptions options = spaceOptions(DeformMode::MetricConformal, system);
-  const bool cv = system == SpaceSystem::CornerVariables;
-  if (cv) options.tolerance = std::max(options.tolerance, 1.5 * floor);
-  const DeformResult result = deform(mesh, pins, options);
-  ASSERT_TRUE(result.converged);
+  const DeformResult result = deform(mesh, pins, spaceOptions(DeformMode::MetricConformal, system));
+  ASSERT_TRUE(result.converged) << failureMessage(result, 1e-10);
   const DeformationMeasures measures = measureDeformation(mesh, result.positions);
   EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7);
-  if (cv) {
-    EXPECT_LE(measures.metricConformal.maxCoeff(), std::max(1e-9, 1.01 * floor));
-  } else {
-    for (size_t e = 0; e < flaps.size(); ++e) {
-      if (!testing::hasPinnedSide(flaps[e], pinned)) {
-        EXPECT_LT(measures.metricConformal[static_cast<Index>(e)], 1e-9) << "flap " << e;
-      }
+  const auto& flaps = mesh.interiorFlaps();
+  for (size_t e = 0; e < flaps.size(); ++e) {
+    if (!testing::hasPinnedSide(flaps[e], pinned)) {
+      EXPECT_LT(measures.metricConformal[static_cast<Index>(e)], 1e-9) << "flap " << e;
     }
   }
   EXPECT_LT(maxPinError(result.positions, pins), 1e-9 * mesh.boundingBoxDiagonal());
