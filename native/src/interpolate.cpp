@@ -12,6 +12,7 @@
 #include <numeric>
 
 #include "interpolate_internal.h"
+#include "moebius/algebra.h"
 #include "plane_frame.h"
 
 namespace moebius {
@@ -276,7 +277,7 @@ std::vector<std::vector<Index>> componentVertexLists(const PolygonMesh& mesh) {
 }
 
 void checkBranch(const Flap& flap, double angle) {
-  if (angle > M_PI - kBranchMargin) {
+  if (angle > kPi - kBranchMargin) {
     throw IncompatibleMeshesError(
         describeFlap(flap) +
         ": its Möbius error is within 0.1 rad of -1 (the corner reciprocals of the two faces "

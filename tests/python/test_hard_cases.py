@@ -134,3 +134,32 @@ def test_needles_that_stall_the_exact_stage_are_named():
     measured = moebius.measure(vertices, result.vertices, faces)
     assert result.worst_error == pytest.approx(measured["mc_max"], rel=1e-12)
     assert f"worst at the edge of vertices {i} and {k}" in str(caught.value)
+
+
+def _flap(faces, face):
+    """The four vertices of `face` and a neighbour across one of its edges."""
+    corners = set(faces[face].tolist())
+    for other in range(len(faces)):
+        if other != face and len(corners & set(faces[other].tolist())) == 2:
+            return sorted(corners | set(faces[other].tolist()))
+    raise AssertionError(f"face {face} has no neighbour")
+
+
+@pytest.mark.parametrize("system", ["ed", "cv"])
+def test_float32_targets_of_pinned_flaps_still_give_exact_mc(system):
+    # Blender stores float32: two pinned flaps moved by a similarity close loops of pinned
+    # edges whose MC conditions the rounding contradicts by ~1e-8; both systems must still
+    # converge (check=True raises otherwise), meet the pins exactly and give the similarity.
+    vertices, faces = generate.uv_sphere(12, 18)
+    vertices = np.asarray(vertices, float) * [1.0, 0.7, 1.0]
+    faces = np.asarray(faces)
+    pins = _flap(faces, len(faces) // 3) + _flap(faces, 2 * len(faces) // 3)
+    c, s = np.cos(0.4), np.sin(0.4)
+    turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    expected = 1.3 * vertices @ turn.T + [0.2, -0.1, 0.3]
+    targets = expected[pins].astype(np.float32).astype(float)
+    result = moebius.deform(vertices, faces, pins, targets, mode="mc", system=system)
+    assert result.converged
+    np.testing.assert_array_equal(result.vertices[pins], targets)
+    size = np.linalg.norm(np.ptp(expected, axis=0))
+    assert np.abs(result.vertices - expected).max() < 1e-5 * size
