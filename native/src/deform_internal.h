@@ -177,8 +177,18 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
 /// is fitted to kPinnedRoundOff, and 1 elsewhere (a larger contradiction stays for the solve to
 /// report; fully pinned polygons have their fitted Möbius targets). With the factors the
 /// conditions are consistent, and the positions stay the pins'.
-std::vector<double> pinnedPairScales(const PolygonMesh& mesh, const std::vector<Vector3>& q,
-                                     const VertexRoles& roles, const std::vector<Vector3>& targets);
+/// The pairs depend on the roles alone (pinnedTrianglePairs, once per solve session); the fit
+/// on the targets (pinnedPairScales, whenever they change).
+struct PinnedTrianglePairs {
+  size_t numBlocks = 0;  // every compatibility block
+  Index numVertices = 0;
+  std::vector<size_t> blocks;        // those of triangles between two hard pins
+  std::vector<VertexPair> vertices;  // their vertices
+};
+PinnedTrianglePairs pinnedTrianglePairs(const PolygonMesh& mesh, const VertexRoles& roles);
+std::vector<double> pinnedPairScales(const PinnedTrianglePairs& pairs,
+                                     const std::vector<Vector3>& q,
+                                     const std::vector<Vector3>& targets);
 
 /// q, targets and start: #V normalised positions (start may be empty for the rest shape).
 std::unique_ptr<SolveSession> makeSpaceSession(const PolygonMesh& mesh, std::vector<Vector3> q,

@@ -506,28 +506,40 @@ std::vector<Index> exactShapedEdges(const std::vector<VertexPair>& pairs,
   return keptPinnedConditions(pairs, roles, value, 0.0, kPinnedRoundOff);
 }
 
-std::vector<double> pinnedPairScales(const PolygonMesh& mesh, const std::vector<Vector3>& q,
-                                     const VertexRoles& roles,
-                                     const std::vector<Vector3>& targets) {
+PinnedTrianglePairs pinnedTrianglePairs(const PolygonMesh& mesh, const VertexRoles& roles) {
   std::vector<std::vector<Index>> polygons;
   const std::vector<EdgeMapBlock> blocks = compatibilityBlocks(mesh, roles, &polygons);
-  std::vector<double> scales(blocks.size(), 1.0);
-  if (targets.size() != q.size()) return scales;
+  PinnedTrianglePairs pairs;
+  pairs.numBlocks = blocks.size();
+  pairs.numVertices = mesh.numVertices();
   auto counted = [&](Index v) { return roles.pinned[v] && !roles.frozen[v]; };
-  std::vector<Index> column(mesh.numVertices(), -1);
-  Index unknowns = 0;
-  std::vector<size_t> rows;
-  std::vector<double> ratios;
   for (size_t b = 0; b < blocks.size(); ++b) {
     const EdgeMapBlock& m = blocks[b];
     if (!counted(m.i) || !counted(m.k) || mesh.faceDegree(mesh.halfedgeFace(m.a)) != 3) continue;
+    pairs.blocks.push_back(b);
+    pairs.vertices.push_back({m.i, m.k});
+  }
+  return pairs;
+}
+
+std::vector<double> pinnedPairScales(const PinnedTrianglePairs& pairs,
+                                     const std::vector<Vector3>& q,
+                                     const std::vector<Vector3>& targets) {
+  std::vector<double> scales(pairs.numBlocks, 1.0);
+  if (targets.size() != q.size()) return scales;
+  std::vector<Index> column(pairs.numVertices, -1);
+  Index unknowns = 0;
+  std::vector<size_t> rows;  // into pairs
+  std::vector<double> ratios;
+  for (size_t p = 0; p < pairs.blocks.size(); ++p) {
+    const Index i = pairs.vertices[p].i, k = pairs.vertices[p].k;
     // Two pins on one point are no rounding to fit (the solve reports them).
-    const double ratio = std::log((targets[m.k] - targets[m.i]).norm() / (q[m.k] - q[m.i]).norm());
+    const double ratio = std::log((targets[k] - targets[i]).norm() / (q[k] - q[i]).norm());
     if (!std::isfinite(ratio)) continue;
-    for (Index v : {m.i, m.k}) {
+    for (Index v : {i, k}) {
       if (column[v] < 0) column[v] = unknowns++;
     }
-    rows.push_back(b);
+    rows.push_back(p);
     ratios.push_back(ratio);
   }
   if (rows.empty()) return scales;
@@ -541,10 +553,10 @@ std::vector<double> pinnedPairScales(const PolygonMesh& mesh, const std::vector<
     return c;
   };
   for (size_t r = 0; r < rows.size(); ++r) {
-    const EdgeMapBlock& m = blocks[rows[r]];
-    entries.emplace_back(static_cast<int>(r), static_cast<int>(column[m.i]), 1.0);
-    entries.emplace_back(static_cast<int>(r), static_cast<int>(column[m.k]), 1.0);
-    component[root(column[m.i])] = root(column[m.k]);
+    const VertexPair& pair = pairs.vertices[rows[r]];
+    entries.emplace_back(static_cast<int>(r), static_cast<int>(column[pair.i]), 1.0);
+    entries.emplace_back(static_cast<int>(r), static_cast<int>(column[pair.k]), 1.0);
+    component[root(column[pair.i])] = root(column[pair.k]);
   }
   SparseMatrix incidence(static_cast<Index>(rows.size()), unknowns);
   incidence.setFromTriplets(entries.begin(), entries.end());
@@ -563,13 +575,13 @@ std::vector<double> pinnedPairScales(const PolygonMesh& mesh, const std::vector<
   // Per cluster: rounding is fitted away, a real contradiction stays for the solve to report.
   std::vector<double> worst(unknowns, 0.0);
   for (size_t r = 0; r < rows.size(); ++r) {
-    const Index c = root(column[blocks[rows[r]].i]);
+    const Index c = root(column[pairs.vertices[rows[r]].i]);
     const double size = std::abs(misfit[static_cast<Index>(r)]);
     if (!(size <= worst[c])) worst[c] = size;  // NaN too
   }
   for (size_t r = 0; r < rows.size(); ++r) {
-    if (worst[root(column[blocks[rows[r]].i])] <= kPinnedRoundOff) {
-      scales[rows[r]] = std::exp(-misfit[static_cast<Index>(r)]);
+    if (worst[root(column[pairs.vertices[rows[r]].i])] <= kPinnedRoundOff) {
+      scales[pairs.blocks[rows[r]]] = std::exp(-misfit[static_cast<Index>(r)]);
     }
   }
   return scales;
@@ -702,7 +714,10 @@ class SpaceSession final : public SolveSession {
                         : polygonQuadruples(mesh, q_, roles_)),
         nodes_(spaceNodes(mesh, system_, quadruples_.size())),
         targets_(targets),
-        pinnedPairScales_(cornerPairScales()),
+        pinnedPairs_(system_ == SpaceSystem::CornerVariables && mode_ == DeformMode::MetricConformal
+                         ? pinnedTrianglePairs(mesh, roles_)
+                         : PinnedTrianglePairs{}),
+        pinnedPairScales_(pinnedPairScales(pinnedPairs_, q_, targets_)),
         // A start shape is the caller's guess: the relaxed start would throw it away.
         relaxedStart_(!quadruples_.empty() && start.empty()),
         first_(makeSpaceProblem(mesh, q_, roles_, system_,
@@ -738,7 +753,7 @@ class SpaceSession final : public SolveSession {
     stages_.setTargets(same);
     conjugatorsStale_ = conjugatorsStale_ || !same;
     targets_ = targets;
-    if (!same) pinnedPairScales_ = cornerPairScales();
+    if (!same) pinnedPairScales_ = pinnedPairScales(pinnedPairs_, q_, targets_);
     for (Index v = 0; v < mesh_.numVertices(); ++v) {
       if (roles_.fixedPosition(v)) x_.segment<3>(nodes_.wOffset(v)) = targets_[v];
     }
@@ -863,12 +878,6 @@ class SpaceSession final : public SolveSession {
     return report;
   }
 
-  // CV exact MC reads them in its compatibility; no other problem does.
-  std::vector<double> cornerPairScales() const {
-    if (system_ != SpaceSystem::CornerVariables || mode_ != DeformMode::MetricConformal) return {};
-    return pinnedPairScales(mesh_, q_, roles_, targets_);
-  }
-
   std::vector<Vector3> positions() const override {
     std::vector<Vector3> p(mesh_.numVertices());
     for (Index v = 0; v < mesh_.numVertices(); ++v) p[v] = pointAt(positions_, nodes_.wOffset(v));
@@ -886,6 +895,8 @@ class SpaceSession final : public SolveSession {
   std::vector<SpaceCrossRatioConstraints::Quadruple> quadruples_;  // ED: conjugators' quadruples
   SpaceNodes nodes_;
   std::vector<Vector3> targets_;
+  // CV exact MC (none elsewhere): pairs found once, scales per targets, read by its compatibility.
+  PinnedTrianglePairs pinnedPairs_;
   std::vector<double> pinnedPairScales_;  // CV MC: per compatibility block (pinnedPairScales)
   std::vector<Index> shapedEdges_;        // the exact problem's deviations with |e| = 1 (ED)
   bool relaxedStart_;  // the next solve begins with solveRelaxed (ED polygons, cold start)
