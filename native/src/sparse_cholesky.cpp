@@ -8,6 +8,9 @@
 #ifdef MOEBIUS_HAVE_CHOLMOD
 #include <Eigen/CholmodSupport>
 #endif
+#ifdef _OPENMP
+#include <omp.h>
+#endif
 #include <algorithm>
 #include <cmath>
 #include <string>
@@ -65,6 +68,21 @@ void throwOnCholmodFailure(int status, Index unknowns) {
               size + ")");
 }
 
+// CHOLMOD's supernodal factorisation opens OpenMP regions of a fixed 4 threads to copy
+// supernodes, whatever OMP_NUM_THREADS says; on 2 cores their spinning fought OpenBLAS's threads
+// and the solver's own work (spot_pull ED MC 1.4x slower, bench/RESULTS.md). While CHOLMOD runs,
+// every OpenMP region of the calling thread gets one thread; the setting is restored after.
+class SerialOpenMpRegions {
+ public:
+#ifdef _OPENMP
+  SerialOpenMpRegions() : saved_(omp_get_max_active_levels()) { omp_set_max_active_levels(0); }
+  ~SerialOpenMpRegions() { omp_set_max_active_levels(saved_); }
+
+ private:
+  int saved_;
+#endif
+};
+
 // Eigen's CHOLMOD wrapper, which keeps the analysed factor to itself, with the factor's size.
 template <typename Scalar>
 class SupernodalLlt final : public Eigen::CholmodSupernodalLLT<ScalarSparse<Scalar>, Eigen::Lower> {
@@ -91,7 +109,10 @@ class SupernodalLlt final : public Eigen::CholmodSupernodalLLT<ScalarSparse<Scal
     const int ordering = common.method[0].ordering;
     common.nmethods = 1;
     common.method[0].ordering = CHOLMOD_GIVEN;
-    this->m_cholmodFactor = cholmod_analyze_p(&view, permutation.data(), nullptr, 0, &common);
+    {
+      const SerialOpenMpRegions serial;
+      this->m_cholmodFactor = cholmod_analyze_p(&view, permutation.data(), nullptr, 0, &common);
+    }
     common.nmethods = methods;
     common.method[0].ordering = ordering;
     this->m_isInitialized = true;
@@ -144,11 +165,15 @@ class CholmodLlt final : public Factorization<Scalar> {
     analyse(lower, defaults_);
   }
   bool factorize(const ScalarSparse<Scalar>& lower) override {
-    llt_.factorize(lower);
+    {
+      const SerialOpenMpRegions serial;
+      llt_.factorize(lower);
+    }
     throwOnFailure(lower.rows());
     return llt_.info() == Eigen::Success;
   }
   ScalarVector<Scalar> solve(const ScalarVector<Scalar>& rhs) const override {
+    const SerialOpenMpRegions serial;
     return llt_.solve(rhs);
   }
 
@@ -162,7 +187,10 @@ class CholmodLlt final : public Factorization<Scalar> {
   }
   void analyse(const ScalarSparse<Scalar>& lower, const Amalgamation& amalgamation) {
     amalgamate(amalgamation);
-    llt_.analyzePattern(lower);
+    {
+      const SerialOpenMpRegions serial;
+      llt_.analyzePattern(lower);
+    }
     // Eigen's wrapper would dereference the missing factor of a failed analysis later.
     throwOnFailure(lower.rows());
   }

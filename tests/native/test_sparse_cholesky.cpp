@@ -6,11 +6,15 @@
 #include <unistd.h>
 
 #include <Eigen/Dense>
+#include <cstdio>
 #include <new>
 #include <random>
 #include <string>
 
 #include "moebius/solver.h"
+#ifdef _OPENMP
+#include <omp.h>
+#endif
 
 namespace moebius {
 namespace {
@@ -194,6 +198,50 @@ TEST(SparseCholeskyTest, CholmodSolvesMeshMatricesAsEigenDoes) {
     ASSERT_TRUE(cholmod->factorize(lower)) << side;
     EXPECT_LT((cholmod->solve(rhs) - x).lpNorm<Eigen::Infinity>(), 1e-15) << side;
   }
+}
+
+// Threads of this process (Linux), -1 when unknown.
+long processThreads() {
+  std::FILE* status = std::fopen("/proc/self/status", "r");
+  if (status == nullptr) return -1;
+  char line[256];
+  long threads = -1;
+  while (std::fgets(line, sizeof line, status) != nullptr) {
+    if (std::sscanf(line, "Threads: %ld", &threads) == 1) break;
+  }
+  std::fclose(status);
+  return threads;
+}
+
+// CHOLMOD's supernodal factorisation asks OpenMP for 4 threads to copy large supernodes, on any
+// machine; on 2 cores their spinning slowed every solve (bench/RESULTS.md). The factorisation must
+// start no thread and leave the caller's OpenMP settings as they were.
+TEST(SparseCholeskyTest, CholmodStartsNoThreadsOfItsOwn) {
+  if (makeCholmodCholesky() == nullptr) GTEST_SKIP() << "built without CHOLMOD";
+  GTEST_FLAG_SET(death_test_style, "threadsafe");
+  // Supernodes of tens of thousands of values: past CHOLMOD's threshold for its parallel copies.
+  const SparseMatrix lower = gridNormalMatrix(40, 43, 5);
+  EXPECT_EXIT(
+      {
+        const long before = processThreads();
+#ifdef _OPENMP
+        const int levels = omp_get_max_active_levels();
+#endif
+        auto factor = makeCholmodCholesky();
+        factor->analyzePattern(lower);
+        if (!factor->factorize(lower)) _exit(3);
+        const Vector x = factor->solve(Vector::Ones(lower.rows()));
+        if ((multiplyLower(lower, x) - Vector::Ones(lower.rows())).lpNorm<Eigen::Infinity>() >
+            1e-12) {
+          _exit(4);
+        }
+#ifdef _OPENMP
+        if (omp_get_max_active_levels() != levels) _exit(5);
+#endif
+        const long after = processThreads();
+        _exit(before < 0 || after <= before ? 0 : 6);
+      },
+      ::testing::ExitedWithCode(0), "");
 }
 
 TEST(SparseCholeskyTest, AnIndefiniteComplexMatrixIsReported) {
