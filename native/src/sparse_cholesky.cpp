@@ -95,10 +95,9 @@ class SupernodalLlt final : public Eigen::CholmodSupernodalLLT<ScalarSparse<Scal
     const int* perm = static_cast<const int*>(factor->Perm);
     return std::vector<int>(perm, perm + factor->n);
   }
-  /// analyzePattern with the ordering given: CHOLMOD computes none (on the large matrices
-  /// where this is used AMD and METIS take seconds).
-  void analyzePatternWithOrdering(const ScalarSparse<Scalar>& matrix,
-                                  std::vector<int>& permutation) {
+  /// analyzePattern of a matrix already in its fill-reducing (postordered) order: CHOLMOD
+  /// orders nothing and, at factorisation, reads the matrix as it is.
+  void analyzePatternAsOrdered(const ScalarSparse<Scalar>& matrix) {
     cholmod_common& common = this->cholmod();
     if (this->m_cholmodFactor) {
       cholmod_free_factor(&this->m_cholmodFactor, &common);
@@ -107,18 +106,31 @@ class SupernodalLlt final : public Eigen::CholmodSupernodalLLT<ScalarSparse<Scal
     cholmod_sparse view = Eigen::viewAsCholmod(matrix.template selfadjointView<Eigen::Lower>());
     const int methods = common.nmethods;
     const int ordering = common.method[0].ordering;
+    const int postorder = common.postorder;
     common.nmethods = 1;
-    common.method[0].ordering = CHOLMOD_GIVEN;
+    common.method[0].ordering = CHOLMOD_NATURAL;
+    common.postorder = false;
     {
       const SerialOpenMpRegions serial;
-      this->m_cholmodFactor = cholmod_analyze_p(&view, permutation.data(), nullptr, 0, &common);
+      this->m_cholmodFactor = cholmod_analyze(&view, &common);
     }
     common.nmethods = methods;
     common.method[0].ordering = ordering;
+    common.postorder = postorder;
     this->m_isInitialized = true;
     this->m_info = Eigen::Success;
     this->m_analysisIsOk = true;
     this->m_factorizationIsOk = false;
+  }
+  /// Whether the analysed factor keeps the matrix's order (no permutation at factorisation).
+  bool keepsOrder() const {
+    const cholmod_factor* factor = this->m_cholmodFactor;
+    if (factor == nullptr || factor->ordering != CHOLMOD_NATURAL) return false;
+    const int* perm = static_cast<const int*>(factor->Perm);
+    for (size_t k = 0; k < factor->n; ++k) {
+      if (perm[k] != static_cast<int>(k)) return false;
+    }
+    return true;
   }
 };
 
@@ -149,32 +161,46 @@ class CholmodLlt final : public Factorization<Scalar> {
     }
   }
   void analyzePattern(const ScalarSparse<Scalar>& lower) override {
+    ordered_ = false;
     if constexpr (std::is_same_v<Scalar, double>) {
       // Real normal matrices of meshes (2- and 4-real nodes) split into many small supernodes
       // whose BLAS calls cost more than their flops: relaxed amalgamation factorised them 13 to
       // 26% faster from 9k to 200k unknowns; complex ones gained nothing (bench/RESULTS.md).
       analyse(lower, kRelaxedAmalgamation);
-      if (llt_.factorEntries() <= kRelaxedFactorBudget) return;
       // Too large relaxed: CHOLMOD's amalgamation on the same ordering.
-      std::vector<int> ordering = llt_.permutation();
-      amalgamate(defaults_);
-      llt_.analyzePatternWithOrdering(lower, ordering);
-      throwOnFailure(lower.rows());
-      return;
+      if (llt_.factorEntries() > kRelaxedFactorBudget) amalgamate(defaults_);
+    } else {
+      analyse(lower, defaults_);
     }
+    // CHOLMOD permutes a lower triangle by two transposes at every factorisation (a third of a
+    // factorisation of spot's exact MC matrix); one gather from a map built here does it.
+    buildOrderedPattern(lower, llt_.permutation());
+    llt_.analyzePatternAsOrdered(orderedLower_);
+    throwOnFailure(lower.rows());
+    ordered_ = llt_.keepsOrder();
+    if (ordered_) return;
+    // CHOLMOD reordered after all: the matrix as given, as before.
     analyse(lower, defaults_);
   }
   bool factorize(const ScalarSparse<Scalar>& lower) override {
+    if (ordered_) gatherOrderedValues(lower);
     {
       const SerialOpenMpRegions serial;
-      llt_.factorize(lower);
+      llt_.factorize(ordered_ ? orderedLower_ : lower);
     }
     throwOnFailure(lower.rows());
     return llt_.info() == Eigen::Success;
   }
   ScalarVector<Scalar> solve(const ScalarVector<Scalar>& rhs) const override {
     const SerialOpenMpRegions serial;
-    return llt_.solve(rhs);
+    if (!ordered_) return llt_.solve(rhs);
+    const Index n = rhs.size();
+    ScalarVector<Scalar> orderedRhs(n);
+    for (Index k = 0; k < n; ++k) orderedRhs[k] = rhs[ordering_[k]];
+    const ScalarVector<Scalar> orderedSolution = llt_.solve(orderedRhs);
+    ScalarVector<Scalar> solution(n);
+    for (Index k = 0; k < n; ++k) solution[ordering_[k]] = orderedSolution[k];
+    return solution;
   }
 
  private:
@@ -197,8 +223,61 @@ class CholmodLlt final : public Factorization<Scalar> {
 
   void throwOnFailure(Index unknowns) { throwOnCholmodFailure(llt_.cholmod().status, unknowns); }
 
+  // The lower triangle of P A P^T, (P A P^T)(i, j) = A(ordering[i], ordering[j]), and for each
+  // of its entries the entry of `lower` it reads (~index where it reads the conjugate: an entry
+  // of the upper triangle).
+  void buildOrderedPattern(const ScalarSparse<Scalar>& lower, std::vector<int> ordering) {
+    ordering_ = std::move(ordering);
+    const int n = static_cast<int>(lower.rows());
+    std::vector<int> position(n);
+    for (int k = 0; k < n; ++k) position[ordering_[k]] = k;
+    const int* outer = lower.outerIndexPtr();
+    const int* inner = lower.innerIndexPtr();
+    std::vector<int> start(n + 1, 0);
+    for (int j = 0; j < n; ++j) {
+      for (int k = outer[j]; k < outer[j + 1]; ++k) {
+        ++start[std::min(position[inner[k]], position[j]) + 1];
+      }
+    }
+    for (int j = 0; j < n; ++j) start[j + 1] += start[j];
+    const int entries = start[n];
+    std::vector<std::pair<int, int>> rowAndSource(entries);
+    std::vector<int> next(start.begin(), start.end() - 1);
+    for (int j = 0; j < n; ++j) {
+      for (int k = outer[j]; k < outer[j + 1]; ++k) {
+        const int a = position[inner[k]], c = position[j];
+        rowAndSource[next[std::min(a, c)]++] = {std::max(a, c), a >= c ? k : ~k};
+      }
+    }
+    orderedLower_ = ScalarSparse<Scalar>(n, n);
+    orderedLower_.resizeNonZeros(entries);
+    gather_.resize(entries);
+    std::copy(start.begin(), start.end(), orderedLower_.outerIndexPtr());
+    for (int c = 0; c < n; ++c) {
+      std::sort(rowAndSource.begin() + start[c], rowAndSource.begin() + start[c + 1]);
+    }
+    for (int k = 0; k < entries; ++k) {
+      orderedLower_.innerIndexPtr()[k] = rowAndSource[k].first;
+      gather_[k] = rowAndSource[k].second;
+    }
+    gatherOrderedValues(lower);
+  }
+  void gatherOrderedValues(const ScalarSparse<Scalar>& lower) {
+    const Scalar* source = lower.valuePtr();
+    Scalar* target = orderedLower_.valuePtr();
+    const size_t entries = gather_.size();
+    for (size_t k = 0; k < entries; ++k) {
+      const int from = gather_[k];
+      target[k] = from >= 0 ? source[from] : Eigen::numext::conj(source[~from]);
+    }
+  }
+
   SupernodalLlt<Scalar> llt_;
   Amalgamation defaults_;  // CHOLMOD's, as cholmod_start set them
+  bool ordered_ = false;   // factorising orderedLower_, not the matrix as given
+  std::vector<int> ordering_;
+  ScalarSparse<Scalar> orderedLower_;
+  std::vector<int> gather_;
 };
 #endif
 
