@@ -116,6 +116,12 @@ struct ConstrainedGaussNewton::Impl {
   bool complementNode(const EliminatedNode& e, double shift, double* values);
   // The step D with N D = -gradient, through the last factorisation.
   Vector solveStep(const Vector& gradient) const;
+  // Adds N_ke N_ee^-1 g_e of eliminated node e to the reduced right-hand side.
+  template <int E>
+  void reduceNode(const EliminatedNode& e, const Vector& gradient, Vector& reduced) const;
+  // e's part of the step from the kept part: -N_ee^-1 (g_e + N_ek D_k).
+  template <int E>
+  void backSubstituteNode(const EliminatedNode& e, const Vector& gradient, Vector& step) const;
   // J_C(x)^T C(x) over the free unknowns, for the second-order correction.
   void constraintGradient(const Vector& x, Vector& gradient) const;
   // Residual norms at x: sum of squares and L-infinity of the energies, L-infinity of constraints.
@@ -467,32 +473,70 @@ bool ConstrainedGaussNewton::Impl::factorize(double shift) {
   return numKept == 0 || cholesky->factorize(normal);
 }
 
+template <int E>
+void ConstrainedGaussNewton::Impl::reduceNode(const EliminatedNode& e, const Vector& gradient,
+                                              Vector& reduced) const {
+  using Block = Eigen::Matrix<double, E, E, Eigen::RowMajor>;
+  using Column = Eigen::Matrix<double, E, 1>;
+  const Eigen::Map<const Block> inverse(&inverses[e.blockStart], e.size, e.size);
+  const Column t = inverse * gradient.segment(e.freeBase, e.size);
+  const VariableLayout& layout = problem.layout;
+  for (size_t a = 0; a < e.neighbours.size(); ++a) {
+    const int rows = layout.nodeSize(e.neighbours[a]);
+    const double* B = &coupling[e.couplingStart[a]];
+    double* out = &reduced[freeOffset[e.neighbours[a]]];
+    for (int r = 0; r < rows; ++r) {
+      double sum = 0.0;
+      for (int j = 0; j < e.size; ++j) sum += B[r * e.size + j] * t[j];
+      out[r] += sum;
+    }
+  }
+}
+
+template <int E>
+void ConstrainedGaussNewton::Impl::backSubstituteNode(const EliminatedNode& e,
+                                                      const Vector& gradient, Vector& step) const {
+  using Block = Eigen::Matrix<double, E, E, Eigen::RowMajor>;
+  using Column = Eigen::Matrix<double, E, 1>;
+  Column u = gradient.segment(e.freeBase, e.size);
+  const VariableLayout& layout = problem.layout;
+  for (size_t a = 0; a < e.neighbours.size(); ++a) {
+    const int rows = layout.nodeSize(e.neighbours[a]);
+    const double* B = &coupling[e.couplingStart[a]];
+    const double* kept = &step[freeOffset[e.neighbours[a]]];
+    for (int r = 0; r < rows; ++r) {
+      for (int j = 0; j < e.size; ++j) u[j] += B[r * e.size + j] * kept[r];
+    }
+  }
+  const Eigen::Map<const Block> inverse(&inverses[e.blockStart], e.size, e.size);
+  step.segment(e.freeBase, e.size) = -(inverse * u);
+}
+
 Vector ConstrainedGaussNewton::Impl::solveStep(const Vector& gradient) const {
   if (eliminated.empty()) return numKept > 0 ? cholesky->solve(-gradient) : Vector(Vector::Zero(0));
-  const VariableLayout& layout = problem.layout;
-  // Reduced right-hand side -g_k + N_ke N_ee^-1 g_e, then back-substitution for the e's.
+  // Reduced right-hand side -g_k + N_ke N_ee^-1 g_e, then back-substitution for the e's;
+  // fixed-size kernels for the deviations' 2 and 4 reals (dynamic ones cost as much as the
+  // triangular solves on planar meshes).
   Vector reduced = -gradient.head(numKept);
-  Vector t, u;  // reused across the eliminated nodes
   for (const EliminatedNode& e : eliminated) {
-    const Eigen::Map<const RowMatrix> inverse(&inverses[e.blockStart], e.size, e.size);
-    t.noalias() = inverse * gradient.segment(e.freeBase, e.size);
-    for (size_t a = 0; a < e.neighbours.size(); ++a) {
-      const int rows = layout.nodeSize(e.neighbours[a]);
-      const Eigen::Map<const RowMatrix> B(&coupling[e.couplingStart[a]], rows, e.size);
-      reduced.segment(freeOffset[e.neighbours[a]], rows) += B * t;
+    if (e.size == 2) {
+      reduceNode<2>(e, gradient, reduced);
+    } else if (e.size == 4) {
+      reduceNode<4>(e, gradient, reduced);
+    } else {
+      reduceNode<Eigen::Dynamic>(e, gradient, reduced);
     }
   }
   Vector step(numFree);
   if (numKept > 0) step.head(numKept) = cholesky->solve(reduced);
   for (const EliminatedNode& e : eliminated) {
-    u = gradient.segment(e.freeBase, e.size);
-    for (size_t a = 0; a < e.neighbours.size(); ++a) {
-      const int rows = layout.nodeSize(e.neighbours[a]);
-      const Eigen::Map<const RowMatrix> B(&coupling[e.couplingStart[a]], rows, e.size);
-      u += B.transpose() * step.segment(freeOffset[e.neighbours[a]], rows);
+    if (e.size == 2) {
+      backSubstituteNode<2>(e, gradient, step);
+    } else if (e.size == 4) {
+      backSubstituteNode<4>(e, gradient, step);
+    } else {
+      backSubstituteNode<Eigen::Dynamic>(e, gradient, step);
     }
-    const Eigen::Map<const RowMatrix> inverse(&inverses[e.blockStart], e.size, e.size);
-    step.segment(e.freeBase, e.size) = -(inverse * u);
   }
   return step;
 }
