@@ -4,6 +4,7 @@
 // complex Hermitian matrix whenever the real normal matrix is the real form of one.
 #include <Eigen/SparseCholesky>
 
+#include "blas_threads.h"
 #include "moebius/solver.h"
 #ifdef MOEBIUS_HAVE_CHOLMOD
 #include <Eigen/CholmodSupport>
@@ -11,9 +12,15 @@
 #ifdef _OPENMP
 #include <omp.h>
 #endif
+#include <dlfcn.h>
+#include <sched.h>
+
 #include <algorithm>
+#include <atomic>
 #include <cmath>
+#include <cstdio>
 #include <string>
+#include <thread>
 #include <type_traits>
 #include <vector>
 
@@ -81,6 +88,80 @@ class SerialOpenMpRegions {
  private:
   int saved_;
 #endif
+};
+
+// OpenBLAS's threads wait for each other by spinning on sched_yield, which gives a core to
+// nothing outside the spinner's own run queue. With one busy process beside it on 2 cores, a
+// factorisation waits whole time slices for a BLAS thread that is not running: disc 4.4k exact
+// MC took 28 to 53 s instead of 1.2 s (bench/RESULTS.md). While CHOLMOD runs, OpenBLAS gets
+// one thread unless a core is idle for each of its threads; the host's setting is restored
+// after. Other BLAS libraries (no openblas_set_num_threads in the process) are left alone.
+class BlasThreadsForLoad {
+ public:
+  BlasThreadsForLoad() {
+    const OpenBlas& blas = OpenBlas::instance();
+    if (blas.set == nullptr) return;
+    saved_ = blas.get();
+    const int threads =
+        detail::blasThreadsForLoad(saved_, runnableThreads(), lastThreads_.load(), blas.cores);
+    lastThreads_.store(threads);
+    if (threads == saved_) return;
+    blas.set(threads);
+    restore_ = true;
+  }
+  ~BlasThreadsForLoad() {
+    if (restore_) OpenBlas::instance().set(saved_);
+  }
+  BlasThreadsForLoad(const BlasThreadsForLoad&) = delete;
+  BlasThreadsForLoad& operator=(const BlasThreadsForLoad&) = delete;
+
+ private:
+  struct OpenBlas {
+    void (*set)(int) = nullptr;
+    int (*get)() = nullptr;
+    int cores = 1;
+    static const OpenBlas& instance() {
+      static const OpenBlas blas = [] {
+        OpenBlas found;
+        // In the global scope for programs; Python and Blender load the module, and so
+        // CHOLMOD's BLAS, locally, so then from OpenBLAS's own library, already loaded.
+        auto lookUp = [&](void* scope) {
+          found.set = reinterpret_cast<void (*)(int)>(dlsym(scope, "openblas_set_num_threads"));
+          found.get = reinterpret_cast<int (*)()>(dlsym(scope, "openblas_get_num_threads"));
+        };
+        lookUp(RTLD_DEFAULT);
+        if (found.set == nullptr || found.get == nullptr) {
+          if (void* library = dlopen("libopenblas.so.0", RTLD_LAZY | RTLD_NOLOAD)) lookUp(library);
+        }
+        if (found.get == nullptr || found.set == nullptr) {
+          found.set = nullptr;
+          found.get = nullptr;
+        }
+        cpu_set_t allowed;
+        found.cores = sched_getaffinity(0, sizeof(allowed), &allowed) == 0
+                          ? CPU_COUNT(&allowed)
+                          : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+        return found;
+      }();
+      return blas;
+    }
+  };
+  // The machine's runnable threads now (the fourth field of /proc/loadavg, "running/total");
+  // 0 when unknown, which keeps every BLAS thread.
+  static int runnableThreads() {
+    std::FILE* file = std::fopen("/proc/loadavg", "r");
+    if (file == nullptr) return 0;
+    int running = 0;
+    if (std::fscanf(file, "%*f %*f %*f %d", &running) != 1) running = 0;
+    std::fclose(file);
+    return running;
+  }
+
+  static inline std::atomic<int> lastThreads_{0};
+  int saved_ = 0;
+  bool restore_ = false;
+
+  friend int detail::lastBlasThreads();
 };
 
 // Eigen's CHOLMOD wrapper, which keeps the analysed factor to itself, with the factor's size.
@@ -186,6 +267,7 @@ class CholmodLlt final : public Factorization<Scalar> {
     if (ordered_) gatherOrderedValues(lower);
     {
       const SerialOpenMpRegions serial;
+      const BlasThreadsForLoad blasThreads;
       llt_.factorize(ordered_ ? orderedLower_ : lower);
     }
     throwOnFailure(lower.rows());
@@ -193,6 +275,7 @@ class CholmodLlt final : public Factorization<Scalar> {
   }
   ScalarVector<Scalar> solve(const ScalarVector<Scalar>& rhs) const override {
     const SerialOpenMpRegions serial;
+    const BlasThreadsForLoad blasThreads;
     if (!ordered_) return llt_.solve(rhs);
     const Index n = rhs.size();
     ScalarVector<Scalar> orderedRhs(n);
@@ -449,6 +532,25 @@ bool haveCholmod() {
 }
 
 }  // namespace
+
+namespace detail {
+
+int blasThreadsForLoad(int configured, int runnable, int lastThreads, int cores) {
+  if (configured <= 1) return configured;
+  const int spinning = lastThreads > 1 ? lastThreads - 1 : 0;
+  const int others = std::max(0, runnable - 1 - spinning);
+  return others + configured <= cores ? configured : 1;
+}
+
+int lastBlasThreads() {
+#ifdef MOEBIUS_HAVE_CHOLMOD
+  return BlasThreadsForLoad::lastThreads_.load();
+#else
+  return 0;
+#endif
+}
+
+}  // namespace detail
 
 std::unique_ptr<SparseCholesky> makeEigenCholesky() {
   return std::make_unique<RealCholesky>(false, "eigen-simplicial-ldlt");

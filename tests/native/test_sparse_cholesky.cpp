@@ -1,16 +1,21 @@
 // The sparse Cholesky back ends, above all the complex-structured one: it must solve exactly
 // what the real back ends solve, factorising the half-size complex matrix only when the real
 // matrix is the real form of a complex Hermitian one.
+#include <dlfcn.h>
 #include <gtest/gtest.h>
 #include <sys/resource.h>
 #include <unistd.h>
 
 #include <Eigen/Dense>
+#include <atomic>
 #include <cstdio>
 #include <new>
 #include <random>
 #include <string>
+#include <thread>
+#include <vector>
 
+#include "../../native/src/blas_threads.h"
 #include "moebius/solver.h"
 #ifdef _OPENMP
 #include <omp.h>
@@ -242,6 +247,60 @@ TEST(SparseCholeskyTest, CholmodStartsNoThreadsOfItsOwn) {
         _exit(before < 0 || after <= before ? 0 : 6);
       },
       ::testing::ExitedWithCode(0), "");
+}
+
+// Every configured BLAS thread while a core is idle for each, else one.
+TEST(SparseCholeskyTest, BlasThreadsFollowTheMachinesLoad) {
+  using detail::blasThreadsForLoad;
+  EXPECT_EQ(blasThreadsForLoad(2, 1, 0, 2), 2);  // the caller alone
+  EXPECT_EQ(blasThreadsForLoad(2, 2, 2, 2), 2);  // the caller and its spinning BLAS thread
+  EXPECT_EQ(blasThreadsForLoad(2, 3, 2, 2), 1);  // and one busy process
+  EXPECT_EQ(blasThreadsForLoad(2, 2, 1, 2), 1);  // the same once the BLAS thread sleeps
+  EXPECT_EQ(blasThreadsForLoad(2, 1, 1, 2), 2);  // the busy process has ended
+  EXPECT_EQ(blasThreadsForLoad(4, 8, 4, 8), 4);  // 4 idle cores of 8
+  EXPECT_EQ(blasThreadsForLoad(4, 9, 4, 8), 1);
+  EXPECT_EQ(blasThreadsForLoad(1, 9, 0, 2), 1);
+  EXPECT_EQ(blasThreadsForLoad(2, 0, 0, 2), 2);  // /proc/loadavg unreadable
+}
+
+// With every core busy, CHOLMOD's BLAS runs on one thread (spinning BLAS threads that are not
+// scheduled made factorisations 25-40x slower), and the host's setting stays as it was.
+TEST(SparseCholeskyTest, BusyCoresGiveOpenBlasOneThreadAndKeepTheHostsSetting) {
+  if (makeCholmodCholesky() == nullptr) GTEST_SKIP() << "built without CHOLMOD";
+  using GetThreads = int (*)();
+  using SetThreads = void (*)(int);
+  const auto get = reinterpret_cast<GetThreads>(dlsym(RTLD_DEFAULT, "openblas_get_num_threads"));
+  const auto set = reinterpret_cast<SetThreads>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads"));
+  if (get == nullptr || set == nullptr) GTEST_SKIP() << "the BLAS is not OpenBLAS";
+  const int hostSetting = get();
+  set(2);
+  const SparseMatrix lower = gridNormalMatrix(40, 43, 5);
+  auto factor = makeCholmodCholesky();
+  factor->analyzePattern(lower);
+  std::atomic<bool> stop{false};
+  std::atomic<unsigned> spinning{0};
+  std::vector<std::thread> busy;
+  const unsigned cores = std::max(1u, std::thread::hardware_concurrency());
+  for (unsigned c = 0; c < cores; ++c) {
+    busy.emplace_back([&] {
+      ++spinning;
+      while (!stop.load(std::memory_order_relaxed)) {
+      }
+    });
+  }
+  while (spinning.load() < cores) std::this_thread::yield();
+  const bool factorized = factor->factorize(lower);
+  const int threadsUsed = detail::lastBlasThreads();
+  const int settingAfter = get();
+  stop = true;
+  for (std::thread& thread : busy) thread.join();
+  set(hostSetting);
+  ASSERT_TRUE(factorized);
+  EXPECT_EQ(threadsUsed, 1);
+  EXPECT_EQ(settingAfter, 2);
+  const Vector x = factor->solve(Vector::Ones(lower.rows()));
+  EXPECT_LT((multiplyLower(lower, x) - Vector::Ones(lower.rows())).lpNorm<Eigen::Infinity>(),
+            1e-12);
 }
 
 TEST(SparseCholeskyTest, AnIndefiniteComplexMatrixIsReported) {
