@@ -1,13 +1,18 @@
 // How many threads OpenBLAS gets while CHOLMOD runs (sparse_cholesky.cpp), exposed for tests.
 #pragma once
 
+#include <cstddef>
+
 namespace moebius::detail {
 
-/// The BLAS threads for one CHOLMOD call: `configured` (the host's OpenBLAS setting) when a
-/// core is idle for each of them, else 1. `runnable` is the machine's runnable threads now
-/// (/proc/loadavg), which count the caller and, while they spin, the BLAS threads of the last
-/// call, which ran with `lastThreads` (0: none yet).
-int blasThreadsForLoad(int configured, int runnable, int lastThreads, int cores);
+/// Supernodal factors from this many values on (256 MiB) keep the host's OpenBLAS threads:
+/// beast's CV factor (155M values) factorised 20 % faster on two threads than on one, while
+/// spot's, cheburashka's and a 100k-face disc's (5M to 12M) gained nothing (bench/RESULTS.md).
+inline constexpr size_t kThreadedBlasEntries = size_t{1} << 25;
+
+/// The BLAS threads for one CHOLMOD call on a factor of `factorEntries` values, given the
+/// host's OpenBLAS setting `configured`: all of them for large factors, else one.
+int blasThreadsFor(int configured, size_t factorEntries);
 
 /// The threads the last CHOLMOD factorisation or solve gave OpenBLAS; 0 before the first, or
 /// when the process's BLAS is not OpenBLAS (its setting is then left alone).

@@ -13,14 +13,13 @@
 #include <omp.h>
 #endif
 #include <dlfcn.h>
-#include <sched.h>
 
 #include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <cstdio>
+#include <mutex>
 #include <string>
-#include <thread>
 #include <type_traits>
 #include <vector>
 
@@ -91,35 +90,39 @@ class SerialOpenMpRegions {
 };
 
 // OpenBLAS's threads wait for each other by spinning on sched_yield, which gives a core to
-// nothing outside the spinner's own run queue. With one busy process beside it on 2 cores, a
-// factorisation waits whole time slices for a BLAS thread that is not running: disc 4.4k exact
-// MC took 28 to 53 s instead of 1.2 s (bench/RESULTS.md). While CHOLMOD runs, OpenBLAS gets
-// one thread unless a core is idle for each of its threads; the host's setting is restored
-// after. Other BLAS libraries (no openblas_set_num_threads in the process) are left alone.
-class BlasThreadsForLoad {
+// nothing outside the spinner's own run queue. With one busy process beside a solve on 2 cores,
+// a factorisation waited whole time slices for a BLAS thread that was not running: disc 4.4k
+// exact MC took 28 to 53 s instead of 1.2 s (bench/RESULTS.md). Below kThreadedBlasEntries a
+// second BLAS thread gained nothing even on an idle machine, so CHOLMOD's calls there run
+// OpenBLAS on one thread. By the factor's size, not by the machine's load: the thread count
+// changes the round-off, and a result must not depend on what else is running. The host's
+// setting is read by the first of concurrent calls and restored by the last; another BLAS
+// (no openblas_set_num_threads in the process) is left alone.
+class BlasThreads {
  public:
-  BlasThreadsForLoad() {
+  explicit BlasThreads(size_t factorEntries) {
     const OpenBlas& blas = OpenBlas::instance();
     if (blas.set == nullptr) return;
-    saved_ = blas.get();
-    const int threads =
-        detail::blasThreadsForLoad(saved_, runnableThreads(), lastThreads_.load(), blas.cores);
+    active_ = true;
+    const std::lock_guard<std::mutex> lock(mutex_);
+    if (callers_++ == 0) hostThreads_ = blas.get();
+    const int threads = detail::blasThreadsFor(hostThreads_, factorEntries);
     lastThreads_.store(threads);
-    if (threads == saved_) return;
-    blas.set(threads);
-    restore_ = true;
+    if (threads != blas.get()) blas.set(threads);
   }
-  ~BlasThreadsForLoad() {
-    if (restore_) OpenBlas::instance().set(saved_);
+  ~BlasThreads() {
+    if (!active_) return;
+    const OpenBlas& blas = OpenBlas::instance();
+    const std::lock_guard<std::mutex> lock(mutex_);
+    if (--callers_ == 0 && blas.get() != hostThreads_) blas.set(hostThreads_);
   }
-  BlasThreadsForLoad(const BlasThreadsForLoad&) = delete;
-  BlasThreadsForLoad& operator=(const BlasThreadsForLoad&) = delete;
+  BlasThreads(const BlasThreads&) = delete;
+  BlasThreads& operator=(const BlasThreads&) = delete;
 
  private:
   struct OpenBlas {
     void (*set)(int) = nullptr;
     int (*get)() = nullptr;
-    int cores = 1;
     static const OpenBlas& instance() {
       static const OpenBlas blas = [] {
         OpenBlas found;
@@ -137,29 +140,17 @@ class BlasThreadsForLoad {
           found.set = nullptr;
           found.get = nullptr;
         }
-        cpu_set_t allowed;
-        found.cores = sched_getaffinity(0, sizeof(allowed), &allowed) == 0
-                          ? CPU_COUNT(&allowed)
-                          : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
         return found;
       }();
       return blas;
     }
   };
-  // The machine's runnable threads now (the fourth field of /proc/loadavg, "running/total");
-  // 0 when unknown, which keeps every BLAS thread.
-  static int runnableThreads() {
-    std::FILE* file = std::fopen("/proc/loadavg", "r");
-    if (file == nullptr) return 0;
-    int running = 0;
-    if (std::fscanf(file, "%*f %*f %*f %d", &running) != 1) running = 0;
-    std::fclose(file);
-    return running;
-  }
 
   static inline std::atomic<int> lastThreads_{0};
-  int saved_ = 0;
-  bool restore_ = false;
+  static inline std::mutex mutex_;  // guards the two below
+  static inline int callers_ = 0;
+  static inline int hostThreads_ = 0;
+  bool active_ = false;
 
   friend int detail::lastBlasThreads();
 };
@@ -267,7 +258,7 @@ class CholmodLlt final : public Factorization<Scalar> {
     if (ordered_) gatherOrderedValues(lower);
     {
       const SerialOpenMpRegions serial;
-      const BlasThreadsForLoad blasThreads;
+      const BlasThreads blasThreads(llt_.factorEntries());
       llt_.factorize(ordered_ ? orderedLower_ : lower);
     }
     throwOnFailure(lower.rows());
@@ -275,7 +266,7 @@ class CholmodLlt final : public Factorization<Scalar> {
   }
   ScalarVector<Scalar> solve(const ScalarVector<Scalar>& rhs) const override {
     const SerialOpenMpRegions serial;
-    const BlasThreadsForLoad blasThreads;
+    const BlasThreads blasThreads(llt_.factorEntries());
     if (!ordered_) return llt_.solve(rhs);
     const Index n = rhs.size();
     ScalarVector<Scalar> orderedRhs(n);
@@ -535,16 +526,13 @@ bool haveCholmod() {
 
 namespace detail {
 
-int blasThreadsForLoad(int configured, int runnable, int lastThreads, int cores) {
-  if (configured <= 1) return configured;
-  const int spinning = lastThreads > 1 ? lastThreads - 1 : 0;
-  const int others = std::max(0, runnable - 1 - spinning);
-  return others + configured <= cores ? configured : 1;
+int blasThreadsFor(int configured, size_t factorEntries) {
+  return factorEntries >= kThreadedBlasEntries ? configured : std::min(configured, 1);
 }
 
 int lastBlasThreads() {
 #ifdef MOEBIUS_HAVE_CHOLMOD
-  return BlasThreadsForLoad::lastThreads_.load();
+  return BlasThreads::lastThreads_.load();
 #else
   return 0;
 #endif

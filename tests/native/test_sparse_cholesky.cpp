@@ -249,23 +249,21 @@ TEST(SparseCholeskyTest, CholmodStartsNoThreadsOfItsOwn) {
       ::testing::ExitedWithCode(0), "");
 }
 
-// Every configured BLAS thread while a core is idle for each, else one.
-TEST(SparseCholeskyTest, BlasThreadsFollowTheMachinesLoad) {
-  using detail::blasThreadsForLoad;
-  EXPECT_EQ(blasThreadsForLoad(2, 1, 0, 2), 2);  // the caller alone
-  EXPECT_EQ(blasThreadsForLoad(2, 2, 2, 2), 2);  // the caller and its spinning BLAS thread
-  EXPECT_EQ(blasThreadsForLoad(2, 3, 2, 2), 1);  // and one busy process
-  EXPECT_EQ(blasThreadsForLoad(2, 2, 1, 2), 1);  // the same once the BLAS thread sleeps
-  EXPECT_EQ(blasThreadsForLoad(2, 1, 1, 2), 2);  // the busy process has ended
-  EXPECT_EQ(blasThreadsForLoad(4, 8, 4, 8), 4);  // 4 idle cores of 8
-  EXPECT_EQ(blasThreadsForLoad(4, 9, 4, 8), 1);
-  EXPECT_EQ(blasThreadsForLoad(1, 9, 0, 2), 1);
-  EXPECT_EQ(blasThreadsForLoad(2, 0, 0, 2), 2);  // /proc/loadavg unreadable
+// One BLAS thread below the threshold, the host's setting from it on: by size, never by load.
+TEST(SparseCholeskyTest, BlasThreadsFollowTheFactorsSize) {
+  using detail::blasThreadsFor;
+  using detail::kThreadedBlasEntries;
+  EXPECT_EQ(blasThreadsFor(2, 0), 1);
+  EXPECT_EQ(blasThreadsFor(2, kThreadedBlasEntries - 1), 1);
+  EXPECT_EQ(blasThreadsFor(2, kThreadedBlasEntries), 2);
+  EXPECT_EQ(blasThreadsFor(8, 4 * kThreadedBlasEntries), 8);
+  EXPECT_EQ(blasThreadsFor(1, 4 * kThreadedBlasEntries), 1);
 }
 
-// With every core busy, CHOLMOD's BLAS runs on one thread (spinning BLAS threads that are not
-// scheduled made factorisations 25-40x slower), and the host's setting stays as it was.
-TEST(SparseCholeskyTest, BusyCoresGiveOpenBlasOneThreadAndKeepTheHostsSetting) {
+// A small factorisation runs OpenBLAS on one thread, also with every core busy (spinning BLAS
+// threads that were not scheduled made such factorisations 25-40x slower), and the host's
+// setting stays as it was, also after solves on two threads at once.
+TEST(SparseCholeskyTest, SmallFactorisationsRunOpenBlasOnOneThreadAndKeepTheHostsSetting) {
   if (makeCholmodCholesky() == nullptr) GTEST_SKIP() << "built without CHOLMOD";
   using GetThreads = int (*)();
   using SetThreads = void (*)(int);
@@ -292,12 +290,25 @@ TEST(SparseCholeskyTest, BusyCoresGiveOpenBlasOneThreadAndKeepTheHostsSetting) {
   const bool factorized = factor->factorize(lower);
   const int threadsUsed = detail::lastBlasThreads();
   const int settingAfter = get();
+  std::vector<std::thread> solvers;
+  std::atomic<int> failures{0};
+  for (int t = 0; t < 2; ++t) {
+    solvers.emplace_back([&] {
+      auto own = makeCholmodCholesky();
+      own->analyzePattern(lower);
+      for (int k = 0; k < 5; ++k) failures += own->factorize(lower) ? 0 : 1;
+    });
+  }
+  for (std::thread& thread : solvers) thread.join();
+  const int settingAfterConcurrentSolves = get();
   stop = true;
   for (std::thread& thread : busy) thread.join();
   set(hostSetting);
   ASSERT_TRUE(factorized);
   EXPECT_EQ(threadsUsed, 1);
   EXPECT_EQ(settingAfter, 2);
+  EXPECT_EQ(failures.load(), 0);
+  EXPECT_EQ(settingAfterConcurrentSolves, 2);
   const Vector x = factor->solve(Vector::Ones(lower.rows()));
   EXPECT_LT((multiplyLower(lower, x) - Vector::Ones(lower.rows())).lpNorm<Eigen::Infinity>(),
             1e-12);
