@@ -7,7 +7,8 @@ namespace moebius::detail {
 
 /// Supernodal factors from this many values on (256 MiB) keep the host's OpenBLAS threads:
 /// beast's CV factor (155M values) factorised 20 % faster on two threads than on one, while
-/// spot's, cheburashka's and a 100k-face disc's (5M to 12M) gained nothing (bench/RESULTS.md).
+/// spot's and cheburashka's (5M and 12M) and planar discs of 4.4k and 20k faces gained nothing
+/// (bench/RESULTS.md).
 inline constexpr size_t kThreadedBlasEntries = size_t{1} << 25;
 
 /// The BLAS threads for one CHOLMOD call on a factor of `factorEntries` values, given the
