@@ -8,7 +8,8 @@
 // In mode mc the release starts cold (SolveBudget::cold, as Drag Pins confirms an exact stage
 // after AMAP), so it equals the cold solve bit for bit; --warm-release starts it from the
 // drag's last iterate instead. AMAP and CV solves go on from the drag. --no-release times the
-// updates only (beast's release and cold solves take minutes); --each prints every update.
+// updates only (beast's release and cold solves take minutes); --each prints every update
+// (its last iteration: step length, line search, whether it factorised afresh).
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -150,9 +151,17 @@ int main(int argc, char** argv) {
       const moebius::DeformResult update = deformer.solve(targets, budget);
       system = update.system;
       latencies.push_back(1e3 * since(start));
-      if (each)
-        std::printf("  update %d: %.1f ms, constraint error %.2e\n", step, latencies.back(),
+      if (each) {
+        std::printf("  update %d: %.1f ms, constraint error %.2e", step, latencies.back(),
                     update.maxConstraintError);
+        if (!update.history.empty()) {
+          const moebius::IterationReport& last = update.history.back();
+          std::printf(" (%d it, alpha %.2g, eta %.3g, step %.2e, damping %.2g%s%s)",
+                      update.iterations, last.alpha, last.eta, last.stepLInf, last.damping,
+                      last.corrected ? ", corrected" : "", last.factorized ? ", factorised" : "");
+        }
+        std::printf("\n");
+      }
     }
     std::vector<double> sorted = latencies;
     std::sort(sorted.begin(), sorted.end());

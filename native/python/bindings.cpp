@@ -205,7 +205,8 @@ py::dict reportToDict(const moebius::IterationReport& report) {
   return py::dict("iteration"_a = report.iteration, "energy"_a = report.energy,
                   "constraint_error"_a = report.constraintLInf, "alpha"_a = report.alpha,
                   "eta"_a = report.eta, "energy_linf"_a = report.energyLInf,
-                  "merit"_a = report.merit, "step"_a = report.stepLInf);
+                  "merit"_a = report.merit, "step"_a = report.stepLInf,
+                  "factorized"_a = report.factorized);
 }
 
 /// The library's progress callback for a Python `progress` (or None); it takes the GIL, so

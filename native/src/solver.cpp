@@ -27,6 +27,10 @@ constexpr double kTailDeviation = 0.1;
 constexpr int kFactorizationRetries = 6;
 // A chord step longer than this fraction of the previous step asks for a fresh factorisation.
 constexpr double kChordContraction = 0.5;
+// A full chord step has to lower the objective by this fraction of what its model predicts...
+constexpr double kChordAgreement = 0.5;
+// ...unless the prediction is this small against the objective (round-off near convergence).
+constexpr double kChordRoundOff = 1e-10;
 
 double secondsSince(std::chrono::steady_clock::time_point start) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
@@ -716,6 +720,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     IterationReport it;
     it.iteration = iteration;
     it.alpha = alpha;
+    it.factorized = !chord;
     const double merit0 = merit(energyLInf, constraintLInf);
     const double objective0 = objective(energy, constraintSquares);
     double eta = 1.0;
@@ -724,10 +729,18 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     double trialEnergy = 0, trialELInf = 0, trialCLInf = 0, trialCSquares = 0;
     // The paper's L-infinity test alone rejects every descent step while the largest residual
     // cannot move (next to a pin, say), so a drop of the Gauss-Newton objective also counts.
+    // A chord step must also deliver what the kept matrix's model promises (-g.D): once that
+    // matrix is stale the L-infinity test alone takes steps that raise the objective, and the
+    // iterate jumps off the constraints until two or three refactorisations bring it back.
+    const double predicted = chord ? -gradient.dot(step) : 0.0;
     auto improves = [&] {
       impl_->norms(trial, trialEnergy, trialELInf, trialCLInf, trialCSquares);
-      return merit(trialELInf, trialCLInf) < merit0 ||
-             objective(trialEnergy, trialCSquares) < objective0;
+      const double trialObjective = objective(trialEnergy, trialCSquares);
+      if (chord && predicted > kChordRoundOff * objective0 &&
+          !(objective0 - trialObjective >= kChordAgreement * predicted)) {
+        return false;
+      }
+      return merit(trialELInf, trialCLInf) < merit0 || trialObjective < objective0;
     };
     Vector correction;
     while (eta >= options_.minStep) {

@@ -76,6 +76,27 @@ class DenseCoupling final : public ResidualSet {
   Vector c_;
 };
 
+// Residual scale_n (x_n^power_n - target_n) per one-real node, the targets read at every
+// evaluation (a drag moves them between solves).
+class PowerResiduals final : public ResidualSet {
+ public:
+  PowerResiduals(Vector scales, Eigen::VectorXi powers, const Vector* targets)
+      : scales_(std::move(scales)), powers_(std::move(powers)), targets_(targets) {}
+  Index numBlocks() const override { return scales_.size(); }
+  int residualsPerBlock() const override { return 1; }
+  int nodesPerBlock() const override { return 1; }
+  void blockNodes(Index b, Index* nodes) const override { nodes[0] = b; }
+  void evaluate(Index b, const Vector& x, double* r, double* j) const override {
+    r[0] = scales_[b] * (std::pow(x[b], powers_[b]) - (*targets_)[b]);
+    if (j) j[0] = scales_[b] * powers_[b] * std::pow(x[b], powers_[b] - 1);
+  }
+
+ private:
+  Vector scales_;
+  Eigen::VectorXi powers_;
+  const Vector* targets_;
+};
+
 TEST(SolverTest, UnconstrainedLeastSquaresReachesTheTargets) {
   LeastSquaresProblem problem;
   problem.layout.addNodes(3, 1);
@@ -477,6 +498,49 @@ TEST(SolverTest, OnlyEliminatedNodesFree) {
   EXPECT_TRUE(report.converged);
   EXPECT_EQ(x[0], 0.5);
   EXPECT_NEAR(x[1], 3.0, 1e-6);
+}
+
+// A chord step on a stale matrix that lowers the largest residual (the L-infinity test) but
+// raises the objective is not taken: the iteration factorises afresh and takes a step that
+// lowers both. Node 0 is linear and its target jumps; nodes 1..50 are cubes, factorised at
+// x = 1 (slope 3) and now at x = sqrt 2 (slope 6), where the stale step overshoots 4x.
+TEST(SolverTest, AChordStepThatRaisesTheObjectiveRefactorises) {
+  constexpr Index kCubes = 50;
+  Vector scales = Vector::Ones(kCubes + 1);
+  scales[0] = 10.0;
+  Eigen::VectorXi powers = Eigen::VectorXi::Constant(kCubes + 1, 3);
+  powers[0] = 1;
+  Vector targets = Vector::Ones(kCubes + 1);
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(kCubes + 1, 1);
+  problem.energies.push_back(std::make_unique<PowerResiduals>(scales, powers, &targets));
+  GaussNewtonOptions options;
+  options.chordSteps = true;
+  options.maxIterations = 1;
+  ConstrainedGaussNewton solver(problem, options);
+  Vector x = Vector::Ones(kCubes + 1);
+  x[0] = 0.0;
+  ASSERT_TRUE(solver.solve(x).history.at(0).factorized);
+
+  const double moved = std::sqrt(2.0);
+  x.tail(kCubes).setConstant(moved);
+  targets[0] = 11.0;
+  targets.tail(kCubes).setConstant(moved * moved * moved + 2.0);
+  const double before = solver.evaluate(x).energy;
+  const SolveReport report = solver.solve(x);
+  ASSERT_EQ(report.history.size(), 1u);
+  EXPECT_TRUE(report.history[0].factorized);
+  EXPECT_EQ(report.history[0].eta, 1.0);
+  // The fresh step: x^3 0.5 from its target, against 16 after the stale one.
+  EXPECT_LT(solver.evaluate(x).energyLInf, 1.0);
+  EXPECT_LT(solver.evaluate(x).energy, 0.01 * before);
+
+  // Near the solution, a small move is a chord step again.
+  solver.options().maxIterations = 50;
+  ASSERT_TRUE(solver.solve(x).converged);
+  targets.tail(kCubes).array() += 1e-3;
+  solver.options().maxIterations = 1;
+  EXPECT_FALSE(solver.solve(x).history.at(0).factorized);
 }
 
 }  // namespace

@@ -147,6 +147,16 @@ def test_a_time_budget_keeps_the_iteration_that_passed_it():
     assert deformer.solve(max_seconds=60.0).converged
 
 
+@pytest.mark.parametrize("dim", ["2d", "3d"])
+def test_chord_updates_of_a_drag_reuse_the_first_factorisation(dim):
+    vertices, faces, pins, move = SCENES[dim]()
+    deformer = moebius.Deformer(vertices, faces, pins)
+    steps = 40
+    for step in range(1, 6):
+        update = deformer.solve(_drag(vertices, pins, move, step, steps), max_iters=1, chord=True)
+        assert [entry["factorized"] for entry in update.history] == [step == 1]
+
+
 def test_deform_results_report_no_budget():
     vertices, faces, pins, move = _planar()
     result = moebius.deform(vertices, faces, pins, _drag(vertices, pins, move, 1, 1))

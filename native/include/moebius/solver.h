@@ -126,8 +126,10 @@ struct GaussNewtonOptions {
   double dampingTrigger = 1.0 / 16.0;
   double dampingStart = 1e-8;
   /// Chord steps: reuse the last numeric factorisation (kept across solve calls) and only
-  /// re-assemble the gradient, while full steps keep being accepted; a step that has to be cut
-  /// refactorises and redoes the iteration. For interactive updates with small target moves.
+  /// re-assemble the gradient, while full steps keep being accepted and lower the objective by
+  /// at least half what the kept matrix's model predicts; a step that has to be cut, or falls
+  /// short of that, refactorises and redoes the iteration. For interactive updates with small
+  /// target moves.
   bool chordSteps = false;
   /// Ends a constrained solve once two full steps confirm the path's geometric tail, its rest
   /// summed into one step (the end the step test would reach, iterations sooner).
@@ -149,6 +151,8 @@ struct IterationReport {
   /// The rest of the path's geometric tail was summed into this iteration's step (converged).
   bool tailSummed = false;
   double damping = 0.0;  ///< extra diagonal damping for the next iteration
+  /// Factorised the normal matrix afresh (false: a chord step on the kept factorisation).
+  bool factorized = false;
 };
 
 /// Called after every iteration; false stops the solve before the next one (the iteration

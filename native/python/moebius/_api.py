@@ -134,7 +134,9 @@ class DeformResult:
         max_pin_error: largest distance of a hard pin to its target, in the input's units.
         dimension: "2d" (complex-plane solve) or "3d" (quaternionic solve).
         mode: "amap", "mc" or "iap".
-        history: one dict a iteration: iteration, energy, constraint_error, alpha, eta, ...
+        history: one dict a iteration: iteration, energy, constraint_error, alpha, eta,
+            energy_linf, merit, step, factorized (False: a chord step on the kept
+            factorisation).
         system: the unknowns of a 3D solve, "cv" (corner variables) or "ed" (edge
             deviations); None for a 2D solve.
         max_soft_pin_error: largest distance of a soft pin to its target (0 without soft
