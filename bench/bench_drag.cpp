@@ -4,12 +4,13 @@
 //
 //   build/bin/bench_drag [--shared ../shared] [--only disc,sphere,spot,beast] [--steps 60]
 //                        [--iterations 1] [--mode amap|mc] [--no-chord] [--warm-release]
-//                        [--no-release] [--each]
+//                        [--no-release] [--each] [--system auto|cv|ed]
 // In mode mc the release starts cold (SolveBudget::cold, as Drag Pins confirms an exact stage
 // after AMAP), so it equals the cold solve bit for bit; --warm-release starts it from the
 // drag's last iterate instead. AMAP and CV solves go on from the drag. --no-release times the
 // updates only (beast's release and cold solves take minutes); --each prints every update
-// (its last iteration: step length, line search, whether it factorised afresh).
+// (its last iteration: step length, line search, whether it factorised afresh); --system
+// picks the 3D system (DeformOptions::system; auto: ED on triangle meshes, CV on others).
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -66,6 +67,7 @@ int main(int argc, char** argv) {
   int steps = 60, iterations = 1;
   bool chord = true, warmRelease = false, release = true, each = false;
   moebius::DeformMode mode = moebius::DeformMode::Amap;
+  moebius::SpaceSystem spaceSystem = moebius::SpaceSystem::Auto;
   for (int a = 1; a < argc; ++a) {
     const std::string arg = argv[a];
     auto value = [&]() -> std::string {
@@ -89,6 +91,16 @@ int main(int argc, char** argv) {
       warmRelease = true;
     } else if (arg == "--no-release") {
       release = false;
+    } else if (arg == "--system") {
+      const std::string name = value();
+      if (name == "cv") {
+        spaceSystem = moebius::SpaceSystem::CornerVariables;
+      } else if (name == "ed") {
+        spaceSystem = moebius::SpaceSystem::EdgeDeviation;
+      } else if (name != "auto") {
+        std::fprintf(stderr, "--system takes auto, cv or ed, not %s\n", name.c_str());
+        return 2;
+      }
     } else if (arg == "--each") {
       each = true;
     } else if (arg == "--mode") {
@@ -124,15 +136,20 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "%s\n", error.what());
     return 2;
   }
-  std::printf("cpu: %s\nsteps %d, %d iteration(s) per update%s, mode %s\n",
+  const char* systemName = spaceSystem == moebius::SpaceSystem::CornerVariables ? "cv"
+                           : spaceSystem == moebius::SpaceSystem::EdgeDeviation ? "ed"
+                                                                                : "auto";
+  std::printf("cpu: %s\nsteps %d, %d iteration(s) per update%s, mode %s, 3D system %s\n",
               moebius_bench::cpuModel().c_str(), steps, iterations, chord ? " (chord steps)" : "",
-              mode == moebius::DeformMode::Amap ? "amap" : "mc (AMAP preview, exact on release)");
+              mode == moebius::DeformMode::Amap ? "amap" : "mc (AMAP preview, exact on release)",
+              systemName);
   std::printf("%-11s %7s %9s %9s %9s %9s %10s %10s %12s\n", "mesh", "faces", "setup_s", "median_ms",
               "p90_ms", "max_ms", "release_s", "cold_s", "release-cold");
   for (const Scene& s : scenes) {
     const moebius::PolygonMesh mesh(s.positions, s.faces);
     moebius::DeformOptions options;
     options.mode = mode;
+    options.system = spaceSystem;
     auto start = std::chrono::steady_clock::now();
     moebius::Deformer deformer(mesh, s.pins, options);
     const double setup = since(start);
