@@ -762,9 +762,12 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
           break;
         }
       }
+      // A chord step is full or none: a failed one refactorises below, which would throw
+      // shorter trials away (up to 27 residual evaluations on a large mesh).
+      if (chord) break;
       eta *= 0.5;
     }
-    if (chord && (!accepted || eta < 1.0)) {
+    if (chord && !accepted) {
       // The old matrix no longer models the problem here: redo the iteration with a fresh one.
       impl_->factorizationValid = false;
       --iteration;
