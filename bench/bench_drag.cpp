@@ -136,13 +136,10 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "%s\n", error.what());
     return 2;
   }
-  const char* systemName = spaceSystem == moebius::SpaceSystem::CornerVariables ? "cv"
-                           : spaceSystem == moebius::SpaceSystem::EdgeDeviation ? "ed"
-                                                                                : "auto";
   std::printf("cpu: %s\nsteps %d, %d iteration(s) per update%s, mode %s, 3D system %s\n",
               moebius_bench::cpuModel().c_str(), steps, iterations, chord ? " (chord steps)" : "",
               mode == moebius::DeformMode::Amap ? "amap" : "mc (AMAP preview, exact on release)",
-              systemName);
+              moebius_bench::systemName(spaceSystem));
   std::printf("%-11s %7s %9s %9s %9s %9s %10s %10s %12s\n", "mesh", "faces", "setup_s", "median_ms",
               "p90_ms", "max_ms", "release_s", "cold_s", "release-cold");
   for (const Scene& s : scenes) {

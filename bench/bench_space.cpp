@@ -52,6 +52,7 @@ using moebius_bench::writeAll;
 using moebius::DeformMode;
 using moebius::Index;
 using moebius::SpaceSystem;
+using moebius_bench::systemName;
 using Clock = std::chrono::steady_clock;
 
 constexpr double kPi = 3.14159265358979323846;
@@ -164,18 +165,6 @@ struct Case {
   int timeoutSeconds = 300;
   int repeat = 3;  // upper bound; runs slower than --repeat-below are not repeated
 };
-
-const char* systemName(SpaceSystem system) {
-  switch (system) {
-    case SpaceSystem::CornerVariables:
-      return "CV";
-    case SpaceSystem::EdgeDeviation:
-      return "ED";
-    case SpaceSystem::Auto:
-      return "auto";
-  }
-  return "?";
-}
 
 const char* modeName(DeformMode mode) {
   switch (mode) {

@@ -1,5 +1,5 @@
 // Small helpers shared by the benchmark programs: option lists, /proc readings, statistics,
-// pipe writes and number formatting.
+// pipe writes, number formatting and the 3D systems' names.
 #pragma once
 
 #include <unistd.h>
@@ -13,7 +13,22 @@
 #include <string>
 #include <vector>
 
+#include "moebius/deform.h"
+
 namespace moebius_bench {
+
+/// "CV", "ED" or "auto", as the benchmarks' labels and headers name a 3D system.
+inline const char* systemName(moebius::SpaceSystem system) {
+  switch (system) {
+    case moebius::SpaceSystem::CornerVariables:
+      return "CV";
+    case moebius::SpaceSystem::EdgeDeviation:
+      return "ED";
+    case moebius::SpaceSystem::Auto:
+      return "auto";
+  }
+  return "?";
+}
 
 /// The non-empty items of a comma-separated list.
 inline std::vector<std::string> splitList(const std::string& text) {
