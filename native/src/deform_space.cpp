@@ -357,6 +357,11 @@ class SpaceCrossRatioConstraints final : public ResidualSet {
   SpaceNodes n_;
 };
 
+// A conjugator is fixed only up to the rotations that commute with its rest cross-ratio (all of
+// them on a concyclic quadruple): off the constraints that direction is nearly null, and an
+// undamped step turns u by O(1) there, which the line search then cuts to 1/32 or less.
+constexpr double kConjugatorDamping = 1e-3;
+
 // Whether face f gets cross-ratio constraints in the ED system.
 bool constrainedPolygon(const PolygonMesh& mesh, Index f, const VertexRoles& roles) {
   return mesh.faceDegree(f) >= 4 && !faceFrozen(mesh, f, roles);
@@ -613,7 +618,10 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
   problem.layout.addNodes(V, 3);
   // Conjugators stay in the sparse factorisation: on a concyclic quadruple any unit u fits,
   // and the Schur complement of that (beta-regularised) singular block loses the step.
-  problem.layout.addNodes(nodes.numConjugators, 4);
+  const Index firstConjugator = problem.layout.addNodes(nodes.numConjugators, 4);
+  for (Index t = 0; t < nodes.numConjugators; ++t) {
+    problem.layout.damp(firstConjugator + t, kConjugatorDamping);
+  }
   if (edDeviations) {
     // A deviation meets only its edge's unknowns (its block is |W|^2 I): the solver eliminates it.
     const Index first = problem.layout.addNodes(static_cast<Index>(pairs.size()), 4);
@@ -789,7 +797,11 @@ class SpaceSession final : public SolveSession {
         // ends where an unbudgeted one does.
         result.first = relaxed;
         result.first.converged = false;
-        result.first.maxConstraintError = firstSolver_.evaluate(x_).constraintLInf;
+        // With conjugators fitted to these positions (as the polygons' stage will start): the
+        // ones in x_ date from before the pins moved, and their error would grow with the drag.
+        Vector fitted = x_;
+        alignConjugators(quadruples_, nodes_, fitted);
+        result.first.maxConstraintError = firstSolver_.evaluate(fitted).constraintLInf;
         result.cancelled = relaxed.cancelled;
         stages_.firstStageEnded(false);
         positions_ = x_;

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <deque>
 #include <limits>
+#include <string>
 
 namespace moebius {
 
@@ -15,7 +16,16 @@ Index VariableLayout::addNodes(Index count, int size) {
   for (Index n = 0; n < count; ++n) offsets_.push_back(offsets_.back() + size);
   fixed_.resize(fixed_.size() + count, 0);
   eliminated_.resize(eliminated_.size() + count, 0);
+  damping_.resize(damping_.size() + count, 0.0);
   return first;
+}
+
+void VariableLayout::damp(Index node, double weight) {
+  if (!(weight >= 0.0) || !std::isfinite(weight)) {
+    throw InvalidArgumentError("damp: node " + std::to_string(node) + " given weight " +
+                               std::to_string(weight) + " (must be finite and >= 0)");
+  }
+  damping_[node] = weight;
 }
 
 namespace {
@@ -114,6 +124,8 @@ struct ConstrainedGaussNewton::Impl {
   // Adds `shift` to the diagonal of the assembled normal matrix, forms the Schur complement of
   // the eliminated nodes and factorises it; false when not positive definite.
   bool factorize(double shift);
+  // The layout's per-node damping (VariableLayout::damp) on the freshly zeroed diagonals.
+  void addGaugeDamping(double* values);
   // Subtracts eliminated node e's part of the Schur complement from the kept values and keeps
   // (N_ee + shift)^-1; false when that block is not positive definite. E: e's size, or Dynamic.
   template <int E>
@@ -343,6 +355,7 @@ void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vecto
     std::fill(eliminatedBlocks.begin(), eliminatedBlocks.end(), 0.0);
     appliedShift = 0.0;
     freshlyAssembled = true;
+    addGaugeDamping(values);
   }
   gradient.setZero(numFree);
   std::vector<double> residual(maxResiduals), jacobian(maxResiduals * maxColumns);
@@ -446,6 +459,21 @@ bool ConstrainedGaussNewton::Impl::complementNode(const EliminatedNode& e, doubl
     }
   }
   return true;
+}
+
+void ConstrainedGaussNewton::Impl::addGaugeDamping(double* values) {
+  const VariableLayout& layout = problem.layout;
+  for (Index n = 0; n < layout.numNodes(); ++n) {
+    const double weight = layout.damping(n) * layout.damping(n);
+    if (weight == 0.0 || freeOffset[n] < 0) continue;
+    const int size = layout.nodeSize(n);
+    if (eliminatedIndex[n] >= 0) {
+      double* block = &eliminatedBlocks[eliminated[eliminatedIndex[n]].blockStart];
+      for (int r = 0; r < size; ++r) block[r * size + r] += weight;
+    } else {
+      for (int r = 0; r < size; ++r) values[diagonalIndex[freeOffset[n] + r]] += weight;
+    }
+  }
 }
 
 bool ConstrainedGaussNewton::Impl::factorize(double shift) {

@@ -267,27 +267,34 @@ VariableLayout withoutElimination(const VariableLayout& layout) {
   for (Index n = 0; n < layout.numNodes(); ++n) {
     plain.addNodes(1, layout.nodeSize(n));
     if (layout.isFixed(n)) plain.fix(n);
+    plain.damp(n, layout.damping(n));
   }
   return plain;
 }
 
 // Solves `problem` as built and again with every node in the sparse factorisation: the Schur
-// complement changes only the round-off, so both runs take the same steps.
-void expectEliminationChangesNothing(LeastSquaresProblem& problem, const Vector& start) {
+// complement changes only the round-off, so both runs take the same steps (to convergence, or
+// to the same iteration cap).
+void expectEliminationChangesNothing(LeastSquaresProblem& problem, const Vector& start,
+                                     int cap = 0) {
+  GaussNewtonOptions options;
+  if (cap > 0) options.maxIterations = cap;
   Index eliminated = 0;
   for (Index n = 0; n < problem.layout.numNodes(); ++n)
     eliminated += problem.layout.isEliminated(n);
   ASSERT_GT(eliminated, 0);
   Vector reduced = start;
-  ConstrainedGaussNewton withSchur(problem);
+  ConstrainedGaussNewton withSchur(problem, options);
   const SolveReport a = withSchur.solve(reduced);
   problem.layout = withoutElimination(problem.layout);
   Vector full = start;
-  ConstrainedGaussNewton plain(problem);
+  ConstrainedGaussNewton plain(problem, options);
   const SolveReport b = plain.solve(full);
   EXPECT_EQ(withSchur.numFreeVariables(), plain.numFreeVariables());
-  ASSERT_TRUE(a.converged);
-  ASSERT_TRUE(b.converged);
+  if (cap == 0) {
+    ASSERT_TRUE(a.converged);
+    ASSERT_TRUE(b.converged);
+  }
   EXPECT_EQ(a.iterations, b.iterations);
   EXPECT_LT((reduced - full).lpNorm<Eigen::Infinity>(), 1e-9);
 }
@@ -461,8 +468,11 @@ TEST(SolverTest, EliminatedDeviationsGiveTheSameSolveInSpace) {
   std::vector<Index> pins;
   for (Index v = 0; v < V; v += 7) pins.push_back(v);
   const detail::VertexRoles roles = pinnedRoles(V, pins);
-  LeastSquaresProblem problem = detail::makeSpaceProblem(mesh, q, roles, SpaceSystem::EdgeDeviation,
-                                                         DeformMode::MetricConformal, 0.0);
+  auto makeProblem = [&] {
+    return detail::makeSpaceProblem(mesh, q, roles, SpaceSystem::EdgeDeviation,
+                                    DeformMode::MetricConformal, 0.0);
+  };
+  LeastSquaresProblem problem = makeProblem();
   // Y = 1, w = q with the pins moved, e = 1 (node order Y, w, e).
   Vector start = Vector::Zero(problem.layout.numVariables());
   for (Index n = 0; n < problem.layout.numNodes(); ++n) {
@@ -473,6 +483,32 @@ TEST(SolverTest, EliminatedDeviationsGiveTheSameSolveInSpace) {
     start.segment<3>(w) = roles.pinned[v] ? twoInversions(q[v]) : q[v];
   }
   expectEliminationChangesNothing(problem, start);
+  // Damped conjugators and deviations (the nodes after Y and w): an eliminated node takes its
+  // damping into the Schur complement. (Damped deviations slow the exact stage: a cap.)
+  LeastSquaresProblem damped = makeProblem();
+  for (Index n = 2 * V; n < damped.layout.numNodes(); ++n) damped.layout.damp(n, 0.01);
+  expectEliminationChangesNothing(damped, start, 30);
+}
+
+// A damped node's step is the Gauss-Newton step with weight^2 more on its diagonal: from 0 to
+// the target 1 at alpha0 = 10, 100 / (100 + 10^2) = 1/2 of the way (1 undamped), beta aside.
+TEST(SolverTest, DampingANodeAddsItsWeightSquaredToTheStepsDiagonal) {
+  for (double weight : {0.0, 10.0}) {
+    LeastSquaresProblem problem;
+    problem.layout.addNodes(1, 1);
+    problem.layout.damp(0, weight);
+    problem.energies.push_back(std::make_unique<DistanceResiduals>(Vector::Constant(1, 1.0)));
+    GaussNewtonOptions once;
+    once.maxIterations = 1;
+    ConstrainedGaussNewton solver(problem, once);
+    Vector x = Vector::Zero(1);
+    solver.solve(x);
+    EXPECT_NEAR(x[0], 100.0 / (100.0 + weight * weight), 1e-12) << "weight " << weight;
+  }
+  VariableLayout layout;
+  layout.addNodes(1, 1);
+  EXPECT_THROW(layout.damp(0, -1.0), InvalidArgumentError);
+  EXPECT_THROW(layout.damp(0, std::nan("")), InvalidArgumentError);
 }
 
 // Two one-real nodes in one block cannot both be eliminated.

@@ -49,11 +49,19 @@ class VariableLayout {
   /// is built); fixing takes precedence.
   void eliminate(Index node) { eliminated_[node] = 1; }
   bool isEliminated(Index node) const { return eliminated_[node] != 0; }
+  /// A gauge node (one the residuals fix only up to a symmetry, like a polygon's conjugator)
+  /// gets weight^2 on its diagonal in every step: that proximity to the last iterate keeps the
+  /// steps out of its nearly null directions. The residuals and constraints stay as they are
+  /// (a converged solve meets them), the path changes, and with it where the falling alpha
+  /// freezes the energy. 0 (the default): the solver's beta alone.
+  void damp(Index node, double weight);
+  double damping(Index node) const { return damping_[node]; }
 
  private:
   std::vector<Index> offsets_{0};
   std::vector<char> fixed_;
   std::vector<char> eliminated_;
+  std::vector<double> damping_;
 };
 
 /// A family of residual blocks of one shape: every block has residualsPerBlock() residuals and
