@@ -93,11 +93,7 @@ int main(int argc, char** argv) {
       release = false;
     } else if (arg == "--system") {
       const std::string name = value();
-      if (name == "cv") {
-        spaceSystem = moebius::SpaceSystem::CornerVariables;
-      } else if (name == "ed") {
-        spaceSystem = moebius::SpaceSystem::EdgeDeviation;
-      } else if (name != "auto") {
+      if (!moebius::parseSpaceSystem(name, spaceSystem)) {
         std::fprintf(stderr, "--system takes auto, cv or ed, not %s\n", name.c_str());
         return 2;
       }

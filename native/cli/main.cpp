@@ -548,23 +548,9 @@ moebius::Dimension parseDimension(const std::string& text) {
 }
 
 moebius::SpaceSystem parseSystem(const std::string& text) {
-  if (text == "auto") return moebius::SpaceSystem::Auto;
-  if (text == "cv") return moebius::SpaceSystem::CornerVariables;
-  if (text == "ed") return moebius::SpaceSystem::EdgeDeviation;
+  moebius::SpaceSystem system;
+  if (moebius::parseSpaceSystem(text, system)) return system;
   throw UsageError("--system must be auto, cv or ed, got '" + text + "'");
-}
-
-/// The --system spelling of the system a space solve used.
-const char* systemName(moebius::SpaceSystem system) {
-  switch (system) {
-    case moebius::SpaceSystem::CornerVariables:
-      return "cv";
-    case moebius::SpaceSystem::EdgeDeviation:
-      return "ed";
-    case moebius::SpaceSystem::Auto:
-      break;
-  }
-  return "auto";
 }
 
 /// "2D, amap" or "3D, mc, ED system": a space solve names the system it used.
@@ -572,7 +558,7 @@ std::string solveKind(const moebius::DeformResult& result, moebius::DeformMode m
   std::string kind = result.dimension == moebius::Dimension::Space ? "3D, " : "2D, ";
   kind += modeName(mode);
   if (result.dimension == moebius::Dimension::Space) {
-    std::string system = systemName(result.system);
+    std::string system = moebius::spaceSystemName(result.system);
     std::transform(system.begin(), system.end(), system.begin(),
                    [](unsigned char c) { return static_cast<char>(std::toupper(c)); });
     kind += ", " + system + " system";
@@ -686,7 +672,7 @@ std::string deformReport(const DeformRequest& request, const moebius::PolygonMes
       .string("mode", modeName(options.mode))
       .string("dimension", space ? "3d" : "2d")
       // null: a planar solve has no system.
-      .raw("system", space ? jsonString(systemName(result.system)) : "null")
+      .raw("system", space ? jsonString(moebius::spaceSystemName(result.system)) : "null")
       // null: the whole mesh may move.
       .raw("region_rings", options.regionRings < 0 ? "null" : std::to_string(options.regionRings))
       .raw("region", request.regionPath.empty() ? "null" : jsonString(request.regionPath));
@@ -826,7 +812,7 @@ std::string projectReport(const ProjectRequest& request, const moebius::PolygonM
       .string("output", request.outputPath)
       .string("mode", modeName(options.mode))
       .string("dimension", space ? "3d" : "2d")
-      .raw("system", space ? jsonString(systemName(result.system)) : "null")
+      .raw("system", space ? jsonString(moebius::spaceSystemName(result.system)) : "null")
       .number("weight", request.weight);
   addSolveFields(report, mesh, pins, result, options);
   // null: the library's default for a projection (0).

@@ -168,9 +168,8 @@ moebius::Dimension parseDimension(const std::string& dimension) {
 }
 
 moebius::SpaceSystem parseSystem(const std::string& system) {
-  if (system == "auto") return moebius::SpaceSystem::Auto;
-  if (system == "cv") return moebius::SpaceSystem::CornerVariables;
-  if (system == "ed") return moebius::SpaceSystem::EdgeDeviation;
+  moebius::SpaceSystem parsed;
+  if (moebius::parseSpaceSystem(system, parsed)) return parsed;
   throw moebius::InvalidArgumentError("system must be one of 'auto', 'cv', 'ed', got '" + system +
                                       "'");
 }
@@ -178,15 +177,7 @@ moebius::SpaceSystem parseSystem(const std::string& system) {
 /// "cv" or "ed" for a space solve, None for a planar one (it has no system).
 py::object systemName(const moebius::DeformResult& result) {
   if (result.dimension != moebius::Dimension::Space) return py::none();
-  switch (result.system) {
-    case moebius::SpaceSystem::CornerVariables:
-      return py::str("cv");
-    case moebius::SpaceSystem::EdgeDeviation:
-      return py::str("ed");
-    case moebius::SpaceSystem::Auto:
-      break;
-  }
-  return py::str("auto");
+  return py::str(moebius::spaceSystemName(result.system));
 }
 
 const char* dimensionName(moebius::Dimension dimension) {

@@ -31,6 +31,29 @@ std::string formatPoint(const Vector3& p) {
 
 }  // namespace
 
+const char* spaceSystemName(SpaceSystem system) {
+  switch (system) {
+    case SpaceSystem::CornerVariables:
+      return "cv";
+    case SpaceSystem::EdgeDeviation:
+      return "ed";
+    case SpaceSystem::Auto:
+      break;
+  }
+  return "auto";
+}
+
+bool parseSpaceSystem(const std::string& name, SpaceSystem& system) {
+  for (SpaceSystem candidate :
+       {SpaceSystem::Auto, SpaceSystem::CornerVariables, SpaceSystem::EdgeDeviation}) {
+    if (name == spaceSystemName(candidate)) {
+      system = candidate;
+      return true;
+    }
+  }
+  return false;
+}
+
 std::string failureMessage(const DeformResult& result, double tolerance) {
   const std::string done =
       std::to_string(result.iterations) + (result.iterations == 1 ? " iteration" : " iterations");

@@ -572,6 +572,24 @@ TEST(DeformSpaceTest, ResultsFollowAGlobalSimilarityOfTheInput) {
   }
 }
 
+// The CLI, Python and the benchmarks spell the systems through one mapping.
+TEST(DeformSpaceTest, SystemNamesParseBackToTheirSystems) {
+  for (SpaceSystem system :
+       {SpaceSystem::Auto, SpaceSystem::CornerVariables, SpaceSystem::EdgeDeviation}) {
+    SpaceSystem parsed =
+        system == SpaceSystem::Auto ? SpaceSystem::EdgeDeviation : SpaceSystem::Auto;
+    ASSERT_TRUE(parseSpaceSystem(spaceSystemName(system), parsed)) << spaceSystemName(system);
+    EXPECT_EQ(parsed, system);
+  }
+  EXPECT_STREQ(spaceSystemName(SpaceSystem::CornerVariables), "cv");
+  EXPECT_STREQ(spaceSystemName(SpaceSystem::EdgeDeviation), "ed");
+  SpaceSystem untouched = SpaceSystem::CornerVariables;
+  for (const char* other : {"CV", "", "ed ", "corner"}) {
+    EXPECT_FALSE(parseSpaceSystem(other, untouched)) << other;
+  }
+  EXPECT_EQ(untouched, SpaceSystem::CornerVariables);
+}
+
 TEST(DeformSpaceTest, SpaceOnlyErrors) {
   const GeneratedMesh band = circularQuadBand(4, 8);
   const PolygonMesh mesh(band.positions, band.faces);

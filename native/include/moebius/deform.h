@@ -33,6 +33,12 @@ enum class SpaceSystem {
   EdgeDeviation,
 };
 
+/// "auto", "cv" or "ed": how the CLI's --system, Python's system= and their reports spell it.
+const char* spaceSystemName(SpaceSystem system);
+/// The system `name` spells (spaceSystemName's inverse); false, `system` untouched, for any
+/// other text.
+bool parseSpaceSystem(const std::string& name, SpaceSystem& system);
+
 struct DeformOptions {
   DeformMode mode = DeformMode::Amap;
   Dimension dimension = Dimension::Auto;
