@@ -2,15 +2,19 @@
 // one budgeted solve each, as the viewport does per redraw), then the release solve; prints the
 // latency per update, the release time and the distance to a cold solve with the same targets.
 //
-//   build/bin/bench_drag [--shared ../shared] [--only disc,sphere,spot,beast] [--steps 60]
-//                        [--iterations 1] [--mode amap|mc] [--no-chord] [--warm-release]
-//                        [--no-release] [--each] [--system auto|cv|ed]
+//   build/bin/bench_drag [--shared ../shared] [--only disc,sphere,spot,suzanne,beast]
+//                        [--steps 60] [--iterations 1] [--seconds S] [--mode amap|mc]
+//                        [--no-chord] [--warm-release] [--no-release] [--each]
+//                        [--system auto|cv|ed]
 // In mode mc the release starts cold (SolveBudget::cold, as Drag Pins confirms an exact stage
 // after AMAP), so it equals the cold solve bit for bit; --warm-release starts it from the
 // drag's last iterate instead. AMAP and CV solves go on from the drag. --no-release times the
 // updates only (beast's release and cold solves take minutes); --each prints every update
 // (its last iteration: step length, line search, whether it factorised afresh); --system
-// picks the 3D system (DeformOptions::system; auto: ED on triangle meshes, CV on others).
+// picks the 3D system (DeformOptions::system; auto: ED on triangle meshes, CV on others);
+// --seconds adds a time budget per update (the add-on's: a second iteration only while the
+// update is under it). preview-cold is the last update's distance to the cold solve: how far
+// the preview lags (suzanne and beast are polygon meshes, whose previews are constrained).
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -65,6 +69,7 @@ int main(int argc, char** argv) {
   std::string shared = "../shared";
   std::vector<std::string> only;
   int steps = 60, iterations = 1;
+  double updateSeconds = -1.0;
   bool chord = true, warmRelease = false, release = true, each = false;
   moebius::DeformMode mode = moebius::DeformMode::Amap;
   moebius::SpaceSystem spaceSystem = moebius::SpaceSystem::Auto;
@@ -85,6 +90,8 @@ int main(int argc, char** argv) {
       steps = std::atoi(value().c_str());
     } else if (arg == "--iterations") {
       iterations = std::atoi(value().c_str());
+    } else if (arg == "--seconds") {
+      updateSeconds = std::atof(value().c_str());
     } else if (arg == "--no-chord") {
       chord = false;
     } else if (arg == "--warm-release") {
@@ -124,6 +131,10 @@ int main(int argc, char** argv) {
       const moebius::ObjMesh m = moebius::readObj(shared + "/meshes/spot.obj");
       scenes.push_back(anchoredScene("spot", m.positions, m.faces, Vector3(1.0, 0.2, 0.4)));
     }
+    if (wanted("suzanne")) {
+      const moebius::ObjMesh m = moebius::readObj(shared + "/meshes/suzanne.obj");
+      scenes.push_back(anchoredScene("suzanne", m.positions, m.faces, Vector3(1.0, 0.2, 0.4)));
+    }
     if (wanted("beast")) {
       const moebius::ObjMesh m = moebius::readObj(shared + "/meshes/beast.obj");
       scenes.push_back(anchoredScene("beast", m.positions, m.faces, Vector3(1.0, 0.2, 0.4)));
@@ -136,8 +147,10 @@ int main(int argc, char** argv) {
               moebius_bench::cpuModel().c_str(), steps, iterations, chord ? " (chord steps)" : "",
               mode == moebius::DeformMode::Amap ? "amap" : "mc (AMAP preview, exact on release)",
               moebius_bench::systemName(spaceSystem));
-  std::printf("%-11s %7s %9s %9s %9s %9s %10s %10s %12s\n", "mesh", "faces", "setup_s", "median_ms",
-              "p90_ms", "max_ms", "release_s", "cold_s", "release-cold");
+  if (updateSeconds > 0.0) std::printf("time budget per update %g s\n", updateSeconds);
+  std::printf("%-11s %7s %9s %9s %9s %9s %10s %10s %12s %12s\n", "mesh", "faces", "setup_s",
+              "median_ms", "p90_ms", "max_ms", "release_s", "cold_s", "release-cold",
+              "preview-cold");
   for (const Scene& s : scenes) {
     const moebius::PolygonMesh mesh(s.positions, s.faces);
     moebius::DeformOptions options;
@@ -150,16 +163,19 @@ int main(int argc, char** argv) {
     budget.maxIterations = iterations;
     budget.exactStage = false;
     budget.chordSteps = chord;
+    budget.maxSeconds = updateSeconds;
     std::vector<double> latencies;
     std::vector<Vector3> targets;
     for (const moebius::Pin& pin : s.pins) targets.push_back(pin.target);
     const Vector3 handle = targets.back();
     moebius::SpaceSystem system = moebius::SpaceSystem::Auto;
+    moebius::Positions preview;
     for (int step = 1; step <= steps; ++step) {
       targets.back() = handle + s.move * (static_cast<double>(step) / steps);
       start = std::chrono::steady_clock::now();
       const moebius::DeformResult update = deformer.solve(targets, budget);
       system = update.system;
+      preview = update.positions;
       latencies.push_back(1e3 * since(start));
       if (each) {
         std::printf("  update %d: %.1f ms, constraint error %.2e", step, latencies.back(),
@@ -179,7 +195,7 @@ int main(int argc, char** argv) {
                 static_cast<long>(mesh.numFaces()), setup, moebius_bench::median(latencies),
                 sorted[sorted.size() * 9 / 10], sorted.back());
     if (!release) {
-      std::printf(" %10s %10s %12s\n", "-", "-", "-");
+      std::printf(" %10s %10s %12s %12s\n", "-", "-", "-", "-");
       std::fflush(stdout);
       continue;
     }
@@ -196,8 +212,9 @@ int main(int argc, char** argv) {
     const double coldSeconds = since(start);
     const double size =
         (cold.positions.colwise().maxCoeff() - cold.positions.colwise().minCoeff()).norm();
-    std::printf(" %10.3f %10.3f %12.2e%s\n", releaseSeconds, coldSeconds,
+    std::printf(" %10.3f %10.3f %12.2e %12.2e%s\n", releaseSeconds, coldSeconds,
                 (released.positions - cold.positions).rowwise().norm().maxCoeff() / size,
+                (preview - cold.positions).rowwise().norm().maxCoeff() / size,
                 released.converged && cold.converged ? "" : "  (not converged)");
     std::fflush(stdout);
   }

@@ -534,7 +534,13 @@ DRAG_STATUS = "Confirm: Left Click / Enter    Cancel: Right Click / Esc    Move 
 """The status-bar text of the Drag Pins operator."""
 
 DRAG_PREVIEW_ITERATIONS = 2
-"""Solver iterations per mouse move while dragging (chord steps, AMAP preview)."""
+"""Solver iterations per mouse move while dragging (chord steps, AMAP preview), at most."""
+
+DRAG_PREVIEW_SECONDS = 0.03
+"""An update stops after the iteration that passes this (one iteration at least): cheap chord
+iterations take all DRAG_PREVIEW_ITERATIONS, while an iteration that factorised (every update
+on small polygon meshes, whose previews keep the energy weight low; beast's updates) does not
+take a second one that doubles the update's latency."""
 
 
 DRAG_WARM_SECONDS = 1.0
@@ -644,7 +650,8 @@ class DragSession:
 
     The handles (a subset of the pins) move by one offset from their start positions; the other
     pins stay where they were. Every mouse move is one budgeted solve (`update`: chord steps,
-    AMAP preview, `preview_iters` iterations) that warm-starts from the last; `refine` keeps
+    AMAP preview, up to `preview_iters` iterations and DRAG_PREVIEW_SECONDS) that warm-starts
+    from the last; `refine` keeps
     going while the mouse rests; `confirm` solves fully (with the exact stage of MC and IAP)
     and equals a cold solve with the same targets (bit for bit for an exact stage after AMAP,
     which the confirm starts cold; to the tolerances where it goes on from the drag: AMAP and
@@ -662,7 +669,8 @@ class DragSession:
         pins: (k,) pinned vertices; pin_weights: (k,) their weights (None: all hard).
         handles: the pinned vertices that follow the mouse.
         mode, dimension, alpha_inv, max_iters, tolerance, rings: as for `solve`.
-        preview_iters: iterations per update (>= 1).
+        preview_iters: iterations per update at most (>= 1; one at least, the later ones while
+            the update is within DRAG_PREVIEW_SECONDS).
         ahead_delay: seconds of rest before `solve_ahead` starts (None: never solve ahead).
 
     Raises:
@@ -830,7 +838,13 @@ class DragSession:
         """
         offset = np.asarray(offset, dtype=np.float64).reshape(3)
         targets = self.targets_for(offset)
-        result = self.deformer.solve(targets, max_iters=self.preview_iters, exact=False, chord=True)
+        result = self.deformer.solve(
+            targets,
+            max_iters=self.preview_iters,
+            max_seconds=DRAG_PREVIEW_SECONDS,
+            exact=False,
+            chord=True,
+        )
         self.offset = offset
         # New targets: a full solve in progress (ahead or confirming) is abandoned.
         self.confirm_iterations = None
@@ -845,7 +859,12 @@ class DragSession:
         confirming: the confirm's slices refine)."""
         if self.last.converged or self.confirm_iterations is not None:
             return None
-        result = self.deformer.solve(max_iters=self.preview_iters, exact=False, chord=True)
+        result = self.deformer.solve(
+            max_iters=self.preview_iters,
+            max_seconds=DRAG_PREVIEW_SECONDS,
+            exact=False,
+            chord=True,
+        )
         return self._step(result)
 
     def solve_ahead(

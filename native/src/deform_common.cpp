@@ -15,6 +15,15 @@ GaussNewtonOptions solverOptions(const DeformOptions& options, int maxIterations
   return gn;
 }
 
+double PreviewTracking::floor(const ConstrainedGaussNewton& solver) {
+  const double seconds = solver.fastestFactorizationSeconds();
+  if (!decided_ && seconds > 0.0) {
+    floor_ = seconds <= kTrackingFactorizationSeconds ? kTrackingAlphaFloor : 0.0;
+    decided_ = true;
+  }
+  return floor_;
+}
+
 ProgressCallback offsetProgress(const ProgressCallback& progress, int offset) {
   if (!progress) return {};
   return [progress, offset](const IterationReport& report) {

@@ -57,6 +57,27 @@ ProgressCallback offsetProgress(const ProgressCallback& progress, int offset);
 /// iterations numbered on), summed iterations and times.
 SolveReport chained(const SolveReport& earlier, const SolveReport& later);
 
+/// Whether a drag's constrained previews keep their energy weight from update to update
+/// (GaussNewtonOptions::trackingAlphaFloor), decided by what the first stage's factorisations
+/// cost. Restarting every update at alpha0 keeps the previews far from the constraints
+/// (12 % of the size from the converged shape after 30 updates on suzanne CV); keeping
+/// the weight down to kTrackingAlphaFloor (0.1 %) refactorises nearly every update, worth it
+/// while a factorisation fits an interactive update, not on beast's 8 to 10 s ones.
+class PreviewTracking {
+ public:
+  /// The floor for a chord-step solve with `solver` (0: every update starts at alpha0). Decided
+  /// once, at the first call after the solver factorised, so a drag keeps one policy throughout.
+  double floor(const ConstrainedGaussNewton& solver);
+
+ private:
+  bool decided_ = false;
+  double floor_ = 0.0;
+};
+/// The lowest energy weight a tracking preview starts an update at (bench/RESULTS.md).
+inline constexpr double kTrackingAlphaFloor = 1e-3;
+/// Factorisations up to this long let the previews track (updates at 10 per second or more).
+inline constexpr double kTrackingFactorizationSeconds = 0.1;
+
 /// Result of a solve in normalised coordinates.
 struct StagedSolve {
   SolveReport first;   ///< AMAP

@@ -387,6 +387,7 @@ class PlanarSession final : public SolveSession {
       // tolerance) at about half the cost; the cross-ratio constraints of larger faces and a
       // falling alpha suit them only for the small moves of a drag.
       amapSolver_.options().chordSteps = chord || mesh_.isTriangleMesh();
+      amapSolver_.options().trackingAlphaFloor = chord ? tracking_.floor(amapSolver_) : 0.0;
       result.first = amapSolver_.solve(x_, progress, stages_.continuing());
       stages_.firstStageEnded(result.first.converged);
       result.converged = result.first.converged;
@@ -471,6 +472,7 @@ class PlanarSession final : public SolveSession {
   std::vector<Index> shapedEdges_;  // the exact problem's (exactShapedEdges)
   LeastSquaresProblem amap_;
   ConstrainedGaussNewton amapSolver_;
+  PreviewTracking tracking_;
   LeastSquaresProblem exactProblem_;
   std::unique_ptr<ConstrainedGaussNewton> exact_;
   Vector x_;          // the AMAP iterate the next call starts from

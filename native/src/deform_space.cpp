@@ -812,6 +812,7 @@ class SpaceSession final : public SolveSession {
       // step tolerance) at about half the cost; constraints (CV's compatibility, ED's polygon
       // cross-ratios) and a falling alpha suit them only for the small moves of a drag.
       firstSolver_.options().chordSteps = chord || first_.constraints.empty();
+      firstSolver_.options().trackingAlphaFloor = chord ? tracking_.floor(firstSolver_) : 0.0;
       result.first = firstSolver_.solve(x_, offsetProgress(progress, relaxed.iterations),
                                         stages_.continuing());
       if (relaxed.iterations > 0) result.first = chained(relaxed, result.first);
@@ -917,6 +918,7 @@ class SpaceSession final : public SolveSession {
   std::unique_ptr<ConstrainedGaussNewton> relaxedSolver_;
   LeastSquaresProblem first_;
   ConstrainedGaussNewton firstSolver_;
+  PreviewTracking tracking_;
   LeastSquaresProblem exactProblem_;
   std::vector<VertexPair> exactPairs_;
   std::unique_ptr<ConstrainedGaussNewton> exact_;

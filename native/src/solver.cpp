@@ -94,10 +94,15 @@ struct ConstrainedGaussNewton::Impl {
   bool freshlyAssembled = false;         // `normal` holds the assembly, not yet a complement
   int maxResiduals = 0, maxColumns = 0, maxNodes = 0;
   double setupSeconds = 0.0;
-  bool factorizationValid = false;  // the numeric factorisation chord steps may reuse
+  bool factorizationValid = false;           // the numeric factorisation chord steps may reuse
+  double factorizedAlpha = 0.0;              // the energy weight of that factorisation
+  double fastestFactorizationSeconds = 0.0;  // of the numeric factorisations so far
   // Where the last solve stopped short of convergence, for a solve that resumes it.
   bool resumable = false;
   double resumeAlpha = 0.0, resumeDamping = 0.0;
+  // The last solve ended with a usable weight in resumeAlpha (trackingAlphaFloor starts there).
+  bool trackable = false;
+  bool tracked = false;  // the last solve tracked (GaussNewtonOptions::trackingAlphaFloor)
   // The last accepted step, against which a resumed run judges its first chord step.
   double resumeStep = std::numeric_limits<double>::infinity();
   // (alpha, constraint error) of the last kStallWindow + 1 iterations, over resumed runs too.
@@ -649,6 +654,10 @@ ConstrainedGaussNewton::~ConstrainedGaussNewton() = default;
 
 Index ConstrainedGaussNewton::numFreeVariables() const { return impl_->numFree; }
 
+double ConstrainedGaussNewton::fastestFactorizationSeconds() const {
+  return impl_->fastestFactorizationSeconds;
+}
+
 IterationReport ConstrainedGaussNewton::evaluate(const Vector& x) const {
   IterationReport report;
   double constraintSquares = 0.0;
@@ -673,8 +682,15 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
 
   double energy, energyLInf, constraintLInf, constraintSquares;
   impl_->norms(x, energy, energyLInf, constraintLInf, constraintSquares);
-  const bool resuming = resume && impl_->resumable;
+  const bool tracking = options_.chordSteps && options_.trackingAlphaFloor > 0.0;
+  // Tracked weights end the path elsewhere than alpha0's (5e-7 of the size on a circular quad
+  // band): a solve that stops tracking (a drag's release) restarts the weight from the iterate.
+  const bool resuming = resume && impl_->resumable && (tracking || !impl_->tracked);
+  impl_->tracked = tracking;
   double alpha = resuming ? impl_->resumeAlpha : options_.alpha0;
+  if (tracking && !resuming && impl_->trackable) {
+    alpha = std::clamp(impl_->resumeAlpha, options_.trackingAlphaFloor, options_.alpha0);
+  }
   auto merit = [&](double eLInf, double cLInf) { return std::max(alpha * eLInf, cLInf); };
   auto objective = [&](double e, double cSquares) { return alpha * alpha * e + cSquares; };
 
@@ -712,7 +728,9 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       report.converged = true;
       break;
     }
-    const bool chord = options_.chordSteps && impl_->factorizationValid;
+    const bool chord = options_.chordSteps && impl_->factorizationValid &&
+                       (!tracking || (impl_->factorizedAlpha * options_.alphaDecay <= alpha &&
+                                      alpha * options_.alphaDecay <= impl_->factorizedAlpha));
     Vector step;
     if (chord) {
       impl_->assemble(x, alpha, gradient, false);
@@ -723,7 +741,14 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       // or NaN (never a step, nor a failed line search to take for a stationary point); more
       // damping makes it definite.
       auto factorizeAndSolve = [&] {
-        if (!impl_->factorize(beta2 + damping)) return false;
+        const auto factorizationStart = std::chrono::steady_clock::now();
+        const bool definite = impl_->factorize(beta2 + damping);
+        const double seconds = secondsSince(factorizationStart);
+        impl_->fastestFactorizationSeconds =
+            impl_->fastestFactorizationSeconds > 0.0
+                ? std::min(impl_->fastestFactorizationSeconds, seconds)
+                : seconds;
+        if (!definite) return false;
         step = impl_->solveStep(gradient);
         return step.allFinite();
       };
@@ -733,6 +758,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
         factorized = factorizeAndSolve();
       }
       impl_->factorizationValid = factorized;
+      impl_->factorizedAlpha = alpha;
       if (!factorized) {
         report.factorizationFailed = true;
         break;
@@ -901,6 +927,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     if (!goOn) break;
   }
   impl_->resumable = !report.converged && !report.factorizationFailed;
+  impl_->trackable = !report.factorizationFailed;
   impl_->resumeAlpha = alpha;
   impl_->resumeDamping = damping;
   impl_->resumeStep = previousStep;

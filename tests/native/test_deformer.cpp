@@ -329,6 +329,41 @@ TEST(DeformerTest, ChordStepsFollowTheDragAndReleaseExactly) {
   }
 }
 
+// One chord iteration per update: a preview that restarted every update at alpha0 would stay
+// about one alpha0-weighted step from the constraints (percents of the size here); keeping
+// the weight (GaussNewtonOptions::trackingAlphaFloor, on for these cheap factorisations)
+// settles each update on the constraints, near the shape a full solve gives.
+TEST(DeformerTest, ChordPreviewsOfPolygonMeshesSettleOnTheirConstraints) {
+  for (bool planar : {true, false}) {
+    Scene s = planar ? Scene{quadGrid(12, 12), {}, Vector3(0.3, 0.15, 0.0)}
+                     : Scene{circularQuadBand(8, 16), {}, Vector3(0.2, 0.1, 0.3)};
+    const Index V = s.mesh.positions.rows();
+    for (Index v : {Index(0), V / 2 + 3, V - 1})
+      s.pins.push_back({v, s.mesh.positions.row(v).transpose()});
+    const PolygonMesh mesh(s.mesh.positions, s.mesh.faces);
+    Deformer deformer(mesh, s.pins);
+    ASSERT_TRUE(deformer.solve().converged);
+    SolveBudget drag;
+    drag.maxIterations = 1;
+    drag.chordSteps = true;
+    drag.exactStage = false;
+    const int steps = 30;
+    DeformResult preview;
+    for (int step = 1; step <= steps; ++step) {
+      preview = deformer.solve(dragTargets(s, step, steps), drag);
+    }
+    const std::vector<Vector3> last = dragTargets(s, steps, steps);
+    const DeformResult cold = deform(mesh, withTargets(s.pins, last));
+    ASSERT_TRUE(cold.converged);
+    const double size = sizeOf(cold.positions);
+    EXPECT_LT(maxDistance(preview.positions, cold.positions), 1e-3 * size) << planar;
+    EXPECT_LT(preview.maxConstraintError, 1e-2) << planar;
+    const DeformResult released = deformer.solve(last);
+    ASSERT_TRUE(released.converged);
+    EXPECT_LT(maxDistance(released.positions, cold.positions), 1e-8 * size) << planar;
+  }
+}
+
 TEST(DeformerTest, WrongTargetsGetTheirErrors) {
   const Scene s = planarScene();
   const PolygonMesh mesh(s.mesh.positions, s.mesh.faces);

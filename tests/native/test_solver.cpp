@@ -579,5 +579,58 @@ TEST(SolverTest, AChordStepThatRaisesTheObjectiveRefactorises) {
   EXPECT_FALSE(solver.solve(x).history.at(0).factorized);
 }
 
+// A chord solve with new data starts at the weight the last solve reached (not alpha0), but not
+// below the floor; it does not reuse a matrix of a weight more than one alphaDecay away; and a
+// solve that stops tracking (a release) restarts at alpha0 though it resumes.
+TEST(SolverTest, TrackingSolvesStartAtTheLastWeightAboveTheFloor) {
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(2, 1);
+  problem.energies.push_back(std::make_unique<DistanceResiduals>(Vector::Constant(2, 2.0)));
+  problem.constraints.push_back(std::make_unique<CircleConstraint>());
+  GaussNewtonOptions options;
+  options.chordSteps = true;
+  options.trackingAlphaFloor = 0.01;
+  options.maxIterations = 3;
+  ConstrainedGaussNewton solver(problem, options);
+  Vector x(2);
+  x << 3.0, -0.5;
+  const SolveReport first = solver.solve(x);
+  ASSERT_EQ(first.history.size(), 3u);
+  EXPECT_EQ(first.history[0].alpha, options.alpha0);  // nothing to track yet
+  const double reached = options.alpha0 * std::pow(options.alphaDecay, 3);
+
+  const SolveReport tracked = solver.solve(x);
+  ASSERT_FALSE(tracked.history.empty());
+  EXPECT_DOUBLE_EQ(tracked.history[0].alpha, reached);
+
+  solver.options().maxIterations = 200;
+  const SolveReport converged = solver.solve(x, {}, true);
+  ASSERT_TRUE(converged.converged);
+  const double lastFactorized = [&] {
+    for (auto it = converged.history.rbegin(); it != converged.history.rend(); ++it) {
+      if (it->factorized) return it->alpha;
+    }
+    return 0.0;
+  }();
+  ASSERT_LT(lastFactorized, options.trackingAlphaFloor * options.alphaDecay);
+  solver.options().maxIterations = 1;
+  const SolveReport floored = solver.solve(x);
+  ASSERT_EQ(floored.history.size(), 1u);
+  EXPECT_DOUBLE_EQ(floored.history[0].alpha, options.trackingAlphaFloor);
+  // The kept matrix models a weight more than one halving below: a fresh one.
+  EXPECT_TRUE(floored.history[0].factorized);
+
+  // Resuming after a tracking solve, without tracking: the weight starts over.
+  solver.options().trackingAlphaFloor = 0.0;
+  const SolveReport release = solver.solve(x, {}, true);
+  ASSERT_FALSE(release.history.empty());
+  EXPECT_EQ(release.history[0].alpha, options.alpha0);
+
+  // Without chord steps the floor does nothing: every fresh solve starts at alpha0.
+  solver.options().chordSteps = false;
+  solver.options().trackingAlphaFloor = 0.01;
+  EXPECT_EQ(solver.solve(x).history.at(0).alpha, options.alpha0);
+}
+
 }  // namespace
 }  // namespace moebius

@@ -157,6 +157,32 @@ def test_chord_updates_of_a_drag_reuse_the_first_factorisation(dim):
         assert [entry["factorized"] for entry in update.history] == [step == 1]
 
 
+@pytest.mark.parametrize("dim", ["2d", "3d"])
+def test_chord_previews_of_polygon_meshes_settle_on_their_constraints(dim):
+    # Polygon faces make the preview constrained; with cheap factorisations its energy weight
+    # carries over from update to update instead of restarting at 10 (bench/RESULTS.md).
+    if dim == "2d":
+        vertices, faces = moebius.generate.quad_grid(12, 12)
+        move = np.array([0.3, 0.15, 0.0])
+    else:
+        vertices, faces = moebius.generate.circular_quad_band(8, 16)
+        move = np.array([0.2, 0.1, 0.3])
+    count = len(vertices)
+    pins = np.array([0, count // 2 + 3, count - 1])
+    deformer = moebius.Deformer(vertices, faces, pins)
+    assert deformer.solve().converged
+    steps = 30
+    for step in range(1, steps + 1):
+        targets = _drag(vertices, pins, move, step, steps)
+        preview = deformer.solve(targets, max_iters=1, exact=False, chord=True)
+    cold = moebius.deform(vertices, faces, pins, targets)
+    size = _size(cold.vertices)
+    assert preview.max_constraint_error < 1e-2
+    assert _distance(preview.vertices, cold.vertices) < 1e-3 * size
+    released = deformer.solve(targets, check=True)
+    assert _distance(released.vertices, cold.vertices) < 1e-8 * size
+
+
 def test_deform_results_report_no_budget():
     vertices, faces, pins, move = _planar()
     result = moebius.deform(vertices, faces, pins, _drag(vertices, pins, move, 1, 1))

@@ -127,7 +127,11 @@ struct SolveBudget {
   /// release. CV solves have no separate AMAP stage and ignore it.
   bool exactStage = true;
   /// Reuse the last factorisation while its steps stay good (chord steps, see
-  /// GaussNewtonOptions::chordSteps): much cheaper updates for small target moves.
+  /// GaussNewtonOptions::chordSteps): much cheaper updates for small target moves. Where the
+  /// first stage's factorisation takes under 0.1 s, its constrained previews (polygon meshes)
+  /// also keep their energy weight from call to call (GaussNewtonOptions::trackingAlphaFloor),
+  /// so they settle on the constraints as the drag goes; a later call without chord steps
+  /// starts the weight afresh from the last iterate, so the release ends where a cold solve does.
   bool chordSteps = false;
   /// These iterations are the last the caller allows (the slice of a longer solve that reaches
   /// its iteration cap): running out of them without convergence is a final answer, which

@@ -139,6 +139,15 @@ struct GaussNewtonOptions {
   /// short of that, refactorises and redoes the iteration. For interactive updates with small
   /// target moves.
   bool chordSteps = false;
+  /// A chord-step solve that does not resume (a drag's next targets, from the last iterate)
+  /// starts at the energy weight this solver's last solve reached, raised to this floor, instead
+  /// of alpha0; and a kept matrix more than one alphaDecay from the iteration's weight is not
+  /// reused (it models another balance of energy and constraints). Over the updates of a drag
+  /// the previews then settle on the constraints as one long solve would, while the energy still
+  /// shapes the steps. The weights below about 1 refactorise nearly every update. A solve
+  /// without tracking after a tracking one (the release) starts at alpha0 even when it resumes:
+  /// the tracked weights end the path elsewhere. 0: alpha0.
+  double trackingAlphaFloor = 0.0;
   /// Ends a constrained solve once two full steps confirm the path's geometric tail, its rest
   /// summed into one step (the end the step test would reach, iterations sooner).
   bool sumTail = true;
@@ -200,6 +209,9 @@ class ConstrainedGaussNewton {
   IterationReport evaluate(const Vector& x) const;
 
   Index numFreeVariables() const;
+  /// Seconds of the fastest numeric factorisation so far (0 before the first): what one costs
+  /// on this machine, without the first one's cold caches or a busy moment.
+  double fastestFactorizationSeconds() const;
   const GaussNewtonOptions& options() const { return options_; }
   GaussNewtonOptions& options() { return options_; }
 

@@ -510,7 +510,10 @@ class Deformer:
                 drags; the exact stage is left for the release). Ignored by "amap" and by
                 3D corner-variable solves, which have no separate AMAP stage.
             chord: reuse the last factorisation while its steps stay good (much cheaper
-                updates for small moves of the targets).
+                updates for small moves of the targets); where a factorisation takes under
+                0.1 s, constrained previews (polygon meshes) also keep their energy weight
+                from call to call, so they settle on the constraints as the drag goes (each
+                update then refactorises); a call without chord restarts the weight.
             progress: called after every iteration as for `deform`; False cancels.
             check: raise ConvergenceError (or CancelledError) unless the solve converged;
                 False (the default: budgets are the point) returns the result.
