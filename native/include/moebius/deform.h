@@ -151,8 +151,10 @@ struct SolveBudget {
 /// stopped in, with the same energy weight (calls of a few iterations each reach what one
 /// unbudgeted call reaches). A converged solve equals a cold deform() with the same targets up
 /// to where the start moves the end point (AMAP: to its tolerances; the exact stages restart
-/// from the AMAP result, and their end point can move by 1e-5 of the size with it); a solve
-/// with SolveBudget::cold equals deform() bit for bit.
+/// from the AMAP result, and their end point can move by 1e-5 of the size with it; ED on
+/// polygon meshes freezes its energy short of the minimiser, the point depending on the path by
+/// up to 1e-2 of the size after a drag); a solve with SolveBudget::cold equals deform() bit for
+/// bit.
 /// The mesh must outlive the Deformer; not thread-safe per object.
 class Deformer {
  public:
