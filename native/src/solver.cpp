@@ -35,6 +35,10 @@ constexpr size_t kStallWindow = 10;
 // most this fraction of its length (direction and ratio both).
 constexpr double kTailDeviation = 0.1;
 constexpr int kFactorizationRetries = 6;
+// An energy weight below this fraction of beta moves the energy by at most its square of a
+// Newton step (the proximity term outweighs it), summed over all later halvings 4/3 of that:
+// once the constraints are met, later iterations only polish them.
+constexpr double kFrozenEnergyWeight = 0.1;
 // A chord step longer than this fraction of the previous step asks for a fresh factorisation.
 constexpr double kChordContraction = 0.5;
 // A full chord step has to lower the objective by this fraction of what its model predicts...
@@ -905,7 +909,8 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       const bool stationary =
           !accepted || tailSummed || it.stepLInf <= options_.stepTolerance ||
           (constrained && std::abs(previousEnergy - energy) <=
-                              options_.energyTolerance * std::max(previousEnergy, 1e-300));
+                              options_.energyTolerance * std::max(previousEnergy, 1e-300)) ||
+          (constrained && alpha <= kFrozenEnergyWeight * options_.beta);
       if (stationary) {
         report.converged = true;
         break;

@@ -506,6 +506,38 @@ TEST(DeformSpaceTest, BeastPullKeepsEveryPolygonsCrossRatiosInARegion) {
   }
 }
 
+// Suzanne (quads and triangles, three components, eye holes), CV exact MC with a small pull:
+// its constraints are met from about iteration 45 at alpha 1e-10, where the energy no longer
+// weighs and the steps only polish the constraints along ill-conditioned directions, 1 % shorter
+// each: the solve used to run out of its 200 iterations there without counting as converged.
+TEST(DeformSpaceTest, SuzanneMetricConformalConvergesOnceTheEnergyIsFrozen) {
+  MOEBIUS_REQUIRE_SHARED();
+  const GeneratedMesh suzanne = loadOrGenerate("suzanne.obj");
+  const PolygonMesh mesh(suzanne.positions, suzanne.faces);
+  const Positions& rest = suzanne.positions;
+  Index lowest = 0, highest = 0, rightmost = 0;
+  for (Index v = 1; v < rest.rows(); ++v) {
+    if (rest(v, 2) < rest(lowest, 2)) lowest = v;
+    if (rest(v, 2) > rest(highest, 2)) highest = v;
+    if (rest(v, 0) > rest(rightmost, 0)) rightmost = v;
+  }
+  const double size = mesh.boundingBoxDiagonal();
+  std::vector<Pin> pins = {
+      {lowest, rest.row(lowest).transpose()},
+      {highest, rest.row(highest).transpose() + Vector3(0.015 * size, 0.0, 0.01 * size)},
+      {rightmost, rest.row(rightmost).transpose()}};
+  const DeformResult result =
+      deform(mesh, pins, spaceOptions(DeformMode::MetricConformal, SpaceSystem::Auto));
+  ASSERT_TRUE(result.converged) << result.iterations << " iterations, constraint error "
+                                << result.maxConstraintError;
+  EXPECT_EQ(result.system, SpaceSystem::CornerVariables);
+  EXPECT_LT(result.iterations, 100);
+  const DeformationMeasures measures = measureDeformation(mesh, result.positions);
+  EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7);
+  EXPECT_LT(measures.polygonCrossRatio.maxCoeff(), 1e-7);
+  EXPECT_LT(maxPinError(result.positions, pins), 1e-9 * size);
+}
+
 TEST(DeformSpaceTest, RegionSolveLeavesTheRestExactlyInPlace) {
   const GeneratedMesh sphere = uvSphere(16, 24);
   const PolygonMesh mesh(sphere.positions, sphere.faces);

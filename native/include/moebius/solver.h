@@ -126,7 +126,8 @@ struct GaussNewtonOptions {
   double constraintTolerance = 1e-10;  ///< L-infinity bound on C(x) for convergence
   /// Convergence also needs the energy to be stationary: a relative decrease below this...
   double energyTolerance = 1e-10;
-  /// ...or an L-infinity step below this.
+  /// ...or an L-infinity step below this, or (constrained) an alpha below beta / 10, where the
+  /// energy is frozen: later steps move it by at most 1 % of a Newton step in all.
   double stepTolerance = 1e-9;
   double minStep = 1e-8;  ///< the line search gives up below this eta
   /// A step cut below this eta (or none) multiplies an extra diagonal damping by 10 for the next
