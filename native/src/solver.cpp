@@ -7,6 +7,7 @@
 #include <deque>
 #include <limits>
 #include <string>
+#include <utility>
 
 namespace moebius {
 
@@ -88,6 +89,8 @@ struct ConstrainedGaussNewton::Impl {
   std::vector<SetLayout> sets;
   SparseMatrix normal;  // lower triangle over the kept unknowns, fixed pattern
   std::vector<Index> diagonalIndex;
+  // (index into normal's values / into eliminatedBlocks, weight^2) per damped diagonal entry.
+  std::vector<std::pair<Index, double>> keptDamping, eliminatedDamping;
   std::vector<EliminatedNode> eliminated;
   std::vector<Index> eliminatedIndex;    // per node, its entry in `eliminated` or -1
   std::vector<double> coupling;          // N_{kept, eliminated} blocks
@@ -306,6 +309,20 @@ void ConstrainedGaussNewton::Impl::build() {
   std::fill(normal.valuePtr(), normal.valuePtr() + rowIdx.size(), 0.0);
   diagonalIndex.resize(numKept);
   for (Index c = 0; c < numKept; ++c) diagonalIndex[c] = colPtr[c];
+  // The damped nodes' diagonal entries, found once: assembly adds their weights every time.
+  for (Index n = 0; n < layout.numNodes(); ++n) {
+    const double weight = layout.damping(n) * layout.damping(n);
+    if (weight == 0.0 || freeOffset[n] < 0) continue;
+    const int size = layout.nodeSize(n);
+    for (int r = 0; r < size; ++r) {
+      if (eliminatedIndex[n] >= 0) {
+        eliminatedDamping.emplace_back(eliminated[eliminatedIndex[n]].blockStart + r * size + r,
+                                       weight);
+      } else {
+        keptDamping.emplace_back(diagonalIndex[freeOffset[n] + r], weight);
+      }
+    }
+  }
 
   // Offset of row node `row` in column node `col`'s list (0 on the diagonal).
   auto rowOffset = [&](Index row, Index col) {
@@ -471,18 +488,8 @@ bool ConstrainedGaussNewton::Impl::complementNode(const EliminatedNode& e, doubl
 }
 
 void ConstrainedGaussNewton::Impl::addGaugeDamping(double* values) {
-  const VariableLayout& layout = problem.layout;
-  for (Index n = 0; n < layout.numNodes(); ++n) {
-    const double weight = layout.damping(n) * layout.damping(n);
-    if (weight == 0.0 || freeOffset[n] < 0) continue;
-    const int size = layout.nodeSize(n);
-    if (eliminatedIndex[n] >= 0) {
-      double* block = &eliminatedBlocks[eliminated[eliminatedIndex[n]].blockStart];
-      for (int r = 0; r < size; ++r) block[r * size + r] += weight;
-    } else {
-      for (int r = 0; r < size; ++r) values[diagonalIndex[freeOffset[n] + r]] += weight;
-    }
-  }
+  for (const auto& [at, weight] : keptDamping) values[at] += weight;
+  for (const auto& [at, weight] : eliminatedDamping) eliminatedBlocks[at] += weight;
 }
 
 bool ConstrainedGaussNewton::Impl::factorize(double shift) {
