@@ -838,13 +838,7 @@ class DragSession:
         """
         offset = np.asarray(offset, dtype=np.float64).reshape(3)
         targets = self.targets_for(offset)
-        result = self.deformer.solve(
-            targets,
-            max_iters=self.preview_iters,
-            max_seconds=DRAG_PREVIEW_SECONDS,
-            exact=False,
-            chord=True,
-        )
+        result = self._preview(targets)
         self.offset = offset
         # New targets: a full solve in progress (ahead or confirming) is abandoned.
         self.confirm_iterations = None
@@ -859,13 +853,17 @@ class DragSession:
         confirming: the confirm's slices refine)."""
         if self.last.converged or self.confirm_iterations is not None:
             return None
-        result = self.deformer.solve(
+        return self._step(self._preview(None))
+
+    def _preview(self, targets: np.ndarray | None) -> moebius.DeformResult:
+        """One preview solve (chord steps, AMAP) with new targets, or None: go on."""
+        return self.deformer.solve(
+            targets,
             max_iters=self.preview_iters,
             max_seconds=DRAG_PREVIEW_SECONDS,
             exact=False,
             chord=True,
         )
-        return self._step(result)
 
     def solve_ahead(
         self, max_seconds: float | None = DRAG_CONFIRM_SECONDS, max_iters: int | None = None

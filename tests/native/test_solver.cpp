@@ -97,6 +97,15 @@ class PowerResiduals final : public ResidualSet {
   const Vector* targets_;
 };
 
+// The point of the unit circle nearest to (2, 2): (1, 1) / sqrt(2).
+LeastSquaresProblem nearestCirclePoint() {
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(2, 1);
+  problem.energies.push_back(std::make_unique<DistanceResiduals>(Vector::Constant(2, 2.0)));
+  problem.constraints.push_back(std::make_unique<CircleConstraint>());
+  return problem;
+}
+
 TEST(SolverTest, UnconstrainedLeastSquaresReachesTheTargets) {
   LeastSquaresProblem problem;
   problem.layout.addNodes(3, 1);
@@ -153,11 +162,7 @@ TEST(SolverTest, FixedNodesAreNeverChanged) {
 }
 
 TEST(SolverTest, QuadraticConstraintIsMetAndTheEnergyMinimised) {
-  // Nearest point of the unit circle to (2, 2): (1, 1) / sqrt(2).
-  LeastSquaresProblem problem;
-  problem.layout.addNodes(2, 1);
-  problem.energies.push_back(std::make_unique<DistanceResiduals>(Vector::Constant(2, 2.0)));
-  problem.constraints.push_back(std::make_unique<CircleConstraint>());
+  LeastSquaresProblem problem = nearestCirclePoint();
   ConstrainedGaussNewton solver(problem);
   Vector x(2);
   x << 0.3, 0.1;
@@ -172,10 +177,7 @@ TEST(SolverTest, QuadraticConstraintIsMetAndTheEnergyMinimised) {
 }
 
 TEST(SolverTest, IterationsBehaveAsDesigned) {
-  LeastSquaresProblem problem;
-  problem.layout.addNodes(2, 1);
-  problem.energies.push_back(std::make_unique<DistanceResiduals>(Vector::Constant(2, 2.0)));
-  problem.constraints.push_back(std::make_unique<CircleConstraint>());
+  LeastSquaresProblem problem = nearestCirclePoint();
   GaussNewtonOptions options;
   ConstrainedGaussNewton solver(problem, options);
   Vector x(2);
@@ -206,10 +208,7 @@ TEST(SolverTest, IterationsBehaveAsDesigned) {
 }
 
 TEST(SolverTest, CallbackCancels) {
-  LeastSquaresProblem problem;
-  problem.layout.addNodes(2, 1);
-  problem.energies.push_back(std::make_unique<DistanceResiduals>(Vector::Constant(2, 2.0)));
-  problem.constraints.push_back(std::make_unique<CircleConstraint>());
+  LeastSquaresProblem problem = nearestCirclePoint();
   ConstrainedGaussNewton solver(problem);
   Vector x = Vector::Constant(2, 0.5);
   int calls = 0;
@@ -221,10 +220,7 @@ TEST(SolverTest, CallbackCancels) {
 }
 
 TEST(SolverTest, IterationLimitReportsNoConvergence) {
-  LeastSquaresProblem problem;
-  problem.layout.addNodes(2, 1);
-  problem.energies.push_back(std::make_unique<DistanceResiduals>(Vector::Constant(2, 2.0)));
-  problem.constraints.push_back(std::make_unique<CircleConstraint>());
+  LeastSquaresProblem problem = nearestCirclePoint();
   GaussNewtonOptions options;
   options.maxIterations = 1;
   ConstrainedGaussNewton solver(problem, options);
@@ -583,10 +579,7 @@ TEST(SolverTest, AChordStepThatRaisesTheObjectiveRefactorises) {
 // below the floor; it does not reuse a matrix of a weight more than one alphaDecay away; and a
 // solve that stops tracking (a release) restarts at alpha0 though it resumes.
 TEST(SolverTest, TrackingSolvesStartAtTheLastWeightAboveTheFloor) {
-  LeastSquaresProblem problem;
-  problem.layout.addNodes(2, 1);
-  problem.energies.push_back(std::make_unique<DistanceResiduals>(Vector::Constant(2, 2.0)));
-  problem.constraints.push_back(std::make_unique<CircleConstraint>());
+  LeastSquaresProblem problem = nearestCirclePoint();
   GaussNewtonOptions options;
   options.chordSteps = true;
   options.trackingAlphaFloor = 0.01;
