@@ -17,8 +17,11 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <limits>
 #include <mutex>
 #include <string>
+#include <system_error>
+#include <thread>
 #include <type_traits>
 #include <vector>
 
@@ -158,6 +161,8 @@ class BlasThreads {
 template <typename Scalar>
 class SupernodalLlt final : public Eigen::CholmodSupernodalLLT<ScalarSparse<Scalar>, Eigen::Lower> {
  public:
+  /// The analysed (and, after a factorisation, numeric) factor; null before an analysis.
+  const cholmod_factor* factor() const { return this->m_cholmodFactor; }
   /// Values CHOLMOD will allocate for the supernodal factor (0 before an analysis).
   size_t factorEntries() const { return this->m_cholmodFactor ? this->m_cholmodFactor->xsize : 0; }
   /// The last analysis' fill-reducing ordering (postordered), #n.
@@ -205,6 +210,215 @@ class SupernodalLlt final : public Eigen::CholmodSupernodalLLT<ScalarSparse<Scal
   }
 };
 
+// Forward and back substitution on CHOLMOD's supernodal factor (L L^H = the ordered matrix), the
+// supernodal elimination tree cut into two halves of about equal size that run on two threads,
+// then the separators above them. A chord step of a drag is mostly these two sweeps; each reads
+// the whole factor once and is bound by memory bandwidth, which two cores nearly double. A half's
+// updates of the separators' rows go to its own buffer, summed in a fixed order, so the round-off
+// is the same on one thread or two.
+template <typename Scalar>
+class SupernodalSolve {
+ public:
+  /// The schedule for the supernodes of `factor`, analysed (its pattern, not its values).
+  void plan(const cholmod_factor& factor) {
+    const int supernodes = static_cast<int>(factor.nsuper);
+    const int* super = static_cast<const int*>(factor.super);
+    const int* pi = static_cast<const int*>(factor.pi);
+    const int* rows = static_cast<const int*>(factor.s);
+    const int n = static_cast<int>(factor.n);
+    std::vector<int> columnSupernode(n), parent(supernodes, -1), candidates;
+    std::vector<double> work(supernodes), subtree(supernodes, 0.0);
+    std::vector<std::vector<int>> children(supernodes);
+    for (int s = 0; s < supernodes; ++s) {
+      for (int k = super[s]; k < super[s + 1]; ++k) columnSupernode[k] = s;
+    }
+    for (int s = 0; s < supernodes; ++s) {
+      const int columns = super[s + 1] - super[s], height = pi[s + 1] - pi[s];
+      work[s] = static_cast<double>(columns) * height;
+      if (height > columns) {
+        parent[s] = columnSupernode[rows[pi[s] + columns]];
+        children[parent[s]].push_back(s);
+      } else {
+        candidates.push_back(s);  // a root
+      }
+    }
+    // CHOLMOD numbers every supernode before its parent.
+    for (int s = 0; s < supernodes; ++s) {
+      subtree[s] += work[s];
+      if (parent[s] >= 0) subtree[parent[s]] += subtree[s];
+    }
+    // Cut the largest subtree's root off into the top while that lowers the two-thread cost:
+    // the top's work plus the larger half's, the halves filled largest subtree first.
+    auto larger = [&](int a, int b) {
+      return subtree[a] > subtree[b] || (subtree[a] == subtree[b] && a < b);
+    };
+    std::vector<int> top, bestCandidates, bestTop, half, bestHalf;
+    double bestCost = std::numeric_limits<double>::infinity(), topWork = 0.0, total = 0.0;
+    for (int s : candidates) total += subtree[s];
+    for (int cut = 0; cut <= kMaxTopCuts && !candidates.empty() && bestCost > kBalanced * total;
+         ++cut) {
+      std::sort(candidates.begin(), candidates.end(), larger);
+      double load[2] = {0.0, 0.0};
+      half.assign(candidates.size(), 0);
+      for (size_t c = 0; c < candidates.size(); ++c) {
+        half[c] = load[1] < load[0] ? 1 : 0;
+        load[half[c]] += subtree[candidates[c]];
+      }
+      const double cost = topWork + std::max(load[0], load[1]);
+      if (cost < bestCost) {
+        bestCost = cost;
+        bestCandidates = candidates;
+        bestTop = top;
+        bestHalf = half;
+      }
+      const int largest = candidates.front();
+      candidates.erase(candidates.begin());
+      top.push_back(largest);
+      topWork += work[largest];
+      candidates.insert(candidates.end(), children[largest].begin(), children[largest].end());
+    }
+    std::vector<int> owner(supernodes, kUnassigned);
+    for (int s : bestTop) owner[s] = kTop;
+    for (size_t c = 0; c < bestCandidates.size(); ++c) owner[bestCandidates[c]] = bestHalf[c];
+    for (int s = supernodes - 1; s >= 0; --s) {
+      if (owner[s] == kUnassigned) owner[s] = owner[parent[s]];
+    }
+    for (auto& h : halves_) h.clear();
+    top_.clear();
+    topRow_.assign(n, -1);
+    topRows_ = 0;
+    maxHeight_ = 0;
+    for (int s = 0; s < supernodes; ++s) {
+      maxHeight_ = std::max(maxHeight_, pi[s + 1] - pi[s]);
+      if (owner[s] != kTop) {
+        halves_[owner[s]].push_back(s);
+        continue;
+      }
+      top_.push_back(s);
+      for (int k = super[s]; k < super[s + 1]; ++k) topRow_[k] = topRows_++;
+    }
+    threaded_ = factor.xsize >= kThreadedSolveEntries && !halves_[0].empty() && !halves_[1].empty();
+    planned_ = true;
+  }
+  bool planned() const { return planned_; }
+  void forget() { planned_ = false; }
+
+  /// Solves L L^H x = b in place, in the factor's (ordered) unknowns.
+  void solveInPlace(const cholmod_factor& factor, ScalarVector<Scalar>& b) const {
+    const int* super = static_cast<const int*>(factor.super);
+    ScalarVector<Scalar> separatorUpdates[2] = {ScalarVector<Scalar>::Zero(topRows_),
+                                                ScalarVector<Scalar>::Zero(topRows_)};
+    ScalarVector<Scalar> scratch[2] = {ScalarVector<Scalar>(maxHeight_),
+                                       ScalarVector<Scalar>(maxHeight_)};
+    inTwo([&](int h) {
+      for (int s : halves_[h]) forward(factor, s, b, &separatorUpdates[h], scratch[h]);
+    });
+    for (int s : top_) {
+      for (int k = super[s]; k < super[s + 1]; ++k) {
+        b[k] -= separatorUpdates[0][topRow_[k]] + separatorUpdates[1][topRow_[k]];
+      }
+    }
+    for (int s : top_) forward(factor, s, b, nullptr, scratch[0]);
+    for (auto s = top_.rbegin(); s != top_.rend(); ++s) backward(factor, *s, b, scratch[0]);
+    inTwo([&](int h) {
+      for (auto s = halves_[h].rbegin(); s != halves_[h].rend(); ++s) {
+        backward(factor, *s, b, scratch[h]);
+      }
+    });
+  }
+
+ private:
+  using Block = Eigen::Map<const Eigen::Matrix<Scalar, Eigen::Dynamic, Eigen::Dynamic>>;
+
+  static constexpr int kMaxTopCuts = 64;
+  static constexpr double kBalanced = 0.51;  // of the work on the busier thread: good enough
+  static constexpr int kTop = -1;
+  static constexpr int kUnassigned = -2;
+  // Below about 2 MiB of factor a second thread costs more than it saves.
+  static constexpr size_t kThreadedSolveEntries = size_t{1} << 18;
+  // part(0) here and part(1) on a second thread for large factors, else one after the other:
+  // the same arithmetic either way.
+  template <typename Part>
+  void inTwo(const Part& part) const {
+    if (!threaded_) {
+      part(0);
+      part(1);
+      return;
+    }
+    std::thread second;
+    try {
+      second = std::thread([&] { part(1); });
+    } catch (const std::system_error&) {
+      // No thread to be had (a process limit): the same sweeps on this one.
+      part(0);
+      part(1);
+      return;
+    }
+    part(0);
+    second.join();
+  }
+
+  // Supernode s: columns super[s].. of height pi[s + 1] - pi[s], its values column by column;
+  // the rows below its own columns (rows[0..below)) belong to later supernodes.
+  struct Supernode {
+    Block values;
+    int first, columns, below;
+    const int* belowRows;
+  };
+  static Supernode supernode(const cholmod_factor& factor, int s) {
+    const int* super = static_cast<const int*>(factor.super);
+    const int* pi = static_cast<const int*>(factor.pi);
+    const int* px = static_cast<const int*>(factor.px);
+    const int columns = super[s + 1] - super[s], height = pi[s + 1] - pi[s];
+    return {Block(static_cast<const Scalar*>(factor.x) + px[s], height, columns), super[s], columns,
+            height - columns, static_cast<const int*>(factor.s) + pi[s] + columns};
+  }
+
+  // y_s = L_ss^-1 b_s, then b_r -= L_rs y_s for the rows r below; a half's updates of the top's
+  // rows go to its `separator` buffer.
+  void forward(const cholmod_factor& factor, int s, ScalarVector<Scalar>& b,
+               ScalarVector<Scalar>* separator, ScalarVector<Scalar>& scratch) const {
+    const Supernode node = supernode(factor, s);
+    auto own = b.segment(node.first, node.columns);
+    node.values.topRows(node.columns).template triangularView<Eigen::Lower>().solveInPlace(own);
+    if (node.below == 0) return;
+    auto update = scratch.head(node.below);
+    update.noalias() = node.values.bottomRows(node.below) * own;
+    for (int r = 0; r < node.below; ++r) {
+      const int row = node.belowRows[r];
+      if (separator != nullptr && topRow_[row] >= 0) {
+        (*separator)[topRow_[row]] += update[r];
+      } else {
+        b[row] -= update[r];
+      }
+    }
+  }
+
+  // x_s = L_ss^-H (y_s - L_rs^H x_r).
+  void backward(const cholmod_factor& factor, int s, ScalarVector<Scalar>& b,
+                ScalarVector<Scalar>& scratch) const {
+    const Supernode node = supernode(factor, s);
+    auto own = b.segment(node.first, node.columns);
+    if (node.below > 0) {
+      auto known = scratch.head(node.below);
+      for (int r = 0; r < node.below; ++r) known[r] = b[node.belowRows[r]];
+      own.noalias() -= node.values.bottomRows(node.below).adjoint() * known;
+    }
+    node.values.topRows(node.columns)
+        .template triangularView<Eigen::Lower>()
+        .adjoint()
+        .solveInPlace(own);
+  }
+
+  std::vector<int> halves_[2];  // each half's supernodes, children first
+  std::vector<int> top_;        // the separators above the halves, children first
+  std::vector<int> topRow_;     // per column: its row in a separator buffer, or -1
+  int topRows_ = 0;
+  int maxHeight_ = 0;
+  bool threaded_ = false;
+  bool planned_ = false;
+};
+
 // Supernode amalgamation (CHOLMOD's nrelax / zrelax). The relaxed setting merges more small
 // supernodes than CHOLMOD's defaults (4, 16, 48 / 0.8, 0.1, 0.05) at the price of explicit
 // zeros in the factor.
@@ -249,7 +463,11 @@ class CholmodLlt final : public Factorization<Scalar> {
     llt_.analyzePatternAsOrdered(orderedLower_);
     throwOnFailure(lower.rows());
     ordered_ = llt_.keepsOrder();
-    if (ordered_) return;
+    sweeps_.forget();
+    if (ordered_) {
+      if (llt_.factor()->is_super) sweeps_.plan(*llt_.factor());
+      return;
+    }
     // CHOLMOD reordered after all: the matrix as given, as before.
     analyse(lower, defaults_);
   }
@@ -264,13 +482,21 @@ class CholmodLlt final : public Factorization<Scalar> {
     return llt_.info() == Eigen::Success;
   }
   ScalarVector<Scalar> solve(const ScalarVector<Scalar>& rhs) const override {
-    const SerialOpenMpRegions serial;
-    const BlasThreads blasThreads(llt_.factorEntries());
-    if (!ordered_) return llt_.solve(rhs);
+    if (!ordered_) {
+      const SerialOpenMpRegions serial;
+      const BlasThreads blasThreads(llt_.factorEntries());
+      return llt_.solve(rhs);
+    }
     const Index n = rhs.size();
-    ScalarVector<Scalar> orderedRhs(n);
-    for (Index k = 0; k < n; ++k) orderedRhs[k] = rhs[ordering_[k]];
-    const ScalarVector<Scalar> orderedSolution = llt_.solve(orderedRhs);
+    ScalarVector<Scalar> orderedSolution(n);
+    for (Index k = 0; k < n; ++k) orderedSolution[k] = rhs[ordering_[k]];
+    if (sweepsApply()) {
+      sweeps_.solveInPlace(*llt_.factor(), orderedSolution);
+    } else {
+      const SerialOpenMpRegions serial;
+      const BlasThreads blasThreads(llt_.factorEntries());
+      orderedSolution = llt_.solve(orderedSolution).eval();
+    }
     ScalarVector<Scalar> solution(n);
     for (Index k = 0; k < n; ++k) solution[ordering_[k]] = orderedSolution[k];
     return solution;
@@ -295,6 +521,14 @@ class CholmodLlt final : public Factorization<Scalar> {
   }
 
   void throwOnFailure(Index unknowns) { throwOnCholmodFailure(llt_.cholmod().status, unknowns); }
+
+  // The two-thread sweeps read a numeric supernodal LL^H factor of this scalar.
+  bool sweepsApply() const {
+    const cholmod_factor* factor = llt_.factor();
+    const int xtype = std::is_same_v<Scalar, double> ? CHOLMOD_REAL : CHOLMOD_COMPLEX;
+    return sweeps_.planned() && factor != nullptr && factor->is_super && factor->is_ll &&
+           factor->x != nullptr && factor->xtype == xtype;
+  }
 
   // The lower triangle of P A P^T, (P A P^T)(i, j) = A(ordering[i], ordering[j]), and for each
   // of its entries the entry of `lower` it reads (~index where it reads the conjugate: an entry
@@ -346,6 +580,7 @@ class CholmodLlt final : public Factorization<Scalar> {
   }
 
   SupernodalLlt<Scalar> llt_;
+  SupernodalSolve<Scalar> sweeps_;
   Amalgamation defaults_;  // CHOLMOD's, as cholmod_start set them
   bool ordered_ = false;   // factorising orderedLower_, not the matrix as given
   std::vector<int> ordering_;

@@ -9,6 +9,7 @@
 #include <Eigen/Dense>
 #include <atomic>
 #include <cstdio>
+#include <cstring>
 #include <new>
 #include <random>
 #include <string>
@@ -202,6 +203,61 @@ TEST(SparseCholeskyTest, CholmodSolvesMeshMatricesAsEigenDoes) {
     EXPECT_FALSE(cholmod->factorize(indefinite)) << side;
     ASSERT_TRUE(cholmod->factorize(lower)) << side;
     EXPECT_LT((cholmod->solve(rhs) - x).lpNorm<Eigen::Infinity>(), 1e-15) << side;
+  }
+}
+
+// Two diagonal blocks and a few nodes coupled to nothing: an elimination forest, as meshes with
+// several components give.
+SparseMatrix forestMatrix() {
+  const SparseMatrix first = gridNormalMatrix(30, 34, 3), second = gridNormalMatrix(12, 50, 4);
+  const Index isolated = 5, n = first.rows() + second.rows() + isolated;
+  std::vector<Eigen::Triplet<double, int>> entries;
+  auto place = [&](const SparseMatrix& block, Index offset) {
+    for (int col = 0; col < block.outerSize(); ++col) {
+      for (SparseMatrix::InnerIterator it(block, col); it; ++it) {
+        entries.emplace_back(static_cast<int>(it.row() + offset), static_cast<int>(col + offset),
+                             it.value());
+      }
+    }
+  };
+  place(first, 0);
+  place(second, first.rows());
+  for (Index k = first.rows() + second.rows(); k < n; ++k) {
+    entries.emplace_back(static_cast<int>(k), static_cast<int>(k),
+                         2.0 + static_cast<double>(k % 3));
+  }
+  SparseMatrix lower(n, n);
+  lower.setFromTriplets(entries.begin(), entries.end());
+  return lower;
+}
+
+// Factors of megabytes are solved by two threads, one half of the elimination tree each, then
+// the separators above them: the same solution as a serial LDL^T, bit for bit the same on every
+// solve (the threads' shares are summed in a fixed order), real and complex.
+TEST(SparseCholeskyTest, TwoThreadSweepsSolveLargeFactorsAsEigenDoes) {
+  if (makeCholmodCholesky() == nullptr) GTEST_SKIP() << "built without CHOLMOD";
+  const std::vector<SparseMatrix> matrices = {gridNormalMatrix(60, 63, 2), forestMatrix(),
+                                              realFormLower(hermitianMatrix(1500, 8))};
+  for (size_t m = 0; m < matrices.size(); ++m) {
+    const SparseMatrix& lower = matrices[m];
+    const Vector rhs = randomVector(lower.rows(), 17);
+    auto factor = m == 2 ? makeComplexStructuredCholesky() : makeCholmodCholesky();
+    factor->analyzePattern(lower);
+    ASSERT_TRUE(factor->factorize(lower)) << m;
+    EXPECT_EQ(isComplexMode(*factor), m == 2);
+    const Vector x = factor->solve(rhs);
+    const double scale = rhs.lpNorm<Eigen::Infinity>();
+    EXPECT_LT((multiplyLower(lower, x) - rhs).lpNorm<Eigen::Infinity>(), 1e-12 * scale) << m;
+    auto eigen = makeEigenCholesky();
+    eigen->analyzePattern(lower);
+    ASSERT_TRUE(eigen->factorize(lower));
+    EXPECT_LT((x - eigen->solve(rhs)).lpNorm<Eigen::Infinity>(),
+              1e-12 * x.lpNorm<Eigen::Infinity>())
+        << m;
+    for (int again = 0; again < 3; ++again) {
+      const Vector y = factor->solve(rhs);
+      EXPECT_EQ(0, std::memcmp(x.data(), y.data(), sizeof(double) * x.size())) << m;
+    }
   }
 }
 
