@@ -105,7 +105,8 @@ class SparseCholesky {
 
 /// Eigen's simplicial LDL^T with AMD ordering.
 std::unique_ptr<SparseCholesky> makeEigenCholesky();
-/// CHOLMOD's supernodal LL^T, or null when the build has no CHOLMOD.
+/// CHOLMOD's supernodal LL^T, or null when the build has no CHOLMOD. Its forward and back
+/// substitutions run on two threads from 2 MiB of factor, with the round-off of one.
 std::unique_ptr<SparseCholesky> makeCholmodCholesky();
 /// Factorises the half-size complex Hermitian matrix A when the normal matrix is its real form
 /// (2 x 2 blocks [Re a, -Im a; Im a, Re a] on consecutive pairs of unknowns, as residuals
