@@ -2,16 +2,20 @@
 // back end on generated mesh-like normal matrices: a grid of nodes of k reals, each coupled to
 // its right, lower and diagonal neighbours by a random k x k block, made diagonally dominant.
 // An open grid is a planar mesh; a periodic one (a torus) has the larger separators of a closed
-// surface. A chord step of a drag is mostly one such solve.
+// surface. A chord step of a drag is mostly one such solve. The last two columns: the solves'
+// median while a second factor of the same matrix is factorised on another thread, and that
+// factorisation's seconds (what a drag that refactorises in the background would see).
 //
 //   build/bin/bench_solve [--repeat N] [--cases open:150:4,torus:70:7,torus:35:8]
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
 #include <random>
 #include <sstream>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "moebius/solver.h"
@@ -96,8 +100,9 @@ int main(int argc, char** argv) {
     }
   }
   std::printf("back end %s, %d solves each\n", moebius::makeDefaultCholesky()->name(), repeat);
-  std::printf("%-14s %9s %12s %12s %14s %14s\n", "case", "unknowns", "analyse_s", "factorise_s",
-              "solve_best_ms", "solve_median_ms");
+  std::printf("%-14s %9s %10s %12s %14s %16s %17s %18s\n", "case", "unknowns", "analyse_s",
+              "factorise_s", "solve_best_ms", "solve_median_ms", "beside_median_ms",
+              "factorise_beside_s");
   for (const Case& c : parseCases(caseList)) {
     const moebius::SparseMatrix lower = gridNormalMatrix(c);
     auto factor = moebius::makeDefaultCholesky();
@@ -121,11 +126,29 @@ int main(int argc, char** argv) {
     const double residual = (moebius::SparseMatrix(lower.selfadjointView<Eigen::Lower>()) * x - rhs)
                                 .lpNorm<Eigen::Infinity>();
     std::sort(solves.begin(), solves.end());
+    auto second = moebius::makeDefaultCholesky();
+    second->analyzePattern(lower);
+    std::atomic<bool> factorised{false};
+    double factoriseBeside = 0.0;
+    std::thread background([&] {
+      const auto begin = std::chrono::steady_clock::now();
+      second->factorize(lower);
+      factoriseBeside = since(begin);
+      factorised = true;
+    });
+    std::vector<double> beside;
+    do {
+      start = std::chrono::steady_clock::now();
+      x = factor->solve(rhs);
+      beside.push_back(since(start) * 1e3);
+    } while (!factorised);
+    background.join();
+    std::sort(beside.begin(), beside.end());
     const std::string label = std::string(c.periodic ? "torus" : "open") + ":" +
                               std::to_string(c.side) + ":" + std::to_string(c.reals);
-    std::printf("%-14s %9ld %12.3f %12.3f %14.2f %14.2f   (residual %.1e)\n", label.c_str(),
-                static_cast<long>(lower.rows()), analyse, factorise, solves.front(),
-                solves[solves.size() / 2], residual);
+    std::printf("%-14s %9ld %10.3f %12.3f %14.2f %16.2f %17.2f %18.3f   (residual %.1e)\n",
+                label.c_str(), static_cast<long>(lower.rows()), analyse, factorise, solves.front(),
+                solves[solves.size() / 2], beside[beside.size() / 2], factoriseBeside, residual);
   }
   return 0;
 }

@@ -88,6 +88,8 @@ class SerialOpenMpRegions {
 
  private:
   int saved_;
+#else
+  SerialOpenMpRegions() {}  // user-provided: a guard variable, not an unused one
 #endif
 };
 
