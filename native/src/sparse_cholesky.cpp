@@ -342,22 +342,20 @@ class SupernodalSolve {
   // the same arithmetic either way.
   template <typename Part>
   void inTwo(const Part& part) const {
-    if (!threaded_) {
-      part(0);
-      part(1);
-      return;
-    }
     std::thread second;
-    try {
-      second = std::thread([&] { part(1); });
-    } catch (const std::system_error&) {
-      // No thread to be had (a process limit): the same sweeps on this one.
-      part(0);
-      part(1);
-      return;
+    if (threaded_) {
+      try {
+        second = std::thread([&] { part(1); });
+      } catch (const std::system_error&) {
+        // No thread to be had (a process limit): part(1) runs on this one below.
+      }
     }
     part(0);
-    second.join();
+    if (second.joinable()) {
+      second.join();
+    } else {
+      part(1);
+    }
   }
 
   // Supernode s: columns super[s].. of height pi[s + 1] - pi[s], its values column by column;
@@ -484,20 +482,14 @@ class CholmodLlt final : public Factorization<Scalar> {
     return llt_.info() == Eigen::Success;
   }
   ScalarVector<Scalar> solve(const ScalarVector<Scalar>& rhs) const override {
-    if (!ordered_) {
-      const SerialOpenMpRegions serial;
-      const BlasThreads blasThreads(llt_.factorEntries());
-      return llt_.solve(rhs);
-    }
+    if (!ordered_) return cholmodSolve(rhs);
     const Index n = rhs.size();
     ScalarVector<Scalar> orderedSolution(n);
     for (Index k = 0; k < n; ++k) orderedSolution[k] = rhs[ordering_[k]];
     if (sweepsApply()) {
       sweeps_.solveInPlace(*llt_.factor(), orderedSolution);
     } else {
-      const SerialOpenMpRegions serial;
-      const BlasThreads blasThreads(llt_.factorEntries());
-      orderedSolution = llt_.solve(orderedSolution).eval();
+      orderedSolution = cholmodSolve(orderedSolution);
     }
     ScalarVector<Scalar> solution(n);
     for (Index k = 0; k < n; ++k) solution[ordering_[k]] = orderedSolution[k];
@@ -523,6 +515,13 @@ class CholmodLlt final : public Factorization<Scalar> {
   }
 
   void throwOnFailure(Index unknowns) { throwOnCholmodFailure(llt_.cholmod().status, unknowns); }
+
+  // CHOLMOD's own substitutions, with its OpenMP regions serial and OpenBLAS's threads by size.
+  ScalarVector<Scalar> cholmodSolve(const ScalarVector<Scalar>& rhs) const {
+    const SerialOpenMpRegions serial;
+    const BlasThreads blasThreads(llt_.factorEntries());
+    return llt_.solve(rhs);
+  }
 
   // The two-thread sweeps read a numeric supernodal LL^H factor of this scalar.
   bool sweepsApply() const {
