@@ -5,7 +5,7 @@
 //   build/bin/bench_drag [--shared ../shared] [--only disc,sphere,spot,suzanne,beast]
 //                        [--steps 60] [--iterations 1] [--seconds S] [--mode amap|mc]
 //                        [--no-chord] [--warm-release] [--no-release] [--each]
-//                        [--system auto|cv|ed]
+//                        [--system auto|cv|ed] [--interval MS]
 // In mode mc the release starts cold (SolveBudget::cold, as Drag Pins confirms an exact stage
 // after AMAP), so it equals the cold solve bit for bit; --warm-release starts it from the
 // drag's last iterate instead. AMAP and CV solves go on from the drag. --no-release times the
@@ -15,11 +15,16 @@
 // --seconds adds a time budget per update (the add-on's: a second iteration only while the
 // update is under it). preview-cold is the last update's distance to the cold solve: how far
 // the preview lags (suzanne and beast are polygon meshes, whose previews are constrained).
+// Before the first move, as Drag Pins does when a drag starts, one AMAP solve for the targets as
+// they are (a time budget of 1 s) settles the shape and leaves a factorisation for the first
+// updates; warm_s is its time (setup_s the Deformer's construction). --interval starts the
+// updates at most every MS milliseconds, as mouse moves at a redraw rate do (0: back to back).
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "bench_support.h"
@@ -69,7 +74,7 @@ int main(int argc, char** argv) {
   std::string shared = "../shared";
   std::vector<std::string> only;
   int steps = 60, iterations = 1;
-  double updateSeconds = -1.0;
+  double updateSeconds = -1.0, intervalMs = 0.0;
   bool chord = true, warmRelease = false, release = true, each = false;
   moebius::DeformMode mode = moebius::DeformMode::Amap;
   moebius::SpaceSystem spaceSystem = moebius::SpaceSystem::Auto;
@@ -92,6 +97,8 @@ int main(int argc, char** argv) {
       iterations = std::atoi(value().c_str());
     } else if (arg == "--seconds") {
       updateSeconds = std::atof(value().c_str());
+    } else if (arg == "--interval") {
+      intervalMs = std::atof(value().c_str());
     } else if (arg == "--no-chord") {
       chord = false;
     } else if (arg == "--warm-release") {
@@ -148,8 +155,9 @@ int main(int argc, char** argv) {
               mode == moebius::DeformMode::Amap ? "amap" : "mc (AMAP preview, exact on release)",
               moebius_bench::systemName(spaceSystem));
   if (updateSeconds > 0.0) std::printf("time budget per update %g s\n", updateSeconds);
-  std::printf("%-11s %7s %9s %9s %9s %9s %10s %10s %12s %12s\n", "mesh", "faces", "setup_s",
-              "median_ms", "p90_ms", "max_ms", "release_s", "cold_s", "release-cold",
+  if (intervalMs > 0.0) std::printf("updates start at most every %g ms\n", intervalMs);
+  std::printf("%-11s %7s %9s %9s %9s %9s %9s %10s %10s %12s %12s\n", "mesh", "faces", "setup_s",
+              "warm_s", "median_ms", "p90_ms", "max_ms", "release_s", "cold_s", "release-cold",
               "preview-cold");
   for (const Scene& s : scenes) {
     const moebius::PolygonMesh mesh(s.positions, s.faces);
@@ -159,19 +167,29 @@ int main(int argc, char** argv) {
     auto start = std::chrono::steady_clock::now();
     moebius::Deformer deformer(mesh, s.pins, options);
     const double setup = since(start);
+    std::vector<Vector3> targets;
+    for (const moebius::Pin& pin : s.pins) targets.push_back(pin.target);
+    moebius::SolveBudget warmBudget;
+    warmBudget.exactStage = false;
+    warmBudget.maxSeconds = 1.0;  // the add-on's DRAG_WARM_SECONDS
+    start = std::chrono::steady_clock::now();
+    deformer.solve(targets, warmBudget);
+    const double warm = since(start);
     moebius::SolveBudget budget;
     budget.maxIterations = iterations;
     budget.exactStage = false;
     budget.chordSteps = chord;
     budget.maxSeconds = updateSeconds;
     std::vector<double> latencies;
-    std::vector<Vector3> targets;
-    for (const moebius::Pin& pin : s.pins) targets.push_back(pin.target);
     const Vector3 handle = targets.back();
     moebius::SpaceSystem system = moebius::SpaceSystem::Auto;
     moebius::Positions preview;
     for (int step = 1; step <= steps; ++step) {
       targets.back() = handle + s.move * (static_cast<double>(step) / steps);
+      if (intervalMs > 0.0 && step > 1) {
+        std::this_thread::sleep_until(start +
+                                      std::chrono::duration<double, std::milli>(intervalMs));
+      }
       start = std::chrono::steady_clock::now();
       const moebius::DeformResult update = deformer.solve(targets, budget);
       system = update.system;
@@ -191,8 +209,8 @@ int main(int argc, char** argv) {
     }
     std::vector<double> sorted = latencies;
     std::sort(sorted.begin(), sorted.end());
-    std::printf("%-11s %7ld %9.3f %9.1f %9.1f %9.1f", s.name.c_str(),
-                static_cast<long>(mesh.numFaces()), setup, moebius_bench::median(latencies),
+    std::printf("%-11s %7ld %9.3f %9.3f %9.1f %9.1f %9.1f", s.name.c_str(),
+                static_cast<long>(mesh.numFaces()), setup, warm, moebius_bench::median(latencies),
                 sorted[sorted.size() * 9 / 10], sorted.back());
     if (!release) {
       std::printf(" %10s %10s %12s %12s\n", "-", "-", "-", "-");
