@@ -2,7 +2,8 @@
 // one budgeted solve each, as the viewport does per redraw), then the release solve; prints the
 // latency per update, the release time and the distance to a cold solve with the same targets.
 //
-//   build/bin/bench_drag [--shared ../shared] [--only disc,sphere,spot,suzanne,beast]
+//   build/bin/bench_drag [--shared ../shared]
+//                        [--only disc,sphere,spot,cheburashka,suzanne,beast]
 //                        [--steps 60] [--iterations 1] [--seconds S] [--mode amap|mc]
 //                        [--no-chord] [--warm-release] [--no-release] [--each]
 //                        [--system auto|cv|ed] [--interval MS]
@@ -137,6 +138,10 @@ int main(int argc, char** argv) {
     if (wanted("spot")) {
       const moebius::ObjMesh m = moebius::readObj(shared + "/meshes/spot.obj");
       scenes.push_back(anchoredScene("spot", m.positions, m.faces, Vector3(1.0, 0.2, 0.4)));
+    }
+    if (wanted("cheburashka")) {
+      const moebius::ObjMesh m = moebius::readObj(shared + "/meshes/cheburashka.obj");
+      scenes.push_back(anchoredScene("cheburashka", m.positions, m.faces, Vector3(1.0, 0.2, 0.4)));
     }
     if (wanted("suzanne")) {
       const moebius::ObjMesh m = moebius::readObj(shared + "/meshes/suzanne.obj");
