@@ -971,6 +971,9 @@ class DragSession:
                 check=True,
                 ends_allowance=budget == remaining,
                 cold=cold,
+                # Its own deformer's AMAP stage never serves the drag: the exact stage may
+                # have that factorisation's memory.
+                release_first=self.cold_confirm,
             )
             failure = None
         except moebius.ConvergenceError as exc:

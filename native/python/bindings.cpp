@@ -371,7 +371,8 @@ std::unique_ptr<PyDeformer> makeDeformer(const PolygonMesh& mesh, const IndexArr
 /// One budgeted solve; `useTargets` false continues with the current targets.
 py::dict deformerSolve(PyDeformer& self, PositionsRef targets, bool useTargets, int maxIterations,
                        double maxSeconds, bool exactStage, bool chordSteps,
-                       const py::object& progress, bool endsAllowance, bool cold) {
+                       const py::object& progress, bool endsAllowance, bool cold,
+                       bool releaseFirst) {
   checkProgress(progress);
   std::vector<moebius::Vector3> moved;
   if (useTargets) {
@@ -385,6 +386,7 @@ py::dict deformerSolve(PyDeformer& self, PositionsRef targets, bool useTargets, 
   budget.chordSteps = chordSteps;
   budget.endsAllowance = endsAllowance;
   budget.cold = cold;
+  budget.releaseFirstStage = releaseFirst;
   ProgressBridge bridge(progress);
   moebius::DeformResult result;
   {
@@ -658,13 +660,14 @@ PYBIND11_MODULE(_native, m) {
            "as deform does.")
       .def("solve", &deformerSolve, "targets"_a, "use_targets"_a, "max_iters"_a = -1,
            "max_seconds"_a = -1.0, "exact"_a = true, "chord"_a = false, "progress"_a = py::none(),
-           "ends_allowance"_a = false, "cold"_a = false,
+           "ends_allowance"_a = false, "cold"_a = false, "release_first"_a = false,
            "Solves with new (k, 3) float64 targets, one per pin given to the constructor "
            "(use_targets false: the current ones), within the budget (max_iters <= 0: the "
            "constructor's limit; max_seconds <= 0: no time limit); `exact` false previews an "
            "exact mode with AMAP, `chord` reuses the last factorisation, `ends_allowance` makes "
            "running out of max_iters a final answer that names the worst element, `cold` starts "
-           "from where deform() starts (the same result bit for bit). Returns a dict as "
+           "from where deform() starts (the same result bit for bit), `release_first` frees "
+           "the AMAP stage's factorisation before the exact stage. Returns a dict as "
            "deform does plus budget_exhausted. The GIL is released, calls on one object run "
            "one at a time.")
       .def_property_readonly(

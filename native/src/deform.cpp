@@ -505,7 +505,8 @@ DeformResult Deformer::solve(const SolveBudget& budget) {
     };
   }
   const detail::StagedSolve stages =
-      d.session->solve(d.options, iterations, budget.exactStage, budget.chordSteps, progress);
+      d.session->solve(d.options, iterations, budget.exactStage, budget.chordSteps,
+                       budget.releaseFirstStage, progress);
   const std::vector<Vector3> solved = d.session->positions();
 
   DeformResult result;
@@ -586,7 +587,9 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& pins,
                     const DeformOptions& options) {
   const auto start = std::chrono::steady_clock::now();
   Deformer deformer(mesh, pins, options);
-  DeformResult result = deformer.solve();
+  SolveBudget once;
+  once.releaseFirstStage = true;
+  DeformResult result = deformer.solve(once);
   result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return result;
 }

@@ -140,8 +140,10 @@ class SolveSession {
   /// Stage 1 (AMAP, or the whole CV solve) from the last iterate with at most `iterations`;
   /// then, when `exact` and it converged, the exact MC/IAP stage from its result with the
   /// iterations left. `chord`: stage 1 may reuse its last factorisation (chord steps).
+  /// `releaseFirst`: stage 1's factorisation is freed before the exact stage runs
+  /// (SolveBudget::releaseFirstStage).
   virtual StagedSolve solve(const DeformOptions& options, int iterations, bool exact, bool chord,
-                            const ProgressCallback& progress) = 0;
+                            bool releaseFirst, const ProgressCallback& progress) = 0;
   /// #V positions of the last solve.
   virtual std::vector<Vector3> positions() const = 0;
   virtual SpaceSystem system() const { return SpaceSystem::Auto; }

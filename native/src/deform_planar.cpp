@@ -375,7 +375,7 @@ class PlanarSession final : public SolveSession {
   }
 
   StagedSolve solve(const DeformOptions& options, int iterations, bool exact, bool chord,
-                    const ProgressCallback& progress) override {
+                    bool releaseFirst, const ProgressCallback& progress) override {
     StagedSolve result;
     const bool exactStage = mode_ != DeformMode::Amap && exact;
     // A budget that ended in the exact stage: go on with it, the AMAP stage is done; one that
@@ -425,6 +425,8 @@ class PlanarSession final : public SolveSession {
     }
     result.converged = false;
     if (iterations - result.first.iterations <= 0) return result;
+    // The exact stage starts: the AMAP stage is done until new targets restart it.
+    if (releaseFirst) amapSolver_.releaseFactorization();
     return solveExact(xe, iterations - result.first.iterations, result.first.iterations, false,
                       progress, result);
   }

@@ -768,7 +768,7 @@ class SpaceSession final : public SolveSession {
   }
 
   StagedSolve solve(const DeformOptions& options, int iterations, bool exact, bool chord,
-                    const ProgressCallback& progress) override {
+                    bool releaseFirst, const ProgressCallback& progress) override {
     StagedSolve result;
     const bool exactStage =
         system_ == SpaceSystem::EdgeDeviation && mode_ == DeformMode::MetricConformal && exact;
@@ -860,6 +860,8 @@ class SpaceSession final : public SolveSession {
     }
     result.converged = false;
     if (iterations - result.first.iterations <= 0) return result;
+    // The exact stage starts: the first stage is done until new targets restart it.
+    if (releaseFirst) firstSolver_.releaseFactorization();
     stages_.solveExact(*exact_, std::move(xe), iterations - result.first.iterations,
                        result.first.iterations, false, progress, result);
     positions_ = stages_.exactIterate().head(x_.size());

@@ -102,6 +102,7 @@ struct ConstrainedGaussNewton::Impl {
   int maxResiduals = 0, maxColumns = 0, maxNodes = 0;
   double setupSeconds = 0.0;
   bool factorizationValid = false;           // the numeric factorisation chord steps may reuse
+  bool analysed = false;                     // `cholesky` holds the pattern's analysis
   double factorizedAlpha = 0.0;              // the energy weight of that factorisation
   double fastestFactorizationSeconds = 0.0;  // of the numeric factorisations so far
   // Where the last solve stopped short of convergence, for a solve that resumes it.
@@ -368,6 +369,7 @@ void ConstrainedGaussNewton::Impl::build() {
   }
   // Nothing to factorise when every kept variable is fixed (back ends reject empty matrices).
   if (numKept > 0) cholesky->analyzePattern(normal);
+  analysed = true;
   setupSeconds = secondsSince(start);
 }
 
@@ -493,6 +495,10 @@ void ConstrainedGaussNewton::Impl::addGaugeDamping(double* values) {
 }
 
 bool ConstrainedGaussNewton::Impl::factorize(double shift) {
+  if (!analysed) {
+    if (numKept > 0) cholesky->analyzePattern(normal);
+    analysed = true;
+  }
   double* values = normal.valuePtr();
   if (eliminated.empty()) {
     for (Index c = 0; c < numKept; ++c) values[diagonalIndex[c]] += shift - appliedShift;
@@ -667,6 +673,14 @@ Index ConstrainedGaussNewton::numFreeVariables() const { return impl_->numFree; 
 
 double ConstrainedGaussNewton::fastestFactorizationSeconds() const {
   return impl_->fastestFactorizationSeconds;
+}
+
+void ConstrainedGaussNewton::releaseFactorization() {
+  std::unique_ptr<SparseCholesky> empty = impl_->cholesky->emptyCopy();
+  if (!empty) return;
+  impl_->cholesky = std::move(empty);
+  impl_->analysed = false;
+  impl_->factorizationValid = false;
 }
 
 IterationReport ConstrainedGaussNewton::evaluate(const Vector& x) const {

@@ -603,13 +603,17 @@ std::unique_ptr<Factorization<Scalar>> makeFactorization(bool cholmod) {
 class RealCholesky final : public SparseCholesky {
  public:
   RealCholesky(bool cholmod, const char* name)
-      : factor_(makeFactorization<double>(cholmod)), name_(name) {}
+      : cholmod_(cholmod), factor_(makeFactorization<double>(cholmod)), name_(name) {}
   void analyzePattern(const SparseMatrix& lower) override { factor_->analyzePattern(lower); }
   bool factorize(const SparseMatrix& lower) override { return factor_->factorize(lower); }
   Vector solve(const Vector& rhs) const override { return factor_->solve(rhs); }
   const char* name() const override { return name_; }
+  std::unique_ptr<SparseCholesky> emptyCopy() const override {
+    return std::make_unique<RealCholesky>(cholmod_, name_);
+  }
 
  private:
+  bool cholmod_;
   std::unique_ptr<Factorization<double>> factor_;
   const char* name_;
 };
@@ -663,6 +667,9 @@ class ComplexStructuredCholesky final : public SparseCholesky {
   const char* name() const override {
     if (complexMode_) return cholmod_ ? "cholmod-supernodal-llt-complex" : "eigen-ldlt-complex";
     return cholmod_ ? "cholmod-supernodal-llt" : "eigen-simplicial-ldlt";
+  }
+  std::unique_ptr<SparseCholesky> emptyCopy() const override {
+    return std::make_unique<ComplexStructuredCholesky>(cholmod_);
   }
 
  private:

@@ -329,6 +329,61 @@ TEST(DeformerTest, ChordStepsFollowTheDragAndReleaseExactly) {
   }
 }
 
+// SolveBudget::releaseFirstStage frees the AMAP stage's factorisation before the exact stage:
+// that call's result is the one a deformer that keeps it gives, bit for bit; later calls
+// analyse and factorise the AMAP stage afresh (where the kept one would serve chord steps) and
+// end where a cold solve ends.
+TEST(DeformerTest, AReleasedFirstStageChangesNothingAndFactorisesAfreshLater) {
+  for (bool planar : {true, false}) {
+    const Scene s = planar ? planarScene() : spaceScene();
+    const PolygonMesh mesh(s.mesh.positions, s.mesh.faces);
+    DeformOptions options;
+    options.mode = DeformMode::MetricConformal;
+    Deformer kept(mesh, s.pins, options), released(mesh, s.pins, options);
+    SolveBudget release;
+    release.releaseFirstStage = true;
+    const std::vector<Vector3> first = dragTargets(s, 1, 3);
+    const DeformResult a = kept.solve(first);
+    const DeformResult b = released.solve(first, release);
+    ASSERT_TRUE(a.converged) << planar;
+    EXPECT_EQ(a.iterations, b.iterations) << planar;
+    EXPECT_EQ(maxDistance(a.positions, b.positions), 0.0) << planar;
+    // A drag's previews after the release, then the next exact release.
+    SolveBudget preview;
+    preview.maxIterations = 2;
+    preview.exactStage = false;
+    preview.chordSteps = true;
+    for (int step = 2; step <= 3; ++step) {
+      const DeformResult p = released.solve(dragTargets(s, step, 3), preview);
+      EXPECT_TRUE(p.positions.allFinite()) << planar << " preview " << step;
+      EXPECT_LT(p.maxPinError, 1e-12) << planar << " preview " << step;
+    }
+    const std::vector<Vector3> last = dragTargets(s, 3, 3);
+    const DeformResult again = released.solve(last, release);
+    ASSERT_TRUE(again.converged) << planar;
+    const DeformResult cold = deform(mesh, withTargets(s.pins, last), options);
+    ASSERT_TRUE(cold.converged) << planar;
+    EXPECT_LT(maxDistance(again.positions, cold.positions), 1e-8 * sizeOf(cold.positions))
+        << planar;
+    // In slices (Drag Pins' confirm): freed only once the exact stage starts, so the AMAP
+    // stage's chord steps go on from slice to slice and the end is deform()'s, bit for bit.
+    for (int slice : {1, 3}) {
+      Deformer sliced(mesh, withTargets(s.pins, last), options);
+      SolveBudget part = release;
+      part.maxIterations = slice;
+      DeformResult r;
+      int total = 0;
+      do {
+        r = sliced.solve(part);
+        total += r.iterations;
+      } while (!r.converged && r.budgetExhausted && total < options.maxIterations);
+      ASSERT_TRUE(r.converged) << planar << " slices of " << slice;
+      EXPECT_EQ(total, cold.iterations) << planar << " slices of " << slice;
+      EXPECT_EQ(maxDistance(r.positions, cold.positions), 0.0) << planar << " slices of " << slice;
+    }
+  }
+}
+
 // One chord iteration per update: a preview that restarted every update at alpha0 would stay
 // about one alpha0-weighted step from the constraints (percents of the size here); keeping
 // the weight (GaussNewtonOptions::trackingAlphaFloor, on for these cheap factorisations)

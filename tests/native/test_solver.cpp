@@ -575,6 +575,39 @@ TEST(SolverTest, AChordStepThatRaisesTheObjectiveRefactorises) {
   EXPECT_FALSE(solver.solve(x).history.at(0).factorized);
 }
 
+// releaseFactorization frees the factor: the next solve analyses and factorises afresh (no
+// chord step on the old one) and takes the path of a solver that never factorised, bit for bit.
+TEST(SolverTest, AReleasedFactorisationIsAnalysedAndFactorisedAfresh) {
+  constexpr Index kCubes = 50;
+  Vector scales = Vector::Ones(kCubes);
+  Eigen::VectorXi powers = Eigen::VectorXi::Constant(kCubes, 3);
+  Vector targets = Vector::Constant(kCubes, 8.0);
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(kCubes, 1);
+  problem.energies.push_back(std::make_unique<PowerResiduals>(scales, powers, &targets));
+  GaussNewtonOptions options;
+  options.chordSteps = true;
+  ConstrainedGaussNewton kept(problem, options), released(problem, options);
+  Vector x = Vector::Ones(kCubes);
+  ASSERT_TRUE(kept.solve(x).converged);
+  x.setOnes();
+  ASSERT_TRUE(released.solve(x).converged);
+  released.releaseFactorization();
+
+  targets.array() += 1e-3;
+  Vector fromKept = x, fromReleased = x, fromFresh = x;
+  const SolveReport a = kept.solve(fromKept);
+  const SolveReport b = released.solve(fromReleased);
+  ConstrainedGaussNewton fresh(problem, options);
+  const SolveReport c = fresh.solve(fromFresh);
+  ASSERT_TRUE(a.converged && b.converged && c.converged);
+  EXPECT_FALSE(a.history.at(0).factorized);  // the kept factor serves a chord step
+  EXPECT_TRUE(b.history.at(0).factorized);
+  EXPECT_EQ(b.iterations, c.iterations);
+  EXPECT_EQ((fromReleased - fromFresh).lpNorm<Eigen::Infinity>(), 0.0);
+  EXPECT_LT((fromReleased - fromKept).lpNorm<Eigen::Infinity>(), 1e-8);
+}
+
 // A chord solve with new data starts at the weight the last solve reached (not alpha0), but not
 // below the floor; it does not reuse a matrix of a weight more than one alphaDecay away; and a
 // solve that stops tracking (a release) restarts at alpha0 though it resumes.

@@ -44,6 +44,28 @@ def _drag(vertices, pins, move, step, steps):
     return targets
 
 
+@pytest.mark.parametrize("dim", ["2d", "3d"])
+def test_release_first_keeps_the_result_and_later_solves_end_at_the_cold_one(dim):
+    vertices, faces, pins, move = SCENES[dim]()
+    kept = moebius.Deformer(vertices, faces, pins, mode="mc")
+    released = moebius.Deformer(vertices, faces, pins, mode="mc")
+    first = _drag(vertices, pins, move, 1, 2)
+    a = kept.solve(first, check=True)
+    b = released.solve(first, check=True, release_first=True)
+    assert a.iterations == b.iterations
+    assert np.array_equal(a.vertices, b.vertices)
+    # The AMAP stage factorises afresh for the previews and the next release.
+    for step in (2, 3):
+        preview = released.solve(
+            _drag(vertices, pins, move, step, 4), max_iters=2, exact=False, chord=True
+        )
+        assert preview.max_pin_error < 1e-12
+    last = _drag(vertices, pins, move, 2, 2)
+    again = released.solve(last, check=True, release_first=True)
+    cold = moebius.deform(vertices, faces, pins, last, mode="mc")
+    assert _distance(again.vertices, cold.vertices) < 1e-8 * _size(cold.vertices)
+
+
 @pytest.mark.parametrize("mode", ["amap", "mc"])
 @pytest.mark.parametrize("dim", ["2d", "3d"])
 @pytest.mark.parametrize("chord", [False, True])
@@ -282,6 +304,7 @@ def test_wrong_budgets_and_options_raise_typed_errors():
         ({"check": None}, "check"),
         ({"ends_allowance": 2}, "ends_allowance"),
         ({"cold": "no"}, "cold"),
+        ({"release_first": 1}, "release_first"),
         ({"progress": 3}, "progress"),
     ]:
         with pytest.raises(moebius.InvalidArgumentError, match=fragment):

@@ -154,6 +154,7 @@ ENTRY_POINTS: dict[str, tuple[Callable[..., Any], dict[str, Any], dict[str, str]
             "check": "flag",
             "ends_allowance": "flag",
             "cold": "flag",
+            "release_first": "flag",
         },
     ),
     "Interpolator": (

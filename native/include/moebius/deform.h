@@ -133,6 +133,12 @@ struct SolveBudget {
   /// so they settle on the constraints as the drag goes; a later call without chord steps
   /// starts the weight afresh from the last iterate, so the release ends where a cold solve does.
   bool chordSteps = false;
+  /// Free the first stage's factorisation (AMAP before an exact stage) once it converged,
+  /// before the exact stage factorises: the peak memory of the exact solve drops by that
+  /// factor (989 to 758 MiB for a planar 100k-face MC solve), the result does not change. A
+  /// later call that runs the first stage again analyses and factorises it afresh instead of
+  /// taking chord steps on it (the same end, to the tolerances). deform() sets it.
+  bool releaseFirstStage = false;
   /// These iterations are the last the caller allows (the slice of a longer solve that reaches
   /// its iteration cap): running out of them without convergence is a final answer, which
   /// names the worst element as an unbudgeted call does.

@@ -101,6 +101,9 @@ class SparseCholesky {
   virtual bool factorize(const SparseMatrix& lower) = 0;
   virtual Vector solve(const Vector& rhs) const = 0;
   virtual const char* name() const = 0;
+  /// A back end of the same kind and settings, not analysed; null when it has none (then
+  /// ConstrainedGaussNewton::releaseFactorization keeps the factor).
+  virtual std::unique_ptr<SparseCholesky> emptyCopy() const { return nullptr; }
 };
 
 /// Eigen's simplicial LDL^T with AMD ordering.
@@ -214,6 +217,10 @@ class ConstrainedGaussNewton {
   /// Seconds of the fastest numeric factorisation so far (0 before the first): what one costs
   /// on this machine, without the first one's cold caches or a busy moment.
   double fastestFactorizationSeconds() const;
+  /// Frees the numeric factorisation and its analysis (the memory is another solve's
+  /// meanwhile); the next iteration analyses the pattern again and factorises afresh, with no
+  /// chord step on the old one. No-op for a back end without SparseCholesky::emptyCopy.
+  void releaseFactorization();
   const GaussNewtonOptions& options() const { return options_; }
   GaussNewtonOptions& options() { return options_; }
 

@@ -499,6 +499,7 @@ class Deformer:
         check: bool = False,
         ends_allowance: bool = False,
         cold: bool = False,
+        release_first: bool = False,
     ) -> DeformResult:
         """Moves the pins to new targets and solves from the last iterate, within a budget.
 
@@ -527,6 +528,10 @@ class Deformer:
                 (a setup's cost): the solve then ends where `deform` ends, bit for bit;
                 a warm start ends there only to the tolerances (the exact stages' end point
                 moves with the start, by up to 1e-5 of the size on some meshes).
+            release_first: free the AMAP stage's factorisation once it converged, before
+                the exact stage factorises (lower peak memory; `deform` does it). This
+                call's result does not change; a later call factorises the AMAP stage
+                afresh instead of reusing it (chord steps), ending there to the tolerances.
 
         Returns:
             DeformResult; `budget_exhausted` says a budget stopped it before convergence.
@@ -546,6 +551,7 @@ class Deformer:
         checked = as_bool(check, "check")
         final = as_bool(ends_allowance, "ends_allowance")
         restart = as_bool(cold, "cold")
+        release = as_bool(release_first, "release_first")
         callback = as_progress(progress)
         raw = self._native.solve(
             moved,
@@ -557,6 +563,7 @@ class Deformer:
             callback,
             final,
             restart,
+            release,
         )
         return _checked(raw, self._mode, checked)
 
