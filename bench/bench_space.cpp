@@ -258,6 +258,7 @@ std::vector<Case> defaultCases(int timeoutSeconds, int beastTimeoutSeconds) {
   add(s100, SpaceSystem::EdgeDeviation, DeformMode::Amap);
   add(s200, SpaceSystem::EdgeDeviation, DeformMode::Amap);
   add(s50, SpaceSystem::EdgeDeviation, DeformMode::MetricConformal);
+  add(s100, SpaceSystem::EdgeDeviation, DeformMode::MetricConformal);
   add(s50, SpaceSystem::CornerVariables, DeformMode::Amap);
   add(s100, SpaceSystem::CornerVariables, DeformMode::Amap);
   add(beast, SpaceSystem::CornerVariables, DeformMode::MetricConformal, 30);
