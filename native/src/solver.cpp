@@ -132,6 +132,8 @@ struct ConstrainedGaussNewton::Impl {
     return diagonal ? column - j : column + (problem.layout.nodeSize(colNode) - j) + offset;
   }
   void build();
+  // The back end's analysis of the normal matrix's pattern (once, or again after a release).
+  void analyse();
   // The gradient J^T W r over the free unknowns and, when `withMatrix`, the normal matrix.
   void assemble(const Vector& x, double alpha, Vector& gradient, bool withMatrix = true);
   // Adds `shift` to the diagonal of the assembled normal matrix, forms the Schur complement of
@@ -367,9 +369,7 @@ void ConstrainedGaussNewton::Impl::build() {
       }
     }
   }
-  // Nothing to factorise when every kept variable is fixed (back ends reject empty matrices).
-  if (numKept > 0) cholesky->analyzePattern(normal);
-  analysed = true;
+  analyse();
   setupSeconds = secondsSince(start);
 }
 
@@ -494,11 +494,14 @@ void ConstrainedGaussNewton::Impl::addGaugeDamping(double* values) {
   for (const auto& [at, weight] : eliminatedDamping) eliminatedBlocks[at] += weight;
 }
 
+void ConstrainedGaussNewton::Impl::analyse() {
+  // Nothing to factorise when every kept variable is fixed (back ends reject empty matrices).
+  if (numKept > 0) cholesky->analyzePattern(normal);
+  analysed = true;
+}
+
 bool ConstrainedGaussNewton::Impl::factorize(double shift) {
-  if (!analysed) {
-    if (numKept > 0) cholesky->analyzePattern(normal);
-    analysed = true;
-  }
+  if (!analysed) analyse();
   double* values = normal.valuePtr();
   if (eliminated.empty()) {
     for (Index c = 0; c < numKept; ++c) values[diagonalIndex[c]] += shift - appliedShift;

@@ -3,6 +3,7 @@
 
 #include <random>
 #include <string>
+#include <utility>
 
 #include "moebius/deform.h"
 #include "moebius/generate.h"
@@ -48,6 +49,18 @@ std::vector<Vector3> dragTargets(const Scene& s, int step, int steps) {
 std::vector<Pin> withTargets(std::vector<Pin> pins, const std::vector<Vector3>& targets) {
   for (size_t p = 0; p < pins.size(); ++p) pins[p].target = targets[p];
   return pins;
+}
+
+// Calls of `slice` until one is not stopped by its budget or `cap` iterations are spent: the
+// last call's result and the iterations of all.
+std::pair<DeformResult, int> solveInSlices(Deformer& deformer, const SolveBudget& slice, int cap) {
+  DeformResult r;
+  int total = 0;
+  do {
+    r = deformer.solve(slice);
+    total += r.iterations;
+  } while (r.budgetExhausted && total < cap);
+  return {r, total};
 }
 
 TEST(DeformerTest, DragThenReleaseEqualsAColdSolve) {
@@ -218,12 +231,7 @@ TEST(DeformerTest, BudgetedSolvesStallWhereAColdSolveStalls) {
   Deformer deformer(mesh, pins, options);
   SolveBudget one;
   one.maxIterations = 1;
-  DeformResult r = deformer.solve(one);
-  int total = r.iterations;
-  while (r.budgetExhausted && total < 2 * options.maxIterations) {
-    r = deformer.solve(one);
-    total += r.iterations;
-  }
+  const auto [r, total] = solveInSlices(deformer, one, 2 * options.maxIterations);
   EXPECT_FALSE(r.converged);
   EXPECT_EQ(total, cold.iterations);
   EXPECT_LT(maxDistance(r.positions, cold.positions), 1e-12 * sizeOf(cold.positions));
@@ -295,14 +303,10 @@ TEST(DeformerTest, BudgetedEdPolygonSolvesEndWhereAColdSolveEnds) {
   EXPECT_LT(maxDistance(r.positions, cold.positions), 1e-8 * sizeOf(cold.positions));
   // Budgets of one iteration all the way: the cold solve's iterations and result.
   Deformer stepwise(mesh, pins, options);
-  int total = 0;
-  do {
-    r = stepwise.solve(one);
-    total += r.iterations;
-  } while (r.budgetExhausted && total < 2 * options.maxIterations);
-  ASSERT_TRUE(r.converged);
+  const auto [stepped, total] = solveInSlices(stepwise, one, 2 * options.maxIterations);
+  ASSERT_TRUE(stepped.converged);
   EXPECT_EQ(total, cold.iterations);
-  EXPECT_LT(maxDistance(r.positions, cold.positions), 1e-12 * sizeOf(cold.positions));
+  EXPECT_LT(maxDistance(stepped.positions, cold.positions), 1e-12 * sizeOf(cold.positions));
 }
 
 TEST(DeformerTest, ChordStepsFollowTheDragAndReleaseExactly) {
@@ -371,12 +375,7 @@ TEST(DeformerTest, AReleasedFirstStageChangesNothingAndFactorisesAfreshLater) {
       Deformer sliced(mesh, withTargets(s.pins, last), options);
       SolveBudget part = release;
       part.maxIterations = slice;
-      DeformResult r;
-      int total = 0;
-      do {
-        r = sliced.solve(part);
-        total += r.iterations;
-      } while (!r.converged && r.budgetExhausted && total < options.maxIterations);
+      const auto [r, total] = solveInSlices(sliced, part, options.maxIterations);
       ASSERT_TRUE(r.converged) << planar << " slices of " << slice;
       EXPECT_EQ(total, cold.iterations) << planar << " slices of " << slice;
       EXPECT_EQ(maxDistance(r.positions, cold.positions), 0.0) << planar << " slices of " << slice;

@@ -135,7 +135,7 @@ struct SolveBudget {
   bool chordSteps = false;
   /// Free the first stage's factorisation (AMAP before an exact stage) once it converged,
   /// before the exact stage factorises: the peak memory of the exact solve drops by that
-  /// factor (989 to 758 MiB for a planar 100k-face MC solve), the result does not change. A
+  /// factor (989 to 761 MiB for a planar 100k-face MC solve), the result does not change. A
   /// later call that runs the first stage again analyses and factorises it afresh instead of
   /// taking chord steps on it (the same end, to the tolerances). deform() sets it.
   bool releaseFirstStage = false;
