@@ -205,9 +205,10 @@ int main(int argc, char** argv) {
                     update.maxConstraintError);
         if (!update.history.empty()) {
           const moebius::IterationReport& last = update.history.back();
-          std::printf(" (%d it, alpha %.2g, eta %.3g, step %.2e, damping %.2g%s%s)",
+          std::printf(" (%d it, alpha %.2g, eta %.3g, step %.2e, damping %.2g, %d cg%s%s)",
                       update.iterations, last.alpha, last.eta, last.stepLInf, last.damping,
-                      last.corrected ? ", corrected" : "", last.factorized ? ", factorised" : "");
+                      last.krylovIterations, last.corrected ? ", corrected" : "",
+                      last.factorized ? ", factorised" : "");
         }
         std::printf("\n");
       }

@@ -663,8 +663,11 @@ PYBIND11_MODULE(_native, m) {
            "ends_allowance"_a = false, "cold"_a = false, "release_first"_a = false,
            "Solves with new (k, 3) float64 targets, one per pin given to the constructor "
            "(use_targets false: the current ones), within the budget (max_iters <= 0: the "
-           "constructor's limit; max_seconds <= 0: no time limit); `exact` false previews an "
-           "exact mode with AMAP, `chord` reuses the last factorisation, `ends_allowance` makes "
+           "constructor's limit; max_seconds <= 0: no time limit; it stops after the iteration "
+           "that passes max_seconds or before one that would, at the last one's duration); "
+           "`exact` false previews an exact mode with AMAP, `chord` reuses the last "
+           "factorisation (conjugate gradients on the current matrix, preconditioned by it, "
+           "where its own step fails), `ends_allowance` makes "
            "running out of max_iters a final answer that names the worst element, `cold` starts "
            "from where deform() starts (the same result bit for bit), `release_first` frees "
            "the AMAP stage's factorisation before the exact stage. Returns a dict as "

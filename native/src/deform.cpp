@@ -490,14 +490,21 @@ DeformResult Deformer::solve(const SolveBudget& budget) {
   const int iterations = budget.maxIterations > 0
                              ? std::min(budget.maxIterations, d.options.maxIterations)
                              : d.options.maxIterations;
-  // A time budget stops at the end of the iteration that passes it, keeping that iterate.
+  // A time budget stops at the end of the iteration that passes it, keeping that iterate, or
+  // before one that would pass it if it took as long as the last (a drag's update of two
+  // iterations then stays within its frame when the first took most of it).
   bool outOfTime = false;
   ProgressCallback progress = d.options.progress;
   if (budget.maxSeconds > 0.0) {
     const auto deadline = start + std::chrono::duration<double>(budget.maxSeconds);
-    progress = [user = d.options.progress, deadline, &outOfTime](const IterationReport& report) {
+    auto lastEnd = std::chrono::steady_clock::now();
+    progress = [user = d.options.progress, deadline, lastEnd,
+                &outOfTime](const IterationReport& report) mutable {
       if (user && !user(report)) return false;
-      if (std::chrono::steady_clock::now() >= deadline) {
+      const auto now = std::chrono::steady_clock::now();
+      const auto lastDuration = now - lastEnd;
+      lastEnd = now;
+      if (now + lastDuration >= deadline) {
         outOfTime = true;
         return false;
       }

@@ -77,6 +77,13 @@ class PreviewTracking {
 inline constexpr double kTrackingAlphaFloor = 1e-3;
 /// Factorisations up to this long let the previews track (updates at 10 per second or more).
 inline constexpr double kTrackingFactorizationSeconds = 0.1;
+/// Conjugate-gradient iterations of a drag preview's chord step where the plain one fails
+/// (GaussNewtonOptions::chordKrylovIterations): bench_drag's 10k-face drags then take no
+/// refactorisation of about 0.2 s in 60 updates instead of 3 or 4 (bench/RESULTS.md). Cold
+/// solves keep plain chord steps: far from the minimiser the steps are long and change the
+/// matrix a lot (a first version that took every chord step by conjugate gradients, even those
+/// short of their tolerance, turned a pulled sphere's 20-iteration AMAP into more than 80).
+inline constexpr int kPreviewKrylovIterations = 4;
 
 /// Result of a solve in normalised coordinates.
 struct StagedSolve {

@@ -812,6 +812,7 @@ class SpaceSession final : public SolveSession {
       // step tolerance) at about half the cost; constraints (CV's compatibility, ED's polygon
       // cross-ratios) and a falling alpha suit them only for the small moves of a drag.
       firstSolver_.options().chordSteps = chord || first_.constraints.empty();
+      firstSolver_.options().chordKrylovIterations = chord ? kPreviewKrylovIterations : 0;
       firstSolver_.options().trackingAlphaFloor = chord ? tracking_.floor(firstSolver_) : 0.0;
       result.first = firstSolver_.solve(x_, offsetProgress(progress, relaxed.iterations),
                                         stages_.continuing());

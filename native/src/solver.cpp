@@ -46,6 +46,11 @@ constexpr double kChordContraction = 0.5;
 constexpr double kChordAgreement = 0.5;
 // ...unless the prediction is this small against the objective (round-off near convergence).
 constexpr double kChordRoundOff = 1e-10;
+// Conjugate-gradient chord steps refactorise after this many solves with the kept factor beyond
+// each step's first: about two factorisations' cost on bench_drag's 10k-face and 32k-quad
+// meshes (a solve 11 ms against 190 ms, 0.2 s against 3.3 s), spread over many updates
+// instead of one freeze.
+constexpr int kKrylovSolvesPerFactorization = 32;
 
 double secondsSince(std::chrono::steady_clock::time_point start) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
@@ -66,6 +71,8 @@ struct SetLayout {
   // Same indexing: for a kept row node and an eliminated column node, the start of their
   // coupling block in Impl::coupling (-1 otherwise); empty when the set has no eliminated node.
   std::vector<Index> couplingOffset;
+  // Per block its R x K Jacobian at the last gradient assembly of a chord step (empty else).
+  std::vector<double> jacobians;
 };
 
 using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
@@ -97,6 +104,7 @@ struct ConstrainedGaussNewton::Impl {
   std::vector<double> eliminatedBlocks;  // N_{e, e} blocks as assembled
   std::vector<double> inverses;          // (N_{e, e} + shift)^-1 of the last factorisation
   std::vector<double> keptValues;        // N_{kept, kept} as assembled, before the complement
+  Vector gaugeDiagonal;                  // per free unknown, the layout's damping weight^2
   double appliedShift = 0.0;             // diagonal shift already in `normal` (no elimination)
   bool freshlyAssembled = false;         // `normal` holds the assembly, not yet a complement
   int maxResiduals = 0, maxColumns = 0, maxNodes = 0;
@@ -105,6 +113,15 @@ struct ConstrainedGaussNewton::Impl {
   bool analysed = false;                     // `cholesky` holds the pattern's analysis
   double factorizedAlpha = 0.0;              // the energy weight of that factorisation
   double fastestFactorizationSeconds = 0.0;  // of the numeric factorisations so far
+  int krylovSolves = 0;    // solves with the factorisation past each chord step's first
+  int chordsAccepted = 0;  // chord steps taken on it
+  // A plain chord step on it failed or contracted too slowly: later chord steps on it go to
+  // conjugate gradients at once (GaussNewtonOptions::chordKrylovIterations).
+  bool krylovNext = false;
+  // Conjugate gradients failed on a factorisation that had taken no chord step: plain chord
+  // steps alone until one is taken, so a problem where chords keep failing (suzanne's polygon
+  // constraints) does not pay for the iterations on every update.
+  bool krylovSuspended = false;
   // Where the last solve stopped short of convergence, for a solve that resumes it.
   bool resumable = false;
   double resumeAlpha = 0.0, resumeDamping = 0.0;
@@ -135,7 +152,9 @@ struct ConstrainedGaussNewton::Impl {
   // The back end's analysis of the normal matrix's pattern (once, or again after a release).
   void analyse();
   // The gradient J^T W r over the free unknowns and, when `withMatrix`, the normal matrix.
-  void assemble(const Vector& x, double alpha, Vector& gradient, bool withMatrix = true);
+  // `keepJacobians` (without the matrix) stores every block's Jacobian for applyNormal.
+  void assemble(const Vector& x, double alpha, Vector& gradient, bool withMatrix = true,
+                bool keepJacobians = false);
   // Adds `shift` to the diagonal of the assembled normal matrix, forms the Schur complement of
   // the eliminated nodes and factorises it; false when not positive definite.
   bool factorize(double shift);
@@ -153,6 +172,15 @@ struct ConstrainedGaussNewton::Impl {
   // e's part of the step from the kept part: -N_ee^-1 (g_e + N_ek D_k).
   template <int E>
   void backSubstituteNode(const EliminatedNode& e, const Vector& gradient, Vector& step) const;
+  // out = (J^T W J + gauge damping + shift) v over the free unknowns, with the Jacobians the
+  // last assemble(keepJacobians) stored and the energies weighted alpha^2: the matrix a
+  // factorisation there would factorise, without forming it.
+  void applyNormal(double alpha, double shift, const Vector& v, Vector& out) const;
+  // The step with that matrix's D = -gradient by conjugate gradients preconditioned by the
+  // kept factorisation, from its chord step (solveStep(gradient)); `iterations` gets the count,
+  // `solved` whether the residual fell to `tolerance` of the first.
+  Vector krylovStep(double alpha, double shift, const Vector& gradient, const Vector& chordStep,
+                    int maxIterations, double tolerance, int& iterations, bool& solved) const;
   // J_C(x)^T C(x) over the free unknowns, for the second-order correction.
   void constraintGradient(const Vector& x, Vector& gradient) const;
   // Residual norms at x: sum of squares and L-infinity of the energies, L-infinity of constraints.
@@ -313,11 +341,13 @@ void ConstrainedGaussNewton::Impl::build() {
   diagonalIndex.resize(numKept);
   for (Index c = 0; c < numKept; ++c) diagonalIndex[c] = colPtr[c];
   // The damped nodes' diagonal entries, found once: assembly adds their weights every time.
+  gaugeDiagonal.setZero(numFree);
   for (Index n = 0; n < layout.numNodes(); ++n) {
     const double weight = layout.damping(n) * layout.damping(n);
     if (weight == 0.0 || freeOffset[n] < 0) continue;
     const int size = layout.nodeSize(n);
     for (int r = 0; r < size; ++r) {
+      gaugeDiagonal[freeOffset[n] + r] = weight;
       if (eliminatedIndex[n] >= 0) {
         eliminatedDamping.emplace_back(eliminated[eliminatedIndex[n]].blockStart + r * size + r,
                                        weight);
@@ -374,7 +404,7 @@ void ConstrainedGaussNewton::Impl::build() {
 }
 
 void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vector& gradient,
-                                            bool withMatrix) {
+                                            bool withMatrix, bool keepJacobians) {
   const VariableLayout& layout = problem.layout;
   double* values = normal.valuePtr();
   if (withMatrix) {
@@ -388,7 +418,7 @@ void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vecto
   gradient.setZero(numFree);
   std::vector<double> residual(maxResiduals), jacobian(maxResiduals * maxColumns);
   std::vector<int> columnStart(maxNodes + 1), sizes(maxNodes);
-  for (const SetLayout& s : sets) {
+  for (SetLayout& s : sets) {
     const double weight = s.isConstraint ? 1.0 : alpha * alpha;
     const Index numBlocks = s.set->numBlocks();
     const int R = s.residuals, K = s.columns;
@@ -400,9 +430,14 @@ void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vecto
       }
       return weight * sum;
     };
+    if (keepJacobians) s.jacobians.resize(static_cast<size_t>(numBlocks) * R * K);
     for (Index b = 0; b < numBlocks; ++b) {
       const Index* nodes = &s.blockNodes[b * s.nodes];
       s.set->evaluate(b, x, residual.data(), jacobian.data());
+      if (keepJacobians) {
+        std::copy(jacobian.begin(), jacobian.begin() + R * K,
+                  s.jacobians.begin() + static_cast<ptrdiff_t>(b) * R * K);
+      }
       columnStart[0] = 0;
       for (int p = 0; p < s.nodes; ++p) {
         sizes[p] = layout.nodeSize(nodes[p]);
@@ -598,6 +633,83 @@ Vector ConstrainedGaussNewton::Impl::solveStep(const Vector& gradient) const {
   return step;
 }
 
+void ConstrainedGaussNewton::Impl::applyNormal(double alpha, double shift, const Vector& v,
+                                               Vector& out) const {
+  const VariableLayout& layout = problem.layout;
+  out = (gaugeDiagonal.array() + shift) * v.array();
+  std::vector<double> image(maxResiduals);
+  for (const SetLayout& s : sets) {
+    const double weight = s.isConstraint ? 1.0 : alpha * alpha;
+    const int R = s.residuals, K = s.columns;
+    for (Index b = 0; b < s.set->numBlocks(); ++b) {
+      const Index* nodes = &s.blockNodes[b * s.nodes];
+      const double* jacobian = &s.jacobians[static_cast<size_t>(b) * R * K];
+      std::fill(image.begin(), image.begin() + R, 0.0);
+      int column = 0;
+      for (int p = 0; p < s.nodes; ++p) {
+        const int size = layout.nodeSize(nodes[p]);
+        const Index base = freeOffset[nodes[p]];
+        if (base >= 0) {
+          for (int k = 0; k < R; ++k) {
+            double sum = 0.0;
+            for (int r = 0; r < size; ++r) sum += jacobian[k * K + column + r] * v[base + r];
+            image[k] += sum;
+          }
+        }
+        column += size;
+      }
+      column = 0;
+      for (int p = 0; p < s.nodes; ++p) {
+        const int size = layout.nodeSize(nodes[p]);
+        const Index base = freeOffset[nodes[p]];
+        if (base >= 0) {
+          for (int r = 0; r < size; ++r) {
+            double sum = 0.0;
+            for (int k = 0; k < R; ++k) sum += jacobian[k * K + column + r] * image[k];
+            out[base + r] += weight * sum;
+          }
+        }
+        column += size;
+      }
+    }
+  }
+}
+
+Vector ConstrainedGaussNewton::Impl::krylovStep(double alpha, double shift, const Vector& gradient,
+                                                const Vector& chordStep, int maxIterations,
+                                                double tolerance, int& iterations,
+                                                bool& solved) const {
+  // The kept factorisation M solves M z = r as z = -solveStep(r); the chord step is M^-1 (-g).
+  Vector step = Vector::Zero(numFree);
+  Vector residual = -gradient;
+  Vector z = chordStep;
+  Vector direction = z, product;
+  double rz = residual.dot(z);
+  const double residualNorm0 = residual.norm();
+  iterations = 0;
+  solved = residualNorm0 == 0.0;
+  while (iterations < maxIterations && rz > 0.0 && std::isfinite(rz)) {
+    applyNormal(alpha, shift, direction, product);
+    const double curvature = direction.dot(product);
+    if (!(curvature > 0.0)) break;
+    const double length = rz / curvature;
+    step += length * direction;
+    residual -= length * product;
+    ++iterations;
+    // The plain residual decides, so a step that stops costs no further solve.
+    if (!(residual.norm() > tolerance * residualNorm0)) {
+      solved = true;
+      break;
+    }
+    z = -solveStep(residual);
+    const double next = residual.dot(z);
+    direction = z + (next / rz) * direction;
+    rz = next;
+  }
+  if (iterations == 0) return z;
+  return step;
+}
+
 void ConstrainedGaussNewton::Impl::constraintGradient(const Vector& x, Vector& gradient) const {
   const VariableLayout& layout = problem.layout;
   gradient.setZero(numFree);
@@ -730,7 +842,9 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     for (int r = 0; r < layout.nodeSize(n); ++r) freeToFull[base + r] = layout.offset(n) + r;
   }
 
-  Vector gradient, trial;
+  Vector gradient, trial, chordStep;
+  // The last iteration's plain chord step failed: redo it by conjugate gradients (same x).
+  bool retryByKrylov = false;
   const double beta2 = options_.beta * options_.beta;
   // Extra damping, Levenberg-Marquardt style: grows when the line search had to cut the step
   // hard (the linear model was poor) and shrinks back when full steps work again.
@@ -760,9 +874,24 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
                        (!tracking || (impl_->factorizedAlpha * options_.alphaDecay <= alpha &&
                                       alpha * options_.alphaDecay <= impl_->factorizedAlpha));
     Vector step;
+    int krylovIterations = 0;
+    bool krylovSolved = true;
+    // Plain chord steps first (one solve); conjugate gradients once one failed (the failed
+    // iteration redone from its chord step) or contracted too slowly, before a refactorisation.
+    const bool krylovAllowed =
+        chord && options_.chordKrylovIterations > 0 && !impl_->krylovSuspended;
+    const bool krylov = krylovAllowed && (retryByKrylov || impl_->krylovNext);
     if (chord) {
-      impl_->assemble(x, alpha, gradient, false);
-      step = impl_->solveStep(gradient);
+      // The Jacobians only for conjugate gradients: the same gradient, bit for bit, either way.
+      impl_->assemble(x, alpha, gradient, false, krylov);
+      if (!retryByKrylov) chordStep = impl_->solveStep(gradient);
+      if (krylov) {
+        step = impl_->krylovStep(alpha, beta2 + damping, gradient, chordStep,
+                                 options_.chordKrylovIterations, options_.chordKrylovTolerance,
+                                 krylovIterations, krylovSolved);
+      } else {
+        step = chordStep;
+      }
     } else {
       impl_->assemble(x, alpha, gradient);
       // Round-off can make a barely definite normal matrix fail, or factorise yet solve to inf
@@ -786,15 +915,27 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
         factorized = factorizeAndSolve();
       }
       impl_->factorizationValid = factorized;
+      impl_->krylovSolves = 0;
+      impl_->chordsAccepted = 0;
+      impl_->krylovNext = false;
       impl_->factorizedAlpha = alpha;
       if (!factorized) {
         report.factorizationFailed = true;
         break;
       }
     }
+    retryByKrylov = false;
     if (!step.allFinite()) {
       // The kept factorisation solves to inf or NaN: redo the iteration with a fresh one.
       impl_->factorizationValid = false;
+      --iteration;
+      continue;
+    }
+    if (krylov && !krylovSolved) {
+      // Conjugate gradients that stop short of their tolerance give a step the model test may
+      // pass that still leads the iterates astray: the kept matrix is too far off, a fresh one.
+      impl_->factorizationValid = false;
+      if (impl_->chordsAccepted == 0) impl_->krylovSuspended = true;
       --iteration;
       continue;
     }
@@ -803,6 +944,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     it.iteration = iteration;
     it.alpha = alpha;
     it.factorized = !chord;
+    it.krylovIterations = krylovIterations;
     const double merit0 = merit(energyLInf, constraintLInf);
     const double objective0 = objective(energy, constraintSquares);
     double eta = 1.0;
@@ -850,17 +992,39 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       eta *= 0.5;
     }
     if (chord && !accepted) {
+      --iteration;
+      if (krylovAllowed && !krylov) {
+        retryByKrylov = true;
+        impl_->krylovNext = true;
+        continue;
+      }
       // The old matrix no longer models the problem here: redo the iteration with a fresh one.
       impl_->factorizationValid = false;
-      --iteration;
+      if (krylov && impl_->chordsAccepted == 0) impl_->krylovSuspended = true;
       continue;
     }
     const double stepLength = eta * step.lpNorm<Eigen::Infinity>();
     if (chord) {
-      // A full chord step: the damping stays as it was. Steps that do not shrink fast enough
-      // mean the old matrix models the problem poorly: a fresh one next time.
-      if (stepLength > kChordContraction * previousStep) {
-        impl_->factorizationValid = false;
+      // A full chord step: the damping stays as it was. Plain steps that do not shrink fast
+      // enough mean the old matrix models the problem poorly: conjugate gradients next time, or
+      // without them a fresh matrix. Conjugate-gradient steps solve the current model to their
+      // tolerance (a slow contraction is the problem's); their extra solves adding up to about
+      // two factorisations refactorise.
+      ++impl_->chordsAccepted;
+      if (krylov) {
+        impl_->krylovSolves += std::max(krylovIterations - 1, 0);
+        if (impl_->krylovSolves >= kKrylovSolvesPerFactorization) {
+          impl_->factorizationValid = false;
+        }
+      } else {
+        impl_->krylovSuspended = false;
+        if (stepLength > kChordContraction * previousStep) {
+          if (krylovAllowed) {
+            impl_->krylovNext = true;
+          } else {
+            impl_->factorizationValid = false;
+          }
+        }
       }
     } else if (!accepted || eta < options_.dampingTrigger) {
       damping = damping > 0.0 ? damping * 10.0 : options_.dampingStart;

@@ -453,6 +453,22 @@ Vector3 twoInversions(const Vector3& p) {
   return invert(invert(p, Vector3(2.5, 0.3, -0.4), 2.0), Vector3(-0.7, 3.0, 0.2), 2.6);
 }
 
+// A start for a 3D ED problem (node order Y, w, e): Y = 1, w = q with the pins moved by
+// twoInversions, e = 1.
+Vector movedPinsStart(const LeastSquaresProblem& problem, const std::vector<Vector3>& q,
+                      const detail::VertexRoles& roles) {
+  const Index V = static_cast<Index>(q.size());
+  Vector start = Vector::Zero(problem.layout.numVariables());
+  for (Index n = 0; n < problem.layout.numNodes(); ++n) {
+    if (problem.layout.nodeSize(n) == 4) start[problem.layout.offset(n)] = 1.0;
+  }
+  for (Index v = 0; v < V; ++v) {
+    const Index w = problem.layout.offset(V + v);
+    start.segment<3>(w) = roles.pinned[v] ? twoInversions(q[v]) : q[v];
+  }
+  return start;
+}
+
 TEST(SolverTest, EliminatedDeviationsGiveTheSameSolveInSpace) {
   const GeneratedMesh generated = uvSphere(6, 10);
   const PolygonMesh mesh(generated.positions, generated.faces);
@@ -469,15 +485,7 @@ TEST(SolverTest, EliminatedDeviationsGiveTheSameSolveInSpace) {
                                     DeformMode::MetricConformal, 0.0);
   };
   LeastSquaresProblem problem = makeProblem();
-  // Y = 1, w = q with the pins moved, e = 1 (node order Y, w, e).
-  Vector start = Vector::Zero(problem.layout.numVariables());
-  for (Index n = 0; n < problem.layout.numNodes(); ++n) {
-    if (problem.layout.nodeSize(n) == 4) start[problem.layout.offset(n)] = 1.0;
-  }
-  for (Index v = 0; v < V; ++v) {
-    const Index w = problem.layout.offset(V + v);
-    start.segment<3>(w) = roles.pinned[v] ? twoInversions(q[v]) : q[v];
-  }
+  const Vector start = movedPinsStart(problem, q, roles);
   expectEliminationChangesNothing(problem, start);
   // Damped conjugators and deviations (the nodes after Y and w): an eliminated node takes its
   // damping into the Schur complement. (Damped deviations slow the exact stage: a cap.)
@@ -532,20 +540,27 @@ TEST(SolverTest, OnlyEliminatedNodesFree) {
   EXPECT_NEAR(x[1], 3.0, 1e-6);
 }
 
+// Node 0 linear with scale 10, nodes 1..cubes cubes, all one-real, the targets read at every
+// evaluation: a stale matrix's step overshoots the cubes where their slope changed.
+LeastSquaresProblem linearAndCubes(Index cubes, const Vector* targets) {
+  Vector scales = Vector::Ones(cubes + 1);
+  scales[0] = 10.0;
+  Eigen::VectorXi powers = Eigen::VectorXi::Constant(cubes + 1, 3);
+  powers[0] = 1;
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(cubes + 1, 1);
+  problem.energies.push_back(std::make_unique<PowerResiduals>(scales, powers, targets));
+  return problem;
+}
+
 // A chord step on a stale matrix that lowers the largest residual (the L-infinity test) but
 // raises the objective is not taken: the iteration factorises afresh and takes a step that
 // lowers both. Node 0 is linear and its target jumps; nodes 1..50 are cubes, factorised at
 // x = 1 (slope 3) and now at x = sqrt 2 (slope 6), where the stale step overshoots 4x.
 TEST(SolverTest, AChordStepThatRaisesTheObjectiveRefactorises) {
   constexpr Index kCubes = 50;
-  Vector scales = Vector::Ones(kCubes + 1);
-  scales[0] = 10.0;
-  Eigen::VectorXi powers = Eigen::VectorXi::Constant(kCubes + 1, 3);
-  powers[0] = 1;
   Vector targets = Vector::Ones(kCubes + 1);
-  LeastSquaresProblem problem;
-  problem.layout.addNodes(kCubes + 1, 1);
-  problem.energies.push_back(std::make_unique<PowerResiduals>(scales, powers, &targets));
+  const LeastSquaresProblem problem = linearAndCubes(kCubes, &targets);
   GaussNewtonOptions options;
   options.chordSteps = true;
   options.maxIterations = 1;
@@ -573,6 +588,158 @@ TEST(SolverTest, AChordStepThatRaisesTheObjectiveRefactorises) {
   targets.tail(kCubes).array() += 1e-3;
   solver.options().maxIterations = 1;
   EXPECT_FALSE(solver.solve(x).history.at(0).factorized);
+}
+
+// The same stale matrix as above, with conjugate-gradient chord steps: the plain step fails,
+// and M^-1 N has two eigenvalues (1 on the linear node, 36 / 9 = 4 on the cubes), so two
+// iterations solve the current model exactly: the fresh factorisation's step, none made.
+TEST(SolverTest, AConjugateGradientChordStepIsTheFreshStepWhereThePlainOneOvershoots) {
+  constexpr Index kCubes = 50;
+  Vector targets = Vector::Ones(kCubes + 1);
+  const LeastSquaresProblem problem = linearAndCubes(kCubes, &targets);
+  GaussNewtonOptions options;
+  options.chordSteps = true;
+  options.chordKrylovIterations = 4;
+  options.maxIterations = 1;
+  ConstrainedGaussNewton krylov(problem, options), plain(problem, options);
+  plain.options().chordKrylovIterations = 0;
+  Vector start = Vector::Ones(kCubes + 1);
+  start[0] = 0.0;
+  Vector x = start;
+  ASSERT_TRUE(krylov.solve(x).history.at(0).factorized);
+  x = start;
+  ASSERT_TRUE(plain.solve(x).history.at(0).factorized);
+
+  start.tail(kCubes).setConstant(std::sqrt(2.0));
+  targets[0] = 11.0;
+  targets.tail(kCubes).setConstant(2.0 * std::sqrt(2.0) + 2.0);
+  Vector byKrylov = start, byPlain = start;
+  const SolveReport a = krylov.solve(byKrylov);
+  const SolveReport b = plain.solve(byPlain);
+  ASSERT_EQ(a.history.size(), 1u);
+  ASSERT_EQ(b.history.size(), 1u);
+  EXPECT_FALSE(a.history[0].factorized);
+  EXPECT_EQ(a.history[0].krylovIterations, 2);
+  EXPECT_EQ(a.history[0].eta, 1.0);
+  EXPECT_TRUE(b.history[0].factorized);  // the plain chord step overshot
+  EXPECT_LT((byKrylov - byPlain).lpNorm<Eigen::Infinity>(),
+            1e-12 * (byPlain - start).lpNorm<Eigen::Infinity>());
+}
+
+// With iterations to spare, a conjugate-gradient chord step on a kept factorisation is the step
+// a fresh factorisation at the new iterate takes: the matrix it applies (blocks' Jacobians,
+// eliminated nodes, layout damping, fixed nodes skipped) is the one that would be factorised.
+void expectKrylovChordIsTheFreshStep(const LeastSquaresProblem& problem, const Vector& start,
+                                     int warmIterations) {
+  GaussNewtonOptions options;
+  options.chordSteps = true;
+  options.chordKrylovIterations = 1000;
+  options.chordKrylovTolerance = 1e-11;
+  // A proximity weight that keeps the matrix well conditioned: the comparison is of the linear
+  // algebra, not of two solves' round-off along near-null directions.
+  options.beta = 1e-3;
+  options.alphaDecay = 1.0;  // every solve at alpha0, as a drag's previews without tracking
+  options.maxIterations = 1;
+  // The kept factorisation after `warmIterations`, the next step from there: a step of the size
+  // a drag or a converging solve takes (from the start the first one is the mesh's size).
+  GaussNewtonOptions freshOptions = options;
+  freshOptions.chordSteps = false;
+  ConstrainedGaussNewton chord(problem, freshOptions);
+  Vector first = start;
+  chord.options().maxIterations = warmIterations;
+  ASSERT_EQ(chord.solve(first).iterations, warmIterations);
+  chord.options() = options;
+  ConstrainedGaussNewton fresh(problem, freshOptions);
+  Vector byChord = first, byFresh = first;
+  const SolveReport a = chord.solve(byChord);
+  const SolveReport b = fresh.solve(byFresh);
+  ASSERT_EQ(b.history.size(), 1u);
+  // A step the line search cut (or corrected) is no test of the linear algebra.
+  ASSERT_EQ(b.history[0].eta, 1.0);
+  ASSERT_FALSE(b.history[0].corrected);
+  ASSERT_EQ(a.history.size(), 1u);
+  EXPECT_FALSE(a.history[0].factorized);
+  EXPECT_GT(a.history[0].krylovIterations, 1);
+  EXPECT_LT((byChord - byFresh).lpNorm<Eigen::Infinity>(),
+            1e-8 * (byFresh - first).lpNorm<Eigen::Infinity>());
+}
+
+TEST(SolverTest, AConjugateGradientChordStepIsTheFreshStepOnDeformationProblems) {
+  {
+    // Planar AMAP (a complex factorisation) on a disc with three pins.
+    const GeneratedMesh generated = disc(6);
+    const PolygonMesh mesh(generated.positions, generated.faces);
+    const Index V = mesh.numVertices();
+    const std::vector<Complex> z = planarRest(generated);
+    const detail::VertexRoles roles = pinnedRoles(V, {0, V / 2, V - 1});
+    const LeastSquaresProblem problem =
+        detail::makePlanarProblem(mesh, z, roles, DeformMode::Amap, 0.5);
+    SCOPED_TRACE("planar AMAP");
+    expectKrylovChordIsTheFreshStep(problem, pulledStart(problem, z, roles, 1.3, 0.2), 1);
+  }
+  {
+    // 3D ED MC: eliminated deviations, constraints, damped conjugators and deviations.
+    const GeneratedMesh generated = uvSphere(6, 10);
+    const PolygonMesh mesh(generated.positions, generated.faces);
+    const Index V = mesh.numVertices();
+    std::vector<Vector3> q(V);
+    for (Index v = 0; v < V; ++v) q[v] = generated.positions.row(v).transpose();
+    std::vector<Index> pins;
+    for (Index v = 0; v < V; v += 7) pins.push_back(v);
+    const detail::VertexRoles roles = pinnedRoles(V, pins);
+    LeastSquaresProblem problem = detail::makeSpaceProblem(
+        mesh, q, roles, SpaceSystem::EdgeDeviation, DeformMode::MetricConformal, 0.0);
+    for (Index n = 2 * V; n < problem.layout.numNodes(); ++n) problem.layout.damp(n, 0.01);
+    const Vector start = movedPinsStart(problem, q, roles);
+    SCOPED_TRACE("3D ED MC");
+    expectKrylovChordIsTheFreshStep(problem, start, 7);
+  }
+}
+
+// Chord steps try the kept matrix's step first and turn to conjugate gradients when it fails.
+// Conjugate gradients that fail on a factorisation no chord step has used (a jump even the fresh
+// Gauss-Newton step overshoots) pause them until a plain chord step is taken again.
+TEST(SolverTest, ConjugateGradientsPauseAfterFailingOnAFreshMatrixAndComeBack) {
+  constexpr Index kCubes = 20;
+  Vector targets = Vector::Ones(kCubes);
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(kCubes, 1);
+  problem.energies.push_back(std::make_unique<PowerResiduals>(
+      Vector::Ones(kCubes), Eigen::VectorXi::Constant(kCubes, 3), &targets));
+  GaussNewtonOptions options;
+  options.chordSteps = true;
+  options.chordKrylovIterations = 4;
+  options.maxIterations = 1;
+  ConstrainedGaussNewton solver(problem, options);
+  Vector x = Vector::Ones(kCubes);
+  ASSERT_TRUE(solver.solve(x).history.at(0).factorized);
+  targets.setConstant(1000.0);  // the step 333 from x = 1 raises x^3 - 1000 to 3.7e7
+  const SolveReport jump = solver.solve(x);
+  ASSERT_EQ(jump.history.size(), 1u);
+  EXPECT_TRUE(jump.history[0].factorized);
+  EXPECT_LT(jump.history[0].eta, 1.0);
+  solver.options().chordSteps = false;
+  solver.options().maxIterations = 100;
+  ASSERT_TRUE(solver.solve(x).converged);
+  solver.options().chordSteps = true;
+  solver.options().maxIterations = 1;
+
+  targets.array() += 1e-3;
+  const SolveReport small = solver.solve(x);
+  ASSERT_EQ(small.history.size(), 1u);
+  EXPECT_FALSE(small.history[0].factorized);
+  EXPECT_EQ(small.history[0].krylovIterations, 0);  // the plain step, taken
+
+  // At sqrt(2) times the kept matrix's x the plain step overshoots 4x; conjugate gradients
+  // (back after the plain step above) give the fresh step without a refactorisation.
+  const double moved = std::sqrt(2.0) * x[0];
+  x.setConstant(moved);
+  targets.setConstant(moved * moved * moved + 2.0);
+  const SolveReport overshoot = solver.solve(x);
+  ASSERT_EQ(overshoot.history.size(), 1u);
+  EXPECT_FALSE(overshoot.history[0].factorized);
+  EXPECT_EQ(overshoot.history[0].krylovIterations, 1);
+  EXPECT_LT(solver.evaluate(x).energyLInf, 1e-3);
 }
 
 // releaseFactorization frees the factor: the next solve analyses and factorises afresh (no

@@ -120,8 +120,10 @@ DeformResult deform(const PolygonMesh& mesh, const std::vector<Pin>& pins,
 
 /// Limits of one Deformer::solve call.
 struct SolveBudget {
-  int maxIterations = -1;    ///< at most this many iterations (<= 0: options.maxIterations)
-  double maxSeconds = -1.0;  ///< stop after the iteration that passes this (<= 0: no limit)
+  int maxIterations = -1;  ///< at most this many iterations (<= 0: options.maxIterations)
+  /// Stop after the iteration that passes this, or before one that would pass it if it took as
+  /// long as the last (<= 0: no limit). The first iteration always runs.
+  double maxSeconds = -1.0;
   /// Run the exact MC/IAP stage after AMAP converges; false previews with AMAP (for drags in an
   /// exact mode, the result then reports the AMAP stage) and keeps the exact stage for the
   /// release. CV solves have no separate AMAP stage and ignore it.

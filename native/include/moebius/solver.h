@@ -144,6 +144,19 @@ struct GaussNewtonOptions {
   /// short of that, refactorises and redoes the iteration. For interactive updates with small
   /// target moves.
   bool chordSteps = false;
+  /// Where a chord step on the kept factorisation fails (or contracted too slowly), the
+  /// iteration is redone by at most this many conjugate-gradient iterations on the current
+  /// Gauss-Newton matrix (applied through the blocks' Jacobians, never formed), preconditioned by
+  /// the kept factorisation and started from its step; later chord steps on that factorisation
+  /// go to conjugate gradients at once. A refactorisation follows when they stop short of
+  /// chordKrylovTolerance, their step fails, or their solves past each step's first add up to
+  /// about two factorisations' cost. Conjugate gradients that fail on a factorisation no chord
+  /// step has used pause until a plain chord step is taken. On a drag: a few more solves per
+  /// update instead of a refactorisation every 20-30 updates (bench/RESULTS.md). 0: plain chord
+  /// steps only.
+  int chordKrylovIterations = 0;
+  /// ...stopping once the residual falls to this fraction of its first norm.
+  double chordKrylovTolerance = 0.1;
   /// A chord-step solve that does not resume (a drag's next targets, from the last iterate)
   /// starts at the energy weight this solver's last solve reached, raised to this floor, instead
   /// of alpha0; and a kept matrix more than one alphaDecay from the iteration's weight is not
@@ -175,6 +188,8 @@ struct IterationReport {
   double damping = 0.0;  ///< extra diagonal damping for the next iteration
   /// Factorised the normal matrix afresh (false: a chord step on the kept factorisation).
   bool factorized = false;
+  /// Conjugate-gradient iterations of a chord step (GaussNewtonOptions::chordKrylovIterations).
+  int krylovIterations = 0;
 };
 
 /// Called after every iteration; false stops the solve before the next one (the iteration
