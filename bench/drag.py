@@ -1,7 +1,9 @@
 """Interactive drag benchmark of the Python API: moebius.Deformer follows a scripted drag.
 
-One handle moves in `--steps` small moves (one budgeted solve each with chord steps, as the
-Blender operator does per mouse move), then the release solve runs to convergence; prints the
+A drag starts as Drag Pins starts one: an AMAP solve for the pins as they are, budgeted 1 s
+(`warm_s`). One handle then moves in `--steps` small moves (one budgeted solve each with chord
+steps, as the Blender operator does per mouse move; `--seconds 0.03` adds the operator's time
+budget per update), then the release solve runs to convergence; prints the
 latency per update (median, p90, max, measured around the Python call), the release time, a
 cold moebius.deform with the same targets and the distance between the two (relative to the
 mesh size; in mode mc the release starts cold, as Drag Pins' confirm does, so that distance is
@@ -17,7 +19,8 @@ sphere (moebius.generate), spot and beast from ../shared/meshes (skipped with a 
 absent).
 
     python3 bench/drag.py [--build build] [--shared ../shared] [--only disc,sphere,spot,beast]
-                          [--steps 60] [--iterations 1] [--mode amap|mc] [--no-chord]
+                          [--steps 60] [--iterations 1] [--seconds 0.03] [--mode amap|mc]
+                          [--no-chord]
                           [--slices 0.1] [--rest 1.0] [--warm-release]
 
 The package comes from --build (default $MOEBIUS_BUILD_DIR, else <repo>/build)/python.
@@ -35,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
+WARM_SECONDS = 1.0  # the add-on's DRAG_WARM_SECONDS
 SCENES = ("disc", "sphere", "spot", "beast")
 
 
@@ -82,6 +86,7 @@ def main() -> int:
     parser.add_argument("--only", default=",".join(SCENES))
     parser.add_argument("--steps", type=int, default=60)
     parser.add_argument("--iterations", type=int, default=1, help="per update")
+    parser.add_argument("--seconds", type=float, default=None, help="time budget per update")
     parser.add_argument("--mode", choices=("amap", "mc"), default="amap")
     parser.add_argument("--no-chord", action="store_true")
     parser.add_argument("--slices", type=float, default=None, help="release in slices of S s")
@@ -98,6 +103,8 @@ def main() -> int:
         parser.error(f"unknown scene {unknown[0]!r}: choose from {', '.join(SCENES)}")
     if args.steps < 1 or args.iterations < 1:
         parser.error("--steps and --iterations must be at least 1")
+    if args.seconds is not None and not args.seconds > 0:
+        parser.error("--seconds must be positive")
     if args.slices is not None and not args.slices > 0:
         parser.error("--slices must be positive")
     if args.rest is not None and not args.rest >= 0:
@@ -123,7 +130,7 @@ def main() -> int:
         + (" (AMAP preview, exact on release)" if args.mode == "mc" else "")
     )
     header = (
-        f"{'mesh':<11} {'faces':>7} {'setup_s':>8} {'median_ms':>9} {'p90_ms':>8} "
+        f"{'mesh':<11} {'faces':>7} {'setup_s':>8} {'warm_s':>7} {'median_ms':>9} {'p90_ms':>8} "
         f"{'max_ms':>8} {'native_ms':>9} {'release_s':>9} {'cold_s':>8} {'release-cold':>12}"
         + (f" {'slices':>6} {'max_slice_ms':>12}" if args.slices else "")
         + (f" {'ahead_s':>7}" if args.rest is not None else "")
@@ -133,13 +140,22 @@ def main() -> int:
         start = time.perf_counter()
         deformer = moebius.Deformer(vertices, faces, pins, mode=args.mode)
         setup = time.perf_counter() - start
+        start = time.perf_counter()
+        deformer.solve(exact=False, max_seconds=WARM_SECONDS)
+        warm = time.perf_counter() - start
         targets = vertices[pins].copy()
         handle = targets[-1].copy()
         latencies, native = [], []
         for step in range(1, args.steps + 1):
             targets[-1] = handle + move * (step / args.steps)
             start = time.perf_counter()
-            preview = deformer.solve(targets, max_iters=args.iterations, exact=False, chord=chord)
+            preview = deformer.solve(
+                targets,
+                max_iters=args.iterations,
+                max_seconds=args.seconds,
+                exact=False,
+                chord=chord,
+            )
             latencies.append(1e3 * (time.perf_counter() - start))
             native.append(1e3 * preview.seconds)
         # As Drag Pins: an exact stage after AMAP starts cold; AMAP and CV go on from the drag.
@@ -169,7 +185,7 @@ def main() -> int:
         distance = float(np.linalg.norm(released.vertices - cold.vertices, axis=1).max()) / size
         note = "" if released.converged and cold.converged else "  (not converged)"
         print(
-            f"{name:<11} {len(faces):>7} {setup:>8.3f} {np.median(latencies):>9.1f} "
+            f"{name:<11} {len(faces):>7} {setup:>8.3f} {warm:>7.3f} {np.median(latencies):>9.1f} "
             f"{np.percentile(latencies, 90):>8.1f} {max(latencies):>8.1f} "
             f"{np.median(native):>9.1f} {release:>9.3f} {cold_seconds:>8.3f} "
             f"{distance:>12.2e}"
