@@ -1,8 +1,10 @@
 // The persistent Deformer: warm starts, budgets, and equality with a cold deform().
 #include <gtest/gtest.h>
 
+#include <chrono>
 #include <random>
 #include <string>
+#include <thread>
 #include <utility>
 
 #include "moebius/deform.h"
@@ -156,6 +158,30 @@ TEST(DeformerTest, BudgetsReturnTheBestIterateAndLaterCallsContinue) {
   EXPECT_TRUE(t.budgetExhausted);
   EXPECT_FALSE(t.cancelled);
   EXPECT_EQ(t.iterations, 1);  // the iteration that passed the deadline is kept
+}
+
+// A time budget stops after the iteration that passes it, or before one that would pass it if
+// it took as long as the last: iterations of 40 ms (a progress callback that sleeps) and a
+// budget of 70 ms give one iteration, where waiting for the deadline to pass would give two.
+TEST(DeformerTest, ATimeBudgetStopsBeforeAnIterationThatWouldPassIt) {
+  const Scene s = spaceScene();
+  const PolygonMesh mesh(s.mesh.positions, s.mesh.faces);
+  DeformOptions options;
+  options.progress = [](const IterationReport&) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(40));
+    return true;
+  };
+  Deformer deformer(mesh, s.pins, options);
+  SolveBudget budget;
+  budget.maxSeconds = 0.07;
+  const DeformResult first = deformer.solve(dragTargets(s, 1, 1), budget);
+  EXPECT_EQ(first.iterations, 1);
+  EXPECT_TRUE(first.budgetExhausted);
+  EXPECT_FALSE(first.cancelled);
+  // A budget the iterations fit: they all run.
+  budget.maxSeconds = 30.0;
+  budget.maxIterations = 2;
+  EXPECT_EQ(deformer.solve(budget).iterations, 2);
 }
 
 // Budgets that end inside a constrained stage (the exact MC/IAP stages; CV, whose compatibility
