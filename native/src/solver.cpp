@@ -71,7 +71,8 @@ struct SetLayout {
   // Same indexing: for a kept row node and an eliminated column node, the start of their
   // coupling block in Impl::coupling (-1 otherwise); empty when the set has no eliminated node.
   std::vector<Index> couplingOffset;
-  // Per block its R x K Jacobian at the last gradient assembly of a chord step (empty else).
+  // Per block its R x K Jacobian from the last assemble(keepJacobians): conjugate-gradient
+  // chord steps only (empty until then, and after releaseFactorization).
   std::vector<double> jacobians;
 };
 
@@ -796,6 +797,7 @@ void ConstrainedGaussNewton::releaseFactorization() {
   impl_->cholesky = std::move(empty);
   impl_->analysed = false;
   impl_->factorizationValid = false;
+  for (SetLayout& s : impl_->sets) std::vector<double>().swap(s.jacobians);
 }
 
 IterationReport ConstrainedGaussNewton::evaluate(const Vector& x) const {

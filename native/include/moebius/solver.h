@@ -232,9 +232,10 @@ class ConstrainedGaussNewton {
   /// Seconds of the fastest numeric factorisation so far (0 before the first): what one costs
   /// on this machine, without the first one's cold caches or a busy moment.
   double fastestFactorizationSeconds() const;
-  /// Frees the numeric factorisation and its analysis (the memory is another solve's
-  /// meanwhile); the next iteration analyses the pattern again and factorises afresh, with no
-  /// chord step on the old one. No-op for a back end without SparseCholesky::emptyCopy.
+  /// Frees the numeric factorisation, its analysis and the Jacobians kept for conjugate-gradient
+  /// chord steps (the memory is another solve's meanwhile); the next iteration analyses the
+  /// pattern again and factorises afresh, with no chord step on the old one. No-op for a back
+  /// end without SparseCholesky::emptyCopy.
   void releaseFactorization();
   const GaussNewtonOptions& options() const { return options_; }
   GaussNewtonOptions& options() { return options_; }
