@@ -885,6 +885,8 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     const bool krylov = krylovAllowed && (retryByKrylov || impl_->krylovNext);
     if (chord) {
       // The Jacobians only for conjugate gradients: the same gradient, bit for bit, either way.
+      // A retry evaluates the blocks again to keep them: retries are rare, and keeping them on
+      // every update would cost a copy of all Jacobians where the plain step serves.
       impl_->assemble(x, alpha, gradient, false, krylov);
       if (!retryByKrylov) chordStep = impl_->solveStep(gradient);
       if (krylov) {
