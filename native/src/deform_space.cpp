@@ -813,6 +813,9 @@ class SpaceSession final : public SolveSession {
       // cross-ratios) and a falling alpha suit them only for the small moves of a drag.
       firstSolver_.options().chordSteps = chord || first_.constraints.empty();
       firstSolver_.options().chordKrylovIterations = chord ? kPreviewKrylovIterations : 0;
+      // Rounded factors for the unconstrained previews only: with CV's constraints beast's
+      // rounded chord steps wandered and refactorised 3x as often (bench/RESULTS.md).
+      firstSolver_.options().singlePrecisionChords = chord && first_.constraints.empty();
       firstSolver_.options().trackingAlphaFloor = chord ? tracking_.floor(firstSolver_) : 0.0;
       result.first = firstSolver_.solve(x_, offsetProgress(progress, relaxed.iterations),
                                         stages_.continuing());

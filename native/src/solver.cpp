@@ -114,6 +114,9 @@ struct ConstrainedGaussNewton::Impl {
   bool analysed = false;                     // `cholesky` holds the pattern's analysis
   double factorizedAlpha = 0.0;              // the energy weight of that factorisation
   double fastestFactorizationSeconds = 0.0;  // of the numeric factorisations so far
+  // The factor of that factorisation was rounded to single precision
+  // (GaussNewtonOptions::singlePrecisionChords): chord steps of a solve in double do not reuse it.
+  bool factorizationRounded = false;
   int krylovSolves = 0;    // solves with the factorisation past each chord step's first
   int chordsAccepted = 0;  // chord steps taken on it
   // A plain chord step on it failed or contracted too slowly: later chord steps on it go to
@@ -166,7 +169,8 @@ struct ConstrainedGaussNewton::Impl {
   template <int E>
   bool complementNode(const EliminatedNode& e, double shift, double* values);
   // The step D with N D = -gradient, through the last factorisation.
-  Vector solveStep(const Vector& gradient) const;
+  // `single`: with the factor rounded to single precision (SparseCholesky::solveSingle).
+  Vector solveStep(const Vector& gradient, bool single = false) const;
   // Adds N_ke N_ee^-1 g_e of eliminated node e to the reduced right-hand side.
   template <int E>
   void reduceNode(const EliminatedNode& e, const Vector& gradient, Vector& reduced) const;
@@ -178,10 +182,11 @@ struct ConstrainedGaussNewton::Impl {
   // factorisation there would factorise, without forming it.
   void applyNormal(double alpha, double shift, const Vector& v, Vector& out) const;
   // The step with that matrix's D = -gradient by conjugate gradients preconditioned by the
-  // kept factorisation, from its chord step (solveStep(gradient)); `iterations` gets the count,
-  // `solved` whether the residual fell to `tolerance` of the first.
+  // kept factorisation, from its chord step (solveStep(gradient, single)); `iterations` gets the
+  // count, `solved` whether the residual fell to `tolerance` of the first.
   Vector krylovStep(double alpha, double shift, const Vector& gradient, const Vector& chordStep,
-                    int maxIterations, double tolerance, int& iterations, bool& solved) const;
+                    int maxIterations, double tolerance, bool single, int& iterations,
+                    bool& solved) const;
   // J_C(x)^T C(x) over the free unknowns, for the second-order correction.
   void constraintGradient(const Vector& x, Vector& gradient) const;
   // Residual norms at x: sum of squares and L-infinity of the energies, L-infinity of constraints.
@@ -605,8 +610,11 @@ void ConstrainedGaussNewton::Impl::backSubstituteNode(const EliminatedNode& e,
   step.segment(e.freeBase, e.size) = -(inverse * u);
 }
 
-Vector ConstrainedGaussNewton::Impl::solveStep(const Vector& gradient) const {
-  if (eliminated.empty()) return numKept > 0 ? cholesky->solve(-gradient) : Vector(Vector::Zero(0));
+Vector ConstrainedGaussNewton::Impl::solveStep(const Vector& gradient, bool single) const {
+  auto solveKept = [&](const Vector& rhs) {
+    return single ? cholesky->solveSingle(rhs) : cholesky->solve(rhs);
+  };
+  if (eliminated.empty()) return numKept > 0 ? solveKept(-gradient) : Vector(Vector::Zero(0));
   // Reduced right-hand side -g_k + N_ke N_ee^-1 g_e, then back-substitution for the e's;
   // fixed-size kernels for the deviations' 2 and 4 reals (dynamic ones cost as much as the
   // triangular solves on planar meshes).
@@ -621,7 +629,7 @@ Vector ConstrainedGaussNewton::Impl::solveStep(const Vector& gradient) const {
     }
   }
   Vector step(numFree);
-  if (numKept > 0) step.head(numKept) = cholesky->solve(reduced);
+  if (numKept > 0) step.head(numKept) = solveKept(reduced);
   for (const EliminatedNode& e : eliminated) {
     if (e.size == 2) {
       backSubstituteNode<2>(e, gradient, step);
@@ -678,7 +686,7 @@ void ConstrainedGaussNewton::Impl::applyNormal(double alpha, double shift, const
 
 Vector ConstrainedGaussNewton::Impl::krylovStep(double alpha, double shift, const Vector& gradient,
                                                 const Vector& chordStep, int maxIterations,
-                                                double tolerance, int& iterations,
+                                                double tolerance, bool single, int& iterations,
                                                 bool& solved) const {
   // The kept factorisation M solves M z = r as z = -solveStep(r); the chord step is M^-1 (-g).
   Vector step = Vector::Zero(numFree);
@@ -702,7 +710,7 @@ Vector ConstrainedGaussNewton::Impl::krylovStep(double alpha, double shift, cons
       solved = true;
       break;
     }
-    z = -solveStep(residual);
+    z = -solveStep(residual, single);
     const double next = residual.dot(z);
     direction = z + (next / rz) * direction;
     rz = next;
@@ -872,7 +880,9 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       report.converged = true;
       break;
     }
+    const bool single = options_.singlePrecisionChords;
     const bool chord = options_.chordSteps && impl_->factorizationValid &&
+                       (single || !impl_->factorizationRounded) &&
                        (!tracking || (impl_->factorizedAlpha * options_.alphaDecay <= alpha &&
                                       alpha * options_.alphaDecay <= impl_->factorizedAlpha));
     Vector step;
@@ -888,11 +898,12 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       // A retry evaluates the blocks again to keep them: retries are rare, and keeping them on
       // every update would cost a copy of all Jacobians where the plain step serves.
       impl_->assemble(x, alpha, gradient, false, krylov);
-      if (!retryByKrylov) chordStep = impl_->solveStep(gradient);
+      impl_->factorizationRounded = impl_->factorizationRounded || single;
+      if (!retryByKrylov) chordStep = impl_->solveStep(gradient, single);
       if (krylov) {
         step = impl_->krylovStep(alpha, beta2 + damping, gradient, chordStep,
                                  options_.chordKrylovIterations, options_.chordKrylovTolerance,
-                                 krylovIterations, krylovSolved);
+                                 single, krylovIterations, krylovSolved);
       } else {
         step = chordStep;
       }
@@ -919,6 +930,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
         factorized = factorizeAndSolve();
       }
       impl_->factorizationValid = factorized;
+      impl_->factorizationRounded = false;
       impl_->krylovSolves = 0;
       impl_->chordsAccepted = 0;
       impl_->krylovNext = false;
@@ -982,7 +994,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
         // Second-order correction: a full step along curved constraints leaves them by the
         // square of its length; one more solve with the same factorisation brings it back.
         impl_->constraintGradient(trial, correction);
-        const Vector back = impl_->solveStep(correction);
+        const Vector back = impl_->solveStep(correction, chord && single);
         for (Index c = 0; c < impl_->numFree; ++c) trial[freeToFull[c]] += back[c];
         if (improves()) {
           accepted = true;

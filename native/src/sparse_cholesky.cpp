@@ -17,6 +17,8 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <complex>
+#include <cstring>
 #include <limits>
 #include <mutex>
 #include <string>
@@ -33,6 +35,16 @@ using ScalarSparse = Eigen::SparseMatrix<Scalar, Eigen::ColMajor, int>;
 template <typename Scalar>
 using ScalarVector = Eigen::Matrix<Scalar, Eigen::Dynamic, 1>;
 
+// The single-precision scalar of a double one (SparseCholesky::solveSingle).
+template <typename Scalar>
+struct SinglePrecision {
+  using type = float;
+};
+template <>
+struct SinglePrecision<std::complex<double>> {
+  using type = std::complex<float>;
+};
+
 // One factorisation of a symmetric (real) or Hermitian (complex) positive definite matrix given
 // by its lower triangle.
 template <typename Scalar>
@@ -42,6 +54,10 @@ class Factorization {
   virtual void analyzePattern(const ScalarSparse<Scalar>& lower) = 0;
   virtual bool factorize(const ScalarSparse<Scalar>& lower) = 0;
   virtual ScalarVector<Scalar> solve(const ScalarVector<Scalar>& rhs) const = 0;
+  /// SparseCholesky::solveSingle; a back end without a single-precision factor solves in double.
+  virtual ScalarVector<Scalar> solveSingle(const ScalarVector<Scalar>& rhs) const {
+    return solve(rhs);
+  }
 };
 
 template <typename Scalar>
@@ -217,8 +233,8 @@ class SupernodalLlt final : public Eigen::CholmodSupernodalLLT<ScalarSparse<Scal
 // then the separators above them. A chord step of a drag is mostly these two sweeps; each reads
 // the whole factor once and is bound by memory bandwidth, which two cores nearly double. A half's
 // updates of the separators' rows go to its own buffer, summed in a fixed order, so the round-off
-// is the same on one thread or two.
-template <typename Scalar>
+// is the same on one thread or two. The schedule is the pattern's; the values may be the factor's
+// own or a single-precision copy of them.
 class SupernodalSolve {
  public:
   /// The schedule for the supernodes of `factor`, analysed (its pattern, not its values).
@@ -305,31 +321,37 @@ class SupernodalSolve {
   bool planned() const { return planned_; }
   void forget() { planned_ = false; }
 
-  /// Solves L L^H x = b in place, in the factor's (ordered) unknowns.
-  void solveInPlace(const cholmod_factor& factor, ScalarVector<Scalar>& b) const {
+  /// Solves L L^H x = b in place, in the factor's (ordered) unknowns, L's values from `values`
+  /// (factor.xsize of them, in the factor's layout).
+  template <typename Scalar>
+  void solveInPlace(const cholmod_factor& factor, const Scalar* values,
+                    ScalarVector<Scalar>& b) const {
     const int* super = static_cast<const int*>(factor.super);
     ScalarVector<Scalar> separatorUpdates[2] = {ScalarVector<Scalar>::Zero(topRows_),
                                                 ScalarVector<Scalar>::Zero(topRows_)};
     ScalarVector<Scalar> scratch[2] = {ScalarVector<Scalar>(maxHeight_),
                                        ScalarVector<Scalar>(maxHeight_)};
     inTwo([&](int h) {
-      for (int s : halves_[h]) forward(factor, s, b, &separatorUpdates[h], scratch[h]);
+      for (int s : halves_[h]) forward(factor, values, s, b, &separatorUpdates[h], scratch[h]);
     });
     for (int s : top_) {
       for (int k = super[s]; k < super[s + 1]; ++k) {
         b[k] -= separatorUpdates[0][topRow_[k]] + separatorUpdates[1][topRow_[k]];
       }
     }
-    for (int s : top_) forward(factor, s, b, nullptr, scratch[0]);
-    for (auto s = top_.rbegin(); s != top_.rend(); ++s) backward(factor, *s, b, scratch[0]);
+    for (int s : top_) forward<Scalar>(factor, values, s, b, nullptr, scratch[0]);
+    for (auto s = top_.rbegin(); s != top_.rend(); ++s) {
+      backward(factor, values, *s, b, scratch[0]);
+    }
     inTwo([&](int h) {
       for (auto s = halves_[h].rbegin(); s != halves_[h].rend(); ++s) {
-        backward(factor, *s, b, scratch[h]);
+        backward(factor, values, *s, b, scratch[h]);
       }
     });
   }
 
  private:
+  template <typename Scalar>
   using Block = Eigen::Map<const Eigen::Matrix<Scalar, Eigen::Dynamic, Eigen::Dynamic>>;
 
   static constexpr int kMaxTopCuts = 64;
@@ -360,25 +382,28 @@ class SupernodalSolve {
 
   // Supernode s: columns super[s].. of height pi[s + 1] - pi[s], its values column by column;
   // the rows below its own columns (rows[0..below)) belong to later supernodes.
+  template <typename Scalar>
   struct Supernode {
-    Block values;
+    Block<Scalar> values;
     int first, columns, below;
     const int* belowRows;
   };
-  static Supernode supernode(const cholmod_factor& factor, int s) {
+  template <typename Scalar>
+  static Supernode<Scalar> supernode(const cholmod_factor& factor, const Scalar* values, int s) {
     const int* super = static_cast<const int*>(factor.super);
     const int* pi = static_cast<const int*>(factor.pi);
     const int* px = static_cast<const int*>(factor.px);
     const int columns = super[s + 1] - super[s], height = pi[s + 1] - pi[s];
-    return {Block(static_cast<const Scalar*>(factor.x) + px[s], height, columns), super[s], columns,
-            height - columns, static_cast<const int*>(factor.s) + pi[s] + columns};
+    return {Block<Scalar>(values + px[s], height, columns), super[s], columns, height - columns,
+            static_cast<const int*>(factor.s) + pi[s] + columns};
   }
 
   // y_s = L_ss^-1 b_s, then b_r -= L_rs y_s for the rows r below; a half's updates of the top's
   // rows go to its `separator` buffer.
-  void forward(const cholmod_factor& factor, int s, ScalarVector<Scalar>& b,
+  template <typename Scalar>
+  void forward(const cholmod_factor& factor, const Scalar* values, int s, ScalarVector<Scalar>& b,
                ScalarVector<Scalar>* separator, ScalarVector<Scalar>& scratch) const {
-    const Supernode node = supernode(factor, s);
+    const Supernode<Scalar> node = supernode(factor, values, s);
     auto own = b.segment(node.first, node.columns);
     node.values.topRows(node.columns).template triangularView<Eigen::Lower>().solveInPlace(own);
     if (node.below == 0) return;
@@ -395,9 +420,10 @@ class SupernodalSolve {
   }
 
   // x_s = L_ss^-H (y_s - L_rs^H x_r).
-  void backward(const cholmod_factor& factor, int s, ScalarVector<Scalar>& b,
+  template <typename Scalar>
+  void backward(const cholmod_factor& factor, const Scalar* values, int s, ScalarVector<Scalar>& b,
                 ScalarVector<Scalar>& scratch) const {
-    const Supernode node = supernode(factor, s);
+    const Supernode<Scalar> node = supernode(factor, values, s);
     auto own = b.segment(node.first, node.columns);
     if (node.below > 0) {
       auto known = scratch.head(node.below);
@@ -464,6 +490,7 @@ class CholmodLlt final : public Factorization<Scalar> {
     throwOnFailure(lower.rows());
     ordered_ = llt_.keepsOrder();
     sweeps_.forget();
+    rounded_ = false;
     if (ordered_) {
       if (llt_.factor()->is_super) sweeps_.plan(*llt_.factor());
       return;
@@ -479,21 +506,31 @@ class CholmodLlt final : public Factorization<Scalar> {
       llt_.factorize(ordered_ ? orderedLower_ : lower);
     }
     throwOnFailure(lower.rows());
+    rounded_ = false;
     return llt_.info() == Eigen::Success;
   }
   ScalarVector<Scalar> solve(const ScalarVector<Scalar>& rhs) const override {
+    if (rounded_) return solveRounded(rhs);
     if (!ordered_) return cholmodSolve(rhs);
     const Index n = rhs.size();
     ScalarVector<Scalar> orderedSolution(n);
     for (Index k = 0; k < n; ++k) orderedSolution[k] = rhs[ordering_[k]];
     if (sweepsApply()) {
-      sweeps_.solveInPlace(*llt_.factor(), orderedSolution);
+      sweeps_.solveInPlace(*llt_.factor(), static_cast<const Scalar*>(llt_.factor()->x),
+                           orderedSolution);
     } else {
       orderedSolution = cholmodSolve(orderedSolution);
     }
     ScalarVector<Scalar> solution(n);
     for (Index k = 0; k < n; ++k) solution[ordering_[k]] = orderedSolution[k];
     return solution;
+  }
+  ScalarVector<Scalar> solveSingle(const ScalarVector<Scalar>& rhs) const override {
+    if (!rounded_) {
+      if (!ordered_ || !sweepsApply()) return solve(rhs);
+      roundFactor();
+    }
+    return solveRounded(rhs);
   }
 
  private:
@@ -521,6 +558,35 @@ class CholmodLlt final : public Factorization<Scalar> {
     const SerialOpenMpRegions serial;
     const BlasThreads blasThreads(llt_.factorEntries());
     return llt_.solve(rhs);
+  }
+
+  using Single = typename SinglePrecision<Scalar>::type;
+
+  // Rounds the factor's values to single precision in place: the k-th Single lands at or before
+  // where the k-th Scalar was, so a chunk at a time, read whole before it is written, needs no
+  // copy of the factor (and memcpy, no aliasing of the two types). CHOLMOD clears each
+  // supernode before it factorises it, so the next factorisation does not care.
+  void roundFactor() const {
+    const cholmod_factor* factor = llt_.factor();
+    const Scalar* values = static_cast<const Scalar*>(factor->x);
+    char* target = static_cast<char*>(factor->x);
+    constexpr size_t kChunk = 1024;
+    Single chunk[kChunk];
+    for (size_t start = 0; start < factor->xsize; start += kChunk) {
+      const size_t count = std::min(kChunk, factor->xsize - start);
+      for (size_t k = 0; k < count; ++k) chunk[k] = static_cast<Single>(values[start + k]);
+      std::memcpy(target + start * sizeof(Single), chunk, count * sizeof(Single));
+    }
+    rounded_ = true;
+  }
+  ScalarVector<Scalar> solveRounded(const ScalarVector<Scalar>& rhs) const {
+    const Index n = rhs.size();
+    ScalarVector<Single> ordered(n);
+    for (Index k = 0; k < n; ++k) ordered[k] = static_cast<Single>(rhs[ordering_[k]]);
+    sweeps_.solveInPlace(*llt_.factor(), static_cast<const Single*>(llt_.factor()->x), ordered);
+    ScalarVector<Scalar> solution(n);
+    for (Index k = 0; k < n; ++k) solution[ordering_[k]] = static_cast<Scalar>(ordered[k]);
+    return solution;
   }
 
   // The two-thread sweeps read a numeric supernodal LL^H factor of this scalar.
@@ -581,7 +647,9 @@ class CholmodLlt final : public Factorization<Scalar> {
   }
 
   SupernodalLlt<Scalar> llt_;
-  SupernodalSolve<Scalar> sweeps_;
+  SupernodalSolve sweeps_;
+  // solveSingle rounded the factor's values to Single (roundFactor) since the last factorisation.
+  mutable bool rounded_ = false;
   Amalgamation defaults_;  // CHOLMOD's, as cholmod_start set them
   bool ordered_ = false;   // factorising orderedLower_, not the matrix as given
   std::vector<int> ordering_;
@@ -607,6 +675,7 @@ class RealCholesky final : public SparseCholesky {
   void analyzePattern(const SparseMatrix& lower) override { factor_->analyzePattern(lower); }
   bool factorize(const SparseMatrix& lower) override { return factor_->factorize(lower); }
   Vector solve(const Vector& rhs) const override { return factor_->solve(rhs); }
+  Vector solveSingle(const Vector& rhs) const override { return factor_->solveSingle(rhs); }
   const char* name() const override { return name_; }
   std::unique_ptr<SparseCholesky> emptyCopy() const override {
     return std::make_unique<RealCholesky>(cholmod_, name_);
@@ -650,19 +719,8 @@ class ComplexStructuredCholesky final : public SparseCholesky {
     return real_->factorize(lower);
   }
 
-  Vector solve(const Vector& rhs) const override {
-    if (!complexMode_) return real_->solve(rhs);
-    const Index n = rhs.size() / 2;
-    ScalarVector<Complex> packed(n);
-    for (Index i = 0; i < n; ++i) packed[i] = Complex(rhs[2 * i], rhs[2 * i + 1]);
-    const ScalarVector<Complex> solution = complex_->solve(packed);
-    Vector result(rhs.size());
-    for (Index i = 0; i < n; ++i) {
-      result[2 * i] = solution[i].real();
-      result[2 * i + 1] = solution[i].imag();
-    }
-    return result;
-  }
+  Vector solve(const Vector& rhs) const override { return solveIn(rhs, false); }
+  Vector solveSingle(const Vector& rhs) const override { return solveIn(rhs, true); }
 
   const char* name() const override {
     if (complexMode_) return cholmod_ ? "cholmod-supernodal-llt-complex" : "eigen-ldlt-complex";
@@ -673,6 +731,21 @@ class ComplexStructuredCholesky final : public SparseCholesky {
   }
 
  private:
+  Vector solveIn(const Vector& rhs, bool single) const {
+    if (!complexMode_) return single ? real_->solveSingle(rhs) : real_->solve(rhs);
+    const Index n = rhs.size() / 2;
+    ScalarVector<Complex> packed(n);
+    for (Index i = 0; i < n; ++i) packed[i] = Complex(rhs[2 * i], rhs[2 * i + 1]);
+    const ScalarVector<Complex> solution =
+        single ? complex_->solveSingle(packed) : complex_->solve(packed);
+    Vector result(rhs.size());
+    for (Index i = 0; i < n; ++i) {
+      result[2 * i] = solution[i].real();
+      result[2 * i + 1] = solution[i].imag();
+    }
+    return result;
+  }
+
   void analyseReal(const SparseMatrix& lower) {
     real_ = makeFactorization<double>(cholmod_);
     real_->analyzePattern(lower);

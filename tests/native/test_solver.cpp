@@ -469,28 +469,49 @@ Vector movedPinsStart(const LeastSquaresProblem& problem, const std::vector<Vect
   return start;
 }
 
+// A UV sphere pinned at every 7th vertex, for 3D ED problems. Pins at the images of a Möbius map,
+// not all on one circle (every 5th vertex would be: the maps fixing a circle leave the normal
+// matrix singular and the steps at round-off's mercy).
+struct PinnedSphere {
+  GeneratedMesh generated = uvSphere(6, 10);
+  PolygonMesh mesh{generated.positions, generated.faces};
+  Index V = mesh.numVertices();
+  std::vector<Vector3> q = restPositions(generated);
+  std::vector<Index> pins = everySeventh(V);
+  detail::VertexRoles roles = pinnedRoles(V, pins);
+
+  LeastSquaresProblem problem(DeformMode mode) const {
+    return detail::makeSpaceProblem(mesh, q, roles, SpaceSystem::EdgeDeviation, mode, 0.0);
+  }
+  // Damped conjugators and deviations: the nodes after Y and w.
+  void dampConjugatorsAndDeviations(LeastSquaresProblem& problem) const {
+    for (Index n = 2 * V; n < problem.layout.numNodes(); ++n) problem.layout.damp(n, 0.01);
+  }
+  Vector start(const LeastSquaresProblem& problem) const {
+    return movedPinsStart(problem, q, roles);
+  }
+
+  static std::vector<Vector3> restPositions(const GeneratedMesh& generated) {
+    std::vector<Vector3> q(generated.positions.rows());
+    for (size_t v = 0; v < q.size(); ++v) q[v] = generated.positions.row(v).transpose();
+    return q;
+  }
+  static std::vector<Index> everySeventh(Index V) {
+    std::vector<Index> pins;
+    for (Index v = 0; v < V; v += 7) pins.push_back(v);
+    return pins;
+  }
+};
+
 TEST(SolverTest, EliminatedDeviationsGiveTheSameSolveInSpace) {
-  const GeneratedMesh generated = uvSphere(6, 10);
-  const PolygonMesh mesh(generated.positions, generated.faces);
-  const Index V = mesh.numVertices();
-  std::vector<Vector3> q(V);
-  for (Index v = 0; v < V; ++v) q[v] = generated.positions.row(v).transpose();
-  // Pins at the images of a Möbius map, not all on one circle (every 5th vertex would be: the
-  // maps fixing a circle leave the normal matrix singular and the steps at round-off's mercy).
-  std::vector<Index> pins;
-  for (Index v = 0; v < V; v += 7) pins.push_back(v);
-  const detail::VertexRoles roles = pinnedRoles(V, pins);
-  auto makeProblem = [&] {
-    return detail::makeSpaceProblem(mesh, q, roles, SpaceSystem::EdgeDeviation,
-                                    DeformMode::MetricConformal, 0.0);
-  };
-  LeastSquaresProblem problem = makeProblem();
-  const Vector start = movedPinsStart(problem, q, roles);
+  const PinnedSphere sphere;
+  LeastSquaresProblem problem = sphere.problem(DeformMode::MetricConformal);
+  const Vector start = sphere.start(problem);
   expectEliminationChangesNothing(problem, start);
-  // Damped conjugators and deviations (the nodes after Y and w): an eliminated node takes its
-  // damping into the Schur complement. (Damped deviations slow the exact stage: a cap.)
-  LeastSquaresProblem damped = makeProblem();
-  for (Index n = 2 * V; n < damped.layout.numNodes(); ++n) damped.layout.damp(n, 0.01);
+  // An eliminated node takes its damping into the Schur complement. (Damped deviations slow the
+  // exact stage: a cap.)
+  LeastSquaresProblem damped = sphere.problem(DeformMode::MetricConformal);
+  sphere.dampConjugatorsAndDeviations(damped);
   expectEliminationChangesNothing(damped, start, 30);
 }
 
@@ -679,21 +700,55 @@ TEST(SolverTest, AConjugateGradientChordStepIsTheFreshStepOnDeformationProblems)
   }
   {
     // 3D ED MC: eliminated deviations, constraints, damped conjugators and deviations.
-    const GeneratedMesh generated = uvSphere(6, 10);
-    const PolygonMesh mesh(generated.positions, generated.faces);
-    const Index V = mesh.numVertices();
-    std::vector<Vector3> q(V);
-    for (Index v = 0; v < V; ++v) q[v] = generated.positions.row(v).transpose();
-    std::vector<Index> pins;
-    for (Index v = 0; v < V; v += 7) pins.push_back(v);
-    const detail::VertexRoles roles = pinnedRoles(V, pins);
-    LeastSquaresProblem problem = detail::makeSpaceProblem(
-        mesh, q, roles, SpaceSystem::EdgeDeviation, DeformMode::MetricConformal, 0.0);
-    for (Index n = 2 * V; n < problem.layout.numNodes(); ++n) problem.layout.damp(n, 0.01);
-    const Vector start = movedPinsStart(problem, q, roles);
+    const PinnedSphere sphere;
+    LeastSquaresProblem problem = sphere.problem(DeformMode::MetricConformal);
+    sphere.dampConjugatorsAndDeviations(problem);
     SCOPED_TRACE("3D ED MC");
-    expectKrylovChordIsTheFreshStep(problem, start, 7);
+    expectKrylovChordIsTheFreshStep(problem, sphere.start(problem), 7);
   }
+}
+
+// Single-precision chord steps (a drag's previews) are the double chord step to single
+// precision; a later solve in double does not take chord steps on the rounded factor but
+// factorises afresh, and ends where the double path ends.
+TEST(SolverTest, SinglePrecisionChordStepsLeaveTheFactorToASolveInDouble) {
+  const PinnedSphere sphere;
+  const LeastSquaresProblem problem = sphere.problem(DeformMode::Amap);
+  ConstrainedGaussNewton single(problem), twice(problem);
+  Vector warm = sphere.start(problem);
+  Vector other = warm;
+  ASSERT_TRUE(single.solve(warm).converged);
+  ASSERT_TRUE(twice.solve(other).converged);
+  ASSERT_EQ((warm - other).lpNorm<Eigen::Infinity>(), 0.0);
+  // A drag's next targets: the pins move by 1 % of the size.
+  for (Index v : sphere.pins) warm[problem.layout.offset(sphere.V + v) + 2] += 0.01;
+
+  for (ConstrainedGaussNewton* solver : {&single, &twice}) {
+    solver->options().chordSteps = true;
+    solver->options().maxIterations = 1;
+  }
+  single.options().singlePrecisionChords = true;
+  Vector bySingle = warm, byDouble = warm;
+  const SolveReport a = single.solve(bySingle);
+  const SolveReport b = twice.solve(byDouble);
+  ASSERT_EQ(a.history.size(), 1u);
+  ASSERT_EQ(b.history.size(), 1u);
+  EXPECT_FALSE(a.history[0].factorized);
+  EXPECT_FALSE(b.history[0].factorized);
+  const double step = (byDouble - warm).lpNorm<Eigen::Infinity>();
+  const double apart = (bySingle - byDouble).lpNorm<Eigen::Infinity>();
+  EXPECT_LT(apart, 1e-4 * step);
+  if (makeCholmodCholesky() != nullptr) EXPECT_GT(apart, 0.0);
+
+  single.options().singlePrecisionChords = false;
+  const SolveReport inDouble = single.solve(bySingle);
+  ASSERT_EQ(inDouble.history.size(), 1u);
+  EXPECT_TRUE(inDouble.history[0].factorized);
+  // Both end at the same minimiser.
+  for (ConstrainedGaussNewton* solver : {&single, &twice}) solver->options().maxIterations = 50;
+  ASSERT_TRUE(single.solve(bySingle).converged);
+  ASSERT_TRUE(twice.solve(byDouble).converged);
+  EXPECT_LT((bySingle - byDouble).lpNorm<Eigen::Infinity>(), 1e-8);
 }
 
 // Chord steps try the kept matrix's step first and turn to conjugate gradients when it fails.

@@ -261,6 +261,54 @@ TEST(SparseCholeskyTest, TwoThreadSweepsSolveLargeFactorsAsEigenDoes) {
   }
 }
 
+// solveSingle rounds the factor to single precision in place: its solutions are the double ones
+// to single precision (these matrices are well conditioned), solve() gives the same until the
+// next factorisation, and that factorisation is exact again, bit for bit what it was (CHOLMOD
+// clears each supernode before factorising it, so the rounded values leave no trace). Real and
+// complex factors, on one thread and on two.
+TEST(SparseCholeskyTest, SinglePrecisionSolvesLastUntilTheNextFactorisation) {
+  if (makeCholmodCholesky() == nullptr) GTEST_SKIP() << "built without CHOLMOD";
+  const std::vector<SparseMatrix> matrices = {gridNormalMatrix(12, 15, 5),
+                                              gridNormalMatrix(60, 63, 2),
+                                              realFormLower(hermitianMatrix(1500, 8))};
+  for (size_t m = 0; m < matrices.size(); ++m) {
+    const SparseMatrix& lower = matrices[m];
+    const Vector rhs = randomVector(lower.rows(), 23);
+    auto factor = m == 2 ? makeComplexStructuredCholesky() : makeCholmodCholesky();
+    factor->analyzePattern(lower);
+    ASSERT_TRUE(factor->factorize(lower)) << m;
+    EXPECT_EQ(isComplexMode(*factor), m == 2);
+    const Vector x = factor->solve(rhs);
+    const double size = x.lpNorm<Eigen::Infinity>();
+    const Vector single = factor->solveSingle(rhs);
+    const double error = (single - x).lpNorm<Eigen::Infinity>();
+    EXPECT_LT(error, 1e-5 * size) << m;
+    EXPECT_GT(error, 1e-12 * size) << m;  // rounded, not the double factor
+    const Vector afterRounding = factor->solve(rhs);
+    EXPECT_EQ(0, std::memcmp(single.data(), afterRounding.data(), sizeof(double) * x.size())) << m;
+
+    SparseMatrix other = lower;
+    for (Index d = 0; d < other.rows(); ++d) other.coeffRef(d, d) *= 2.0;
+    ASSERT_TRUE(factor->factorize(other)) << m;
+    const Vector y = factor->solve(rhs);
+    EXPECT_LT((multiplyLower(other, y) - rhs).lpNorm<Eigen::Infinity>(),
+              1e-12 * rhs.lpNorm<Eigen::Infinity>())
+        << m;
+    factor->solveSingle(rhs);
+    ASSERT_TRUE(factor->factorize(lower)) << m;
+    const Vector again = factor->solve(rhs);
+    EXPECT_EQ(0, std::memcmp(x.data(), again.data(), sizeof(double) * x.size())) << m;
+  }
+  // Eigen's simplicial factor has no single-precision solve: solveSingle is solve.
+  const SparseMatrix lower = gridNormalMatrix(12, 15, 5);
+  const Vector rhs = randomVector(lower.rows(), 23);
+  auto eigen = makeEigenCholesky();
+  eigen->analyzePattern(lower);
+  ASSERT_TRUE(eigen->factorize(lower));
+  const Vector x = eigen->solve(rhs), single = eigen->solveSingle(rhs);
+  EXPECT_EQ(0, std::memcmp(x.data(), single.data(), sizeof(double) * x.size()));
+}
+
 // Threads of this process (Linux), -1 when unknown.
 long processThreads() {
   std::FILE* status = std::fopen("/proc/self/status", "r");

@@ -100,6 +100,13 @@ class SparseCholesky {
   /// Numeric factorisation with the analysed pattern; false when not positive definite.
   virtual bool factorize(const SparseMatrix& lower) = 0;
   virtual Vector solve(const Vector& rhs) const = 0;
+  /// solve() with the factor rounded to single precision, in place at the first such call after
+  /// a factorisation (no extra memory); until the next factorisation solve() uses it too. Half
+  /// the memory traffic of a double solve, which bounds a large factor's substitutions, at a
+  /// relative error of about 1e-7 times the condition number: for steps that are approximate
+  /// anyway (chord steps on a kept factorisation, preconditioning). Back ends without it (Eigen's
+  /// simplicial, CHOLMOD's own substitutions) solve in double.
+  virtual Vector solveSingle(const Vector& rhs) const { return solve(rhs); }
   virtual const char* name() const = 0;
   /// A back end of the same kind and settings, not analysed; null when it has none (then
   /// ConstrainedGaussNewton::releaseFactorization keeps the factor).
@@ -157,6 +164,13 @@ struct GaussNewtonOptions {
   int chordKrylovIterations = 0;
   /// ...stopping once the residual falls to this fraction of its first norm.
   double chordKrylovTolerance = 0.1;
+  /// Chord steps (their corrections and conjugate-gradient preconditioning too) solve with the
+  /// kept factor rounded to single precision (SparseCholesky::solveSingle): their
+  /// substitutions, most of a drag update, read half the bytes. The step on a fresh
+  /// factorisation stays in double; a chord step the rounding spoils fails its tests as a stale
+  /// one does; a later solve without this option factorises afresh instead of reusing the
+  /// rounded factor.
+  bool singlePrecisionChords = false;
   /// A chord-step solve that does not resume (a drag's next targets, from the last iterate)
   /// starts at the energy weight this solver's last solve reached, raised to this floor, instead
   /// of alpha0; and a kept matrix more than one alphaDecay from the iteration's weight is not
