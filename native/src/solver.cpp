@@ -181,6 +181,10 @@ struct ConstrainedGaussNewton::Impl {
   // last assemble(keepJacobians) stored and the energies weighted alpha^2: the matrix a
   // factorisation there would factorise, without forming it.
   void applyNormal(double alpha, double shift, const Vector& v, Vector& out) const;
+  // out += weight J^T J v over the blocks of set s (R residuals, K columns; Eigen::Dynamic for
+  // any).
+  template <int R, int K>
+  void applySet(const SetLayout& s, double weight, const Vector& v, Vector& out) const;
   // The step with that matrix's D = -gradient by conjugate gradients preconditioned by the
   // kept factorisation, from its chord step (solveStep(gradient, single)); `iterations` gets the
   // count, `solved` whether the residual fell to `tolerance` of the first.
@@ -440,14 +444,22 @@ void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vecto
     for (Index b = 0; b < numBlocks; ++b) {
       const Index* nodes = &s.blockNodes[b * s.nodes];
       s.set->evaluate(b, x, residual.data(), jacobian.data());
-      if (keepJacobians) {
-        std::copy(jacobian.begin(), jacobian.begin() + R * K,
-                  s.jacobians.begin() + static_cast<ptrdiff_t>(b) * R * K);
-      }
       columnStart[0] = 0;
       for (int p = 0; p < s.nodes; ++p) {
         sizes[p] = layout.nodeSize(nodes[p]);
         columnStart[p + 1] = columnStart[p] + sizes[p];
+      }
+      if (keepJacobians) {
+        // Fixed nodes' columns as zeros, which applyNormal multiplies by their zero entries
+        // (whatever the Jacobian holds there, inf or NaN included, stays out of the product).
+        double* kept = &s.jacobians[static_cast<size_t>(b) * R * K];
+        std::copy(jacobian.begin(), jacobian.begin() + R * K, kept);
+        for (int p = 0; p < s.nodes; ++p) {
+          if (freeOffset[nodes[p]] >= 0) continue;
+          for (int k = 0; k < R; ++k) {
+            std::fill(kept + k * K + columnStart[p], kept + k * K + columnStart[p + 1], 0.0);
+          }
+        }
       }
       for (int p = 0; p < s.nodes; ++p) {
         const Index rowBase = freeOffset[nodes[p]];
@@ -642,44 +654,55 @@ Vector ConstrainedGaussNewton::Impl::solveStep(const Vector& gradient, bool sing
   return step;
 }
 
+template <int R, int K>
+void ConstrainedGaussNewton::Impl::applySet(const SetLayout& s, double weight, const Vector& v,
+                                            Vector& out) const {
+  const VariableLayout& layout = problem.layout;
+  using Jacobian = Eigen::Matrix<double, R, K, Eigen::RowMajor>;
+  Eigen::Matrix<double, K, 1> gathered(s.columns), back(s.columns);
+  Eigen::Matrix<double, R, 1> image(s.residuals);
+  const Index blockValues = static_cast<Index>(s.residuals) * s.columns;
+  for (Index b = 0; b < s.set->numBlocks(); ++b) {
+    const Index* nodes = &s.blockNodes[b * s.nodes];
+    // A fixed node's entries are 0, as are its columns of the stored Jacobian (assemble).
+    int column = 0;
+    for (int p = 0; p < s.nodes; ++p) {
+      const int size = layout.nodeSize(nodes[p]);
+      const Index base = freeOffset[nodes[p]];
+      if (base >= 0) {
+        gathered.segment(column, size) = v.segment(base, size);
+      } else {
+        gathered.segment(column, size).setZero();
+      }
+      column += size;
+    }
+    const Eigen::Map<const Jacobian> jacobian(&s.jacobians[b * blockValues], s.residuals,
+                                              s.columns);
+    image.noalias() = jacobian * gathered;
+    back.noalias() = jacobian.transpose() * image;
+    column = 0;
+    for (int p = 0; p < s.nodes; ++p) {
+      const int size = layout.nodeSize(nodes[p]);
+      const Index base = freeOffset[nodes[p]];
+      if (base >= 0) out.segment(base, size) += weight * back.segment(column, size);
+      column += size;
+    }
+  }
+}
+
 void ConstrainedGaussNewton::Impl::applyNormal(double alpha, double shift, const Vector& v,
                                                Vector& out) const {
-  const VariableLayout& layout = problem.layout;
   out = (gaugeDiagonal.array() + shift) * v.array();
-  std::vector<double> image(maxResiduals);
   for (const SetLayout& s : sets) {
     const double weight = s.isConstraint ? 1.0 : alpha * alpha;
-    const int R = s.residuals, K = s.columns;
-    for (Index b = 0; b < s.set->numBlocks(); ++b) {
-      const Index* nodes = &s.blockNodes[b * s.nodes];
-      const double* jacobian = &s.jacobians[static_cast<size_t>(b) * R * K];
-      std::fill(image.begin(), image.begin() + R, 0.0);
-      int column = 0;
-      for (int p = 0; p < s.nodes; ++p) {
-        const int size = layout.nodeSize(nodes[p]);
-        const Index base = freeOffset[nodes[p]];
-        if (base >= 0) {
-          for (int k = 0; k < R; ++k) {
-            double sum = 0.0;
-            for (int r = 0; r < size; ++r) sum += jacobian[k * K + column + r] * v[base + r];
-            image[k] += sum;
-          }
-        }
-        column += size;
-      }
-      column = 0;
-      for (int p = 0; p < s.nodes; ++p) {
-        const int size = layout.nodeSize(nodes[p]);
-        const Index base = freeOffset[nodes[p]];
-        if (base >= 0) {
-          for (int r = 0; r < size; ++r) {
-            double sum = 0.0;
-            for (int k = 0; k < R; ++k) sum += jacobian[k * K + column + r] * image[k];
-            out[base + r] += weight * sum;
-          }
-        }
-        column += size;
-      }
+    // Fixed-size kernels for the 3D ED system's edge maps and reciprocal differences, the sets
+    // of a drag's conjugate-gradient steps.
+    if (s.residuals == 4 && s.columns == 14) {
+      applySet<4, 14>(s, weight, v, out);
+    } else if (s.residuals == 4 && s.columns == 8) {
+      applySet<4, 8>(s, weight, v, out);
+    } else {
+      applySet<Eigen::Dynamic, Eigen::Dynamic>(s, weight, v, out);
     }
   }
 }
