@@ -388,9 +388,6 @@ class PlanarSession final : public SolveSession {
       // falling alpha suit them only for the small moves of a drag.
       amapSolver_.options().chordSteps = chord || mesh_.isTriangleMesh();
       amapSolver_.options().chordKrylovIterations = chord ? kPreviewKrylovIterations : 0;
-      // Rounded factors for the unconstrained previews only: constraints make the matrix too
-      // ill-conditioned for single precision (bench/RESULTS.md).
-      amapSolver_.options().singlePrecisionChords = chord && mesh_.isTriangleMesh();
       amapSolver_.options().trackingAlphaFloor = chord ? tracking_.floor(amapSolver_) : 0.0;
       result.first = amapSolver_.solve(x_, progress, stages_.continuing());
       stages_.firstStageEnded(result.first.converged);

@@ -35,16 +35,6 @@ using ScalarSparse = Eigen::SparseMatrix<Scalar, Eigen::ColMajor, int>;
 template <typename Scalar>
 using ScalarVector = Eigen::Matrix<Scalar, Eigen::Dynamic, 1>;
 
-// The single-precision scalar of a double one (SparseCholesky::solveSingle).
-template <typename Scalar>
-struct SinglePrecision {
-  using type = float;
-};
-template <>
-struct SinglePrecision<std::complex<double>> {
-  using type = std::complex<float>;
-};
-
 // One factorisation of a symmetric (real) or Hermitian (complex) positive definite matrix given
 // by its lower triangle.
 template <typename Scalar>
@@ -510,7 +500,9 @@ class CholmodLlt final : public Factorization<Scalar> {
     return llt_.info() == Eigen::Success;
   }
   ScalarVector<Scalar> solve(const ScalarVector<Scalar>& rhs) const override {
-    if (rounded_) return solveRounded(rhs);
+    if constexpr (kRounds) {
+      if (rounded_) return solveRounded(rhs);
+    }
     if (!ordered_) return cholmodSolve(rhs);
     const Index n = rhs.size();
     ScalarVector<Scalar> orderedSolution(n);
@@ -526,11 +518,14 @@ class CholmodLlt final : public Factorization<Scalar> {
     return solution;
   }
   ScalarVector<Scalar> solveSingle(const ScalarVector<Scalar>& rhs) const override {
-    if (!rounded_) {
-      if (!ordered_ || !sweepsApply()) return solve(rhs);
-      roundFactor();
+    if constexpr (kRounds) {
+      if (!rounded_) {
+        if (!ordered_ || !sweepsApply()) return solve(rhs);
+        roundFactor();
+      }
+      return solveRounded(rhs);
     }
-    return solveRounded(rhs);
+    return solve(rhs);
   }
 
  private:
@@ -560,7 +555,11 @@ class CholmodLlt final : public Factorization<Scalar> {
     return llt_.solve(rhs);
   }
 
-  using Single = typename SinglePrecision<Scalar>::type;
+  // Real factors only: Eigen's std::complex<float> kernels load a scalar as a double from its
+  // 4-byte alignment (undefined behaviour, UBSan), and the planar drags that use complex factors
+  // take 3-6 ms an update anyway.
+  static constexpr bool kRounds = std::is_same_v<Scalar, double>;
+  using Single = float;
 
   // Rounds the factor's values to single precision in place: the k-th Single lands at or before
   // where the k-th Scalar was, so a chunk at a time, read whole before it is written, needs no

@@ -261,23 +261,21 @@ TEST(SparseCholeskyTest, TwoThreadSweepsSolveLargeFactorsAsEigenDoes) {
   }
 }
 
-// solveSingle rounds the factor to single precision in place: its solutions are the double ones
-// to single precision (these matrices are well conditioned), solve() gives the same until the
-// next factorisation, and that factorisation is exact again, bit for bit what it was (CHOLMOD
-// clears each supernode before factorising it, so the rounded values leave no trace). Real and
-// complex factors, on one thread and on two.
+// solveSingle rounds a real factor to single precision in place: its solutions are the double
+// ones to single precision (these matrices are well conditioned), solve() gives the same until
+// the next factorisation, and that factorisation is exact again, bit for bit what it was
+// (CHOLMOD clears each supernode before factorising it, so the rounded values leave no trace).
+// On one thread and on two. Complex factors and Eigen's back end solve in double.
 TEST(SparseCholeskyTest, SinglePrecisionSolvesLastUntilTheNextFactorisation) {
   if (makeCholmodCholesky() == nullptr) GTEST_SKIP() << "built without CHOLMOD";
   const std::vector<SparseMatrix> matrices = {gridNormalMatrix(12, 15, 5),
-                                              gridNormalMatrix(60, 63, 2),
-                                              realFormLower(hermitianMatrix(1500, 8))};
+                                              gridNormalMatrix(60, 63, 2)};
   for (size_t m = 0; m < matrices.size(); ++m) {
     const SparseMatrix& lower = matrices[m];
     const Vector rhs = randomVector(lower.rows(), 23);
-    auto factor = m == 2 ? makeComplexStructuredCholesky() : makeCholmodCholesky();
+    auto factor = makeCholmodCholesky();
     factor->analyzePattern(lower);
     ASSERT_TRUE(factor->factorize(lower)) << m;
-    EXPECT_EQ(isComplexMode(*factor), m == 2);
     const Vector x = factor->solve(rhs);
     const double size = x.lpNorm<Eigen::Infinity>();
     const Vector single = factor->solveSingle(rhs);
@@ -299,14 +297,21 @@ TEST(SparseCholeskyTest, SinglePrecisionSolvesLastUntilTheNextFactorisation) {
     const Vector again = factor->solve(rhs);
     EXPECT_EQ(0, std::memcmp(x.data(), again.data(), sizeof(double) * x.size())) << m;
   }
-  // Eigen's simplicial factor has no single-precision solve: solveSingle is solve.
+  // Without a single-precision solve, solveSingle is solve.
+  const SparseMatrix hermitian = realFormLower(hermitianMatrix(1500, 8));
+  auto complex = makeComplexStructuredCholesky();
+  complex->analyzePattern(hermitian);
+  ASSERT_TRUE(complex->factorize(hermitian));
+  ASSERT_TRUE(isComplexMode(*complex));
   const SparseMatrix lower = gridNormalMatrix(12, 15, 5);
-  const Vector rhs = randomVector(lower.rows(), 23);
   auto eigen = makeEigenCholesky();
   eigen->analyzePattern(lower);
   ASSERT_TRUE(eigen->factorize(lower));
-  const Vector x = eigen->solve(rhs), single = eigen->solveSingle(rhs);
-  EXPECT_EQ(0, std::memcmp(x.data(), single.data(), sizeof(double) * x.size()));
+  for (const SparseCholesky* factor : {complex.get(), eigen.get()}) {
+    const Vector rhs = randomVector(factor == eigen.get() ? lower.rows() : hermitian.rows(), 23);
+    const Vector x = factor->solve(rhs), single = factor->solveSingle(rhs);
+    EXPECT_EQ(0, std::memcmp(x.data(), single.data(), sizeof(double) * x.size())) << factor->name();
+  }
 }
 
 // Threads of this process (Linux), -1 when unknown.

@@ -104,8 +104,8 @@ class SparseCholesky {
   /// a factorisation (no extra memory); until the next factorisation solve() uses it too. Half
   /// the memory traffic of a double solve, which bounds a large factor's substitutions, at a
   /// relative error of about 1e-7 times the condition number: for steps that are approximate
-  /// anyway (chord steps on a kept factorisation, preconditioning). Back ends without it (Eigen's
-  /// simplicial, CHOLMOD's own substitutions) solve in double.
+  /// anyway (chord steps on a kept factorisation, preconditioning). Back ends without it (complex
+  /// factors, Eigen's simplicial, CHOLMOD's own substitutions) solve in double.
   virtual Vector solveSingle(const Vector& rhs) const { return solve(rhs); }
   virtual const char* name() const = 0;
   /// A back end of the same kind and settings, not analysed; null when it has none (then
