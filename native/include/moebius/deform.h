@@ -132,10 +132,11 @@ struct SolveBudget {
   /// GaussNewtonOptions::chordSteps): much cheaper updates for small target moves; on 3D
   /// triangle meshes (ED AMAP, no constraints) their solves use the factor rounded to single
   /// precision (GaussNewtonOptions::singlePrecisionChords, half the memory traffic), and the
-  /// next solve without chord steps factorises afresh. Where the first stage's factorisation takes under 0.1 s, its constrained previews (polygon meshes)
-  /// also keep their energy weight from call to call (GaussNewtonOptions::trackingAlphaFloor),
-  /// so they settle on the constraints as the drag goes; a later call without chord steps
-  /// starts the weight afresh from the last iterate, so the release ends where a cold solve does.
+  /// next solve without chord steps factorises afresh. Where the first stage's factorisation
+  /// takes under 0.1 s, its constrained previews (polygon meshes) also keep their energy weight
+  /// from call to call (GaussNewtonOptions::trackingAlphaFloor), so they settle on the
+  /// constraints as the drag goes; a later call without chord steps starts the weight afresh
+  /// from the last iterate, so the release ends where a cold solve does.
   bool chordSteps = false;
   /// Free the first stage's factorisation (AMAP before an exact stage) once it converged,
   /// before the exact stage factorises: the peak memory of the exact solve drops by that
