@@ -311,6 +311,15 @@ std::vector<Complex> planarRest(const GeneratedMesh& generated) {
   return z;
 }
 
+// A generated planar disc of `rings` rings and its rest positions as complex numbers.
+struct PlanarDisc {
+  explicit PlanarDisc(Index rings) : generated(disc(rings)) {}
+  GeneratedMesh generated;
+  PolygonMesh mesh{generated.positions, generated.faces};
+  Index V = mesh.numVertices();
+  std::vector<Complex> z = planarRest(generated);
+};
+
 // A pulled start for a planar problem (node order Y, w, then e): every node's first real 1
 // (Y = 1, e = 1), w = z except the pins, at stretch * Re z + i (Im z + lift).
 Vector pulledStart(const LeastSquaresProblem& problem, const std::vector<Complex>& z,
@@ -327,29 +336,24 @@ Vector pulledStart(const LeastSquaresProblem& problem, const std::vector<Complex
 }
 
 TEST(SolverTest, EliminatedDeviationsGiveTheSameSolveInThePlane) {
-  const GeneratedMesh generated = disc(4);
-  const PolygonMesh mesh(generated.positions, generated.faces);
-  const Index V = mesh.numVertices();
-  const std::vector<Complex> z = planarRest(generated);
-  const detail::VertexRoles roles = pinnedRoles(V, {0, V / 2, V - 1});
+  const PlanarDisc d(4);
+  const detail::VertexRoles roles = pinnedRoles(d.V, {0, d.V / 2, d.V - 1});
   for (DeformMode mode : {DeformMode::MetricConformal, DeformMode::IntersectionAngle}) {
-    LeastSquaresProblem problem = detail::makePlanarProblem(mesh, z, roles, mode, 0.0);
-    expectEliminationChangesNothing(problem, pulledStart(problem, z, roles, 1.3, 0.0));
+    LeastSquaresProblem problem = detail::makePlanarProblem(d.mesh, d.z, roles, mode, 0.0);
+    expectEliminationChangesNothing(problem, pulledStart(problem, d.z, roles, 1.3, 0.0));
   }
 }
 
 // On the tail of the alpha-halving path each step is alphaDecay^2 times the last; summing the
 // rest of it ends where iterating on ends (to what the step test leaves), iterations sooner.
 TEST(SolverTest, SummingThePathsTailEndsWhereIteratingEnds) {
-  const GeneratedMesh generated = disc(6);
-  const PolygonMesh mesh(generated.positions, generated.faces);
-  const Index V = mesh.numVertices();
-  const std::vector<Complex> z = planarRest(generated);
+  const PlanarDisc d(6);
+  const Index V = d.V;
   // Five pins no Moebius map meets: the energy stays positive and the path has a tail.
   const detail::VertexRoles roles = pinnedRoles(V, {0, V / 4, V / 2, 3 * V / 4, V - 1});
   for (DeformMode mode : {DeformMode::MetricConformal, DeformMode::IntersectionAngle}) {
-    LeastSquaresProblem problem = detail::makePlanarProblem(mesh, z, roles, mode, 0.0);
-    const Vector start = pulledStart(problem, z, roles, 1.3, 0.2);
+    LeastSquaresProblem problem = detail::makePlanarProblem(d.mesh, d.z, roles, mode, 0.0);
+    const Vector start = pulledStart(problem, d.z, roles, 1.3, 0.2);
     GaussNewtonOptions options;
     Vector summed = start, iterated = start;
     const SolveReport withSum = ConstrainedGaussNewton(problem, options).solve(summed);
@@ -410,15 +414,12 @@ class SpyCholesky final : public SparseCholesky {
 // complex factorisation gives the real one's iterates. The exact stages' |e|^2 = 1 and
 // Im e = 0 are not holomorphic: they take the real path.
 TEST(SolverTest, PlanarAmapFactorisesInComplexFormWithTheSameIterates) {
-  const GeneratedMesh generated = disc(6);
-  const PolygonMesh mesh(generated.positions, generated.faces);
-  const Index V = mesh.numVertices();
-  const std::vector<Complex> z = planarRest(generated);
-  const detail::VertexRoles roles = pinnedRoles(V, {0, V / 3, V - 1});
+  const PlanarDisc d(6);
+  const detail::VertexRoles roles = pinnedRoles(d.V, {0, d.V / 3, d.V - 1});
   for (DeformMode mode :
        {DeformMode::Amap, DeformMode::MetricConformal, DeformMode::IntersectionAngle}) {
-    const LeastSquaresProblem problem = detail::makePlanarProblem(mesh, z, roles, mode, 0.1);
-    const Vector start = pulledStart(problem, z, roles, 1.4, 0.2);
+    const LeastSquaresProblem problem = detail::makePlanarProblem(d.mesh, d.z, roles, mode, 0.1);
+    const Vector start = pulledStart(problem, d.z, roles, 1.4, 0.2);
     for (bool cholmod : {true, false}) {
       int complexCount = 0, realCount = 0;
       Vector viaComplex = start, viaReal = start;
@@ -688,15 +689,12 @@ void expectKrylovChordIsTheFreshStep(const LeastSquaresProblem& problem, const V
 TEST(SolverTest, AConjugateGradientChordStepIsTheFreshStepOnDeformationProblems) {
   {
     // Planar AMAP (a complex factorisation) on a disc with three pins.
-    const GeneratedMesh generated = disc(6);
-    const PolygonMesh mesh(generated.positions, generated.faces);
-    const Index V = mesh.numVertices();
-    const std::vector<Complex> z = planarRest(generated);
-    const detail::VertexRoles roles = pinnedRoles(V, {0, V / 2, V - 1});
+    const PlanarDisc d(6);
+    const detail::VertexRoles roles = pinnedRoles(d.V, {0, d.V / 2, d.V - 1});
     const LeastSquaresProblem problem =
-        detail::makePlanarProblem(mesh, z, roles, DeformMode::Amap, 0.5);
+        detail::makePlanarProblem(d.mesh, d.z, roles, DeformMode::Amap, 0.5);
     SCOPED_TRACE("planar AMAP");
-    expectKrylovChordIsTheFreshStep(problem, pulledStart(problem, z, roles, 1.3, 0.2), 1);
+    expectKrylovChordIsTheFreshStep(problem, pulledStart(problem, d.z, roles, 1.3, 0.2), 1);
   }
   {
     // 3D ED MC: eliminated deviations, constraints, damped conjugators and deviations.
