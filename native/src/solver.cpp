@@ -114,9 +114,6 @@ struct ConstrainedGaussNewton::Impl {
   bool analysed = false;                     // `cholesky` holds the pattern's analysis
   double factorizedAlpha = 0.0;              // the energy weight of that factorisation
   double fastestFactorizationSeconds = 0.0;  // of the numeric factorisations so far
-  // The factor of that factorisation was rounded to single precision
-  // (GaussNewtonOptions::singlePrecisionChords): chord steps of a solve in double do not reuse it.
-  bool factorizationRounded = false;
   int krylovSolves = 0;    // solves with the factorisation past each chord step's first
   int chordsAccepted = 0;  // chord steps taken on it
   // A plain chord step on it failed or contracted too slowly: later chord steps on it go to
@@ -159,6 +156,10 @@ struct ConstrainedGaussNewton::Impl {
   // `keepJacobians` (without the matrix) stores every block's Jacobian for applyNormal.
   void assemble(const Vector& x, double alpha, Vector& gradient, bool withMatrix = true,
                 bool keepJacobians = false);
+  // assemble()'s part for set s with its weight (R residuals, K columns; Eigen::Dynamic for any).
+  template <int R, int K>
+  void assembleSet(SetLayout& s, const Vector& x, double weight, Vector& gradient, bool withMatrix,
+                   bool keepJacobians);
   // Adds `shift` to the diagonal of the assembled normal matrix, forms the Schur complement of
   // the eliminated nodes and factorises it; false when not positive definite.
   bool factorize(double shift);
@@ -415,7 +416,6 @@ void ConstrainedGaussNewton::Impl::build() {
 
 void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vector& gradient,
                                             bool withMatrix, bool keepJacobians) {
-  const VariableLayout& layout = problem.layout;
   double* values = normal.valuePtr();
   if (withMatrix) {
     std::fill(values, values + normal.nonZeros(), 0.0);
@@ -426,79 +426,119 @@ void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vecto
     addGaugeDamping(values);
   }
   gradient.setZero(numFree);
-  std::vector<double> residual(maxResiduals), jacobian(maxResiduals * maxColumns);
-  std::vector<int> columnStart(maxNodes + 1), sizes(maxNodes);
   for (SetLayout& s : sets) {
     const double weight = s.isConstraint ? 1.0 : alpha * alpha;
-    const Index numBlocks = s.set->numBlocks();
+    // Fixed-size kernels for the residual blocks the deformation problems use: (4, 14), (4, 8),
+    // (4, 18), (1, 4) and (1, 8) in space, (2, 10), (2, 8), (2, 4) and (1, 2) in the plane.
     const int R = s.residuals, K = s.columns;
-    // Entry (r, j) of J_p^T J_q, weighted.
-    auto product = [&](int p, int q, int r, int j) {
-      double sum = 0.0;
-      for (int k = 0; k < R; ++k) {
-        sum += jacobian[k * K + columnStart[p] + r] * jacobian[k * K + columnStart[q] + j];
-      }
-      return weight * sum;
-    };
-    if (keepJacobians) s.jacobians.resize(static_cast<size_t>(numBlocks) * R * K);
-    for (Index b = 0; b < numBlocks; ++b) {
-      const Index* nodes = &s.blockNodes[b * s.nodes];
-      s.set->evaluate(b, x, residual.data(), jacobian.data());
-      columnStart[0] = 0;
+    if (R == 4 && K == 14) {
+      assembleSet<4, 14>(s, x, weight, gradient, withMatrix, keepJacobians);
+    } else if (R == 4 && K == 8) {
+      assembleSet<4, 8>(s, x, weight, gradient, withMatrix, keepJacobians);
+    } else if (R == 4 && K == 18) {
+      assembleSet<4, 18>(s, x, weight, gradient, withMatrix, keepJacobians);
+    } else if (R == 1 && K == 4) {
+      assembleSet<1, 4>(s, x, weight, gradient, withMatrix, keepJacobians);
+    } else if (R == 1 && K == 8) {
+      assembleSet<1, 8>(s, x, weight, gradient, withMatrix, keepJacobians);
+    } else if (R == 2 && K == 10) {
+      assembleSet<2, 10>(s, x, weight, gradient, withMatrix, keepJacobians);
+    } else if (R == 2 && K == 8) {
+      assembleSet<2, 8>(s, x, weight, gradient, withMatrix, keepJacobians);
+    } else if (R == 2 && K == 4) {
+      assembleSet<2, 4>(s, x, weight, gradient, withMatrix, keepJacobians);
+    } else if (R == 1 && K == 2) {
+      assembleSet<1, 2>(s, x, weight, gradient, withMatrix, keepJacobians);
+    } else {
+      assembleSet<Eigen::Dynamic, Eigen::Dynamic>(s, x, weight, gradient, withMatrix,
+                                                  keepJacobians);
+    }
+  }
+}
+
+template <int R, int K>
+void ConstrainedGaussNewton::Impl::assembleSet(SetLayout& s, const Vector& x, double weight,
+                                               Vector& gradient, bool withMatrix,
+                                               bool keepJacobians) {
+  const VariableLayout& layout = problem.layout;
+  double* values = normal.valuePtr();
+  using Jacobian = Eigen::Matrix<double, R, K, Eigen::RowMajor>;
+  using Normal = Eigen::Matrix<double, K, K, Eigen::RowMajor>;
+  const Index numBlocks = s.set->numBlocks();
+  const int residuals = s.residuals, columns = s.columns;
+  // Row-major R x K, as ResidualSet::evaluate writes it; sized once for a dynamic set.
+  Jacobian jacobian;
+  Eigen::Matrix<double, R, 1> residual;
+  Eigen::Matrix<double, K, 1> blockGradient;
+  Normal blockNormal;
+  jacobian.resize(residuals, columns);
+  residual.resize(residuals);
+  blockGradient.resize(columns);
+  blockNormal.resize(columns, columns);
+  std::vector<int> columnStart(s.nodes + 1), sizes(s.nodes);
+  const size_t blockValues = static_cast<size_t>(residuals) * columns;
+  if (keepJacobians) s.jacobians.resize(static_cast<size_t>(numBlocks) * blockValues);
+  for (Index b = 0; b < numBlocks; ++b) {
+    const Index* nodes = &s.blockNodes[b * s.nodes];
+    s.set->evaluate(b, x, residual.data(), jacobian.data());
+    columnStart[0] = 0;
+    for (int p = 0; p < s.nodes; ++p) {
+      sizes[p] = layout.nodeSize(nodes[p]);
+      columnStart[p + 1] = columnStart[p] + sizes[p];
+    }
+    if (keepJacobians) {
+      // Fixed nodes' columns as zeros, which applyNormal multiplies by their zero entries
+      // (whatever the Jacobian holds there, inf or NaN included, stays out of the product).
+      Eigen::Map<Jacobian> kept(&s.jacobians[b * blockValues], residuals, columns);
+      kept = jacobian;
       for (int p = 0; p < s.nodes; ++p) {
-        sizes[p] = layout.nodeSize(nodes[p]);
-        columnStart[p + 1] = columnStart[p] + sizes[p];
+        if (freeOffset[nodes[p]] < 0) kept.middleCols(columnStart[p], sizes[p]).setZero();
       }
-      if (keepJacobians) {
-        // Fixed nodes' columns as zeros, which applyNormal multiplies by their zero entries
-        // (whatever the Jacobian holds there, inf or NaN included, stays out of the product).
-        double* kept = &s.jacobians[static_cast<size_t>(b) * R * K];
-        std::copy(jacobian.begin(), jacobian.begin() + R * K, kept);
-        for (int p = 0; p < s.nodes; ++p) {
-          if (freeOffset[nodes[p]] >= 0) continue;
-          for (int k = 0; k < R; ++k) {
-            std::fill(kept + k * K + columnStart[p], kept + k * K + columnStart[p + 1], 0.0);
+    }
+    blockGradient.noalias() = jacobian.transpose() * residual;
+    // J^T J whole, K x K, coefficient-wise (Eigen's GEMM costs more at these sizes): a fixed
+    // node's rows and columns are computed and skipped below, cheaper than a product per pair.
+    if (withMatrix) blockNormal.noalias() = jacobian.transpose().lazyProduct(jacobian);
+    for (int p = 0; p < s.nodes; ++p) {
+      const Index rowBase = freeOffset[nodes[p]];
+      if (rowBase < 0) continue;
+      const int rowStart = columnStart[p];
+      gradient.segment(rowBase, sizes[p]) += weight * blockGradient.segment(rowStart, sizes[p]);
+      if (!withMatrix) continue;
+      const Index rowEliminated = eliminatedIndex[nodes[p]];
+      if (rowEliminated >= 0) {
+        // Its own block, whole; its couplings are stored with the kept node as the row.
+        const EliminatedNode& e = eliminated[rowEliminated];
+        double* block = &eliminatedBlocks[e.blockStart];
+        for (int q = 0; q < s.nodes; ++q) {
+          if (nodes[q] != nodes[p]) continue;
+          for (int r = 0; r < e.size; ++r) {
+            for (int j = 0; j < e.size; ++j) {
+              block[r * e.size + j] += weight * blockNormal(rowStart + r, columnStart[q] + j);
+            }
           }
         }
+        continue;
       }
-      for (int p = 0; p < s.nodes; ++p) {
-        const Index rowBase = freeOffset[nodes[p]];
-        if (rowBase < 0) continue;
-        for (int r = 0; r < sizes[p]; ++r) {
-          double sum = 0.0;
-          for (int k = 0; k < R; ++k) sum += jacobian[k * K + columnStart[p] + r] * residual[k];
-          gradient[rowBase + r] += weight * sum;
-        }
-        if (!withMatrix) continue;
-        const Index rowEliminated = eliminatedIndex[nodes[p]];
-        if (rowEliminated >= 0) {
-          // Its own block, whole; its couplings are stored with the kept node as the row.
-          const EliminatedNode& e = eliminated[rowEliminated];
-          double* block = &eliminatedBlocks[e.blockStart];
-          for (int q = 0; q < s.nodes; ++q) {
-            if (nodes[q] != nodes[p]) continue;
-            for (int r = 0; r < e.size; ++r) {
-              for (int j = 0; j < e.size; ++j) block[r * e.size + j] += product(p, q, r, j);
+      for (int q = 0; q < s.nodes; ++q) {
+        const int colStart = columnStart[q];
+        const Index at = (b * s.nodes + p) * s.nodes + q;
+        if (!s.couplingOffset.empty() && s.couplingOffset[at] >= 0) {
+          double* block = &coupling[s.couplingOffset[at]];
+          for (int r = 0; r < sizes[p]; ++r) {
+            for (int j = 0; j < sizes[q]; ++j) {
+              block[r * sizes[q] + j] += weight * blockNormal(rowStart + r, colStart + j);
             }
           }
           continue;
         }
-        for (int q = 0; q < s.nodes; ++q) {
-          const Index at = (b * s.nodes + p) * s.nodes + q;
-          if (!s.couplingOffset.empty() && s.couplingOffset[at] >= 0) {
-            double* block = &coupling[s.couplingOffset[at]];
-            for (int r = 0; r < sizes[p]; ++r) {
-              for (int j = 0; j < sizes[q]; ++j) block[r * sizes[q] + j] += product(p, q, r, j);
-            }
-            continue;
-          }
-          const int offset = s.pairOffset[at];
-          if (offset < 0) continue;
-          const bool diagonal = nodes[p] == nodes[q];
-          for (int j = 0; j < sizes[q]; ++j) {
-            const int start = valueStart(nodes[q], j, offset, diagonal);
-            for (int r = diagonal ? j : 0; r < sizes[p]; ++r)
-              values[start + r] += product(p, q, r, j);
+        const int offset = s.pairOffset[at];
+        if (offset < 0) continue;
+        const bool diagonal = nodes[p] == nodes[q];
+        for (int j = 0; j < sizes[q]; ++j) {
+          const int start = valueStart(nodes[q], j, offset, diagonal);
+          for (int r = diagonal ? j : 0; r < sizes[p]; ++r) {
+            values[start + r] += weight * blockNormal(rowStart + r, colStart + j);
           }
         }
       }
@@ -905,7 +945,8 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     }
     const bool single = options_.singlePrecisionChords;
     const bool chord = options_.chordSteps && impl_->factorizationValid &&
-                       (single || !impl_->factorizationRounded) &&
+                       // A factor rounded for single-precision chords serves no solve in double.
+                       (single || !impl_->cholesky->isRounded()) &&
                        (!tracking || (impl_->factorizedAlpha * options_.alphaDecay <= alpha &&
                                       alpha * options_.alphaDecay <= impl_->factorizedAlpha));
     Vector step;
@@ -921,7 +962,6 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       // A retry evaluates the blocks again to keep them: retries are rare, and keeping them on
       // every update would cost a copy of all Jacobians where the plain step serves.
       impl_->assemble(x, alpha, gradient, false, krylov);
-      impl_->factorizationRounded = impl_->factorizationRounded || single;
       if (!retryByKrylov) chordStep = impl_->solveStep(gradient, single);
       if (krylov) {
         step = impl_->krylovStep(alpha, beta2 + damping, gradient, chordStep,
@@ -953,7 +993,6 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
         factorized = factorizeAndSolve();
       }
       impl_->factorizationValid = factorized;
-      impl_->factorizationRounded = false;
       impl_->krylovSolves = 0;
       impl_->chordsAccepted = 0;
       impl_->krylovNext = false;

@@ -48,6 +48,8 @@ class Factorization {
   virtual ScalarVector<Scalar> solveSingle(const ScalarVector<Scalar>& rhs) const {
     return solve(rhs);
   }
+  /// SparseCholesky::isRounded.
+  virtual bool isRounded() const { return false; }
 };
 
 template <typename Scalar>
@@ -517,6 +519,7 @@ class CholmodLlt final : public Factorization<Scalar> {
     for (Index k = 0; k < n; ++k) solution[ordering_[k]] = orderedSolution[k];
     return solution;
   }
+  bool isRounded() const override { return rounded_; }
   ScalarVector<Scalar> solveSingle(const ScalarVector<Scalar>& rhs) const override {
     if constexpr (kRounds) {
       if (!rounded_) {
@@ -675,6 +678,7 @@ class RealCholesky final : public SparseCholesky {
   bool factorize(const SparseMatrix& lower) override { return factor_->factorize(lower); }
   Vector solve(const Vector& rhs) const override { return factor_->solve(rhs); }
   Vector solveSingle(const Vector& rhs) const override { return factor_->solveSingle(rhs); }
+  bool isRounded() const override { return factor_->isRounded(); }
   const char* name() const override { return name_; }
   std::unique_ptr<SparseCholesky> emptyCopy() const override {
     return std::make_unique<RealCholesky>(cholmod_, name_);
@@ -720,6 +724,9 @@ class ComplexStructuredCholesky final : public SparseCholesky {
 
   Vector solve(const Vector& rhs) const override { return solveIn(rhs, false); }
   Vector solveSingle(const Vector& rhs) const override { return solveIn(rhs, true); }
+  bool isRounded() const override {
+    return complexMode_ ? complex_->isRounded() : real_ != nullptr && real_->isRounded();
+  }
 
   const char* name() const override {
     if (complexMode_) return cholmod_ ? "cholmod-supernodal-llt-complex" : "eigen-ldlt-complex";

@@ -707,46 +707,56 @@ TEST(SolverTest, AConjugateGradientChordStepIsTheFreshStepOnDeformationProblems)
 }
 
 // Single-precision chord steps (a drag's previews) are the double chord step to single
-// precision; a later solve in double does not take chord steps on the rounded factor but
-// factorises afresh, and ends where the double path ends.
+// precision; a later solve in double does not take chord steps on a rounded factor but
+// factorises afresh, and ends where the double path ends. A back end that solves in double only
+// (Eigen's) leaves its factor to that solve's chord steps.
 TEST(SolverTest, SinglePrecisionChordStepsLeaveTheFactorToASolveInDouble) {
   const PinnedSphere sphere;
   const LeastSquaresProblem problem = sphere.problem(DeformMode::Amap);
-  ConstrainedGaussNewton single(problem), twice(problem);
-  Vector warm = sphere.start(problem);
-  Vector other = warm;
-  ASSERT_TRUE(single.solve(warm).converged);
-  ASSERT_TRUE(twice.solve(other).converged);
-  ASSERT_EQ((warm - other).lpNorm<Eigen::Infinity>(), 0.0);
-  // A drag's next targets: the pins move by 1 % of the size.
-  for (Index v : sphere.pins) warm[problem.layout.offset(sphere.V + v) + 2] += 0.01;
+  const bool cholmod = makeCholmodCholesky() != nullptr;
+  for (const bool rounds : {cholmod, false}) {
+    SCOPED_TRACE(rounds ? "rounded factor" : "factor in double");
+    auto backEnd = [&] { return rounds ? makeDefaultCholesky() : makeEigenCholesky(); };
+    ConstrainedGaussNewton single(problem, {}, backEnd()), twice(problem, {}, backEnd());
+    Vector warm = sphere.start(problem);
+    Vector other = warm;
+    ASSERT_TRUE(single.solve(warm).converged);
+    ASSERT_TRUE(twice.solve(other).converged);
+    ASSERT_EQ((warm - other).lpNorm<Eigen::Infinity>(), 0.0);
+    // A drag's next targets: the pins move by 1 % of the size.
+    for (Index v : sphere.pins) warm[problem.layout.offset(sphere.V + v) + 2] += 0.01;
 
-  for (ConstrainedGaussNewton* solver : {&single, &twice}) {
-    solver->options().chordSteps = true;
-    solver->options().maxIterations = 1;
+    for (ConstrainedGaussNewton* solver : {&single, &twice}) {
+      solver->options().chordSteps = true;
+      solver->options().maxIterations = 1;
+    }
+    single.options().singlePrecisionChords = true;
+    Vector bySingle = warm, byDouble = warm;
+    const SolveReport a = single.solve(bySingle);
+    const SolveReport b = twice.solve(byDouble);
+    ASSERT_EQ(a.history.size(), 1u);
+    ASSERT_EQ(b.history.size(), 1u);
+    EXPECT_FALSE(a.history[0].factorized);
+    EXPECT_FALSE(b.history[0].factorized);
+    const double step = (byDouble - warm).lpNorm<Eigen::Infinity>();
+    const double apart = (bySingle - byDouble).lpNorm<Eigen::Infinity>();
+    EXPECT_LT(apart, 1e-4 * step);
+    if (rounds) {
+      EXPECT_GT(apart, 0.0);
+    } else {
+      EXPECT_EQ(apart, 0.0);
+    }
+
+    single.options().singlePrecisionChords = false;
+    const SolveReport inDouble = single.solve(bySingle);
+    ASSERT_EQ(inDouble.history.size(), 1u);
+    EXPECT_EQ(inDouble.history[0].factorized, rounds);
+    // Both end at the same minimiser.
+    for (ConstrainedGaussNewton* solver : {&single, &twice}) solver->options().maxIterations = 50;
+    ASSERT_TRUE(single.solve(bySingle).converged);
+    ASSERT_TRUE(twice.solve(byDouble).converged);
+    EXPECT_LT((bySingle - byDouble).lpNorm<Eigen::Infinity>(), 1e-8);
   }
-  single.options().singlePrecisionChords = true;
-  Vector bySingle = warm, byDouble = warm;
-  const SolveReport a = single.solve(bySingle);
-  const SolveReport b = twice.solve(byDouble);
-  ASSERT_EQ(a.history.size(), 1u);
-  ASSERT_EQ(b.history.size(), 1u);
-  EXPECT_FALSE(a.history[0].factorized);
-  EXPECT_FALSE(b.history[0].factorized);
-  const double step = (byDouble - warm).lpNorm<Eigen::Infinity>();
-  const double apart = (bySingle - byDouble).lpNorm<Eigen::Infinity>();
-  EXPECT_LT(apart, 1e-4 * step);
-  if (makeCholmodCholesky() != nullptr) EXPECT_GT(apart, 0.0);
-
-  single.options().singlePrecisionChords = false;
-  const SolveReport inDouble = single.solve(bySingle);
-  ASSERT_EQ(inDouble.history.size(), 1u);
-  EXPECT_TRUE(inDouble.history[0].factorized);
-  // Both end at the same minimiser.
-  for (ConstrainedGaussNewton* solver : {&single, &twice}) solver->options().maxIterations = 50;
-  ASSERT_TRUE(single.solve(bySingle).converged);
-  ASSERT_TRUE(twice.solve(byDouble).converged);
-  EXPECT_LT((bySingle - byDouble).lpNorm<Eigen::Infinity>(), 1e-8);
 }
 
 // Chord steps try the kept matrix's step first and turn to conjugate gradients when it fails.

@@ -278,7 +278,9 @@ TEST(SparseCholeskyTest, SinglePrecisionSolvesLastUntilTheNextFactorisation) {
     ASSERT_TRUE(factor->factorize(lower)) << m;
     const Vector x = factor->solve(rhs);
     const double size = x.lpNorm<Eigen::Infinity>();
+    EXPECT_FALSE(factor->isRounded()) << m;
     const Vector single = factor->solveSingle(rhs);
+    EXPECT_TRUE(factor->isRounded()) << m;
     const double error = (single - x).lpNorm<Eigen::Infinity>();
     EXPECT_LT(error, 1e-5 * size) << m;
     EXPECT_GT(error, 1e-12 * size) << m;  // rounded, not the double factor
@@ -288,6 +290,7 @@ TEST(SparseCholeskyTest, SinglePrecisionSolvesLastUntilTheNextFactorisation) {
     SparseMatrix other = lower;
     for (Index d = 0; d < other.rows(); ++d) other.coeffRef(d, d) *= 2.0;
     ASSERT_TRUE(factor->factorize(other)) << m;
+    EXPECT_FALSE(factor->isRounded()) << m;
     const Vector y = factor->solve(rhs);
     EXPECT_LT((multiplyLower(other, y) - rhs).lpNorm<Eigen::Infinity>(),
               1e-12 * rhs.lpNorm<Eigen::Infinity>())
@@ -311,6 +314,7 @@ TEST(SparseCholeskyTest, SinglePrecisionSolvesLastUntilTheNextFactorisation) {
     const Vector rhs = randomVector(factor == eigen.get() ? lower.rows() : hermitian.rows(), 23);
     const Vector x = factor->solve(rhs), single = factor->solveSingle(rhs);
     EXPECT_EQ(0, std::memcmp(x.data(), single.data(), sizeof(double) * x.size())) << factor->name();
+    EXPECT_FALSE(factor->isRounded()) << factor->name();
   }
 }
 

@@ -107,6 +107,9 @@ class SparseCholesky {
   /// anyway (chord steps on a kept factorisation, preconditioning). Back ends without it (complex
   /// factors, Eigen's simplicial, CHOLMOD's own substitutions) solve in double.
   virtual Vector solveSingle(const Vector& rhs) const { return solve(rhs); }
+  /// solveSingle rounded the factor since the last factorisation: solve() is in single
+  /// precision until the next one. Never for a back end that solves in double only.
+  virtual bool isRounded() const { return false; }
   virtual const char* name() const = 0;
   /// A back end of the same kind and settings, not analysed; null when it has none (then
   /// ConstrainedGaussNewton::releaseFactorization keeps the factor).
