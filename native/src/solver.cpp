@@ -7,6 +7,7 @@
 #include <deque>
 #include <limits>
 #include <string>
+#include <type_traits>
 #include <utility>
 
 namespace moebius {
@@ -54,6 +55,27 @@ constexpr int kKrylovSolvesPerFactorization = 32;
 
 double secondsSince(std::chrono::steady_clock::time_point start) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+}
+
+template <int N>
+using Size = std::integral_constant<int, N>;
+
+// kernel(Size<R>, Size<K>) for a set of blocks of R residuals and K columns: fixed sizes for the
+// sets the deformation problems use ((4, 14), (4, 8), (4, 18), (1, 4), (1, 8) in space; (2, 10),
+// (2, 8), (2, 4), (1, 2) in the plane), Eigen::Dynamic for any other.
+template <typename Kernel>
+void withBlockSizes(int residuals, int columns, const Kernel& kernel) {
+  const auto is = [&](int r, int k) { return residuals == r && columns == k; };
+  if (is(4, 14)) return kernel(Size<4>{}, Size<14>{});
+  if (is(4, 8)) return kernel(Size<4>{}, Size<8>{});
+  if (is(4, 18)) return kernel(Size<4>{}, Size<18>{});
+  if (is(1, 4)) return kernel(Size<1>{}, Size<4>{});
+  if (is(1, 8)) return kernel(Size<1>{}, Size<8>{});
+  if (is(2, 10)) return kernel(Size<2>{}, Size<10>{});
+  if (is(2, 8)) return kernel(Size<2>{}, Size<8>{});
+  if (is(2, 4)) return kernel(Size<2>{}, Size<4>{});
+  if (is(1, 2)) return kernel(Size<1>{}, Size<2>{});
+  kernel(Size<Eigen::Dynamic>{}, Size<Eigen::Dynamic>{});
 }
 
 }  // namespace
@@ -428,31 +450,10 @@ void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vecto
   gradient.setZero(numFree);
   for (SetLayout& s : sets) {
     const double weight = s.isConstraint ? 1.0 : alpha * alpha;
-    // Fixed-size kernels for the residual blocks the deformation problems use: (4, 14), (4, 8),
-    // (4, 18), (1, 4) and (1, 8) in space, (2, 10), (2, 8), (2, 4) and (1, 2) in the plane.
-    const int R = s.residuals, K = s.columns;
-    if (R == 4 && K == 14) {
-      assembleSet<4, 14>(s, x, weight, gradient, withMatrix, keepJacobians);
-    } else if (R == 4 && K == 8) {
-      assembleSet<4, 8>(s, x, weight, gradient, withMatrix, keepJacobians);
-    } else if (R == 4 && K == 18) {
-      assembleSet<4, 18>(s, x, weight, gradient, withMatrix, keepJacobians);
-    } else if (R == 1 && K == 4) {
-      assembleSet<1, 4>(s, x, weight, gradient, withMatrix, keepJacobians);
-    } else if (R == 1 && K == 8) {
-      assembleSet<1, 8>(s, x, weight, gradient, withMatrix, keepJacobians);
-    } else if (R == 2 && K == 10) {
-      assembleSet<2, 10>(s, x, weight, gradient, withMatrix, keepJacobians);
-    } else if (R == 2 && K == 8) {
-      assembleSet<2, 8>(s, x, weight, gradient, withMatrix, keepJacobians);
-    } else if (R == 2 && K == 4) {
-      assembleSet<2, 4>(s, x, weight, gradient, withMatrix, keepJacobians);
-    } else if (R == 1 && K == 2) {
-      assembleSet<1, 2>(s, x, weight, gradient, withMatrix, keepJacobians);
-    } else {
-      assembleSet<Eigen::Dynamic, Eigen::Dynamic>(s, x, weight, gradient, withMatrix,
-                                                  keepJacobians);
-    }
+    withBlockSizes(s.residuals, s.columns, [&](auto r, auto k) {
+      assembleSet<decltype(r)::value, decltype(k)::value>(s, x, weight, gradient, withMatrix,
+                                                          keepJacobians);
+    });
   }
 }
 
@@ -735,15 +736,9 @@ void ConstrainedGaussNewton::Impl::applyNormal(double alpha, double shift, const
   out = (gaugeDiagonal.array() + shift) * v.array();
   for (const SetLayout& s : sets) {
     const double weight = s.isConstraint ? 1.0 : alpha * alpha;
-    // Fixed-size kernels for the 3D ED system's edge maps and reciprocal differences, the sets
-    // of a drag's conjugate-gradient steps.
-    if (s.residuals == 4 && s.columns == 14) {
-      applySet<4, 14>(s, weight, v, out);
-    } else if (s.residuals == 4 && s.columns == 8) {
-      applySet<4, 8>(s, weight, v, out);
-    } else {
-      applySet<Eigen::Dynamic, Eigen::Dynamic>(s, weight, v, out);
-    }
+    withBlockSizes(s.residuals, s.columns, [&](auto r, auto k) {
+      applySet<decltype(r)::value, decltype(k)::value>(s, weight, v, out);
+    });
   }
 }
 
