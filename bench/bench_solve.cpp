@@ -2,9 +2,11 @@
 // back end on generated mesh-like normal matrices: a grid of nodes of k reals, each coupled to
 // its right, lower and diagonal neighbours by a random k x k block, made diagonally dominant.
 // An open grid is a planar mesh; a periodic one (a torus) has the larger separators of a closed
-// surface. A chord step of a drag is mostly one such solve. The last two columns: the solves'
+// surface. A chord step of a drag is mostly one such solve. Then the solves'
 // median while a second factor of the same matrix is factorised on another thread, and that
-// factorisation's seconds (what a drag that refactorises in the background would see).
+// factorisation's seconds (what a drag that refactorises in the background would see); then the
+// median single-precision solve (SparseCholesky::solveSingle, a drag's chord steps) and the first
+// one, which rounds the factor.
 //
 //   build/bin/bench_solve [--repeat N] [--cases open:150:4,torus:70:7,torus:35:8]
 #include <algorithm>
@@ -100,9 +102,9 @@ int main(int argc, char** argv) {
     }
   }
   std::printf("back end %s, %d solves each\n", moebius::makeDefaultCholesky()->name(), repeat);
-  std::printf("%-14s %9s %10s %12s %14s %16s %17s %18s\n", "case", "unknowns", "analyse_s",
-              "factorise_s", "solve_best_ms", "solve_median_ms", "beside_median_ms",
-              "factorise_beside_s");
+  std::printf("%-14s %9s %10s %12s %14s %16s %17s %18s %19s %15s\n", "case", "unknowns",
+              "analyse_s", "factorise_s", "solve_best_ms", "solve_median_ms", "beside_median_ms",
+              "factorise_beside_s", "single_median_ms", "first_single_ms");
   for (const Case& c : parseCases(caseList)) {
     const moebius::SparseMatrix lower = gridNormalMatrix(c);
     auto factor = moebius::makeDefaultCholesky();
@@ -144,11 +146,24 @@ int main(int argc, char** argv) {
     } while (!factorised);
     background.join();
     std::sort(beside.begin(), beside.end());
+    // Last: the first single-precision solve rounds the factor in place for good.
+    start = std::chrono::steady_clock::now();
+    factor->solveSingle(rhs);
+    const double rounding = since(start) * 1e3;
+    std::vector<double> singles;
+    for (int r = 0; r < repeat; ++r) {
+      start = std::chrono::steady_clock::now();
+      factor->solveSingle(rhs);
+      singles.push_back(since(start) * 1e3);
+    }
+    std::sort(singles.begin(), singles.end());
     const std::string label = std::string(c.periodic ? "torus" : "open") + ":" +
                               std::to_string(c.side) + ":" + std::to_string(c.reals);
-    std::printf("%-14s %9ld %10.3f %12.3f %14.2f %16.2f %17.2f %18.3f   (residual %.1e)\n",
-                label.c_str(), static_cast<long>(lower.rows()), analyse, factorise, solves.front(),
-                solves[solves.size() / 2], beside[beside.size() / 2], factoriseBeside, residual);
+    std::printf(
+        "%-14s %9ld %10.3f %12.3f %14.2f %16.2f %17.2f %18.3f %19.2f %15.2f   (residual %.1e)\n",
+        label.c_str(), static_cast<long>(lower.rows()), analyse, factorise, solves.front(),
+        solves[solves.size() / 2], beside[beside.size() / 2], factoriseBeside,
+        singles[singles.size() / 2], rounding, residual);
   }
   return 0;
 }
