@@ -813,9 +813,12 @@ class SpaceSession final : public SolveSession {
       // cross-ratios) and a falling alpha suit them only for the small moves of a drag.
       firstSolver_.options().chordSteps = chord || first_.constraints.empty();
       firstSolver_.options().chordKrylovIterations = chord ? kPreviewKrylovIterations : 0;
-      // Rounded factors for the unconstrained previews only: with CV's constraints beast's
-      // rounded chord steps wandered and refactorised 3x as often (bench/RESULTS.md).
+      // Rounded factors for the unconstrained previews' chord steps only: with CV's constraints
+      // beast's rounded chord steps wandered and refactorised 3x as often (bench/RESULTS.md).
+      // Conjugate gradients read the rounded factor in every preview: only they use a factor
+      // once a plain chord step on it failed (beast's CG updates 1.3 s -> 0.85 s).
       firstSolver_.options().singlePrecisionChords = chord && first_.constraints.empty();
+      firstSolver_.options().singlePrecisionKrylov = chord;
       firstSolver_.options().trackingAlphaFloor = chord ? tracking_.floor(firstSolver_) : 0.0;
       result.first = firstSolver_.solve(x_, offsetProgress(progress, relaxed.iterations),
                                         stages_.continuing());

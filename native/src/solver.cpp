@@ -938,7 +938,12 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       report.converged = true;
       break;
     }
-    const bool single = options_.singlePrecisionChords;
+    // Conjugate gradients come next on this factorisation: a plain chord step on it failed or
+    // contracted too slowly, so no plain chord step reads its factor again.
+    const bool krylovPending = options_.chordKrylovIterations > 0 && !impl_->krylovSuspended &&
+                               (retryByKrylov || impl_->krylovNext);
+    const bool single =
+        options_.singlePrecisionChords || (options_.singlePrecisionKrylov && krylovPending);
     const bool chord = options_.chordSteps && impl_->factorizationValid &&
                        // A factor rounded for single-precision chords serves no solve in double.
                        (single || !impl_->cholesky->isRounded()) &&
@@ -951,7 +956,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     // iteration redone from its chord step) or contracted too slowly, before a refactorisation.
     const bool krylovAllowed =
         chord && options_.chordKrylovIterations > 0 && !impl_->krylovSuspended;
-    const bool krylov = krylovAllowed && (retryByKrylov || impl_->krylovNext);
+    const bool krylov = chord && krylovPending;
     if (chord) {
       // The Jacobians only for conjugate gradients: the same gradient, bit for bit, either way.
       // A retry evaluates the blocks again to keep them: retries are rare, and keeping them on

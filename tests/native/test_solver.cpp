@@ -3,6 +3,7 @@
 
 #include <Eigen/QR>
 #include <cmath>
+#include <cstring>
 #include <string>
 
 #include "../../native/src/deform_internal.h"
@@ -651,10 +652,13 @@ TEST(SolverTest, AConjugateGradientChordStepIsTheFreshStepWhereThePlainOneOversh
 // With iterations to spare, a conjugate-gradient chord step on a kept factorisation is the step
 // a fresh factorisation at the new iterate takes: the matrix it applies (blocks' Jacobians,
 // eliminated nodes, layout damping, fixed nodes skipped) is the one that would be factorised.
+// Preconditioned by the factor rounded to single precision too (`singleKrylov`): the rounding
+// costs iterations, not accuracy.
 void expectKrylovChordIsTheFreshStep(const LeastSquaresProblem& problem, const Vector& start,
-                                     int warmIterations) {
+                                     int warmIterations, bool singleKrylov) {
   GaussNewtonOptions options;
   options.chordSteps = true;
+  options.singlePrecisionKrylov = singleKrylov;
   options.chordKrylovIterations = 1000;
   options.chordKrylovTolerance = 1e-11;
   // A proximity weight that keeps the matrix well conditioned: the comparison is of the linear
@@ -694,7 +698,10 @@ TEST(SolverTest, AConjugateGradientChordStepIsTheFreshStepOnDeformationProblems)
     const LeastSquaresProblem problem =
         detail::makePlanarProblem(d.mesh, d.z, roles, DeformMode::Amap, 0.5);
     SCOPED_TRACE("planar AMAP");
-    expectKrylovChordIsTheFreshStep(problem, pulledStart(problem, d.z, roles, 1.3, 0.2), 1);
+    for (const bool single : {false, true}) {
+      expectKrylovChordIsTheFreshStep(problem, pulledStart(problem, d.z, roles, 1.3, 0.2), 1,
+                                      single);
+    }
   }
   {
     // 3D ED MC: eliminated deviations, constraints, damped conjugators and deviations.
@@ -702,7 +709,9 @@ TEST(SolverTest, AConjugateGradientChordStepIsTheFreshStepOnDeformationProblems)
     LeastSquaresProblem problem = sphere.problem(DeformMode::MetricConformal);
     sphere.dampConjugatorsAndDeviations(problem);
     SCOPED_TRACE("3D ED MC");
-    expectKrylovChordIsTheFreshStep(problem, sphere.start(problem), 7);
+    for (const bool single : {false, true}) {
+      expectKrylovChordIsTheFreshStep(problem, sphere.start(problem), 7, single);
+    }
   }
 }
 
@@ -756,6 +765,38 @@ TEST(SolverTest, SinglePrecisionChordStepsLeaveTheFactorToASolveInDouble) {
     ASSERT_TRUE(single.solve(bySingle).converged);
     ASSERT_TRUE(twice.solve(byDouble).converged);
     EXPECT_LT((bySingle - byDouble).lpNorm<Eigen::Infinity>(), 1e-8);
+  }
+}
+
+// Single-precision conjugate gradients alone (constrained drag previews) leave the plain chord
+// steps in double: bit for bit those of a solver without the option.
+TEST(SolverTest, SinglePrecisionKrylovLeavesPlainChordStepsInDouble) {
+  const PinnedSphere sphere;
+  const LeastSquaresProblem problem = sphere.problem(DeformMode::Amap);
+  GaussNewtonOptions options;
+  options.chordKrylovIterations = 4;
+  ConstrainedGaussNewton withOption(problem, options), without(problem, options);
+  withOption.options().singlePrecisionKrylov = true;
+  Vector x = sphere.start(problem);
+  ASSERT_TRUE(withOption.solve(x).converged);
+  Vector y = sphere.start(problem);
+  ASSERT_TRUE(without.solve(y).converged);
+  for (ConstrainedGaussNewton* solver : {&withOption, &without}) {
+    solver->options().chordSteps = true;
+    solver->options().maxIterations = 1;
+  }
+  for (int update = 0; update < 3; ++update) {
+    for (Index v : sphere.pins) {
+      x[problem.layout.offset(sphere.V + v) + 2] += 0.01;
+      y[problem.layout.offset(sphere.V + v) + 2] += 0.01;
+    }
+    const SolveReport a = withOption.solve(x);
+    const SolveReport b = without.solve(y);
+    ASSERT_EQ(a.history.size(), 1u) << update;
+    ASSERT_EQ(b.history.size(), 1u) << update;
+    EXPECT_FALSE(a.history[0].factorized) << update;
+    EXPECT_EQ(a.history[0].krylovIterations, 0) << update;
+    EXPECT_EQ(0, std::memcmp(x.data(), y.data(), sizeof(double) * x.size())) << update;
   }
 }
 

@@ -131,8 +131,9 @@ struct SolveBudget {
   /// Reuse the last factorisation while its steps stay good (chord steps, see
   /// GaussNewtonOptions::chordSteps): much cheaper updates for small target moves; on 3D
   /// triangle meshes (ED AMAP, no constraints) their solves use the factor rounded to single
-  /// precision (GaussNewtonOptions::singlePrecisionChords, half the memory traffic), and the
-  /// next solve without chord steps factorises afresh. Where the first stage's factorisation
+  /// precision (GaussNewtonOptions::singlePrecisionChords, half the memory traffic), elsewhere
+  /// only their conjugate-gradient steps do (singlePrecisionKrylov), and the next solve without
+  /// chord steps factorises afresh. Where the first stage's factorisation
   /// takes under 0.1 s, its constrained previews (polygon meshes) also keep their energy weight
   /// from call to call (GaussNewtonOptions::trackingAlphaFloor), so they settle on the
   /// constraints as the drag goes; a later call without chord steps starts the weight afresh

@@ -174,6 +174,10 @@ struct GaussNewtonOptions {
   /// one does; a later solve without this option factorises afresh instead of reusing the
   /// rounded factor.
   bool singlePrecisionChords = false;
+  /// The same for conjugate-gradient chord steps alone (their first solve and the
+  /// preconditioning): once a factorisation serves them, no plain chord step reads it again, so
+  /// the plain steps stay in double while the conjugate-gradient updates read half the bytes.
+  bool singlePrecisionKrylov = false;
   /// A chord-step solve that does not resume (a drag's next targets, from the last iterate)
   /// starts at the energy weight this solver's last solve reached, raised to this floor, instead
   /// of alpha0; and a kept matrix more than one alphaDecay from the iteration's weight is not
