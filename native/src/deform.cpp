@@ -71,9 +71,16 @@ std::string failureMessage(const DeformResult& result, double tolerance) {
                         detail::formatNumber(result.maxConstraintError) + ", tolerance " +
                         detail::formatNumber(tolerance, 6) + ")";
   const std::string error = detail::formatNumber(result.worstError);
+  // In space the other system's constraints are conditioned differently: suzanne's polygons
+  // stall CV's exact MC at 5e-10 where ED's converges, beast's pull the other way round.
+  const std::string otherSystem = result.system == SpaceSystem::CornerVariables ? "ed"
+                                  : result.system == SpaceSystem::EdgeDeviation ? "cv"
+                                                                                : "";
   const std::string advice =
       ": faces there too thin for the mode, or pins asking for a shape it cannot give; remesh "
-      "them, move the pins or use amap";
+      "them, move the pins" +
+      (otherSystem.empty() ? std::string(" or use amap")
+                           : ", use amap or try system " + otherSystem);
   if (result.worstEdge[0] >= 0) {
     message += "; worst at the edge of vertices " + std::to_string(result.worstEdge[0]) + " and " +
                std::to_string(result.worstEdge[1]) + " (error " + error + ")" + advice;

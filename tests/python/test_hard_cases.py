@@ -136,6 +136,29 @@ def test_needles_that_stall_the_exact_stage_are_named():
     assert f"worst at the edge of vertices {i} and {k}" in str(caught.value)
 
 
+@pytest.mark.parametrize(("system", "other"), [("cv", "ed"), ("ed", "cv")])
+def test_a_space_solve_that_stops_short_suggests_the_other_system(system, other):
+    vertices, faces = generate.uv_sphere(6, 10)
+    pins = [0, 7, 20]
+    targets = vertices[pins].copy()
+    targets[1] += [0.3, 0.0, 0.2]
+    with pytest.raises(moebius.ConvergenceError) as caught:
+        moebius.deform(vertices, faces, pins, targets, mode="mc", system=system, max_iters=2)
+    assert caught.value.result.system == system
+    assert f"use amap or try system {other}" in str(caught.value)
+
+
+def test_a_planar_solve_that_stops_short_suggests_no_system(disc):
+    vertices, faces = disc
+    pins = [0, len(vertices) // 2, len(vertices) - 1]
+    targets = vertices[pins].copy()
+    targets[1] += [0.3, 0.2, 0.0]
+    with pytest.raises(moebius.ConvergenceError) as caught:
+        moebius.deform(vertices, faces, pins, targets, mode="mc", max_iters=2)
+    assert "or use amap" in str(caught.value)
+    assert "try system" not in str(caught.value)
+
+
 def _flap(faces, face):
     """The four vertices of `face` and a neighbour across one of its edges."""
     corners = set(faces[face].tolist())
