@@ -285,6 +285,7 @@ struct Options {
   std::vector<std::string> only;  // substrings of case labels (whole labels with --exact)
   bool exact = false;
   bool list = false;
+  bool pathEnd = false;  // DeformOptions::endAtConstrainedMinimiser = false
 };
 
 [[noreturn]] void usageError(const std::string& message) {
@@ -294,7 +295,7 @@ struct Options {
                "       [--timeout SECONDS] [--beast-timeout SECONDS] [--budget-minutes M]\n"
                "       [--max-iters N] [--memory-limit-gib G (0: none)]\n"
                "       [--only LABEL,LABEL (substrings of case labels)] [--exact (whole labels)]\n"
-               "       [--list]\n"
+               "       [--path-end (exact stages end on their path)] [--list]\n"
                "labels look like spot_pull:ED:MC, beast_pull:CV:AMAP:r30, sphere_50k:CV:AMAP\n",
                message.c_str());
   std::exit(2);
@@ -329,6 +330,8 @@ Options parseOptions(int argc, char** argv) {
         options.only = splitList(value());
       } else if (arg == "--exact") {
         options.exact = true;
+      } else if (arg == "--path-end") {
+        options.pathEnd = true;
       } else if (arg == "--list") {
         options.list = true;
       } else {
@@ -394,6 +397,7 @@ CaseResult runCase(const Case& c, const Options& options, int limitSeconds) {
   deformOptions.system = c.system;
   deformOptions.regionRings = c.regionRings;
   deformOptions.maxIterations = options.maxIterations;
+  deformOptions.endAtConstrainedMinimiser = !options.pathEnd;
   std::vector<double> stamps;  // seconds since deform() started, one per iteration callback
   Clock::time_point deformStart;
   deformOptions.progress = [&](const moebius::IterationReport&) {

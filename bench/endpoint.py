@@ -1,14 +1,16 @@
 """How well defined the exact stages' end point is: scale and path (alpha decay) dependence.
 
     MOEBIUS_BUILD_DIR=build python3 bench/endpoint.py CASE MODE TAG [--shared ../shared]
+        [--path-end]
 
 CASE is disc (the 4.4k-face disc with bench_planar's handle pins), disc<R> (disc(R)), woody,
 spot or cow; MODE mc or iap. Prints one JSON line: iterations, seconds, energy, constraint
 error, the largest vertex distance (fraction of the bounding-box diagonal) between the unscaled
 result and the 1e-6 / 1e6 copies (`gap`) and the result with alpha decay 0.25 (`decay_gap`,
 needs a build with the MOEBIUS_DECAY override of commit b0c976b; otherwise 0), and with a TAG
-other than "base", the distance to the "base" run saved before (`dist_base`). The KKT
-experiment of b0c976b runs with MOEBIUS_KKT=1 (see bench/RESULTS.md).
+other than "base", the distance to the "base" run saved before (`dist_base`). `--path-end`
+solves with end_at_minimiser=False (the exact stage ends where its path freezes the energy);
+`kkt_steps` counts the SQP steps of the end phase and `kkt_abandoned` whether it gave up.
 """
 
 from __future__ import annotations
@@ -90,6 +92,7 @@ def main() -> None:
     parser.add_argument("mode", choices=["mc", "iap"])
     parser.add_argument("tag")
     parser.add_argument("--shared", type=Path, default=root.parent / "shared")
+    parser.add_argument("--path-end", action="store_true")
     args = parser.parse_args()
     vertices, faces, pins, targets = load_case(args.case, args.shared)
     diagonal = float(np.linalg.norm(np.ptp(vertices, axis=0)))
@@ -97,7 +100,13 @@ def main() -> None:
     def run(scale: float = 1.0):
         start = time.perf_counter()
         result = moebius.deform(
-            vertices * scale, faces, pins, targets * scale, mode=args.mode, check=False
+            vertices * scale,
+            faces,
+            pins,
+            targets * scale,
+            mode=args.mode,
+            check=False,
+            end_at_minimiser=not args.path_end,
         )
         return np.asarray(result.vertices) / scale, result, time.perf_counter() - start
 
@@ -110,6 +119,8 @@ def main() -> None:
         "iterations": result.iterations,
         "seconds": round(seconds, 2),
         "converged": result.converged,
+        "kkt_steps": sum(1 for h in result.history if h["kkt"]),
+        "kkt_abandoned": any(h["kkt_abandoned"] for h in result.history),
         "energy": last.get("energy"),
         "constraint_error": last.get("constraint_error"),
         "gap": max(distance(run(scale)[0], positions) for scale in (1e-6, 1e6)),

@@ -66,6 +66,7 @@ std::string usage() {
          "  moebius deform REST.obj PINS.csv -o OUT.obj [--mode amap|mc|iap] [--dim auto|2|3]\n"
          "          [--system auto|cv|ed] [--region-rings K] [--region FILE]\n"
          "          [--alpha-inv A] [--max-iters N] [--tolerance T] [--report REPORT.json]\n"
+         "          [--path-end]\n"
          "  moebius project REST.obj SHAPE.obj -o OUT.obj [--mode amap|mc|iap] [--dim auto|2|3]\n"
          "          [--pins PINS.csv] [--weight W] [--system auto|cv|ed] [--alpha-inv A]\n"
          "          [--max-iters N] [--tolerance T] [--report REPORT.json]\n"
@@ -93,6 +94,9 @@ std::string usage() {
          "                      by blanks or newlines, # starts a comment); with --region-rings\n"
          "                      too, a vertex moves when either allows it. A pin outside the\n"
          "                      region must keep its rest position\n"
+         "  --path-end          mc, iap: end where the penalty path freezes the energy, not at\n"
+         "                      the constrained minimiser (the default: the same result at any\n"
+         "                      scale and from any start)\n"
          "  --alpha-inv A       inversion control, A >= 0 (default 0.1 planar, 0.5 space)\n"
          "  --max-iters N       iteration limit, N >= 1 (default " +
          std::to_string(defaults.maxIterations) +
@@ -589,6 +593,7 @@ DeformRequest parseDeformRequest(const CommandLine& line) {
     request.options.regionRings = parseInteger("--region-rings", *rings, 0);
   }
   if (const std::string* region = line.value("--region")) request.regionPath = *region;
+  request.options.endAtConstrainedMinimiser = !line.flag("--path-end");
   if (const std::string* alpha = line.value("--alpha-inv")) {
     request.options.alphaInversion = parseFiniteNumber("--alpha-inv", *alpha);
     if (request.options.alphaInversion < 0.0) {
@@ -618,7 +623,8 @@ std::string jsonHistory(const moebius::DeformResult& result) {
         .number("constraint_error", step.constraintLInf)
         .number("alpha", step.alpha)
         .number("eta", step.eta)
-        .number("step", step.stepLInf);
+        .number("step", step.stepLInf)
+        .boolean("kkt", step.kkt);
     history += (i == 0 ? "\n    " : ",\n    ") + entry.render(false);
   }
   history += result.history.empty() ? "]" : "\n  ]";
@@ -690,7 +696,7 @@ int runDeform(const std::vector<std::string>& args) {
       parseCommandLine("deform", args,
                        {"-o", "--mode", "--dim", "--system", "--region-rings", "--region",
                         "--alpha-inv", "--max-iters", "--tolerance", "--report"},
-                       {});
+                       {"--path-end"});
   if (line.help) {
     std::fputs(usage().c_str(), stdout);
     return kExitSuccess;

@@ -197,7 +197,8 @@ py::dict reportToDict(const moebius::IterationReport& report) {
                   "constraint_error"_a = report.constraintLInf, "alpha"_a = report.alpha,
                   "eta"_a = report.eta, "energy_linf"_a = report.energyLInf,
                   "merit"_a = report.merit, "step"_a = report.stepLInf,
-                  "factorized"_a = report.factorized);
+                  "factorized"_a = report.factorized, "kkt"_a = report.kkt,
+                  "kkt_abandoned"_a = report.kktAbandoned);
 }
 
 /// The library's progress callback for a Python `progress` (or None); it takes the GIL, so
@@ -285,10 +286,11 @@ py::dict deformMesh(const PolygonMesh& mesh, const IndexArray& pinVertices, Posi
                     const std::string& mode, const std::string& dimension, double alphaInversion,
                     int maxIterations, double tolerance, const py::object& progress,
                     const std::string& system, int regionRings, const IndexArray& region,
-                    const WeightArray& pinWeights) {
+                    const WeightArray& pinWeights, bool endAtMinimiser) {
   const std::vector<Pin> pins = makePins(pinVertices, pinTargets, pinWeights);
   moebius::DeformOptions options =
       deformOptions(mode, dimension, alphaInversion, maxIterations, tolerance, system);
+  options.endAtConstrainedMinimiser = endAtMinimiser;
   if (regionRings < -1) {
     throw moebius::InvalidArgumentError(
         "region_rings must be -1 (the whole mesh) or a whole number >= 0, got " +
@@ -346,10 +348,11 @@ std::unique_ptr<PyDeformer> makeDeformer(const PolygonMesh& mesh, const IndexArr
                                          const std::string& mode, const std::string& dimension,
                                          double alphaInversion, int maxIterations, double tolerance,
                                          const std::string& system, int regionRings,
-                                         const IndexArray& region) {
+                                         const IndexArray& region, bool endAtMinimiser) {
   const std::vector<Pin> pins = makePins(pinVertices, pinTargets, pinWeights);
   moebius::DeformOptions options =
       deformOptions(mode, dimension, alphaInversion, maxIterations, tolerance, system);
+  options.endAtConstrainedMinimiser = endAtMinimiser;
   if (regionRings < -1) {
     throw moebius::InvalidArgumentError(
         "region_rings must be -1 (the whole mesh) or a whole number >= 0, got " +
@@ -601,11 +604,13 @@ PYBIND11_MODULE(_native, m) {
   m.def("deform", &deformMesh, "mesh"_a, "pin_vertices"_a, "pin_targets"_a, "mode"_a = "amap",
         "dimension"_a = "auto", "alpha_inv"_a = -1.0, "max_iters"_a = 200, "tolerance"_a = 1e-10,
         "progress"_a = py::none(), "system"_a = "auto", "region_rings"_a = -1,
-        "region"_a = IndexArray(0), "pin_weights"_a = WeightArray(0),
+        "region"_a = IndexArray(0), "pin_weights"_a = WeightArray(0), "end_at_minimiser"_a = true,
         "Deforms `mesh` with (k,) int64 pins and (k, 3) float64 targets; returns a dict of the "
         "result. `system` is 'auto', 'cv' or 'ed' (space solves); `region_rings` >= 0 and the "
         "(r,) int64 `region` restrict which vertices move (-1 and empty: no restriction); "
-        "(k,) float64 `pin_weights` make pins soft (infinity: hard; empty: all hard). The "
+        "(k,) float64 `pin_weights` make pins soft (infinity: hard; empty: all hard); "
+        "`end_at_minimiser` ends the exact stage at the constrained minimiser (false: where "
+        "its path freezes the energy). The "
         "GIL is released during the solve; `progress(report)` is called with it held and "
         "cancels when it returns a false value other than None or raises.");
   m.def("project", &projectMesh, "mesh"_a, "shape"_a, "pin_vertices"_a, "pin_targets"_a,
@@ -652,7 +657,7 @@ PYBIND11_MODULE(_native, m) {
       .def(py::init(&makeDeformer), "mesh"_a, "pin_vertices"_a, "pin_targets"_a,
            "pin_weights"_a = WeightArray(0), "mode"_a = "amap", "dimension"_a = "auto",
            "alpha_inv"_a = -1.0, "max_iters"_a = 200, "tolerance"_a = 1e-10, "system"_a = "auto",
-           "region_rings"_a = -1, "region"_a = IndexArray(0),
+           "region_rings"_a = -1, "region"_a = IndexArray(0), "end_at_minimiser"_a = true,
            // The mesh stays alive as long as the deformer.
            py::keep_alive<1, 2>(),
            "Sets up the deformation of `mesh` with (k,) int64 pins, their (k, 3) float64 first "

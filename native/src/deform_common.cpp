@@ -15,6 +15,12 @@ GaussNewtonOptions solverOptions(const DeformOptions& options, int maxIterations
   return gn;
 }
 
+GaussNewtonOptions exactSolverOptions(const DeformOptions& options, int maxIterations) {
+  GaussNewtonOptions gn = solverOptions(options, maxIterations);
+  gn.kktEndPoint = options.endAtConstrainedMinimiser;
+  return gn;
+}
+
 double PreviewTracking::floor(const ConstrainedGaussNewton& solver) {
   const double seconds = solver.fastestFactorizationSeconds();
   if (!decided_ && seconds > 0.0) {

@@ -30,6 +30,8 @@ struct VertexRoles {
 };
 
 GaussNewtonOptions solverOptions(const DeformOptions& options, int maxIterations);
+// The exact stage's (MC, IAP): solverOptions that end at the constrained minimiser.
+GaussNewtonOptions exactSolverOptions(const DeformOptions& options, int maxIterations);
 /// The extended edges with at least one vertex that is not frozen.
 std::vector<VertexPair> activePairs(const PolygonMesh& mesh, const VertexRoles& roles);
 /// The exact stages' condition on the edge between two hard-pinned vertices i, k involves their

@@ -409,7 +409,7 @@ class PlanarSession final : public SolveSession {
       shapedEdges_ = std::move(shaped);
       exactProblem_ = makePlanarProblem(mesh_, z_, roles_, mode_, alphaInversion_, targets_);
       exact_ = std::make_unique<ConstrainedGaussNewton>(
-          exactProblem_, solverOptions(options, options.maxIterations));
+          exactProblem_, exactSolverOptions(options, options.maxIterations));
     }
     if (resumeExact)
       return solveExact(stages_.exactIterate(), iterations, 0, true, progress, result);

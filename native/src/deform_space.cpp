@@ -845,7 +845,7 @@ class SpaceSession final : public SolveSession {
       exactProblem_ =
           makeSpaceProblem(mesh_, q_, roles_, system_, mode_, alphaInversion_, targets_);
       exact_ = std::make_unique<ConstrainedGaussNewton>(
-          exactProblem_, solverOptions(options, options.maxIterations));
+          exactProblem_, exactSolverOptions(options, options.maxIterations));
     }
     if (resumeExact) {
       stages_.solveExact(*exact_, stages_.exactIterate(), iterations, 0, true, progress, result);

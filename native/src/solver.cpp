@@ -52,6 +52,33 @@ constexpr double kChordRoundOff = 1e-10;
 // meshes (a solve 11 ms against 190 ms, 0.2 s against 3.3 s), spread over many updates
 // instead of one freeze.
 constexpr int kKrylovSolvesPerFactorization = 32;
+// KKT end phase (GaussNewtonOptions::kktEndPoint). The difference step of the curvature, relative
+// to each node's norm: round-off of 1e-13 of the curvature for bilinear residuals.
+constexpr double kCurvatureStep = 1e-3;
+// Its energy weight: alpha^2 |J_F|^2 = this times |J_C|^2, so that the constraints' penalty, on
+// which the multiplier updates converge, dominates the model (the prototype's measured choice).
+constexpr double kKktWeightRatio = 1e-4;
+// Multiplier updates per SQP step, at most; they stop once the step changes by this fraction.
+constexpr int kKktMultiplierUpdates = 30;
+constexpr double kKktMultiplierTolerance = 1e-4;
+// SQP steps per phase at most: near a regular KKT point they converge in 8 to 13 (disc, spot,
+// cow, a sphere); woody's crawl on.
+constexpr int kKktSteps = 16;
+// A step that raises the constraint error above this multiple of the larger of kktStart and
+// the current one is rejected (and retried with 100 times the damping); this many rejections
+// abandon the phase (woody's MC and IAP, 4 and 9 steps in).
+constexpr double kKktConstraintGrowth = 10.0;
+constexpr int kKktRejections = 3;
+// Steps that shrink by less than this ratio, this many times in a row, abandon the phase.
+constexpr double kKktSlowRatio = 0.9;
+constexpr int kKktSlowSteps = 3;
+// Converged: constraints met and a step below this fraction of the iterate's size, or one that
+// no longer halves and is below this fraction of the phase's first step (round-off's floor).
+constexpr double kKktRoundOff = 1e-13;
+// Damping of a curved matrix that is not definite, relative to its largest diagonal entry.
+constexpr double kKktDampingStart = 1e-8;
+constexpr double kKktDampingEnd = 1e-4;
+constexpr double kKktStepTolerance = 1e-9;
 
 double secondsSince(std::chrono::steady_clock::time_point start) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
@@ -88,6 +115,7 @@ struct SetLayout {
   int residuals = 0;
   int nodes = 0;
   int columns = 0;                // sum of node sizes (all blocks of a set share node sizes)
+  Index firstRow = 0;             // its first residual among all sets' (energies first)
   std::vector<Index> blockNodes;  // numBlocks * nodes
   std::vector<int> pairOffset;    // numBlocks * nodes * nodes, -1 when not stored
   // Same indexing: for a kept row node and an eliminated column node, the start of their
@@ -131,6 +159,7 @@ struct ConstrainedGaussNewton::Impl {
   double appliedShift = 0.0;             // diagonal shift already in `normal` (no elimination)
   bool freshlyAssembled = false;         // `normal` holds the assembly, not yet a complement
   int maxResiduals = 0, maxColumns = 0, maxNodes = 0;
+  Index numRows = 0;  // residuals of all sets, in SetLayout::firstRow order
   double setupSeconds = 0.0;
   bool factorizationValid = false;           // the numeric factorisation chord steps may reuse
   bool analysed = false;                     // `cholesky` holds the pattern's analysis
@@ -159,6 +188,27 @@ struct ConstrainedGaussNewton::Impl {
   // whether it was alphaDecay^2 times the one before: the tail of the path, over resumed runs.
   Vector tailStep;
   bool tailRatioHeld = false;
+  // The SQP end phase (GaussNewtonOptions::kktEndPoint), over resumed runs too.
+  struct KktPhase {
+    bool active = false;
+    bool abandoned = false;  // gave up: the path goes on to its own end
+    double alpha = 0.0;      // its fixed energy weight
+    Vector multipliers;      // #numRows, the constraint rows' Lagrange multipliers
+    Vector start;            // x where it began, and the path's weight there
+    double startAlpha = 0.0;
+    bool startConverged = false;  // the path would have ended there
+    double damping = 0.0;         // relative to the largest diagonal entry of the matrix
+    int rejections = 0;
+    // The last step's model: damped (or Gauss-Newton after curved ones), and the Lagrangian's
+    // gradient at its start against the larger of its two parts (0 at a KKT point).
+    bool damped = false;
+    double stationarity = 0.0;
+    double firstStep = 0.0;
+    double previousStep = std::numeric_limits<double>::infinity();
+    int steps = 0;
+    int acceptedSteps = 0;
+    int slowSteps = 0;
+  } kkt;
 
   Impl(const LeastSquaresProblem& p, std::unique_ptr<SparseCholesky> c)
       : problem(p), cholesky(std::move(c)) {}
@@ -176,12 +226,23 @@ struct ConstrainedGaussNewton::Impl {
   void analyse();
   // The gradient J^T W r over the free unknowns and, when `withMatrix`, the normal matrix.
   // `keepJacobians` (without the matrix) stores every block's Jacobian for applyNormal.
+  // `curvature` (#numRows, or null): the matrix also gets sum_k curvature_k Hess r_k, the
+  // Newton matrix of a Lagrangian with these residual weights.
   void assemble(const Vector& x, double alpha, Vector& gradient, bool withMatrix = true,
-                bool keepJacobians = false);
+                bool keepJacobians = false, const Vector* curvature = nullptr);
   // assemble()'s part for set s with its weight (R residuals, K columns; Eigen::Dynamic for any).
   template <int R, int K>
   void assembleSet(SetLayout& s, const Vector& x, double weight, Vector& gradient, bool withMatrix,
-                   bool keepJacobians);
+                   bool keepJacobians, const Vector* curvature);
+  // All residuals at x (#numRows, SetLayout::firstRow order).
+  void residuals(const Vector& x, Vector& out) const;
+  // With the Jacobians the last assemble(keepJacobians) stored: out (#numRows) = J_C v on the
+  // constraint rows, 0 on the energy rows...
+  void constraintProduct(const Vector& v, Vector& out) const;
+  // ...and out (#numFree) += J_C^T c, reading c's constraint rows.
+  void addConstraintTransposed(const Vector& c, Vector& out) const;
+  // Squared Frobenius norms of the stored energy and constraint Jacobians (free columns).
+  void jacobianNorms(double& energySquares, double& constraintSquares) const;
   // Adds `shift` to the diagonal of the assembled normal matrix, forms the Schur complement of
   // the eliminated nodes and factorises it; false when not positive definite.
   bool factorize(double shift);
@@ -219,6 +280,10 @@ struct ConstrainedGaussNewton::Impl {
   // Residual norms at x: sum of squares and L-infinity of the energies, L-infinity of constraints.
   void norms(const Vector& x, double& energy, double& energyLInf, double& constraintLInf,
              double& constraintSquares) const;
+  // One SQP step of the end phase from x: the equality-constrained model's solution by
+  // multiplier updates on one factorisation. `step` gets it (#numFree); false when no matrix
+  // could be factorised.
+  bool kktStep(const Vector& x, double shift, Vector& step);
 };
 
 void ConstrainedGaussNewton::Impl::build() {
@@ -268,6 +333,8 @@ void ConstrainedGaussNewton::Impl::build() {
       if (blocks > 0) {
         for (int p = 0; p < s.nodes; ++p) s.columns += layout.nodeSize(s.blockNodes[p]);
       }
+      s.firstRow = numRows;
+      numRows += blocks * s.residuals;
       maxResiduals = std::max(maxResiduals, s.residuals);
       maxColumns = std::max(maxColumns, s.columns);
       maxNodes = std::max(maxNodes, s.nodes);
@@ -437,7 +504,8 @@ void ConstrainedGaussNewton::Impl::build() {
 }
 
 void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vector& gradient,
-                                            bool withMatrix, bool keepJacobians) {
+                                            bool withMatrix, bool keepJacobians,
+                                            const Vector* curvature) {
   double* values = normal.valuePtr();
   if (withMatrix) {
     std::fill(values, values + normal.nonZeros(), 0.0);
@@ -452,7 +520,7 @@ void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vecto
     const double weight = s.isConstraint ? 1.0 : alpha * alpha;
     withBlockSizes(s.residuals, s.columns, [&](auto r, auto k) {
       assembleSet<decltype(r)::value, decltype(k)::value>(s, x, weight, gradient, withMatrix,
-                                                          keepJacobians);
+                                                          keepJacobians, curvature);
     });
   }
 }
@@ -460,7 +528,7 @@ void ConstrainedGaussNewton::Impl::assemble(const Vector& x, double alpha, Vecto
 template <int R, int K>
 void ConstrainedGaussNewton::Impl::assembleSet(SetLayout& s, const Vector& x, double weight,
                                                Vector& gradient, bool withMatrix,
-                                               bool keepJacobians) {
+                                               bool keepJacobians, const Vector* curvature) {
   const VariableLayout& layout = problem.layout;
   double* values = normal.valuePtr();
   using Jacobian = Eigen::Matrix<double, R, K, Eigen::RowMajor>;
@@ -479,6 +547,20 @@ void ConstrainedGaussNewton::Impl::assembleSet(SetLayout& s, const Vector& x, do
   std::vector<int> columnStart(s.nodes + 1), sizes(s.nodes);
   const size_t blockValues = static_cast<size_t>(residuals) * columns;
   if (keepJacobians) s.jacobians.resize(static_cast<size_t>(numBlocks) * blockValues);
+  const bool curved = withMatrix && curvature != nullptr;
+  Vector probe;
+  Jacobian probeJacobian;
+  Eigen::Matrix<double, R, 1> probeResidual, curvatureWeights;
+  Normal hessian;
+  if (curved) {
+    probe = x;
+    probeJacobian.resize(residuals, columns);
+    probeResidual.resize(residuals);
+    curvatureWeights.resize(residuals);
+    hessian.resize(columns, columns);
+  }
+  // With curvature the block's matrix is weighted before the scatter, which then adds it as is.
+  const double scatterWeight = curved ? 1.0 : weight;
   for (Index b = 0; b < numBlocks; ++b) {
     const Index* nodes = &s.blockNodes[b * s.nodes];
     s.set->evaluate(b, x, residual.data(), jacobian.data());
@@ -500,6 +582,30 @@ void ConstrainedGaussNewton::Impl::assembleSet(SetLayout& s, const Vector& x, do
     // J^T J whole, K x K, coefficient-wise (Eigen's GEMM costs more at these sizes): a fixed
     // node's rows and columns are computed and skipped below, cheaper than a product per pair.
     if (withMatrix) blockNormal.noalias() = jacobian.transpose().lazyProduct(jacobian);
+    if (curved) {
+      // Column c of sum_k w_k Hess r_k is d(J^T w)/dx_c: forward differences, exact up to
+      // round-off for residuals bilinear in the unknowns (the quaternion products), with a
+      // step relative to the node so that it scales with the input.
+      curvatureWeights = curvature->segment(s.firstRow + b * residuals, residuals);
+      // Coefficient-wise products: Eigen's GEMV costs more at these sizes.
+      const Eigen::Matrix<double, K, 1> base = jacobian.transpose().lazyProduct(curvatureWeights);
+      hessian.setZero();
+      for (int p = 0; p < s.nodes; ++p) {
+        if (freeOffset[nodes[p]] < 0) continue;
+        const Index offset = layout.offset(nodes[p]);
+        const double nodeNorm = x.segment(offset, sizes[p]).norm();
+        const double h = kCurvatureStep * (nodeNorm > 0.0 ? nodeNorm : 1.0);
+        for (int r = 0; r < sizes[p]; ++r) {
+          const double value = x[offset + r];
+          probe[offset + r] = value + h;
+          s.set->evaluate(b, probe, probeResidual.data(), probeJacobian.data());
+          probe[offset + r] = value;
+          hessian.col(columnStart[p] + r) =
+              (probeJacobian.transpose().lazyProduct(curvatureWeights) - base) / h;
+        }
+      }
+      blockNormal = weight * blockNormal + 0.5 * (hessian + hessian.transpose());
+    }
     for (int p = 0; p < s.nodes; ++p) {
       const Index rowBase = freeOffset[nodes[p]];
       if (rowBase < 0) continue;
@@ -515,7 +621,8 @@ void ConstrainedGaussNewton::Impl::assembleSet(SetLayout& s, const Vector& x, do
           if (nodes[q] != nodes[p]) continue;
           for (int r = 0; r < e.size; ++r) {
             for (int j = 0; j < e.size; ++j) {
-              block[r * e.size + j] += weight * blockNormal(rowStart + r, columnStart[q] + j);
+              block[r * e.size + j] +=
+                  scatterWeight * blockNormal(rowStart + r, columnStart[q] + j);
             }
           }
         }
@@ -528,7 +635,7 @@ void ConstrainedGaussNewton::Impl::assembleSet(SetLayout& s, const Vector& x, do
           double* block = &coupling[s.couplingOffset[at]];
           for (int r = 0; r < sizes[p]; ++r) {
             for (int j = 0; j < sizes[q]; ++j) {
-              block[r * sizes[q] + j] += weight * blockNormal(rowStart + r, colStart + j);
+              block[r * sizes[q] + j] += scatterWeight * blockNormal(rowStart + r, colStart + j);
             }
           }
           continue;
@@ -539,7 +646,7 @@ void ConstrainedGaussNewton::Impl::assembleSet(SetLayout& s, const Vector& x, do
         for (int j = 0; j < sizes[q]; ++j) {
           const int start = valueStart(nodes[q], j, offset, diagonal);
           for (int r = diagonal ? j : 0; r < sizes[p]; ++r) {
-            values[start + r] += weight * blockNormal(rowStart + r, colStart + j);
+            values[start + r] += scatterWeight * blockNormal(rowStart + r, colStart + j);
           }
         }
       }
@@ -804,6 +911,154 @@ void ConstrainedGaussNewton::Impl::constraintGradient(const Vector& x, Vector& g
   }
 }
 
+bool ConstrainedGaussNewton::Impl::kktStep(const Vector& x, double shift, Vector& step) {
+  Vector gradient, all;
+  if (kkt.alpha == 0.0) {
+    // The weight from the Jacobians' sizes, so that it is the same at any scale of the input.
+    assemble(x, 1.0, gradient, false, true);
+    double energySquares, constraintSquares;
+    jacobianNorms(energySquares, constraintSquares);
+    kkt.alpha = std::sqrt(kKktWeightRatio * constraintSquares / energySquares);
+    if (!(kkt.alpha > 0.0) || !std::isfinite(kkt.alpha)) kkt.alpha = kkt.startAlpha;
+  }
+  if (kkt.multipliers.size() != numRows) kkt.multipliers.setZero(numRows);
+  const double a2 = kkt.alpha * kkt.alpha;
+  residuals(x, all);
+  // Constraint rows of the residuals; the Lagrangian's residual weights.
+  Vector constraints = Vector::Zero(numRows), weights(numRows);
+  for (const SetLayout& s : sets) {
+    const Index rows = s.set->numBlocks() * s.residuals;
+    if (s.isConstraint) {
+      constraints.segment(s.firstRow, rows) = all.segment(s.firstRow, rows);
+      weights.segment(s.firstRow, rows) =
+          all.segment(s.firstRow, rows) + kkt.multipliers.segment(s.firstRow, rows);
+    } else {
+      weights.segment(s.firstRow, rows) = a2 * all.segment(s.firstRow, rows);
+    }
+  }
+  // The first step has no multipliers yet, and with zero ones the curvature makes the matrix
+  // indefinite: a Gauss-Newton model gives them. Damping relative to the matrix's size (it
+  // changes the rate, not the KKT point) where the curvature is not definite or the last step
+  // was rejected; a Gauss-Newton model where even the largest damping does not help.
+  const bool curved = kkt.acceptedSteps > 0;
+  bool factorized = false;
+  bool usedCurvature = false;
+  for (int model = curved ? 0 : 1; model < 2 && !factorized; ++model) {
+    usedCurvature = model == 0;
+    assemble(x, kkt.alpha, gradient, true, true, model == 0 ? &weights : nullptr);
+    double largest = 0.0;
+    for (Index c = 0; c < numKept; ++c) {
+      largest = std::max(largest, std::abs(normal.valuePtr()[diagonalIndex[c]]));
+    }
+    // A curved matrix gets one try (each costs a factorisation); the Gauss-Newton one more
+    // damping until it factorises.
+    for (;;) {
+      factorized = factorize(shift + kkt.damping * largest);
+      if (factorized || model == 0 || kkt.damping >= kKktDampingEnd) break;
+      kkt.damping = kkt.damping > 0.0 ? kkt.damping * 100.0 : kKktDampingStart;
+    }
+  }
+  factorizationValid = false;
+  if (!factorized) return false;
+  // Uzawa on the linearised constraints: the matrix holds their penalty J_C^T J_C, so each
+  // update mu += C + J_C d moves toward the model's multipliers.
+  Vector base = gradient, image, previous = Vector::Zero(numFree);
+  addConstraintTransposed(kkt.multipliers, base);
+  {
+    const double pull =
+        std::max(gradient.lpNorm<Eigen::Infinity>(), (base - gradient).lpNorm<Eigen::Infinity>());
+    kkt.stationarity = pull > 0.0 ? base.lpNorm<Eigen::Infinity>() / pull : 0.0;
+    kkt.damped = kkt.damping > 0.0 || (curved && !usedCurvature);
+  }
+  for (int update = 0; update < kKktMultiplierUpdates; ++update) {
+    step = solveStep(base);
+    if (!step.allFinite()) return false;
+    constraintProduct(step, image);
+    image += constraints;
+    kkt.multipliers += image;
+    addConstraintTransposed(image, base);
+    const double change = (step - previous).lpNorm<Eigen::Infinity>();
+    if (change <= kKktMultiplierTolerance * step.lpNorm<Eigen::Infinity>()) break;
+    previous = step;
+  }
+  return true;
+}
+
+void ConstrainedGaussNewton::Impl::residuals(const Vector& x, Vector& out) const {
+  out.resize(numRows);
+  for (const SetLayout& s : sets) {
+    for (Index b = 0; b < s.set->numBlocks(); ++b) {
+      s.set->evaluate(b, x, out.data() + s.firstRow + b * s.residuals, nullptr);
+    }
+  }
+}
+
+void ConstrainedGaussNewton::Impl::constraintProduct(const Vector& v, Vector& out) const {
+  const VariableLayout& layout = problem.layout;
+  out.setZero(numRows);
+  for (const SetLayout& s : sets) {
+    if (!s.isConstraint) continue;
+    const Index blockValues = static_cast<Index>(s.residuals) * s.columns;
+    for (Index b = 0; b < s.set->numBlocks(); ++b) {
+      const Index* nodes = &s.blockNodes[b * s.nodes];
+      const double* jacobian = &s.jacobians[b * blockValues];
+      double* image = out.data() + s.firstRow + b * s.residuals;
+      int column = 0;
+      for (int p = 0; p < s.nodes; ++p) {
+        const int size = layout.nodeSize(nodes[p]);
+        const Index base = freeOffset[nodes[p]];
+        if (base >= 0) {
+          for (int k = 0; k < s.residuals; ++k) {
+            for (int r = 0; r < size; ++r) {
+              image[k] += jacobian[k * s.columns + column + r] * v[base + r];
+            }
+          }
+        }
+        column += size;
+      }
+    }
+  }
+}
+
+void ConstrainedGaussNewton::Impl::addConstraintTransposed(const Vector& c, Vector& out) const {
+  const VariableLayout& layout = problem.layout;
+  for (const SetLayout& s : sets) {
+    if (!s.isConstraint) continue;
+    const Index blockValues = static_cast<Index>(s.residuals) * s.columns;
+    for (Index b = 0; b < s.set->numBlocks(); ++b) {
+      const Index* nodes = &s.blockNodes[b * s.nodes];
+      const double* jacobian = &s.jacobians[b * blockValues];
+      const double* weights = c.data() + s.firstRow + b * s.residuals;
+      int column = 0;
+      for (int p = 0; p < s.nodes; ++p) {
+        const int size = layout.nodeSize(nodes[p]);
+        const Index base = freeOffset[nodes[p]];
+        if (base >= 0) {
+          for (int r = 0; r < size; ++r) {
+            double sum = 0.0;
+            for (int k = 0; k < s.residuals; ++k) {
+              sum += jacobian[k * s.columns + column + r] * weights[k];
+            }
+            out[base + r] += sum;
+          }
+        }
+        column += size;
+      }
+    }
+  }
+}
+
+void ConstrainedGaussNewton::Impl::jacobianNorms(double& energySquares,
+                                                 double& constraintSquares) const {
+  energySquares = 0.0;
+  constraintSquares = 0.0;
+  for (const SetLayout& s : sets) {
+    double sum = 0.0;
+    for (double value : s.jacobians) sum += value * value;
+    (s.isConstraint ? constraintSquares : energySquares) += sum;
+  }
+}
+
 void ConstrainedGaussNewton::Impl::norms(const Vector& x, double& energy, double& energyLInf,
                                          double& constraintLInf, double& constraintSquares) const {
   constraintSquares = 0.0;
@@ -919,11 +1174,14 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
   double damping = resuming ? impl_->resumeDamping : 0.0;
   double previousStep = resuming ? impl_->resumeStep : std::numeric_limits<double>::infinity();
   auto& recent = impl_->recent;
+  auto& kkt = impl_->kkt;
   if (!resuming) {
     recent.clear();
     impl_->tailStep.resize(0);
     impl_->tailRatioHeld = false;
+    kkt = {};
   }
+  const bool kktAllowed = options_.kktEndPoint && !options_.chordSteps && constrained && hasEnergy;
   // The path's tail: once the iterates follow the penalty minimiser, which moves with alpha^2,
   // each step is rho times the last one and what is left of the path sums to rho / (1 - rho)
   // times the last step.
@@ -937,6 +1195,86 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     if (constraintLInf <= tolerance && !hasEnergy) {
       report.converged = true;
       break;
+    }
+    if (kkt.active) {
+      IterationReport it;
+      it.iteration = iteration;
+      it.kkt = true;
+      it.factorized = true;
+      Vector step;
+      const Vector multipliers = kkt.multipliers;
+      bool abandon = !impl_->kktStep(x, beta2, step);
+      bool rejected = false;
+      double dn = 0.0;
+      if (!abandon) {
+        trial = x;
+        for (Index c = 0; c < impl_->numFree; ++c) trial[freeToFull[c]] += step[c];
+        double tE, tEL, tC, tCS;
+        impl_->norms(trial, tE, tEL, tC, tCS);
+        // A full step or none: one that leaves the constraints far went along a flat direction
+        // of the model that the constraints' curvature does not allow (woody's head pins):
+        // again with more damping, which shortens it.
+        rejected = !std::isfinite(tE) ||
+                   !(tC <= kKktConstraintGrowth * std::max(options_.kktStart, constraintLInf));
+        if (rejected) {
+          kkt.multipliers = multipliers;
+          kkt.damping = std::max(kkt.damping * 100.0, kKktDampingStart);
+          abandon = ++kkt.rejections >= kKktRejections;
+        } else {
+          x.swap(trial);
+          energy = tE;
+          energyLInf = tEL;
+          constraintLInf = tC;
+          constraintSquares = tCS;
+          dn = step.lpNorm<Eigen::Infinity>();
+          ++kkt.acceptedSteps;
+          kkt.damping = 0.0;
+        }
+      }
+      ++kkt.steps;
+      bool converged = false;
+      if (!abandon && !rejected) {
+        if (kkt.firstStep == 0.0) kkt.firstStep = dn;
+        const double size = x.lpNorm<Eigen::Infinity>();
+        // At the KKT point the steps fall quadratically to round-off, then stop shrinking.
+        // A damped model's steps are short for the damping's sake, not the point's.
+        converged = !kkt.damped && constraintLInf <= tolerance &&
+                    (dn <= kKktRoundOff * size ||
+                     (dn >= 0.5 * kkt.previousStep && dn <= kKktStepTolerance * kkt.firstStep));
+        kkt.slowSteps = dn > kKktSlowRatio * kkt.previousStep ? kkt.slowSteps + 1 : 0;
+        kkt.previousStep = dn;
+        abandon = !converged && (kkt.slowSteps >= kKktSlowSteps || kkt.steps >= kKktSteps);
+      }
+      if (abandon) {
+        // As if the phase had never begun: the path's state is as it left it.
+        x = kkt.start;
+        impl_->norms(x, energy, energyLInf, constraintLInf, constraintSquares);
+        alpha = kkt.startAlpha;
+        kkt.active = false;
+        kkt.abandoned = true;
+        it.kktAbandoned = true;
+        converged = kkt.startConverged;
+      }
+      it.alpha = kkt.alpha;
+      it.eta = abandon || rejected ? 0.0 : 1.0;
+      it.stepLInf = dn;
+      it.energy = energy;
+      it.energyLInf = energyLInf;
+      it.constraintLInf = constraintLInf;
+      it.merit = std::max(kkt.alpha * energyLInf, constraintLInf);
+      it.objective = kkt.alpha * kkt.alpha * energy + constraintSquares;
+      report.history.push_back(it);
+      report.iterations = iteration;
+      const bool goOn = !progress || progress(it);
+      report.cancelled = !goOn;
+      if (converged) {
+        report.converged = true;
+        report.endedAtKktPoint = kkt.active;
+        kkt.active = false;
+        break;
+      }
+      if (!goOn) break;
+      continue;
     }
     // Conjugate gradients come next on this factorisation: a plain chord step on it failed or
     // contracted too slowly, so no plain chord step reads its factor again.
@@ -1169,19 +1507,29 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     // alpha, so a run that resumes after it goes on as an uninterrupted run would.
     const bool goOn = !progress || progress(it);
     report.cancelled = !goOn;
-    if (constraintLInf <= tolerance) {
-      // Without constraints the energy change alone stops too early on flat minima: the step
-      // decides, so warm and cold starts end at the same minimiser.
-      const bool stationary =
-          !accepted || tailSummed || it.stepLInf <= options_.stepTolerance ||
-          (constrained && std::abs(previousEnergy - energy) <=
-                              options_.energyTolerance * std::max(previousEnergy, 1e-300)) ||
-          (constrained && alpha <= kFrozenEnergyWeight * options_.beta);
-      if (stationary) {
-        report.converged = true;
-        break;
-      }
-    } else if (alpha <= options_.alphaMin) {
+    // Without constraints the energy change alone stops too early on flat minima: the step
+    // decides, so warm and cold starts end at the same minimiser.
+    const bool pathEnds =
+        constraintLInf <= tolerance &&
+        (!accepted || tailSummed || it.stepLInf <= options_.stepTolerance ||
+         (constrained && std::abs(previousEnergy - energy) <=
+                             options_.energyTolerance * std::max(previousEnergy, 1e-300)) ||
+         (constrained && alpha <= kFrozenEnergyWeight * options_.beta));
+    if (kktAllowed && !kkt.abandoned && accepted && constraintLInf <= options_.kktStart) {
+      // Near enough the constraints for the SQP steps: they take over from the next iteration,
+      // and an abandoned phase gives back this iterate with the path's next weight.
+      kkt.active = true;
+      kkt.start = x;
+      kkt.startAlpha = std::max(alpha * options_.alphaDecay, options_.alphaMin);
+      kkt.startConverged = pathEnds;
+      if (!goOn) break;
+      continue;
+    }
+    if (pathEnds) {
+      report.converged = true;
+      break;
+    }
+    if (constraintLInf > tolerance && alpha <= options_.alphaMin) {
       // At the smallest energy weight only the constraints drive the steps: no step, or no
       // real progress over a stretch of iterations, means they cannot be met from here.
       const auto& [pastAlpha, pastError] = recent.front();

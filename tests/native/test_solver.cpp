@@ -2,6 +2,7 @@
 #include <gtest/gtest.h>
 
 #include <Eigen/QR>
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <string>
@@ -927,6 +928,179 @@ TEST(SolverTest, TrackingSolvesStartAtTheLastWeightAboveTheFloor) {
   solver.options().chordSteps = false;
   solver.options().trackingAlphaFloor = 0.01;
   EXPECT_EQ(solver.solve(x).history.at(0).alpha, options.alpha0);
+}
+
+TEST(SolverTest, TheKktEndPointIsTheConstrainedMinimiser) {
+  LeastSquaresProblem problem = nearestCirclePoint();
+  GaussNewtonOptions options;
+  options.kktEndPoint = true;
+  ConstrainedGaussNewton solver(problem, options);
+  Vector x(2);
+  x << 0.3, 0.1;
+  const SolveReport report = solver.solve(x);
+  ASSERT_TRUE(report.converged);
+  EXPECT_TRUE(report.endedAtKktPoint);
+  EXPECT_TRUE(report.history.back().kkt);
+  // Where the path alone stops 1e-4 short (QuadraticConstraintIsMetAndTheEnergyMinimised).
+  EXPECT_NEAR(x[0], std::sqrt(0.5), 1e-12);
+  EXPECT_NEAR(x[1], std::sqrt(0.5), 1e-12);
+}
+
+// J (rows of `constraints` or energies, columns of the free unknowns) and the residuals at x.
+void denseJacobian(const LeastSquaresProblem& problem, bool constraints, const Vector& x,
+                   Eigen::MatrixXd& jacobian, Vector& residuals) {
+  const VariableLayout& layout = problem.layout;
+  std::vector<Index> column(layout.numVariables(), -1);
+  Index free = 0;
+  for (Index n = 0; n < layout.numNodes(); ++n) {
+    if (layout.isFixed(n)) continue;
+    for (int r = 0; r < layout.nodeSize(n); ++r) column[layout.offset(n) + r] = free++;
+  }
+  const auto& sets = constraints ? problem.constraints : problem.energies;
+  Index rows = 0;
+  for (const auto& set : sets) rows += set->numBlocks() * set->residualsPerBlock();
+  jacobian.setZero(rows, free);
+  residuals.resize(rows);
+  Index row = 0;
+  for (const auto& set : sets) {
+    const int R = set->residualsPerBlock();
+    std::vector<Index> nodes(set->nodesPerBlock());
+    for (Index b = 0; b < set->numBlocks(); ++b) {
+      set->blockNodes(b, nodes.data());
+      int K = 0;
+      for (Index n : nodes) K += layout.nodeSize(n);
+      std::vector<double> r(R), j(static_cast<size_t>(R) * K);
+      set->evaluate(b, x, r.data(), j.data());
+      int c = 0;
+      for (Index n : nodes) {
+        for (int k = 0; k < layout.nodeSize(n); ++k, ++c) {
+          const Index to = column[layout.offset(n) + k];
+          if (to < 0) continue;
+          for (int i = 0; i < R; ++i) jacobian(row + i, to) += j[i * K + c];
+        }
+      }
+      for (int i = 0; i < R; ++i) residuals[row + i] = r[i];
+      row += R;
+    }
+  }
+}
+
+// |J_F^T F + J_C^T lambda| / |J_F^T F| with the least-squares multipliers: 0 at a KKT point.
+double stationarity(const LeastSquaresProblem& problem, const Vector& x) {
+  Eigen::MatrixXd energyJacobian, constraintJacobian;
+  Vector energyResiduals, constraintResiduals;
+  denseJacobian(problem, false, x, energyJacobian, energyResiduals);
+  denseJacobian(problem, true, x, constraintJacobian, constraintResiduals);
+  const Vector gradient = energyJacobian.transpose() * energyResiduals;
+  const Eigen::MatrixXd transposed = constraintJacobian.transpose();
+  const Vector multipliers = transposed.completeOrthogonalDecomposition().solve(-gradient);
+  return (gradient + transposed * multipliers).norm() / gradient.norm();
+}
+
+// On deformation problems (planar and 3D ED MC) the end phase ends where the gradient
+// of the energy lies in the span of the constraints' gradients, a point of equations, which the
+// path's round-off (the Schur complement of the deviations or not) no longer moves.
+TEST(SolverTest, TheKktEndPointIsStationaryAndIndependentOfThePath) {
+  const PlanarDisc d(5);
+  const detail::VertexRoles planarRoles =
+      pinnedRoles(d.V, {0, d.V / 4, d.V / 2, 3 * d.V / 4, d.V - 1});
+  const PinnedSphere sphere;
+  struct Case {
+    std::string name;
+    LeastSquaresProblem problem;
+    Vector start;
+  };
+  std::vector<Case> cases;
+  {
+    LeastSquaresProblem problem =
+        detail::makePlanarProblem(d.mesh, d.z, planarRoles, DeformMode::MetricConformal, 0.0);
+    Vector start = pulledStart(problem, d.z, planarRoles, 1.3, 0.2);
+    cases.push_back({"planar mc", std::move(problem), std::move(start)});
+  }
+  {
+    LeastSquaresProblem problem = sphere.problem(DeformMode::MetricConformal);
+    Vector start = sphere.start(problem);
+    // One pin off the Moebius image, so that the minimiser keeps some energy.
+    start[problem.layout.offset(sphere.V + sphere.pins[1])] += 0.05;
+    cases.push_back({"space mc", std::move(problem), std::move(start)});
+  }
+  for (Case& c : cases) {
+    GaussNewtonOptions options;
+    options.kktEndPoint = true;
+    Vector x = c.start;
+    const SolveReport report = ConstrainedGaussNewton(c.problem, options).solve(x);
+    ASSERT_TRUE(report.converged) << c.name;
+    ASSERT_TRUE(report.endedAtKktPoint) << c.name;
+    EXPECT_LE(report.maxConstraintError, options.constraintTolerance) << c.name;
+    const double size = x.lpNorm<Eigen::Infinity>();
+    Vector path = c.start;
+    options.kktEndPoint = false;
+    ASSERT_TRUE(ConstrainedGaussNewton(c.problem, options).solve(path).converged) << c.name;
+    EXPECT_LE(report.energy, ConstrainedGaussNewton(c.problem, options).evaluate(path).energy)
+        << c.name;
+    const double kktStationarity = stationarity(c.problem, x);
+    EXPECT_LT(kktStationarity, 1e-7) << c.name;
+    EXPECT_LT(kktStationarity, 1e-3 * stationarity(c.problem, path)) << c.name;
+    // The deviations in the sparse factorisation (other round-off along the path): the same
+    // point.
+    options.kktEndPoint = true;
+    LeastSquaresProblem plain;
+    plain.layout = withoutElimination(c.problem.layout);
+    for (auto& set : c.problem.energies) plain.energies.push_back(std::move(set));
+    for (auto& set : c.problem.constraints) plain.constraints.push_back(std::move(set));
+    Vector full = c.start;
+    ASSERT_TRUE(ConstrainedGaussNewton(plain, options).solve(full).endedAtKktPoint) << c.name;
+    EXPECT_LT((full - x).lpNorm<Eigen::Infinity>(), 1e-10 * size) << c.name;
+  }
+}
+
+// Where the SQP steps cannot stay near the constraints (planar IAP: its model's solution leaves
+// them by 1e-2 from 5e-5, and damped steps crawl) the phase gives up, and the path goes on from
+// where the phase began: the path's own end, bit for bit, a few iterations later.
+TEST(SolverTest, AnAbandonedKktEndPhaseLeavesThePathsEnd) {
+  const PlanarDisc d(5);
+  const detail::VertexRoles roles = pinnedRoles(d.V, {0, d.V / 4, d.V / 2, 3 * d.V / 4, d.V - 1});
+  const LeastSquaresProblem problem =
+      detail::makePlanarProblem(d.mesh, d.z, roles, DeformMode::IntersectionAngle, 0.0);
+  const Vector start = pulledStart(problem, d.z, roles, 1.3, 0.2);
+  GaussNewtonOptions options;
+  Vector path = start;
+  const SolveReport plain = ConstrainedGaussNewton(problem, options).solve(path);
+  ASSERT_TRUE(plain.converged);
+  options.kktEndPoint = true;
+  Vector x = start;
+  const SolveReport report = ConstrainedGaussNewton(problem, options).solve(x);
+  ASSERT_TRUE(report.converged);
+  EXPECT_FALSE(report.endedAtKktPoint);
+  const auto abandoned = std::find_if(report.history.begin(), report.history.end(),
+                                      [](const IterationReport& it) { return it.kktAbandoned; });
+  ASSERT_NE(abandoned, report.history.end());
+  EXPECT_GT(report.iterations, plain.iterations);
+  EXPECT_EQ(x, path);
+}
+
+// A budget of one iteration a call, resumed: the end phase goes on where it stopped and ends
+// bit for bit where one call ends.
+TEST(SolverTest, TheKktEndPhaseResumesOverSlices) {
+  const PinnedSphere sphere;
+  const LeastSquaresProblem problem = sphere.problem(DeformMode::MetricConformal);
+  GaussNewtonOptions options;
+  options.kktEndPoint = true;
+  Vector whole = sphere.start(problem);
+  const SolveReport once = ConstrainedGaussNewton(problem, options).solve(whole);
+  ASSERT_TRUE(once.endedAtKktPoint);
+  options.maxIterations = 1;
+  ConstrainedGaussNewton sliced(problem, options);
+  Vector x = sphere.start(problem);
+  SolveReport slice = sliced.solve(x);
+  int calls = 1;
+  while (!slice.converged && calls < 300) {
+    slice = sliced.solve(x, {}, true);
+    ++calls;
+  }
+  EXPECT_TRUE(slice.endedAtKktPoint);
+  EXPECT_EQ(calls, once.iterations);
+  EXPECT_EQ(x, whole);
 }
 
 }  // namespace

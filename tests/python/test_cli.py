@@ -470,6 +470,22 @@ def test_similarity_pins_give_the_similarity(tmp_path, grid):
         assert vertex == pytest.approx(expected, abs=1e-6)
 
 
+def test_path_end_skips_the_end_phase_and_keeps_the_exactness(tmp_path, grid, grid_pins):
+    phases = {}
+    for flags in ((), ("--path-end",)):
+        out = tmp_path / "out.obj"
+        report_path = tmp_path / "report.json"
+        result = run(
+            "deform", grid, grid_pins, "-o", out, "--mode", "mc", "--report", report_path, *flags
+        )
+        assert result.returncode == 0, result.stderr
+        report = json.loads(report_path.read_text())
+        assert report["converged"] is True and report["max_constraint_error"] < 1e-10
+        phases[flags] = [entry["kkt"] for entry in report["history"]]
+    assert any(phases[()]) and not any(phases[("--path-end",)])
+    assert "--path-end" in run("deform", "--help").stdout
+
+
 def test_report_has_required_keys(tmp_path, grid, grid_pins):
     out = tmp_path / "out.obj"
     report_path = tmp_path / "report.json"

@@ -92,6 +92,7 @@ ENTRY_POINTS: dict[str, tuple[Callable[..., Any], dict[str, Any], dict[str, str]
             "check": "flag",
             "system": "system",
             "region_rings": "optional_rings",
+            "end_at_minimiser": "flag",
         },
     ),
     "project": (
@@ -139,6 +140,7 @@ ENTRY_POINTS: dict[str, tuple[Callable[..., Any], dict[str, Any], dict[str, str]
             "tolerance": "positive",
             "system": "system",
             "region_rings": "optional_rings",
+            "end_at_minimiser": "flag",
         },
     ),
     "Deformer.solve": (

@@ -190,6 +190,20 @@ struct GaussNewtonOptions {
   /// Ends a constrained solve once two full steps confirm the path's geometric tail, its rest
   /// summed into one step (the end the step test would reach, iterations sooner).
   bool sumTail = true;
+  /// Ends a constrained solve at the constrained minimiser (the KKT point of min |F|^2 s.t.
+  /// C = 0) instead of where the falling alpha freezes the energy, which moves with round-off,
+  /// the input's scale and the schedule (bench/RESULTS.md, "Exact-stage end point"). Once the
+  /// constraints are met to kktStart, SQP steps follow, full steps at a fixed energy weight
+  /// (alpha^2 |J_F|^2 = 1e-4 |J_C|^2): each solves the equality-constrained quadratic model on
+  /// one factorisation of the augmented Lagrangian's Newton matrix (its curvature sum
+  /// w_k Hess r_k by differences of the block Jacobians, exact for the bilinear residuals) by
+  /// Uzawa multiplier updates; the first step, and any whose curved matrix is not definite, use
+  /// the Gauss-Newton matrix. A step that raises the constraint error tenfold is rejected and
+  /// retried with more damping; three rejections, 16 steps or a stall give up: x goes back to
+  /// where the phase began and the path goes on as if it had not (its own end, bit for bit).
+  /// The state lives over resumed solves. Not with chord steps (previews).
+  bool kktEndPoint = false;
+  double kktStart = 1e-4;  ///< constraint error (L-infinity) where the SQP steps begin
 };
 
 /// State after one iteration, passed to the progress callback.
@@ -206,6 +220,10 @@ struct IterationReport {
   bool corrected = false;       ///< the full step took a second-order correction
   /// The rest of the path's geometric tail was summed into this iteration's step (converged).
   bool tailSummed = false;
+  /// An SQP step of the end phase (GaussNewtonOptions::kktEndPoint); `alpha` is its fixed weight.
+  bool kkt = false;
+  /// The end phase gave up here (stalled or left the constraints): x went back to its start.
+  bool kktAbandoned = false;
   double damping = 0.0;  ///< extra diagonal damping for the next iteration
   /// Factorised the normal matrix afresh (false: a chord step on the kept factorisation).
   bool factorized = false;
@@ -224,6 +242,8 @@ struct SolveReport {
   /// Stopped at the smallest alpha without a step or without progress (not by the budget).
   bool stalled = false;
   bool factorizationFailed = false;
+  /// Ended at the constrained minimiser by the SQP end phase (GaussNewtonOptions::kktEndPoint).
+  bool endedAtKktPoint = false;
   double energy = 0.0;
   double maxConstraintError = 0.0;
   double setupSeconds = 0.0;

@@ -136,7 +136,9 @@ class DeformResult:
         mode: "amap", "mc" or "iap".
         history: one dict a iteration: iteration, energy, constraint_error, alpha, eta,
             energy_linf, merit, step, factorized (False: a chord step on the kept
-            factorisation).
+            factorisation), kkt (an SQP step of the exact stage's end phase, which ends at
+            the constrained minimiser), kkt_abandoned (that phase gave up here and the
+            iterate went back to where it began).
         system: the unknowns of a 3D solve, "cv" (corner variables) or "ed" (edge
             deviations); None for a 2D solve.
         max_soft_pin_error: largest distance of a soft pin to its target (0 without soft
@@ -222,6 +224,7 @@ def deform(
     region_rings: int | None = None,
     region: Any = None,
     pin_weights: Any = None,
+    end_at_minimiser: bool = True,
 ) -> DeformResult:
     """Deforms a mesh with piecewise Möbius transformations so that the pins reach the targets.
 
@@ -256,6 +259,11 @@ def deform(
             a positive number makes the pin soft, a least-squares pull of that weight times
             the vertex's share of the mesh area (so a weight means the same on any mesh
             size or resolution). None: every pin is hard.
+        end_at_minimiser: the exact stage ("mc", "iap") ends at the constrained minimiser of
+            the energy, the same point (to round-off) at any scale of the input and from any
+            start; False ends it where its penalty path freezes the energy, up to 1e-6 of
+            the size away (bench/RESULTS.md). Where the minimiser is not within reach of its
+            steps the path's end is the result either way.
 
     Returns:
         DeformResult with (n, 3) float64 `vertices`.
@@ -276,6 +284,7 @@ def deform(
     rings, region_array = as_region_options(region_rings, region)
     callback = as_progress(progress)
     checked = as_bool(check, "check")
+    minimiser = as_bool(end_at_minimiser, "end_at_minimiser")
 
     mesh = _native.Mesh(positions, indices, offsets)
     raw = _native.deform(
@@ -292,6 +301,7 @@ def deform(
         region_rings=rings,
         region=region_array,
         pin_weights=weight_array,
+        end_at_minimiser=minimiser,
     )
     return _checked(raw, options.mode, checked)
 
@@ -416,8 +426,8 @@ class Deformer:
 
     Args:
         vertices, faces, pins, pin_weights, mode, dim, alpha_inv, max_iters, tolerance,
-        system, region_rings, region: as for `deform`; max_iters is the limit of a solve
-            without an iteration budget.
+        system, region_rings, region, end_at_minimiser: as for `deform`; max_iters is the
+            limit of a solve without an iteration budget.
         targets: (k, 3) first targets, one per pin; None: the pins' rest positions.
 
     Raises:
@@ -441,6 +451,7 @@ class Deformer:
         system: str = "auto",
         region_rings: int | None = None,
         region: Any = None,
+        end_at_minimiser: bool = True,
     ) -> None:
         positions = as_finite_positions(vertices, "vertices")
         indices, offsets = as_faces(faces)
@@ -465,6 +476,7 @@ class Deformer:
             options.system,
             rings,
             region_array,
+            as_bool(end_at_minimiser, "end_at_minimiser"),
         )
         self._no_targets = np.zeros((0, 3), dtype=np.float64)
 
