@@ -20,7 +20,7 @@ absent).
 
     python3 bench/drag.py [--build build] [--shared ../shared] [--only disc,sphere,spot,beast]
                           [--steps 60] [--iterations 1] [--seconds 0.03] [--mode amap|mc]
-                          [--no-chord]
+                          [--no-chord] [--path-end]
                           [--slices 0.1] [--rest 1.0] [--warm-release]
 
 The package comes from --build (default $MOEBIUS_BUILD_DIR, else <repo>/build)/python.
@@ -89,6 +89,11 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=None, help="time budget per update")
     parser.add_argument("--mode", choices=("amap", "mc"), default="amap")
     parser.add_argument("--no-chord", action="store_true")
+    parser.add_argument(
+        "--path-end",
+        action="store_true",
+        help="end_at_minimiser=False (exact stage ends on its path)",
+    )
     parser.add_argument("--slices", type=float, default=None, help="release in slices of S s")
     parser.add_argument("--rest", type=float, default=None, help="rest R s before the release")
     parser.add_argument(
@@ -138,7 +143,10 @@ def main() -> int:
     print(header, flush=True)
     for name, vertices, faces, pins, move in _scenes(moebius, Path(args.shared), only):
         start = time.perf_counter()
-        deformer = moebius.Deformer(vertices, faces, pins, mode=args.mode)
+        minimiser = not args.path_end
+        deformer = moebius.Deformer(
+            vertices, faces, pins, mode=args.mode, end_at_minimiser=minimiser
+        )
         setup = time.perf_counter() - start
         start = time.perf_counter()
         deformer.solve(exact=False, max_seconds=WARM_SECONDS)
@@ -179,7 +187,15 @@ def main() -> int:
             released = deformer.solve(targets, cold=cold)
         release = time.perf_counter() - start
         start = time.perf_counter()
-        cold = moebius.deform(vertices, faces, pins, targets, mode=args.mode, check=False)
+        cold = moebius.deform(
+            vertices,
+            faces,
+            pins,
+            targets,
+            mode=args.mode,
+            check=False,
+            end_at_minimiser=minimiser,
+        )
         cold_seconds = time.perf_counter() - start
         size = float(np.linalg.norm(np.ptp(cold.vertices, axis=0)))
         distance = float(np.linalg.norm(released.vertices - cold.vertices, axis=1).max()) / size
