@@ -417,9 +417,10 @@ class Deformer:
     sparsity and the last iterate. Each `solve` with new targets warm-starts from the last
     solution; a budget (iterations or seconds) returns the best iterate so far and the next
     call continues. A solve that converges equals a cold `deform` with the same targets, to
-    the tolerances (`cold=True`: bit for bit; needed for the exact stages, whose end point
-    moves with their start by up to 1e-5 of the size, and for system "ed" on polygon meshes,
-    whose AMAP end point moves by up to 1e-2 of the size with the drag's path). The
+    the tolerances (`cold=True`: bit for bit; the exact stages end at the constrained
+    minimiser, the same from any start, except where that end phase gives up (woody), and
+    there their path's end moves with the start by up to 1e-5 of the size; system "ed" on
+    polygon meshes ends its AMAP stage up to 1e-2 of the size away with the drag's path). The
     pinned vertices and their weights are fixed for the object's life; only the targets
     change. An object is safe to share between threads (its calls run one at a time) and
     releases the GIL while it solves.
