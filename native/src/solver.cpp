@@ -61,17 +61,20 @@ constexpr double kKktWeightRatio = 1e-4;
 // Multiplier updates per SQP step, at most; they stop once the step changes by this fraction.
 constexpr int kKktMultiplierUpdates = 30;
 constexpr double kKktMultiplierTolerance = 1e-4;
-// SQP steps per phase at most: near a regular KKT point they converge in 8 to 13 (disc, spot,
-// cow, a sphere); woody's crawl on.
-constexpr int kKktSteps = 16;
-// A step that raises the constraint error above this multiple of the larger of kktStart and
-// the current one is rejected (and retried with 100 times the damping); this many rejections
-// abandon the phase (woody's MC and IAP, 4 and 9 steps in).
-constexpr double kKktConstraintGrowth = 10.0;
+// SQP steps per phase at most: near a regular KKT point they converge in 7 to 13 (disc, spot,
+// cow, a sphere); woody's, whose curved matrices are never definite, converge linearly on
+// Gauss-Newton ones (66 steps for MC, 90 for IAP).
+constexpr int kKktSteps = 120;
+// A step that takes the constraint error above this multiple of kktStart is rejected (and
+// retried with 100 times the damping); this many rejections abandon the phase. Woody's first
+// step leaves the constraints by 170 times kktStart on its way to a minimiser with a third of
+// the path's energy; steps that go on to errors of 1 and more wander (random pulls of a disc).
+constexpr double kKktConstraintGrowth = 1e3;
 constexpr int kKktRejections = 3;
-// Steps that shrink by less than this ratio, this many times in a row, abandon the phase.
+// Steps that shrink by less than this ratio, this many times in a row, abandon the phase
+// (woody IAP's linear convergence has runs of 3).
 constexpr double kKktSlowRatio = 0.9;
-constexpr int kKktSlowSteps = 3;
+constexpr int kKktSlowSteps = 5;
 // Converged: constraints met and a step below this fraction of the iterate's size, or one that
 // no longer halves and is below this fraction of the phase's first step (round-off's floor).
 constexpr double kKktRoundOff = 1e-13;
@@ -79,6 +82,8 @@ constexpr double kKktRoundOff = 1e-13;
 constexpr double kKktDampingStart = 1e-8;
 constexpr double kKktDampingEnd = 1e-4;
 constexpr double kKktStepTolerance = 1e-9;
+// The Lagrangian's gradient, against the larger of its two parts, at a KKT point.
+constexpr double kKktStationarity = 1e-8;
 
 double secondsSince(std::chrono::steady_clock::time_point start) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
@@ -1214,8 +1219,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
         // A full step or none: one that leaves the constraints far went along a flat direction
         // of the model that the constraints' curvature does not allow (woody's head pins):
         // again with more damping, which shortens it.
-        rejected = !std::isfinite(tE) ||
-                   !(tC <= kKktConstraintGrowth * std::max(options_.kktStart, constraintLInf));
+        rejected = !std::isfinite(tE) || !(tC <= kKktConstraintGrowth * options_.kktStart);
         if (rejected) {
           kkt.multipliers = multipliers;
           kkt.damping = std::max(kkt.damping * 100.0, kKktDampingStart);
@@ -1237,8 +1241,10 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
         if (kkt.firstStep == 0.0) kkt.firstStep = dn;
         const double size = x.lpNorm<Eigen::Infinity>();
         // At the KKT point the steps fall quadratically to round-off, then stop shrinking.
-        // A damped model's steps are short for the damping's sake, not the point's.
-        converged = !kkt.damped && constraintLInf <= tolerance &&
+        // A damped or Gauss-Newton model's steps are short for the damping's or the linear
+        // rate's sake: the point must also be stationary.
+        converged = (!kkt.damped || kkt.stationarity <= kKktStationarity) &&
+                    constraintLInf <= tolerance &&
                     (dn <= kKktRoundOff * size ||
                      (dn >= 0.5 * kkt.previousStep && dn <= kKktStepTolerance * kkt.firstStep));
         kkt.slowSteps = dn > kKktSlowRatio * kkt.previousStep ? kkt.slowSteps + 1 : 0;

@@ -2,6 +2,7 @@
 #include <gtest/gtest.h>
 
 #include <Eigen/Geometry>
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <random>
@@ -502,6 +503,31 @@ TEST(DeformPlanarTest, ScaledInputGivesTheScaledResult) {
                 1e-8 * unit.boundingBoxDiagonal());
     }
   }
+}
+
+// A pull whose SQP end phase leaves the constraints (error above 0.1): it gives up, and the
+// path goes on from where the phase began, to its own end bit for bit, a few iterations later.
+TEST(DeformPlanarTest, AnAbandonedEndPhaseLeavesThePathsEnd) {
+  const GeneratedMesh generated = disc(4);
+  const PolygonMesh mesh(generated.positions, generated.faces);
+  const Index pinned[] = {34, 53, 33, 8, 59};
+  const double offsets[][2] = {{0.3, -0.2}, {-0.25, 0.35}, {0.1, 0.4}, {-0.4, -0.1}, {0.2, 0.3}};
+  std::vector<Pin> pins;
+  for (int p = 0; p < 5; ++p) {
+    Vector3 target = generated.positions.row(pinned[p]).transpose();
+    target.x() += offsets[p][0];
+    target.y() += offsets[p][1];
+    pins.push_back({pinned[p], target});
+  }
+  DeformOptions options = withMode(DeformMode::MetricConformal);
+  const DeformResult ended = deform(mesh, pins, options);
+  options.endAtConstrainedMinimiser = false;
+  const DeformResult path = deform(mesh, pins, options);
+  ASSERT_TRUE(ended.converged && path.converged);
+  EXPECT_TRUE(std::any_of(ended.history.begin(), ended.history.end(),
+                          [](const IterationReport& it) { return it.kktAbandoned; }));
+  EXPECT_GT(ended.iterations, path.iterations);
+  EXPECT_EQ(ended.positions, path.positions);
 }
 
 TEST(DeformPlanarTest, IterationLimitAndCancelReportHonestly) {

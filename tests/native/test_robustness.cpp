@@ -402,32 +402,43 @@ TEST(RobustnessTest, TinyAndHugeCopiesGiveTheScaledResult) {
   }
 }
 
-// The exact stage's path ends where round-off leaves it along a flat mode of the energy (2.9e-6
-// of the size apart between these copies); its constrained minimiser is a point of equations.
+// The exact stage's path ends where round-off leaves it along a flat mode of the energy (spot
+// 2.9e-6, woody 3.7e-6 of the size apart between these copies); its constrained minimiser is a
+// point of equations, and (woody: a third of the path's energy) a better one.
 TEST(RobustnessTest, TinyAndHugeCopiesEndAtOneConstrainedMinimiser) {
   MOEBIUS_REQUIRE_SHARED();
-  const ObjMesh obj = readObj(testing::sharedMesh("spot.obj"));
-  const PolygonMesh mesh(obj.positions, obj.faces);
-  const std::vector<Pin> pins = readPins(testing::sharedCase("spot_pull.csv"));
-  DeformOptions minimiser = options(DeformMode::MetricConformal, SpaceSystem::EdgeDeviation);
-  minimiser.endAtConstrainedMinimiser = true;
-  const DeformResult base = deform(mesh, pins, minimiser);
-  ASSERT_TRUE(base.converged);
-  const double size = sizeOf(base.positions);
-  for (double scale : {1e-6, 1e6}) {
-    const DeformResult result = deform(scaledMesh(mesh, scale), scaledPins(pins, scale), minimiser);
-    ASSERT_TRUE(result.converged) << scale;
-    EXPECT_LT(maxDistance(result.positions / scale, base.positions), 1e-8 * size) << scale;
+  struct Case {
+    std::string mesh, pins;
+    SpaceSystem system;
+  };
+  for (const Case& c : {Case{"spot.obj", "spot_pull.csv", SpaceSystem::EdgeDeviation},
+                        Case{"woody.obj", "woody_pull.csv", SpaceSystem::Auto}}) {
+    const ObjMesh obj = readObj(testing::sharedMesh(c.mesh));
+    const PolygonMesh mesh(obj.positions, obj.faces);
+    const std::vector<Pin> pins = readPins(testing::sharedCase(c.pins));
+    DeformOptions minimiser = options(DeformMode::MetricConformal, c.system);
+    minimiser.endAtConstrainedMinimiser = true;
+    const DeformResult base = deform(mesh, pins, minimiser);
+    ASSERT_TRUE(base.converged) << c.mesh;
+    const double size = sizeOf(base.positions);
+    for (double scale : {1e-6, 1e6}) {
+      const DeformResult result =
+          deform(scaledMesh(mesh, scale), scaledPins(pins, scale), minimiser);
+      ASSERT_TRUE(result.converged) << c.mesh << " at " << scale;
+      EXPECT_LT(maxDistance(result.positions / scale, base.positions), 1e-8 * size)
+          << c.mesh << " at " << scale;
+    }
+    // The path's exactness, at a lower energy: the path's end is not the minimiser.
+    const DeformationMeasures measures = measureDeformation(mesh, base.positions);
+    EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7) << c.mesh;
+    EXPECT_LT(maxPinError(base.positions, pins), 1e-9 * size) << c.mesh;
+    EXPECT_LE(measures.flippedFaces, 0) << c.mesh;  // -1: not measured (3D)
+    DeformOptions pathEnd = minimiser;
+    pathEnd.endAtConstrainedMinimiser = false;
+    const DeformResult path = deform(mesh, pins, pathEnd);
+    ASSERT_TRUE(path.converged) << c.mesh;
+    EXPECT_LT(base.energy, path.energy) << c.mesh;
   }
-  // The same exactness as the path's end, at a lower energy: the path's end is not the minimiser.
-  const DeformationMeasures measures = measureDeformation(mesh, base.positions);
-  EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7);
-  EXPECT_LT(maxPinError(base.positions, pins), 1e-9 * size);
-  DeformOptions pathEnd = minimiser;
-  pathEnd.endAtConstrainedMinimiser = false;
-  const DeformResult path = deform(mesh, pins, pathEnd);
-  ASSERT_TRUE(path.converged);
-  EXPECT_LT(base.energy, path.energy);
 }
 
 TEST(RobustnessTest, TinyAndHugeCopiesKeepTheExactModes) {

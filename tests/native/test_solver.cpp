@@ -1054,31 +1054,6 @@ TEST(SolverTest, TheKktEndPointIsStationaryAndIndependentOfThePath) {
   }
 }
 
-// Where the SQP steps cannot stay near the constraints (planar IAP: its model's solution leaves
-// them by 1e-2 from 5e-5, and damped steps crawl) the phase gives up, and the path goes on from
-// where the phase began: the path's own end, bit for bit, a few iterations later.
-TEST(SolverTest, AnAbandonedKktEndPhaseLeavesThePathsEnd) {
-  const PlanarDisc d(5);
-  const detail::VertexRoles roles = pinnedRoles(d.V, {0, d.V / 4, d.V / 2, 3 * d.V / 4, d.V - 1});
-  const LeastSquaresProblem problem =
-      detail::makePlanarProblem(d.mesh, d.z, roles, DeformMode::IntersectionAngle, 0.0);
-  const Vector start = pulledStart(problem, d.z, roles, 1.3, 0.2);
-  GaussNewtonOptions options;
-  Vector path = start;
-  const SolveReport plain = ConstrainedGaussNewton(problem, options).solve(path);
-  ASSERT_TRUE(plain.converged);
-  options.kktEndPoint = true;
-  Vector x = start;
-  const SolveReport report = ConstrainedGaussNewton(problem, options).solve(x);
-  ASSERT_TRUE(report.converged);
-  EXPECT_FALSE(report.endedAtKktPoint);
-  const auto abandoned = std::find_if(report.history.begin(), report.history.end(),
-                                      [](const IterationReport& it) { return it.kktAbandoned; });
-  ASSERT_NE(abandoned, report.history.end());
-  EXPECT_GT(report.iterations, plain.iterations);
-  EXPECT_EQ(x, path);
-}
-
 // A budget of one iteration a call, resumed: the end phase goes on where it stopped and ends
 // bit for bit where one call ends.
 TEST(SolverTest, TheKktEndPhaseResumesOverSlices) {

@@ -198,9 +198,10 @@ struct GaussNewtonOptions {
   /// one factorisation of the augmented Lagrangian's Newton matrix (its curvature sum
   /// w_k Hess r_k by differences of the block Jacobians, exact for the bilinear residuals) by
   /// Uzawa multiplier updates; the first step, and any whose curved matrix is not definite, use
-  /// the Gauss-Newton matrix. A step that raises the constraint error tenfold is rejected and
-  /// retried with more damping; three rejections, 16 steps or a stall give up: x goes back to
-  /// where the phase began and the path goes on as if it had not (its own end, bit for bit).
+  /// the Gauss-Newton matrix (they converge linearly: the end needs a stationary Lagrangian
+  /// too). A step that takes the constraint error above 1000 kktStart is rejected and retried
+  /// with more damping; three rejections, 120 steps or a stall give up: x goes back to where
+  /// the phase began and the path goes on as if it had not (its own end, bit for bit).
   /// The state lives over resumed solves. Not with chord steps (previews).
   bool kktEndPoint = false;
   double kktStart = 1e-4;  ///< constraint error (L-infinity) where the SQP steps begin

@@ -418,7 +418,7 @@ class Deformer:
     solution; a budget (iterations or seconds) returns the best iterate so far and the next
     call continues. A solve that converges equals a cold `deform` with the same targets, to
     the tolerances (`cold=True`: bit for bit; the exact stages end at the constrained
-    minimiser, the same from any start, except where that end phase gives up (woody), and
+    minimiser, the same from any start, except where that end phase gives up (woody IAP), and
     there their path's end moves with the start by up to 1e-5 of the size; system "ed" on
     polygon meshes ends its AMAP stage up to 1e-2 of the size away with the drag's path). The
     pinned vertices and their weights are fixed for the object's life; only the targets
