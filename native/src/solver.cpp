@@ -1187,6 +1187,20 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     kkt = {};
   }
   const bool kktAllowed = options_.kktEndPoint && !options_.chordSteps && constrained && hasEnergy;
+  // Completes `it` with the iterate's norms at energy weight `weight`, records it and asks
+  // `progress` whether to go on.
+  auto record = [&](IterationReport& it, double weight) {
+    it.energy = energy;
+    it.energyLInf = energyLInf;
+    it.constraintLInf = constraintLInf;
+    it.merit = std::max(weight * energyLInf, constraintLInf);
+    it.objective = weight * weight * energy + constraintSquares;
+    report.history.push_back(it);
+    report.iterations = it.iteration;
+    const bool goOn = !progress || progress(it);
+    report.cancelled = !goOn;
+    return goOn;
+  };
   // The path's tail: once the iterates follow the penalty minimiser, which moves with alpha^2,
   // each step is rho times the last one and what is left of the path sums to rho / (1 - rho)
   // times the last step.
@@ -1264,15 +1278,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       it.alpha = kkt.alpha;
       it.eta = abandon || rejected ? 0.0 : 1.0;
       it.stepLInf = dn;
-      it.energy = energy;
-      it.energyLInf = energyLInf;
-      it.constraintLInf = constraintLInf;
-      it.merit = std::max(kkt.alpha * energyLInf, constraintLInf);
-      it.objective = kkt.alpha * kkt.alpha * energy + constraintSquares;
-      report.history.push_back(it);
-      report.iterations = iteration;
-      const bool goOn = !progress || progress(it);
-      report.cancelled = !goOn;
+      const bool goOn = record(it, kkt.alpha);
       if (converged) {
         report.converged = true;
         report.endedAtKktPoint = kkt.active;
@@ -1500,19 +1506,11 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       impl_->tailRatioHeld = false;
     }
     it.tailSummed = tailSummed;
-    it.energy = energy;
-    it.energyLInf = energyLInf;
-    it.constraintLInf = constraintLInf;
-    it.merit = merit(energyLInf, constraintLInf);
-    it.objective = objective(energy, constraintSquares);
-    report.history.push_back(it);
-    report.iterations = iteration;
     recent.emplace_back(alpha, constraintLInf);
     if (recent.size() > kStallWindow + 1) recent.pop_front();
     // A cancel stops before the next iteration: this one still converges, stalls or lowers
     // alpha, so a run that resumes after it goes on as an uninterrupted run would.
-    const bool goOn = !progress || progress(it);
-    report.cancelled = !goOn;
+    const bool goOn = record(it, alpha);
     // Without constraints the energy change alone stops too early on flat minima: the step
     // decides, so warm and cold starts end at the same minimiser.
     const bool pathEnds =

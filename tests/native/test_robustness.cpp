@@ -377,12 +377,15 @@ std::vector<Pin> scaledPins(std::vector<Pin> pins, double scale) {
   return pins;
 }
 
+// A mesh and pin file of ../shared and the 3D system to solve them with.
+struct SharedCase {
+  std::string mesh, pins;
+  SpaceSystem system;
+};
+
 TEST(RobustnessTest, TinyAndHugeCopiesGiveTheScaledResult) {
   MOEBIUS_REQUIRE_SHARED();
-  struct Case {
-    std::string mesh, pins;
-    SpaceSystem system;
-  };
+  using Case = SharedCase;
   for (const Case& c : {Case{"woody.obj", "woody_pull.csv", SpaceSystem::Auto},
                         Case{"spot.obj", "spot_pull.csv", SpaceSystem::EdgeDeviation},
                         Case{"spot.obj", "spot_pull.csv", SpaceSystem::CornerVariables}}) {
@@ -407,10 +410,7 @@ TEST(RobustnessTest, TinyAndHugeCopiesGiveTheScaledResult) {
 // point of equations, and (woody: a third of the path's energy) a better one.
 TEST(RobustnessTest, TinyAndHugeCopiesEndAtOneConstrainedMinimiser) {
   MOEBIUS_REQUIRE_SHARED();
-  struct Case {
-    std::string mesh, pins;
-    SpaceSystem system;
-  };
+  using Case = SharedCase;
   for (const Case& c : {Case{"spot.obj", "spot_pull.csv", SpaceSystem::EdgeDeviation},
                         Case{"woody.obj", "woody_pull.csv", SpaceSystem::Auto}}) {
     const ObjMesh obj = readObj(testing::sharedMesh(c.mesh));
