@@ -55,24 +55,33 @@ constexpr int kKrylovSolvesPerFactorization = 32;
 // KKT end phase (GaussNewtonOptions::kktEndPoint). The difference step of the curvature, relative
 // to each node's norm: round-off of 1e-13 of the curvature for bilinear residuals.
 constexpr double kCurvatureStep = 1e-3;
-// Its energy weight: alpha^2 |J_F|^2 = this times |J_C|^2, so that the constraints' penalty, on
-// which the multiplier updates converge, dominates the model (the prototype's measured choice).
+// Its energy weight: alpha^2 |J_F|^2 = this times |J_C|^2, so that the constraints' penalty
+// dominates the model and clusters the multipliers' Schur complement at 1 (the prototype's
+// measured choice).
 constexpr double kKktWeightRatio = 1e-4;
-// Multiplier updates per SQP step, at most; they stop once the step changes by this fraction.
+// Conjugate-gradient iterations on the multipliers per SQP step, at most; they stop once the
+// step changes by this fraction.
 constexpr int kKktMultiplierUpdates = 30;
 constexpr double kKktMultiplierTolerance = 1e-4;
+// Proximal weight of the multipliers' change (against the Schur complement's largest eigenvalue,
+// 1): it keeps the weakly determined constraint directions' multipliers from jumping to the
+// model's exact ones, which slowed the steps to a linear halving on a pinned sphere (12 steps;
+// 17 at 1e-10, and with none they wander off after 13; woody MC and IAP take 11 and 10 steps
+// at 1e-5 to 1e-4, 34 and 38 at 1e-2).
+constexpr double kKktMultiplierProximity = 1e-4;
 // SQP steps per phase at most: near a regular KKT point they converge in 7 to 13 (disc, spot,
-// cow, a sphere); woody's, whose curved matrices are never definite, converge linearly on
-// Gauss-Newton ones (66 steps for MC, 90 for IAP).
+// cow, a sphere, woody after a few Gauss-Newton steps while its curved matrices are not yet
+// definite).
 constexpr int kKktSteps = 120;
 // A step that takes the constraint error above this multiple of kktStart is rejected (and
 // retried with 100 times the damping); this many rejections abandon the phase. Woody's first
-// step leaves the constraints by 170 times kktStart on its way to a minimiser with a third of
-// the path's energy; steps that go on to errors of 1 and more wander (random pulls of a disc).
-constexpr double kKktConstraintGrowth = 1e3;
+// steps leave the constraints by 0.17 (MC) and 0.10 (IAP) on their way to minimisers with 31 %
+// and 94 % of the path's energy; steps that go on to errors above 1 wander (random pulls of a
+// disc).
+constexpr double kKktConstraintGrowth = 1e4;
 constexpr int kKktRejections = 3;
-// Steps that shrink by less than this ratio, this many times in a row, abandon the phase
-// (woody IAP's linear convergence has runs of 3).
+// Steps that shrink by less than this ratio, this many times in a row, abandon the phase: a
+// damped model that creeps along a flat direction.
 constexpr double kKktSlowRatio = 0.9;
 constexpr int kKktSlowSteps = 5;
 // Converged: constraints met and a step below this fraction of the iterate's size, or one that
@@ -286,8 +295,8 @@ struct ConstrainedGaussNewton::Impl {
   void norms(const Vector& x, double& energy, double& energyLInf, double& constraintLInf,
              double& constraintSquares) const;
   // One SQP step of the end phase from x: the equality-constrained model's solution by
-  // multiplier updates on one factorisation. `step` gets it (#numFree); false when no matrix
-  // could be factorised.
+  // conjugate gradients on its multipliers, on one factorisation. `step` gets it (#numFree); false
+  // when no matrix could be factorised.
   bool kktStep(const Vector& x, double shift, Vector& step);
 };
 
@@ -965,9 +974,9 @@ bool ConstrainedGaussNewton::Impl::kktStep(const Vector& x, double shift, Vector
   }
   factorizationValid = false;
   if (!factorized) return false;
-  // Uzawa on the linearised constraints: the matrix holds their penalty J_C^T J_C, so each
-  // update mu += C + J_C d moves toward the model's multipliers.
-  Vector base = gradient, image, previous = Vector::Zero(numFree);
+  // The model's step meets the linearised constraints C + J_C d = 0 with the multipliers mu
+  // of the model's KKT point.
+  Vector base = gradient;
   addConstraintTransposed(kkt.multipliers, base);
   {
     const double pull =
@@ -975,16 +984,41 @@ bool ConstrainedGaussNewton::Impl::kktStep(const Vector& x, double shift, Vector
     kkt.stationarity = pull > 0.0 ? base.lpNorm<Eigen::Infinity>() / pull : 0.0;
     kkt.damped = kkt.damping > 0.0 || (curved && !usedCurvature);
   }
-  for (int update = 0; update < kKktMultiplierUpdates; ++update) {
-    step = solveStep(base);
-    if (!step.allFinite()) return false;
-    constraintProduct(step, image);
-    image += constraints;
-    kkt.multipliers += image;
-    addConstraintTransposed(image, base);
-    const double change = (step - previous).lpNorm<Eigen::Infinity>();
-    if (change <= kKktMultiplierTolerance * step.lpNorm<Eigen::Infinity>()) break;
-    previous = step;
+  // With them the step is d(mu) = -M^-1 (g + J_C^T mu), and the model's multipliers solve
+  // S mu = C - J_C M^-1 g for the Schur complement S = J_C M^-1 J_C^T. Conjugate gradients on
+  // the proximal change (S + eps I) (mu - mu0) = C + J_C d(mu0), one solve an iteration; at the
+  // KKT point the change is 0 and the constraints' linearisation is met. S's spectrum lies in
+  // (0, 1] (M holds the penalty J_C^T J_C), clustered at 1 with a few small eigenvalues for the
+  // weakly determined constraint directions: Uzawa's fixed step (Richardson on S) took hundreds
+  // of solves on those (woody), conjugate gradients 3 to 6.
+  step = solveStep(base);
+  if (!step.allFinite()) return false;
+  Vector residual, direction, transposed, change, image;
+  constraintProduct(step, residual);
+  residual += constraints;  // C + J_C d(mu0) = (C - J_C M^-1 g) - S mu0
+  direction = residual;
+  double squares = residual.squaredNorm();
+  for (int update = 0; update < kKktMultiplierUpdates && squares > 0.0; ++update) {
+    transposed.setZero(numFree);
+    addConstraintTransposed(direction, transposed);
+    change = solveStep(transposed);  // -M^-1 J_C^T p
+    if (!change.allFinite()) return false;
+    constraintProduct(change, image);
+    image -= kKktMultiplierProximity * direction;  // -(S + eps I) p
+    const double curvature = -direction.dot(image);
+    // A curved M need not be definite on the constraints' range: stop at the last good step.
+    if (!(curvature > 0.0)) break;
+    const double length = squares / curvature;
+    kkt.multipliers += length * direction;
+    step += length * change;
+    residual += length * image;
+    if (length * change.lpNorm<Eigen::Infinity>() <=
+        kKktMultiplierTolerance * step.lpNorm<Eigen::Infinity>()) {
+      break;
+    }
+    const double next = residual.squaredNorm();
+    direction = residual + (next / squares) * direction;
+    squares = next;
   }
   return true;
 }

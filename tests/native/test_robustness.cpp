@@ -406,17 +406,25 @@ TEST(RobustnessTest, TinyAndHugeCopiesGiveTheScaledResult) {
 }
 
 // The exact stage's path ends where round-off leaves it along a flat mode of the energy (spot
-// 2.9e-6, woody 3.7e-6 of the size apart between these copies); its constrained minimiser is a
-// point of equations, and (woody: a third of the path's energy) a better one.
+// MC 2.9e-6, woody MC 3.7e-6 and IAP 9e-5 of the size apart between these copies); its
+// constrained minimiser is a point of equations, and (woody MC: a third of the path's energy)
+// a better one.
 TEST(RobustnessTest, TinyAndHugeCopiesEndAtOneConstrainedMinimiser) {
   MOEBIUS_REQUIRE_SHARED();
-  using Case = SharedCase;
-  for (const Case& c : {Case{"spot.obj", "spot_pull.csv", SpaceSystem::EdgeDeviation},
-                        Case{"woody.obj", "woody_pull.csv", SpaceSystem::Auto}}) {
+  struct Case {
+    SharedCase shared;
+    DeformMode mode;
+  };
+  const DeformMode mc = DeformMode::MetricConformal, iap = DeformMode::IntersectionAngle;
+  for (const Case& exact : {Case{{"spot.obj", "spot_pull.csv", SpaceSystem::EdgeDeviation}, mc},
+                            Case{{"woody.obj", "woody_pull.csv", SpaceSystem::Auto}, mc},
+                            Case{{"woody.obj", "woody_pull.csv", SpaceSystem::Auto}, iap}}) {
+    const SharedCase& c = exact.shared;
+    SCOPED_TRACE(exact.mode == mc ? "mc" : "iap");
     const ObjMesh obj = readObj(testing::sharedMesh(c.mesh));
     const PolygonMesh mesh(obj.positions, obj.faces);
     const std::vector<Pin> pins = readPins(testing::sharedCase(c.pins));
-    DeformOptions minimiser = options(DeformMode::MetricConformal, c.system);
+    DeformOptions minimiser = options(exact.mode, c.system);
     minimiser.endAtConstrainedMinimiser = true;
     const DeformResult base = deform(mesh, pins, minimiser);
     ASSERT_TRUE(base.converged) << c.mesh;
@@ -430,7 +438,8 @@ TEST(RobustnessTest, TinyAndHugeCopiesEndAtOneConstrainedMinimiser) {
     }
     // The path's exactness, at a lower energy: the path's end is not the minimiser.
     const DeformationMeasures measures = measureDeformation(mesh, base.positions);
-    EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7) << c.mesh;
+    const Vector& error = exact.mode == mc ? measures.metricConformal : measures.intersectionAngle;
+    EXPECT_LT(error.maxCoeff(), 1e-7) << c.mesh;
     EXPECT_LT(maxPinError(base.positions, pins), 1e-9 * size) << c.mesh;
     EXPECT_LE(measures.flippedFaces, 0) << c.mesh;  // -1: not measured (3D)
     DeformOptions pathEnd = minimiser;
