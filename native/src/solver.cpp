@@ -63,11 +63,11 @@ constexpr double kKktWeightRatio = 1e-4;
 // step changes by this fraction.
 constexpr int kKktMultiplierUpdates = 30;
 constexpr double kKktMultiplierTolerance = 1e-4;
-// Proximal weight of the multipliers' change (against the Schur complement's largest eigenvalue,
-// 1): it keeps the weakly determined constraint directions' multipliers from jumping to the
-// model's exact ones, which slowed the steps to a linear halving on a pinned sphere (12 steps;
-// 17 at 1e-10, and with none they wander off after 13; woody MC and IAP take 11 and 10 steps
-// at 1e-5 to 1e-4, 34 and 38 at 1e-2).
+// Proximal weight of the multipliers' change (against the Schur complement's scale: its
+// eigenvalues lie below 1 on a Gauss-Newton matrix): it keeps the weakly determined constraint
+// directions' multipliers from jumping to the model's exact ones, which slowed the steps to a
+// linear halving on a pinned sphere (12 steps; 17 at 1e-10, and with none they wander off after 13;
+// woody MC and IAP take 11 and 10 steps at 1e-5 to 1e-4, 34 and 38 at 1e-2).
 constexpr double kKktMultiplierProximity = 1e-4;
 // SQP steps per phase at most: near a regular KKT point they converge in 7 to 13 (disc, spot,
 // cow, a sphere, woody after a few Gauss-Newton steps while its curved matrices are not yet
@@ -975,7 +975,8 @@ bool ConstrainedGaussNewton::Impl::kktStep(const Vector& x, double shift, Vector
   factorizationValid = false;
   if (!factorized) return false;
   // The model's step meets the linearised constraints C + J_C d = 0 with the multipliers mu
-  // of the model's KKT point.
+  // of the model's KKT point (up to the proximal term below, which vanishes as the phase
+  // converges).
   Vector base = gradient;
   addConstraintTransposed(kkt.multipliers, base);
   {
@@ -987,10 +988,11 @@ bool ConstrainedGaussNewton::Impl::kktStep(const Vector& x, double shift, Vector
   // With them the step is d(mu) = -M^-1 (g + J_C^T mu), and the model's multipliers solve
   // S mu = C - J_C M^-1 g for the Schur complement S = J_C M^-1 J_C^T. Conjugate gradients on
   // the proximal change (S + eps I) (mu - mu0) = C + J_C d(mu0), one solve an iteration; at the
-  // KKT point the change is 0 and the constraints' linearisation is met. S's spectrum lies in
-  // (0, 1] (M holds the penalty J_C^T J_C), clustered at 1 with a few small eigenvalues for the
-  // weakly determined constraint directions: Uzawa's fixed step (Richardson on S) took hundreds
-  // of solves on those (woody), conjugate gradients 3 to 6.
+  // KKT point the change is 0 and the constraints' linearisation is met. On a Gauss-Newton M
+  // (which holds the penalty J_C^T J_C) S's spectrum lies in [0, 1), clustered near 1 with a few
+  // small eigenvalues for the weakly determined constraint directions (a curved M can push some
+  // above 1): Uzawa's fixed step (Richardson on S) took hundreds of solves on those (woody),
+  // conjugate gradients 1 to 6.
   step = solveStep(base);
   if (!step.allFinite()) return false;
   Vector residual, direction, transposed, change, image;
@@ -1006,7 +1008,8 @@ bool ConstrainedGaussNewton::Impl::kktStep(const Vector& x, double shift, Vector
     constraintProduct(change, image);
     image -= kKktMultiplierProximity * direction;  // -(S + eps I) p
     const double curvature = -direction.dot(image);
-    // A curved M need not be definite on the constraints' range: stop at the last good step.
+    // M factorised, so S + eps I is definite: only round-off or a NaN stops here, at the last
+    // good step.
     if (!(curvature > 0.0)) break;
     const double length = squares / curvature;
     kkt.multipliers += length * direction;

@@ -197,7 +197,8 @@ struct GaussNewtonOptions {
   /// (alpha^2 |J_F|^2 = 1e-4 |J_C|^2): each solves the equality-constrained quadratic model on
   /// one factorisation of the augmented Lagrangian's Newton matrix (its curvature sum
   /// w_k Hess r_k by differences of the block Jacobians, exact for the bilinear residuals) by
-  /// conjugate gradients on the multipliers' Schur complement J_C M^-1 J_C^T; the first step,
+  /// conjugate gradients on the multipliers' proximal Schur complement J_C M^-1 J_C^T + 1e-4 I
+  /// (exact at the KKT point, where the multipliers stop changing); the first step,
   /// and any whose curved matrix is not definite, use the Gauss-Newton matrix (they converge
   /// linearly: the end needs a stationary Lagrangian too). A step that takes the constraint
   /// error above 10^4 kktStart is rejected and retried with more damping; three rejections,
