@@ -505,7 +505,7 @@ TEST(DeformPlanarTest, ScaledInputGivesTheScaledResult) {
   }
 }
 
-// A pull whose SQP end phase leaves the constraints (error above 0.1): it gives up, and the
+// A pull whose SQP end phase leaves the constraints (error above 1): it gives up, and the
 // path goes on from where the phase began, to its own end bit for bit, a few iterations later.
 TEST(DeformPlanarTest, AnAbandonedEndPhaseLeavesThePathsEnd) {
   const GeneratedMesh generated = disc(4);

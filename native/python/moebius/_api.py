@@ -418,9 +418,10 @@ class Deformer:
     solution; a budget (iterations or seconds) returns the best iterate so far and the next
     call continues. A solve that converges equals a cold `deform` with the same targets, to
     the tolerances (`cold=True`: bit for bit; the exact stages end at the constrained
-    minimiser, the same from any start, except where that end phase gives up (woody IAP), and
-    there their path's end moves with the start by up to 1e-5 of the size; system "ed" on
-    polygon meshes ends its AMAP stage up to 1e-2 of the size away with the drag's path). The
+    minimiser, the same from any start, except where that end phase gives up (large random
+    pulls), and there their path's end moves with the start (up to 1e-5 of the size on woody
+    IAP before its phase converged); system "ed" on polygon meshes ends its AMAP stage up to
+    1e-2 of the size away with the drag's path). The
     pinned vertices and their weights are fixed for the object's life; only the targets
     change. An object is safe to share between threads (its calls run one at a time) and
     releases the GIL while it solves.
