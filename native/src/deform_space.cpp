@@ -703,6 +703,12 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
 
 namespace {
 
+// CV MC's SQP energy weight (GaussNewtonOptions::kktWeightRatio): at the default 1e-4 every step
+// ran the conjugate gradients' cap on its multipliers (compatibility's weakly determined
+// directions) and converged linearly, cow_twist in 47 iterations against the path's 21; at 1e-6
+// 16 (bench/RESULTS.md).
+constexpr double kCornerKktWeightRatio = 1e-6;
+
 // The space solve kept between calls (see PlanarSession). CV solves AMAP and MC in one go
 // (compatibility is a hard constraint either way); ED runs AMAP first and then exact MC from
 // it, as in the plane.
@@ -820,6 +826,11 @@ class SpaceSession final : public SolveSession {
       firstSolver_.options().singlePrecisionChords = chord && first_.constraints.empty();
       firstSolver_.options().singlePrecisionKrylov = chord;
       firstSolver_.options().trackingAlphaFloor = chord ? tracking_.floor(firstSolver_) : 0.0;
+      // CV MC has no stage after this one: it ends at the constrained minimiser here.
+      firstSolver_.options().kktEndPoint = system_ == SpaceSystem::CornerVariables &&
+                                           mode_ == DeformMode::MetricConformal && exact &&
+                                           options.endAtConstrainedMinimiser;
+      firstSolver_.options().kktWeightRatio = kCornerKktWeightRatio;
       result.first = firstSolver_.solve(x_, offsetProgress(progress, relaxed.iterations),
                                         stages_.continuing());
       if (relaxed.iterations > 0) result.first = chained(relaxed, result.first);

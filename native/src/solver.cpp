@@ -55,12 +55,8 @@ constexpr int kKrylovSolvesPerFactorization = 32;
 // KKT end phase (GaussNewtonOptions::kktEndPoint). The difference step of the curvature, relative
 // to each node's norm: round-off of 1e-13 of the curvature for bilinear residuals.
 constexpr double kCurvatureStep = 1e-3;
-// Its energy weight: alpha^2 |J_F|^2 = this times |J_C|^2, so that the constraints' penalty
-// dominates the model and clusters the multipliers' Schur complement at 1 (the prototype's
-// measured choice).
-constexpr double kKktWeightRatio = 1e-4;
 // Conjugate-gradient iterations on the multipliers per SQP step, at most; they stop once the
-// step changes by this fraction.
+// step changes by this fraction (or, on a curved model, by less than the iterate's round-off).
 constexpr int kKktMultiplierUpdates = 30;
 constexpr double kKktMultiplierTolerance = 1e-4;
 // Proximal weight of the multipliers' change (against the Schur complement's scale: its
@@ -81,7 +77,9 @@ constexpr int kKktSteps = 120;
 constexpr double kKktConstraintGrowth = 1e4;
 constexpr int kKktRejections = 3;
 // Steps that shrink by less than this ratio, this many times in a row, abandon the phase: a
-// damped model that creeps along a flat direction.
+// damped model that creeps along a flat direction; so do this many steps in a row none shorter
+// than the shortest before them: steps that wander at one length (a CV deformer's MC after
+// contradictory targets, its constraint error between 1e-4 and 3e-3 for 66 steps).
 constexpr double kKktSlowRatio = 0.9;
 constexpr int kKktSlowSteps = 5;
 // Converged: constraints met and a step below this fraction of the iterate's size, or one that
@@ -222,6 +220,8 @@ struct ConstrainedGaussNewton::Impl {
     int steps = 0;
     int acceptedSteps = 0;
     int slowSteps = 0;
+    double shortestStep = std::numeric_limits<double>::infinity();
+    int stepsSinceShortest = 0;
   } kkt;
 
   Impl(const LeastSquaresProblem& p, std::unique_ptr<SparseCholesky> c)
@@ -297,7 +297,7 @@ struct ConstrainedGaussNewton::Impl {
   // One SQP step of the end phase from x: the equality-constrained model's solution by
   // conjugate gradients on its multipliers, on one factorisation. `step` gets it (#numFree); false
   // when no matrix could be factorised.
-  bool kktStep(const Vector& x, double shift, Vector& step);
+  bool kktStep(const Vector& x, double shift, double weightRatio, Vector& step);
 };
 
 void ConstrainedGaussNewton::Impl::build() {
@@ -925,14 +925,15 @@ void ConstrainedGaussNewton::Impl::constraintGradient(const Vector& x, Vector& g
   }
 }
 
-bool ConstrainedGaussNewton::Impl::kktStep(const Vector& x, double shift, Vector& step) {
+bool ConstrainedGaussNewton::Impl::kktStep(const Vector& x, double shift, double weightRatio,
+                                           Vector& step) {
   Vector gradient, all;
   if (kkt.alpha == 0.0) {
     // The weight from the Jacobians' sizes, so that it is the same at any scale of the input.
     assemble(x, 1.0, gradient, false, true);
     double energySquares, constraintSquares;
     jacobianNorms(energySquares, constraintSquares);
-    kkt.alpha = std::sqrt(kKktWeightRatio * constraintSquares / energySquares);
+    kkt.alpha = std::sqrt(weightRatio * constraintSquares / energySquares);
     if (!(kkt.alpha > 0.0) || !std::isfinite(kkt.alpha)) kkt.alpha = kkt.startAlpha;
   }
   if (kkt.multipliers.size() != numRows) kkt.multipliers.setZero(numRows);
@@ -995,6 +996,9 @@ bool ConstrainedGaussNewton::Impl::kktStep(const Vector& x, double shift, Vector
   // conjugate gradients 1 to 6.
   step = solveStep(base);
   if (!step.allFinite()) return false;
+  // Changes of the step below the iterate's round-off do not move it; a damped or Gauss-Newton
+  // model's end is judged by its multipliers (kkt.stationarity), which have to converge.
+  const double roundOff = kkt.damped ? 0.0 : kKktRoundOff * x.lpNorm<Eigen::Infinity>();
   Vector residual, direction, transposed, change, image;
   constraintProduct(step, residual);
   residual += constraints;  // C + J_C d(mu0) = (C - J_C M^-1 g) - S mu0
@@ -1016,7 +1020,7 @@ bool ConstrainedGaussNewton::Impl::kktStep(const Vector& x, double shift, Vector
     step += length * change;
     residual += length * image;
     if (length * change.lpNorm<Eigen::Infinity>() <=
-        kKktMultiplierTolerance * step.lpNorm<Eigen::Infinity>()) {
+        std::max(kKktMultiplierTolerance * step.lpNorm<Eigen::Infinity>(), roundOff)) {
       break;
     }
     const double next = residual.squaredNorm();
@@ -1259,7 +1263,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       it.factorized = true;
       Vector step;
       const Vector multipliers = kkt.multipliers;
-      bool abandon = !impl_->kktStep(x, beta2, step);
+      bool abandon = !impl_->kktStep(x, beta2, options_.kktWeightRatio, step);
       bool rejected = false;
       double dn = 0.0;
       if (!abandon) {
@@ -1299,8 +1303,11 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
                     (dn <= kKktRoundOff * size ||
                      (dn >= 0.5 * kkt.previousStep && dn <= kKktStepTolerance * kkt.firstStep));
         kkt.slowSteps = dn > kKktSlowRatio * kkt.previousStep ? kkt.slowSteps + 1 : 0;
+        kkt.stepsSinceShortest = dn < kkt.shortestStep ? 0 : kkt.stepsSinceShortest + 1;
+        kkt.shortestStep = std::min(kkt.shortestStep, dn);
         kkt.previousStep = dn;
-        abandon = !converged && (kkt.slowSteps >= kKktSlowSteps || kkt.steps >= kKktSteps);
+        abandon = !converged && (kkt.slowSteps >= kKktSlowSteps ||
+                                 kkt.stepsSinceShortest >= kKktSlowSteps || kkt.steps >= kKktSteps);
       }
       if (abandon) {
         // As if the phase had never begun: the path's state is as it left it.

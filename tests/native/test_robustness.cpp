@@ -450,6 +450,34 @@ TEST(RobustnessTest, TinyAndHugeCopiesEndAtOneConstrainedMinimiser) {
   }
 }
 
+// CV MC is one constrained stage (compatibility and MC together); its path's end on a pulled
+// sphere moved by 6.4e-8 of the size between these copies.
+TEST(RobustnessTest, TinyAndHugeCornerVariableCopiesEndAtOneConstrainedMinimiser) {
+  const GeneratedMesh sphere = uvSphere(16, 32);
+  const PolygonMesh mesh(sphere.positions, sphere.faces);
+  const Index n = mesh.numVertices();
+  std::vector<Pin> pins = pinsAt({n / 4, n / 2, 3 * n / 4, n / 3}, sphere.positions);
+  pins[0].target *= 1.3;
+  DeformOptions minimiser = options(DeformMode::MetricConformal, SpaceSystem::CornerVariables);
+  minimiser.endAtConstrainedMinimiser = true;
+  const DeformResult base = deform(mesh, pins, minimiser);
+  ASSERT_TRUE(base.converged);
+  const double size = sizeOf(base.positions);
+  for (double scale : {1e-6, 1e6}) {
+    const DeformResult result = deform(scaledMesh(mesh, scale), scaledPins(pins, scale), minimiser);
+    ASSERT_TRUE(result.converged) << scale;
+    EXPECT_LT(maxDistance(result.positions / scale, base.positions), 1e-8 * size) << scale;
+  }
+  const DeformationMeasures measures = measureDeformation(mesh, base.positions);
+  EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7);
+  EXPECT_LT(maxPinError(base.positions, pins), 1e-9 * size);
+  DeformOptions pathEnd = minimiser;
+  pathEnd.endAtConstrainedMinimiser = false;
+  const DeformResult path = deform(mesh, pins, pathEnd);
+  ASSERT_TRUE(path.converged);
+  EXPECT_LE(base.energy, path.energy * (1.0 + 1e-12));
+}
+
 TEST(RobustnessTest, TinyAndHugeCopiesKeepTheExactModes) {
   MOEBIUS_REQUIRE_SHARED();
   const ObjMesh obj = readObj(testing::sharedMesh("woody.obj"));

@@ -194,19 +194,24 @@ struct GaussNewtonOptions {
   /// C = 0) instead of where the falling alpha freezes the energy, which moves with round-off,
   /// the input's scale and the schedule (bench/RESULTS.md, "Exact-stage end point"). Once the
   /// constraints are met to kktStart, SQP steps follow, full steps at a fixed energy weight
-  /// (alpha^2 |J_F|^2 = 1e-4 |J_C|^2): each solves the equality-constrained quadratic model on
-  /// one factorisation of the augmented Lagrangian's Newton matrix (its curvature sum
-  /// w_k Hess r_k by differences of the block Jacobians, exact for the bilinear residuals) by
-  /// conjugate gradients on the multipliers' proximal Schur complement J_C M^-1 J_C^T + 1e-4 I
-  /// (exact at the KKT point, where the multipliers stop changing); the first step,
-  /// and any whose curved matrix is not definite, use the Gauss-Newton matrix (they converge
-  /// linearly: the end needs a stationary Lagrangian too). A step that takes the constraint
-  /// error above 10^4 kktStart is rejected and retried with more damping; three rejections,
-  /// 120 steps or a stall give up: x goes back to where the phase began and the path goes on
-  /// as if it had not (its own end, bit for bit).
-  /// The state lives over resumed solves. Not with chord steps (previews).
+  /// (alpha^2 |J_F|^2 = kktWeightRatio |J_C|^2): each solves the equality-constrained quadratic
+  /// model on one factorisation of the augmented Lagrangian's Newton matrix (its curvature sum w_k
+  /// Hess r_k by differences of the block Jacobians, exact for the bilinear residuals) by conjugate
+  /// gradients on the multipliers' proximal Schur complement J_C M^-1 J_C^T + 1e-4 I (exact at the
+  /// KKT point, where the multipliers stop changing); the first step, and any whose curved matrix
+  /// is not definite, use the Gauss-Newton matrix (they converge linearly: the end needs a
+  /// stationary Lagrangian too). A step that takes the constraint error above 10^4 kktStart is
+  /// rejected and retried with more damping; three rejections, 120 steps or a stall give up: x goes
+  /// back to where the phase began and the path goes on as if it had not (its own end, bit for
+  /// bit). The state lives over resumed solves. Not with chord steps (previews).
   bool kktEndPoint = false;
   double kktStart = 1e-4;  ///< constraint error (L-infinity) where the SQP steps begin
+  /// The SQP steps' energy weight, alpha^2 |J_F|^2 against |J_C|^2: small, so that the
+  /// constraints' penalty dominates the model and clusters the multipliers' Schur complement at
+  /// 1 (few conjugate gradients a step), but not so small that the curved matrix stops
+  /// factorising (CV MC on a quad band at 1e-7 and 1e-8: Gauss-Newton steps whose multipliers
+  /// lag, 90 and 141 iterations against 18 at 1e-6).
+  double kktWeightRatio = 1e-4;
 };
 
 /// State after one iteration, passed to the progress callback.
