@@ -113,6 +113,7 @@ def main() -> None:
             ("spot", "spot_pull", "amap", "ed"),
             ("spot", "spot_pull", "amap", "cv"),
             ("spot", "spot_pull", "mc", "ed"),
+            ("spot", "spot_pull", "mc", "cv"),
             # Pinned triangles closing loops, targets rounded to 8 digits in the file.
             ("cow", "cow_twist", "mc", "ed"),
             ("cow", "cow_twist", "mc", "cv"),
@@ -135,6 +136,26 @@ def main() -> None:
                 )
                 gap = np.abs(result.vertices / scale - base.vertices).max() / size
                 add(f"{mesh} {mode} {system} x{scale:g}", what, f"vs unscaled {gap:.1e} of size")
+
+    # CV MC on a pulled sphere: its one stage's path end moved by 6.4e-8 between these copies.
+    pulled, pulled_faces = generate.uv_sphere(16, 32)
+    n = len(pulled)
+    pulled_pins = np.array([n // 4, n // 2, 3 * n // 4, n // 3])
+    pulled_targets = pulled[pulled_pins].copy()
+    pulled_targets[0] *= 1.3
+    base = moebius.deform(pulled, pulled_faces, pulled_pins, pulled_targets, mode="mc", system="cv")
+    size = size_of(base.vertices)
+    for scale in (1e-6, 1e6):
+        what, result = outcome(
+            pulled * scale,
+            pulled_faces,
+            pulled_pins,
+            pulled_targets * scale,
+            mode="mc",
+            system="cv",
+        )
+        gap = np.abs(result.vertices / scale - base.vertices).max() / size
+        add(f"uv_sphere(16, 32) pulled, mc cv x{scale:g}", what, f"vs unscaled {gap:.1e} of size")
 
     sphere, sphere_faces = generate.uv_sphere(12, 18)
     vertices, faces = scan_defects(sphere, sphere_faces, 20, 1113, planar=False)
