@@ -63,7 +63,7 @@ struct DeformOptions {
   /// and 1e6), at the energy's constrained minimum, in fewer but dearer iterations (spot 32 ->
   /// 30 in about the same time, cow_twist 32 -> 25 at 1.4x, a 4.4k-face disc 1.2x; woody MC
   /// 36 -> 44 to a third of the path's energy, woody IAP 36 -> 35; CV MC, one stage, on a
-  /// pulled sphere 6.4e-8 -> 2e-16, cow_twist 21 -> 16 at 1.3x). Where the SQP steps leave
+  /// pulled sphere 6.4e-8 -> 2e-16, cow_twist 21 -> 16 at 1.2x). Where the SQP steps leave
   /// the constraints (an error above 1: large random pulls) they give up after a few and the
   /// path's own end is the result (bench/RESULTS.md). false: the path's end.
   bool endAtConstrainedMinimiser = true;
