@@ -105,6 +105,17 @@ def main() -> None:
     def add(case, what, measured=""):
         rows.append((case, what, measured))
 
+    def add_scaled(name, vertices, faces, pins, targets, mode, system):
+        """Rows for the case's copies at 1e-6 and 1e6 against the unscaled result."""
+        base = moebius.deform(vertices, faces, pins, targets, mode=mode, system=system)
+        size = size_of(base.vertices)
+        for scale in (1e-6, 1e6):
+            what, result = outcome(
+                vertices * scale, faces, pins, targets * scale, mode=mode, system=system
+            )
+            gap = np.abs(result.vertices / scale - base.vertices).max() / size
+            add(f"{name} x{scale:g}", what, f"vs unscaled {gap:.1e} of size")
+
     if (shared / "meshes").is_dir():
         for mesh, case, mode, system in [
             ("woody", "woody_pull", "amap", "auto"),
@@ -120,22 +131,15 @@ def main() -> None:
         ]:
             obj = moebius.read_obj(shared / "meshes" / f"{mesh}.obj")
             pins = moebius.read_pins(shared / "cases" / f"{case}.csv")
-            vertices = np.asarray(obj.vertices)
-            base = moebius.deform(
-                vertices, obj.faces, pins.pins, pins.targets, mode=mode, system=system
+            add_scaled(
+                f"{mesh} {mode} {system}",
+                np.asarray(obj.vertices),
+                obj.faces,
+                pins.pins,
+                np.asarray(pins.targets),
+                mode,
+                system,
             )
-            size = size_of(base.vertices)
-            for scale in (1e-6, 1e6):
-                what, result = outcome(
-                    vertices * scale,
-                    obj.faces,
-                    pins.pins,
-                    np.asarray(pins.targets) * scale,
-                    mode=mode,
-                    system=system,
-                )
-                gap = np.abs(result.vertices / scale - base.vertices).max() / size
-                add(f"{mesh} {mode} {system} x{scale:g}", what, f"vs unscaled {gap:.1e} of size")
 
     # CV MC on a pulled sphere: its one stage's path end moved by 6.4e-8 between these copies.
     pulled, pulled_faces = generate.uv_sphere(16, 32)
@@ -143,19 +147,15 @@ def main() -> None:
     pulled_pins = np.array([n // 4, n // 2, 3 * n // 4, n // 3])
     pulled_targets = pulled[pulled_pins].copy()
     pulled_targets[0] *= 1.3
-    base = moebius.deform(pulled, pulled_faces, pulled_pins, pulled_targets, mode="mc", system="cv")
-    size = size_of(base.vertices)
-    for scale in (1e-6, 1e6):
-        what, result = outcome(
-            pulled * scale,
-            pulled_faces,
-            pulled_pins,
-            pulled_targets * scale,
-            mode="mc",
-            system="cv",
-        )
-        gap = np.abs(result.vertices / scale - base.vertices).max() / size
-        add(f"uv_sphere(16, 32) pulled, mc cv x{scale:g}", what, f"vs unscaled {gap:.1e} of size")
+    add_scaled(
+        "uv_sphere(16, 32) pulled, mc cv",
+        pulled,
+        pulled_faces,
+        pulled_pins,
+        pulled_targets,
+        "mc",
+        "cv",
+    )
 
     sphere, sphere_faces = generate.uv_sphere(12, 18)
     vertices, faces = scan_defects(sphere, sphere_faces, 20, 1113, planar=False)

@@ -64,14 +64,14 @@ band_v, band_f = G.circular_quad_band(6, 16)
 bp = spread_pins(band_v)  # [40, 48, 36, 44]
 
 
-# 1. Deformer warm start, band, ED MC: converged at every scale, gap ~1e-2
-def deformer_band_ed_mc(s):
+# 1. Deformer warm start, band, ED MC: converged at every scale, gap ~1e-2 (AMAP in 3: ~1.6e-4)
+def deformer_band(s, mode):
     d = moebius.Deformer(
         band_v * s,
         band_f,
         bp,
         targets=moved(band_v, bp, frac=0.1) * s,
-        mode="mc",
+        mode=mode,
         dim=3,
         system="ed",
     )
@@ -80,10 +80,10 @@ def deformer_band_ed_mc(s):
     return r.vertices, r.converged, r.iterations
 
 
-report("Deformer band6x16 ed mc warm", deformer_band_ed_mc)
+report("Deformer band6x16 ed mc warm", lambda s: deformer_band(s, "mc"))
 
 
-# 2. plain deform, band, ED MC, two pins moved: converged flag itself changes with scale
+# 2. plain deform, band: ED and CV MC, ED AMAP (converged at every scale, gaps 7e-7 to 2e-3)
 def deform_band(s, mode, system, two):
     r = moebius.deform(
         band_v * s,
@@ -103,24 +103,8 @@ report("deform band6x16 ed mc one-moved", lambda s: deform_band(s, "mc", "ed", F
 report("deform band6x16 ed amap one-moved", lambda s: deform_band(s, "amap", "ed", False))
 report("deform band6x16 cv mc two-moved", lambda s: deform_band(s, "mc", "cv", True))
 
-
-# 3. Deformer warm, band, ED AMAP (no exact stage at all): gap ~1.6e-4 at 1e6
-def deformer_band_ed_amap(s):
-    d = moebius.Deformer(
-        band_v * s,
-        band_f,
-        bp,
-        targets=moved(band_v, bp, frac=0.1) * s,
-        mode="amap",
-        dim=3,
-        system="ed",
-    )
-    d.solve()
-    r = d.solve(moved(band_v, bp, two=True) * s)
-    return r.vertices, r.converged, r.iterations
-
-
-report("Deformer band6x16 ed amap warm", deformer_band_ed_amap)
+# 3. the Deformer of 1 with AMAP (no exact stage at all)
+report("Deformer band6x16 ed amap warm", lambda s: deformer_band(s, "amap"))
 
 # 4. interpolation on the band (3D, CV-deformed MC pose), t = 1.5: converged, gap ~1e-3
 src = moebius.deform(
