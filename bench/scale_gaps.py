@@ -64,7 +64,7 @@ band_v, band_f = G.circular_quad_band(6, 16)
 bp = spread_pins(band_v)  # [40, 48, 36, 44]
 
 
-# 1. Deformer warm start, band, ED MC: converged at every scale, gap ~1e-2 (AMAP in 3: ~1.6e-4)
+# 1. Deformer warm start, band, ED MC: gap 7e-3 before session 24's alpha rule, 5e-8 after
 def deformer_band(s, mode):
     d = moebius.Deformer(
         band_v * s,
@@ -83,7 +83,7 @@ def deformer_band(s, mode):
 report("Deformer band6x16 ed mc warm", lambda s: deformer_band(s, "mc"))
 
 
-# 2. plain deform, band: ED and CV MC, ED AMAP (converged at every scale, gaps 7e-7 to 2e-3)
+# 2. plain deform, band: ED and CV MC, ED AMAP (gaps 7e-7 to 2e-3 before, 1e-15 to 1e-7 after)
 def deform_band(s, mode, system, two):
     r = moebius.deform(
         band_v * s,
@@ -103,10 +103,10 @@ report("deform band6x16 ed mc one-moved", lambda s: deform_band(s, "mc", "ed", F
 report("deform band6x16 ed amap one-moved", lambda s: deform_band(s, "amap", "ed", False))
 report("deform band6x16 cv mc two-moved", lambda s: deform_band(s, "mc", "cv", True))
 
-# 3. the Deformer of 1 with AMAP (no exact stage at all)
+# 3. the Deformer of 1 with AMAP (no exact stage at all): 1.6e-4 before, 2.4e-7 after
 report("Deformer band6x16 ed amap warm", lambda s: deformer_band(s, "amap"))
 
-# 4. interpolation on the band (3D, CV-deformed MC pose), t = 1.5: converged, gap ~1e-3
+# 4. interpolation on the band (3D, CV-deformed MC pose), t = 1.5: gap 3e-3 before, 6e-5 after
 src = moebius.deform(
     band_v, band_f, bp, moved(band_v, bp, two=True), mode="mc", dim=3, system="cv", check=False
 ).vertices
@@ -119,7 +119,7 @@ def interp_band(s):
 
 report("interp band6x16 from-mc t=1.5", interp_band)
 
-# 5. spot (shared mesh) ED MC, 4 spread pins, last moved 15 %: converged, gap ~1.5e-4
+# 5. spot (shared mesh) ED MC, 4 spread pins, last moved 15 %: gap 1.6e-4 before, 5.5e-4 after
 if not (shared / "meshes").is_dir():
     sys.exit(f"no shared meshes at {shared}: the spot cases are skipped")
 spot = moebius.read_obj(shared / "meshes" / "spot.obj")
@@ -135,7 +135,7 @@ def spot_mc(s):
 
 report("deform spot ed mc pins4", spot_mc)
 
-# 6. spot_pull with region_rings=6 (ED MC): converged, gap ~1.6e-4
+# 6. spot_pull with region_rings=6 (ED MC): gap 1.6e-4 before, 1.7e-4 after
 pp, pt = moebius.read_pins(shared / "cases" / "spot_pull.csv")
 
 

@@ -79,9 +79,12 @@ constexpr int kKktRejections = 3;
 // Steps that shrink by less than this ratio, this many times in a row, abandon the phase: a
 // damped model that creeps along a flat direction; so do this many steps in a row none shorter
 // than the shortest before them: steps that wander at one length (a CV deformer's MC after
-// contradictory targets, its constraint error between 1e-4 and 3e-3 for 66 steps).
+// contradictory targets, its constraint error between 1e-4 and 3e-3 for 66 steps). Converging
+// steps can zig-zag longer than that: a pinned sphere's ED MC alternated 1e-3 and 1e-2 for 7
+// steps before it converged in 18.
 constexpr double kKktSlowRatio = 0.9;
 constexpr int kKktSlowSteps = 5;
+constexpr int kKktWanderSteps = 10;
 // Converged: constraints met and a step below this fraction of the iterate's size, or one that
 // no longer halves and is below this fraction of the phase's first step (round-off's floor).
 constexpr double kKktRoundOff = 1e-13;
@@ -1306,8 +1309,9 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
         kkt.stepsSinceShortest = dn < kkt.shortestStep ? 0 : kkt.stepsSinceShortest + 1;
         kkt.shortestStep = std::min(kkt.shortestStep, dn);
         kkt.previousStep = dn;
-        abandon = !converged && (kkt.slowSteps >= kKktSlowSteps ||
-                                 kkt.stepsSinceShortest >= kKktSlowSteps || kkt.steps >= kKktSteps);
+        abandon =
+            !converged && (kkt.slowSteps >= kKktSlowSteps ||
+                           kkt.stepsSinceShortest >= kKktWanderSteps || kkt.steps >= kKktSteps);
       }
       if (abandon) {
         // As if the phase had never begun: the path's state is as it left it.
@@ -1590,7 +1594,16 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     }
     // The weight falls so that the iterates settle on the constraints; without constraints it
     // stays, so the iterates converge to the energy's minimiser whatever the start.
-    if (constrained) alpha = std::max(alpha * options_.alphaDecay, options_.alphaMin);
+    // A step the line search cut to eta went that fraction of the way to the penalty minimiser:
+    // the weight falls by decay^eta, so that it waits for the iterate where the model is poor
+    // (a full halving after each cut step lost the energy on a circular quad band's exact MC,
+    // ending at 60 times the energy of the minimiser, whose end then depended on round-off).
+    // Previews' chord steps keep the fixed schedule their tracking assumes.
+    double decay = options_.alphaDecay;
+    if (accepted && !options_.chordSteps && constraintLInf > tolerance) {
+      decay = std::pow(decay, it.eta);
+    }
+    if (constrained) alpha = std::max(alpha * decay, options_.alphaMin);
     if (!goOn) break;
   }
   impl_->resumable = !report.converged && !report.factorizationFailed;

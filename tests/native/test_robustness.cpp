@@ -478,6 +478,41 @@ TEST(RobustnessTest, TinyAndHugeCornerVariableCopiesEndAtOneConstrainedMinimiser
   EXPECT_LE(base.energy, path.energy * (1.0 + 1e-12));
 }
 
+// ED MC on a circular quad band with two pins moved far (bench/scale_gaps.py's case): line
+// searches cut most steps of the penalty path. Halving its weight after each of them lost the
+// energy (60 times this end's) and ended where round-off led: 1.7e-3 of the size apart at the
+// scales 1e-6 and 1e6, 4e-2 apart from a warm start. A weight that waits for cut steps ends within
+// 2e-7 from all of them; the end phase still gives up here (its first steps leave the
+// constraints by 0.2), so this is the path's end, not the minimiser to round-off.
+TEST(RobustnessTest, ExactMcOnAStretchedQuadBandEndsAtOneMinimiser) {
+  const GeneratedMesh band = circularQuadBand(6, 16);
+  const PolygonMesh mesh(band.positions, band.faces);
+  const double size = sizeOf(band.positions);
+  std::vector<Pin> pins = pinsAt({40, 48, 36, 44}, band.positions);
+  std::vector<Pin> near = pins;
+  near[3].target += 0.1 * size * Vector3(0.3, 0.5, 0.8).normalized();
+  pins[3].target += 0.2 * size * Vector3(0.3, 0.5, 0.8).normalized();
+  pins[2].target += 0.3 * size * Vector3(-0.7, 0.2, -0.4).normalized();
+  const DeformOptions mc = options(DeformMode::MetricConformal, SpaceSystem::EdgeDeviation);
+  const DeformResult base = deform(mesh, pins, mc);
+  ASSERT_TRUE(base.converged);
+  const DeformationMeasures measures = measureDeformation(mesh, base.positions);
+  EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7);
+  EXPECT_LT(maxPinError(base.positions, pins), 1e-9 * size);
+  for (double scale : {1e-6, 1e6}) {
+    const DeformResult result = deform(scaledMesh(mesh, scale), scaledPins(pins, scale), mc);
+    ASSERT_TRUE(result.converged) << scale;
+    EXPECT_LT(maxDistance(result.positions / scale, base.positions), 1e-6 * size) << scale;
+  }
+  Deformer deformer(mesh, near, mc);
+  ASSERT_TRUE(deformer.solve().converged);
+  std::vector<Vector3> targets;
+  for (const Pin& pin : pins) targets.push_back(pin.target);
+  const DeformResult warm = deformer.solve(targets);
+  ASSERT_TRUE(warm.converged);
+  EXPECT_LT(maxDistance(warm.positions, base.positions), 1e-6 * size);
+}
+
 TEST(RobustnessTest, TinyAndHugeCopiesKeepTheExactModes) {
   MOEBIUS_REQUIRE_SHARED();
   const ObjMesh obj = readObj(testing::sharedMesh("woody.obj"));

@@ -5,16 +5,18 @@
 // x += eta D with eta found by bisection from 1: a step is taken when it lowers the L-infinity
 // norm of [alpha F; C] (the paper's test) or the objective alpha^2 |F|^2 + |C|^2; a full step
 // that fails gets one second-order correction. alpha starts at alpha0 and halves every
-// iteration down to alphaMin, so the iterates converge to the constraints (a problem without
-// constraints keeps alpha0: plain damped Gauss-Newton to the energy's minimiser); beta keeps the
-// system definite (closeness to the previous iterate). As alpha shrinks the energy freezes and
-// the last iterations project onto the constraints: the result meets them to the tolerance but
-// is not an exact constrained minimiser. Converged: constraints met and the step or the relative
-// energy change below its tolerance. On the path's tail the iterates follow the penalty
-// minimiser, which moves with alpha^2, so each full step is alphaDecay^2 times the last; once two
-// steps confirm that and the constraints are met, the rest of the tail is summed into one step
-// (to the precision the step test leaves) and the solve ends there. Variables can be fixed (hard
-// pins, region solves): they are eliminated.
+// iteration down to alphaMin, or falls by alphaDecay^eta after a step the line search cut to eta
+// while the constraints are unmet (the weight waits for the iterate where the model is poor;
+// chord steps keep the plain halving), so the iterates converge to the constraints (a problem
+// without constraints keeps alpha0: plain damped Gauss-Newton to the energy's minimiser); beta
+// keeps the system definite (closeness to the previous iterate). As alpha shrinks the energy
+// freezes and the last iterations project onto the constraints: the result meets them to the
+// tolerance but is not an exact constrained minimiser. Converged: constraints met and the step or
+// the relative energy change below its tolerance. On the path's tail the iterates follow the
+// penalty minimiser, which moves with alpha^2, so each full step is alphaDecay^2 times the last;
+// once two steps confirm that and the constraints are met, the rest of the tail is summed into one
+// step (to the precision the step test leaves) and the solve ends there. Variables can be fixed
+// (hard pins, region solves): they are eliminated.
 //
 // The sparsity pattern of the normal matrix is built and analysed once per problem; each
 // iteration only re-assembles its values and re-factorises. Nodes marked for elimination (each
@@ -131,8 +133,9 @@ std::unique_ptr<SparseCholesky> makeComplexStructuredCholesky(bool cholmod = tru
 std::unique_ptr<SparseCholesky> makeDefaultCholesky();
 
 struct GaussNewtonOptions {
-  double alpha0 = 10.0;     ///< initial energy weight
-  double alphaDecay = 0.5;  ///< factor applied after every iteration
+  double alpha0 = 10.0;  ///< initial energy weight
+  double alphaDecay =
+      0.5;  ///< factor applied after every iteration (to the power eta after a cut step)
   /// alpha stays at this floor; a step that fails there with unmet constraints ends the solve.
   double alphaMin = 1e-10;
   double beta = 1e-6;  ///< proximity weight
