@@ -1597,10 +1597,12 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     // A step the line search cut to eta went that fraction of the way to the penalty minimiser:
     // the weight falls by decay^eta, so that it waits for the iterate where the model is poor
     // (a full halving after each cut step lost the energy on a circular quad band's exact MC,
-    // ending at 60 times the energy of the minimiser, whose end then depended on round-off).
-    // Previews' chord steps keep the fixed schedule their tracking assumes.
+    // ending at 60 times the energy it now ends at, wherever round-off led). Near the
+    // constraints (GaussNewtonOptions::cutStepWaitError) and in previews' chord steps, whose
+    // tracking assumes the fixed schedule, it halves.
     double decay = options_.alphaDecay;
-    if (accepted && !options_.chordSteps && constraintLInf > tolerance) {
+    if (accepted && !options_.chordSteps &&
+        constraintLInf > std::max(tolerance, options_.cutStepWaitError)) {
       decay = std::pow(decay, it.eta);
     }
     if (constrained) alpha = std::max(alpha * decay, options_.alphaMin);

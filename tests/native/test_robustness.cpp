@@ -482,7 +482,7 @@ TEST(RobustnessTest, TinyAndHugeCornerVariableCopiesEndAtOneConstrainedMinimiser
 // searches cut most steps of the penalty path. Halving its weight after each of them lost the
 // energy (60 times this end's) and ended where round-off led: 1.7e-3 of the size apart at the
 // scales 1e-6 and 1e6, 4e-2 apart from a warm start. A weight that waits for cut steps ends within
-// 2e-7 from all of them; the end phase still gives up here (its first steps leave the
+// 3e-8 from all of them; the end phase still gives up here (its first steps leave the
 // constraints by 0.2), so this is the path's end, not the minimiser to round-off.
 TEST(RobustnessTest, ExactMcOnAStretchedQuadBandEndsAtOneMinimiser) {
   const GeneratedMesh band = circularQuadBand(6, 16);
@@ -502,7 +502,7 @@ TEST(RobustnessTest, ExactMcOnAStretchedQuadBandEndsAtOneMinimiser) {
   for (double scale : {1e-6, 1e6}) {
     const DeformResult result = deform(scaledMesh(mesh, scale), scaledPins(pins, scale), mc);
     ASSERT_TRUE(result.converged) << scale;
-    EXPECT_LT(maxDistance(result.positions / scale, base.positions), 1e-6 * size) << scale;
+    EXPECT_LT(maxDistance(result.positions / scale, base.positions), 1e-7 * size) << scale;
   }
   Deformer deformer(mesh, near, mc);
   ASSERT_TRUE(deformer.solve().converged);
@@ -510,7 +510,7 @@ TEST(RobustnessTest, ExactMcOnAStretchedQuadBandEndsAtOneMinimiser) {
   for (const Pin& pin : pins) targets.push_back(pin.target);
   const DeformResult warm = deformer.solve(targets);
   ASSERT_TRUE(warm.converged);
-  EXPECT_LT(maxDistance(warm.positions, base.positions), 1e-6 * size);
+  EXPECT_LT(maxDistance(warm.positions, base.positions), 1e-7 * size);
 }
 
 TEST(RobustnessTest, TinyAndHugeCopiesKeepTheExactModes) {

@@ -191,9 +191,10 @@ TEST(SolverTest, IterationsBehaveAsDesigned) {
   for (size_t n = 0; n < report.history.size(); ++n) {
     const IterationReport& it = report.history[n];
     // alpha starts at alpha0 and halves after every iteration, down to its floor; after a step
-    // the line search cut to eta while the constraints are unmet it falls by decay^eta.
+    // the line search cut to eta far from the constraints it falls by decay^eta.
     EXPECT_DOUBLE_EQ(it.alpha, alpha);
-    const bool cut = it.eta > 0.0 && it.constraintLInf > options.constraintTolerance;
+    const bool cut = it.eta > 0.0 && it.constraintLInf > options.constraintTolerance &&
+                     it.constraintLInf > options.cutStepWaitError;
     alpha = std::max(alpha * std::pow(options.alphaDecay, cut ? it.eta : 1.0), options.alphaMin);
     // An accepted step lowers the L-infinity merit or the objective, measured with that
     // iteration's alpha.

@@ -1,22 +1,22 @@
 // Constrained Gauss-Newton optimiser (paper section 8, after Tang et al. 2014).
 //
-// Minimises E(x) = sum of squared energy residuals F(x) subject to C(x) = 0. Each iteration
-// solves (alpha^2 J_F^T J_F + J_C^T J_C + beta^2 I) D = -(alpha^2 J_F^T F + J_C^T C) and steps
-// x += eta D with eta found by bisection from 1: a step is taken when it lowers the L-infinity
-// norm of [alpha F; C] (the paper's test) or the objective alpha^2 |F|^2 + |C|^2; a full step
-// that fails gets one second-order correction. alpha starts at alpha0 and halves every
-// iteration down to alphaMin, or falls by alphaDecay^eta after a step the line search cut to eta
-// while the constraints are unmet (the weight waits for the iterate where the model is poor;
-// chord steps keep the plain halving), so the iterates converge to the constraints (a problem
-// without constraints keeps alpha0: plain damped Gauss-Newton to the energy's minimiser); beta
-// keeps the system definite (closeness to the previous iterate). As alpha shrinks the energy
-// freezes and the last iterations project onto the constraints: the result meets them to the
-// tolerance but is not an exact constrained minimiser. Converged: constraints met and the step or
-// the relative energy change below its tolerance. On the path's tail the iterates follow the
-// penalty minimiser, which moves with alpha^2, so each full step is alphaDecay^2 times the last;
-// once two steps confirm that and the constraints are met, the rest of the tail is summed into one
-// step (to the precision the step test leaves) and the solve ends there. Variables can be fixed
-// (hard pins, region solves): they are eliminated.
+// Minimises E(x) = sum of squared energy residuals F(x) subject to C(x) = 0. Each iteration solves
+// (alpha^2 J_F^T J_F + J_C^T J_C + beta^2 I) D = -(alpha^2 J_F^T F + J_C^T C) and steps x += eta D
+// with eta found by bisection from 1: a step is taken when it lowers the L-infinity norm of [alpha
+// F; C] (the paper's test) or the objective alpha^2 |F|^2 + |C|^2; a full step that fails gets one
+// second-order correction. alpha starts at alpha0 and halves every iteration down to alphaMin, or
+// falls by alphaDecay^eta after a step the line search cut to eta that leaves the constraint error
+// above cutStepWaitError (the weight waits for the iterate where the model is poor; chord steps
+// keep the plain halving), so the iterates converge to the constraints (a problem without
+// constraints keeps alpha0: plain damped Gauss-Newton to the energy's minimiser); beta keeps the
+// system definite (closeness to the previous iterate). As alpha shrinks the energy freezes and the
+// last iterations project onto the constraints: the result meets them to the tolerance but is not
+// an exact constrained minimiser. Converged: constraints met and the step or the relative energy
+// change below its tolerance. On the path's tail the iterates follow the penalty minimiser, which
+// moves with alpha^2, so each full step is alphaDecay^2 times the last; once two steps confirm that
+// and the constraints are met, the rest of the tail is summed into one step (to the precision the
+// step test leaves) and the solve ends there. Variables can be fixed (hard pins, region solves):
+// they are eliminated.
 //
 // The sparsity pattern of the normal matrix is built and analysed once per problem; each
 // iteration only re-assembles its values and re-factorises. Nodes marked for elimination (each
@@ -134,8 +134,14 @@ std::unique_ptr<SparseCholesky> makeDefaultCholesky();
 
 struct GaussNewtonOptions {
   double alpha0 = 10.0;  ///< initial energy weight
-  double alphaDecay =
-      0.5;  ///< factor applied after every iteration (to the power eta after a cut step)
+  /// Factor applied to alpha after every iteration; to the power eta after a step the line
+  /// search cut to eta that leaves the constraint error above cutStepWaitError.
+  double alphaDecay = 0.5;
+  /// Below this constraint error (L-infinity) cut steps halve alpha too: near the constraints the
+  /// end phase or the path's tail settles the energy, and waiting there cost woody IAP 35 -> 62
+  /// iterations (to the same minimiser); far from them a cut step means the penalty minimiser is
+  /// far, and halving regardless lost the energy (bench/RESULTS.md, "The penalty weight waits").
+  double cutStepWaitError = 1e-3;
   /// alpha stays at this floor; a step that fails there with unmet constraints ends the solve.
   double alphaMin = 1e-10;
   double beta = 1e-6;  ///< proximity weight
