@@ -64,7 +64,7 @@ band_v, band_f = G.circular_quad_band(6, 16)
 bp = spread_pins(band_v)  # [40, 48, 36, 44]
 
 
-# 1. Deformer warm start, band, ED MC: gap 7e-3 before session 24's alpha rule, 5e-8 after
+# 1. Deformer warm start, band, ED MC: gap 7e-3 before session 24's alpha rule, 6e-9 after
 def deformer_band(s, mode):
     d = moebius.Deformer(
         band_v * s,
@@ -119,7 +119,7 @@ def interp_band(s):
 
 report("interp band6x16 from-mc t=1.5", interp_band)
 
-# 5. spot (shared mesh) ED MC, 4 spread pins, last moved 15 %: gap 1.6e-4 before, 5.5e-4 after
+# 5. spot (shared mesh) ED MC, 4 spread pins, last moved 15 %: gap 1.6e-4 before, 1.3e-4 after
 if not (shared / "meshes").is_dir():
     sys.exit(f"no shared meshes at {shared}: the spot cases are skipped")
 spot = moebius.read_obj(shared / "meshes" / "spot.obj")

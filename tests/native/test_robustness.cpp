@@ -484,7 +484,7 @@ TEST(RobustnessTest, TinyAndHugeCornerVariableCopiesEndAtOneConstrainedMinimiser
 // scales 1e-6 and 1e6, 4e-2 apart from a warm start. A weight that waits for cut steps ends within
 // 3e-8 from all of them; the end phase still gives up here (its first steps leave the
 // constraints by 0.2), so this is the path's end, not the minimiser to round-off.
-TEST(RobustnessTest, ExactMcOnAStretchedQuadBandEndsAtOneMinimiser) {
+TEST(RobustnessTest, ExactMcOnAStretchedQuadBandEndsAtOnePoint) {
   const GeneratedMesh band = circularQuadBand(6, 16);
   const PolygonMesh mesh(band.positions, band.faces);
   const double size = sizeOf(band.positions);
