@@ -533,8 +533,12 @@ def is_inbetween(name: str, from_name: str, to_name: str) -> bool:
 DRAG_STATUS = "Confirm: Left Click / Enter    Cancel: Right Click / Esc    Move the mouse to drag"
 """The status-bar text of the Drag Pins operator."""
 
-DRAG_PREVIEW_ITERATIONS = 2
-"""Solver iterations per mouse move while dragging (chord steps, AMAP preview), at most."""
+DRAG_PREVIEW_ITERATIONS = 1
+"""Solver iterations per mouse move while dragging (chord steps, AMAP preview), at most; the
+timer refines while the mouse rests. One: a second iteration in each update feeds the modes in
+which chord steps on a kept factor diverge, so conjugate gradients and refactorisations come
+sooner (sphere_10k's longest update 194-204 ms with two, 24-25 ms with one; bench/RESULTS.md,
+"One iteration per mouse move")."""
 
 DRAG_PREVIEW_SECONDS = 0.03
 """An update stops after the iteration that passes this (one iteration at least): cheap chord

@@ -671,8 +671,9 @@ class MOEBIUS_OT_drag_pins(DragPinsModal, bpy.types.Operator):
     preview_iterations: bpy.props.IntProperty(
         name="Iterations per Update",
         description=(
-            "Solver iterations per mouse move while dragging, at most (a second only while the "
-            "update is under 30 ms; the confirm solves fully)"
+            "Solver iterations per mouse move while dragging, at most (more only while the "
+            "update is under 30 ms; the preview refines while the mouse rests, and the confirm "
+            "solves fully)"
         ),
         min=1,
         max=20,

@@ -319,16 +319,21 @@ PIXEL = 0.01
 """Object-space length of one pixel of the stand-in top view of drag_probe."""
 
 
-def drag_probe(preview_iterations=2, confirm_slice_iterations=10**9, ahead_delay=None):
+def drag_probe(preview_iterations=None, confirm_slice_iterations=10**9, ahead_delay=None):
     """The Drag Pins logic with a stand-in top view: pixel (x, y) is PIXEL * (x, y) in the
-    view plane through the handles, looking down -z; no real modal handler. The confirm
+    view plane through the handles, looking down -z; no real modal handler. Updates take
+    `preview_iterations` (None: the operator's default). The confirm
     runs in slices of `confirm_slice_iterations` (the default: one slice, not timed);
     the exact stage is solved ahead after `ahead_delay` seconds of rest (None: never, so
     timer events only refine whatever the machine's speed)."""
 
     class Probe(addon().operators.DragPinsModal):
         def __init__(self):
-            self.preview_iterations = preview_iterations
+            self.preview_iterations = (
+                addon().core.DRAG_PREVIEW_ITERATIONS
+                if preview_iterations is None
+                else preview_iterations
+            )
             self.confirm_slice_iterations = confirm_slice_iterations
             self.ahead_delay = ahead_delay
             self.reports = []
