@@ -26,6 +26,28 @@ inline void putComplex(double* jacobian, int K, int column, Complex a) {
   jacobian[K + column + 1] = a.real();
 }
 
+// The Hessian block of Re(conj(W) a u v) in the complex unknowns u and v (W: the residual
+// pair's weights as one complex number): [Re c, Im c; Im c, -Re c] with c = W conj(a),
+// symmetric, so it serves both (u, v) and (v, u).
+inline Eigen::Matrix2d bilinearComplexBlock(Complex a, Complex W) {
+  const Complex c = W * std::conj(a);
+  Eigen::Matrix2d m;
+  m << c.real(), c.imag(), c.imag(), -c.real();
+  return m;
+}
+
+// Adds `block` at (row, column) and its transpose at (column, row) of a row-major K by K
+// Hessian.
+inline void addMixedBlock(double* hessian, int K, int row, int column,
+                          const Eigen::Matrix2d& block) {
+  for (int r = 0; r < 2; ++r) {
+    for (int c = 0; c < 2; ++c) {
+      hessian[(row + r) * K + column + c] += block(r, c);
+      hessian[(column + c) * K + row + r] += block(r, c);
+    }
+  }
+}
+
 inline void putResidual(double* residual, Complex r) {
   residual[0] = r.real();
   residual[1] = r.imag();
@@ -58,6 +80,12 @@ class AmapResiduals final : public ResidualSet {
     putComplex(jacobian, 8, 4, 1.0);
     putComplex(jacobian, 8, 6, -1.0);
   }
+  bool addCurvature(Index b, const Vector&, const double* weights, double* hessian) const override {
+    const VertexPair& p = pairs_[b];
+    const Complex zik = z_[p.k] - z_[p.i];
+    addMixedBlock(hessian, 8, 2, 0, bilinearComplexBlock(zik, {weights[0], weights[1]}));
+    return true;
+  }
 
  private:
   std::vector<VertexPair> pairs_;
@@ -84,6 +112,8 @@ class InversionResiduals final : public ResidualSet {
     putComplex(jacobian, 4, 0, -weight_);
     putComplex(jacobian, 4, 2, weight_);
   }
+  // Linear: no curvature.
+  bool addCurvature(Index, const Vector&, const double*, double*) const override { return true; }
 
  private:
   std::vector<VertexPair> pairs_;
@@ -122,6 +152,16 @@ class DeviationConstraints final : public ResidualSet {
     putComplex(jacobian, 10, 6, -e * inverseLength);
     putComplex(jacobian, 10, 8, -(wk - wi) * inverseLength);
   }
+  bool addCurvature(Index b, const Vector&, const double* weights, double* hessian) const override {
+    const VertexPair& p = pairs_[b];
+    const Complex zik = z_[p.k] - z_[p.i];
+    const double inverseLength = 1.0 / std::abs(zik);
+    const Complex W(weights[0], weights[1]);
+    addMixedBlock(hessian, 10, 2, 0, bilinearComplexBlock(zik * inverseLength, W));
+    addMixedBlock(hessian, 10, 6, 8, bilinearComplexBlock(-inverseLength, W));
+    addMixedBlock(hessian, 10, 4, 8, bilinearComplexBlock(inverseLength, W));
+    return true;
+  }
 
  private:
   std::vector<VertexPair> pairs_;
@@ -153,6 +193,13 @@ class DeviationShapeConstraints final : public ResidualSet {
         jacobian[1] = 1.0;
       }
     }
+  }
+  bool addCurvature(Index, const Vector&, const double* weights, double* hessian) const override {
+    if (metric_) {
+      hessian[0] += 2.0 * weights[0];
+      hessian[3] += 2.0 * weights[0];
+    }
+    return true;
   }
 
  private:
@@ -198,6 +245,25 @@ class CrossRatioConstraints final : public ResidualSet {
     putComplex(jacobian, 8, 4, (-a - cr * c) * s);
     putComplex(jacobian, 8, 6, (a + cr * d) * s);
   }
+  // The mismatch is a sum of products of differences: (w_j - w_i)(w_l - w_k) and
+  // -cr (w_i - w_l)(w_k - w_j), each term of which is bilinear (a pinned run: nothing free).
+  bool addCurvature(Index b, const Vector&, const double* weights, double* hessian) const override {
+    const Run& run = runs_[b];
+    const Complex W(weights[0], weights[1]);
+    // Coefficients of the four positions (i, j, k, l) in each factor.
+    const double a[4] = {-1, 1, 0, 0}, bb[4] = {0, 0, -1, 1};
+    const double c[4] = {1, 0, 0, -1}, d[4] = {0, -1, 1, 0};
+    const Eigen::Matrix2d first = bilinearComplexBlock(run.inverseScale, W);
+    const Eigen::Matrix2d second = bilinearComplexBlock(-run.restCrossRatio * run.inverseScale, W);
+    for (int u = 0; u < 4; ++u) {
+      for (int v = 0; v < 4; ++v) {
+        const double pq = a[u] * bb[v], cd = c[u] * d[v];
+        if (pq == 0.0 && cd == 0.0) continue;
+        addMixedBlock(hessian, 8, 2 * v, 2 * u, pq * first + cd * second);
+      }
+    }
+    return true;
+  }
 
  private:
   std::vector<Run> runs_;
@@ -227,6 +293,8 @@ class PlanarSoftPins final : public ResidualSet {
     jacobian[2] = 0.0;
     jacobian[3] = p.root;
   }
+  // Linear: no curvature.
+  bool addCurvature(Index, const Vector&, const double*, double*) const override { return true; }
 
  private:
   std::vector<Pull> pulls_;

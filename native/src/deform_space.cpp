@@ -148,6 +148,20 @@ class EdgeMapResiduals final : public ResidualSet {
     putBlock(jacobian, 14, 0, 8, imaginaryEmbedding() * scale);
     putBlock(jacobian, 14, 0, 11, -imaginaryEmbedding() * scale);
   }
+  // Bilinear in the reciprocals, linear in the positions; a pinned polygon's fitted targets are
+  // not (the solver differences those blocks).
+  bool addCurvature(Index b, const Vector& x, const double* weights,
+                    double* hessian) const override {
+    (void)x;
+    const EdgeMapBlock& m = blocks_[b];
+    if (m.pinnedPolygon >= 0) return false;
+    const Vector3 edge = q_[m.k] - q_[m.i];
+    const double scale = relative_ ? 1.0 / edge.norm() : 1.0;
+    const Quaternion w(weights[0], weights[1], weights[2], weights[3]);
+    addMixedBlock(hessian, 14, 4, 0,
+                  scale * bilinearReciprocalBlock(Quaternion::imaginary(edge), w));
+    return true;
+  }
 
  private:
   std::vector<EdgeMapBlock> blocks_;
@@ -179,6 +193,8 @@ class ReciprocalDifferences final : public ResidualSet {
     putBlock(jacobian, 8, 0, 0, -weight_ * Eigen::Matrix4d::Identity());
     putBlock(jacobian, 8, 0, 4, weight_ * Eigen::Matrix4d::Identity());
   }
+  // Linear: no curvature.
+  bool addCurvature(Index, const Vector&, const double*, double*) const override { return true; }
 
  private:
   std::vector<std::pair<Index, Index>> pairs_;
@@ -207,6 +223,13 @@ class EqualModulusConstraints final : public ResidualSet {
       jacobian[c] = -2.0 * A[c];
       jacobian[4 + c] = 2.0 * B[c];
     }
+  }
+  bool addCurvature(Index, const Vector&, const double* weights, double* hessian) const override {
+    for (int c = 0; c < 4; ++c) {
+      hessian[c * 8 + c] -= 2.0 * weights[0];
+      hessian[(4 + c) * 8 + 4 + c] += 2.0 * weights[0];
+    }
+    return true;
   }
 
  private:
@@ -250,6 +273,23 @@ class SpaceDeviationConstraints final : public ResidualSet {
     putBlock(jacobian, 18, 0, 11, -dw);
     putBlock(jacobian, 18, 0, 14, -W.rightMatrix() * scale);
   }
+  // Bilinear: (A, B) as in EdgeMapResiduals, and -<w, e W> gives the (e, w_k) block -L(w) C E
+  // (the gradient in e is -w conj(W)), +that for w_i.
+  bool addCurvature(Index b, const Vector& x, const double* weights,
+                    double* hessian) const override {
+    (void)x;
+    const VertexPair& p = pairs_[b];
+    const Vector3 edge = q_[p.k] - q_[p.i];
+    const double scale = 1.0 / edge.norm();
+    const Quaternion w(weights[0], weights[1], weights[2], weights[3]);
+    addMixedBlock(hessian, 18, 4, 0,
+                  scale * bilinearReciprocalBlock(Quaternion::imaginary(edge), w));
+    const Eigen::Matrix<double, 4, 3> ew =
+        scale * w.leftMatrix() * conjugationMatrix() * imaginaryEmbedding();
+    addMixedBlock(hessian, 18, 14, 11, -ew);
+    addMixedBlock(hessian, 18, 14, 8, ew);
+    return true;
+  }
 
  private:
   std::vector<VertexPair> pairs_;
@@ -273,6 +313,10 @@ class UnitQuaternionConstraints final : public ResidualSet {
     if (jacobian) {
       for (int c = 0; c < 4; ++c) jacobian[c] = 2.0 * e[c];
     }
+  }
+  bool addCurvature(Index, const Vector&, const double* weights, double* hessian) const override {
+    for (int c = 0; c < 4; ++c) hessian[c * 4 + c] += 2.0 * weights[0];
+    return true;
   }
 
  private:
@@ -445,6 +489,8 @@ class SpaceSoftPins final : public ResidualSet {
     if (!jacobian) return;
     for (int n = 0; n < 9; ++n) jacobian[n] = (n % 4 == 0) ? p.root : 0.0;
   }
+  // Linear: no curvature.
+  bool addCurvature(Index, const Vector&, const double*, double*) const override { return true; }
 
  private:
   std::vector<Pull> pulls_;

@@ -24,4 +24,21 @@ inline void putBlock(double* jacobian, int K, int row, int column, const Block& 
   }
 }
 
+/// Adds `block` at (row, column) and its transpose at (column, row) to a row-major K by K
+/// Hessian: a mixed second-derivative block of a symmetric matrix.
+template <typename Block>
+inline void addMixedBlock(double* hessian, int K, int row, int column, const Block& block) {
+  for (int r = 0; r < block.rows(); ++r) {
+    for (int c = 0; c < block.cols(); ++c) {
+      hessian[(row + r) * K + column + c] += block(r, c);
+      hessian[(column + c) * K + row + r] += block(r, c);
+    }
+  }
+}
+/// The Hessian of <w, conj(A) q B> in (A, B): its (B, A) block is leftMatrix(conj(q))
+/// rightMatrix(w), since that is the derivative in A of the gradient in B, conj(q) A w.
+inline Eigen::Matrix4d bilinearReciprocalBlock(const Quaternion& q, const Quaternion& w) {
+  return q.conj().leftMatrix() * w.rightMatrix();
+}
+
 }  // namespace moebius::detail

@@ -600,14 +600,16 @@ void ConstrainedGaussNewton::Impl::assembleSet(SetLayout& s, const Vector& x, do
     // node's rows and columns are computed and skipped below, cheaper than a product per pair.
     if (withMatrix) blockNormal.noalias() = jacobian.transpose().lazyProduct(jacobian);
     if (curved) {
-      // Column c of sum_k w_k Hess r_k is d(J^T w)/dx_c: forward differences, exact up to
-      // round-off for residuals bilinear in the unknowns (the quaternion products), with a
-      // step relative to the node so that it scales with the input.
+      // The set's own curvature where it has one; else column c of sum_k w_k Hess r_k is
+      // d(J^T w)/dx_c: forward differences (K more evaluations of the block, 4x a plain
+      // assembly on spot), exact up to round-off for residuals bilinear in the unknowns, with
+      // a step relative to the node so that it scales with the input.
       curvatureWeights = curvature->segment(s.firstRow + b * residuals, residuals);
       // Coefficient-wise products: Eigen's GEMV costs more at these sizes.
       const Eigen::Matrix<double, K, 1> base = jacobian.transpose().lazyProduct(curvatureWeights);
       hessian.setZero();
-      for (int p = 0; p < s.nodes; ++p) {
+      const bool analytic = s.set->addCurvature(b, x, curvatureWeights.data(), hessian.data());
+      for (int p = 0; p < s.nodes && !analytic; ++p) {
         if (freeOffset[nodes[p]] < 0) continue;
         const Index offset = layout.offset(nodes[p]);
         const double nodeNorm = x.segment(offset, sizes[p]).norm();
@@ -1617,6 +1619,45 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
   report.maxConstraintError = constraintLInf;
   report.solveSeconds = secondsSince(start);
   return report;
+}
+
+double curvatureError(const ResidualSet& set, const VariableLayout& layout, const Vector& x,
+                      const Vector& weights, double h, Index* provided) {
+  const int R = set.residualsPerBlock(), N = set.nodesPerBlock();
+  std::vector<Index> nodes(N);
+  double worst = 0.0;
+  Index count = 0;
+  Vector probe = x;
+  for (Index b = 0; b < set.numBlocks(); ++b) {
+    set.blockNodes(b, nodes.data());
+    int K = 0;
+    for (Index node : nodes) K += layout.nodeSize(node);
+    const double* w = weights.data() + b * R;
+    std::vector<double> hessian(static_cast<size_t>(K) * K, 0.0);
+    if (!set.addCurvature(b, x, w, hessian.data())) continue;
+    ++count;
+    std::vector<double> residual(R), plus(R * K), minus(R * K);
+    int column = 0;
+    for (Index node : nodes) {
+      for (int r = 0; r < layout.nodeSize(node); ++r, ++column) {
+        const Index at = layout.offset(node) + r;
+        probe[at] = x[at] + h;
+        set.evaluate(b, probe, residual.data(), plus.data());
+        probe[at] = x[at] - h;
+        set.evaluate(b, probe, residual.data(), minus.data());
+        probe[at] = x[at];
+        for (int row = 0; row < K; ++row) {
+          double numeric = 0.0;
+          for (int k = 0; k < R; ++k) {
+            numeric += w[k] * (plus[k * K + row] - minus[k * K + row]) / (2.0 * h);
+          }
+          worst = std::max(worst, std::abs(numeric - hessian[row * K + column]));
+        }
+      }
+    }
+  }
+  if (provided) *provided = count;
+  return worst;
 }
 
 double jacobianError(const ResidualSet& set, const VariableLayout& layout, const Vector& x,

@@ -87,7 +87,9 @@ std::vector<Pin> cornerPull(const Positions& p, Complex shift, Complex rotation)
   return pins;
 }
 
-TEST(DeformPlanarTest, AnalyticJacobiansMatchFiniteDifferences) {
+// The Jacobians, and the curvatures (weighted Hessians) the sets provide for the SQP end phase;
+// quads, so that the polygons' cross-ratio constraints are there too.
+TEST(DeformPlanarTest, AnalyticJacobiansAndCurvaturesMatchFiniteDifferences) {
   const GeneratedMesh quads = quadGrid(3, 2);
   const PolygonMesh mesh(quads.positions, quads.faces);
   std::vector<Complex> z(mesh.numVertices());
@@ -102,11 +104,16 @@ TEST(DeformPlanarTest, AnalyticJacobiansMatchFiniteDifferences) {
     const LeastSquaresProblem problem = detail::makePlanarProblem(mesh, z, roles, mode, 0.3);
     Vector x(problem.layout.numVariables());
     for (Index i = 0; i < x.size(); ++i) x[i] = 1.0 + jitter(random);
-    for (const auto& set : problem.energies) {
-      EXPECT_LT(jacobianError(*set, problem.layout, x), 1e-7);
-    }
-    for (const auto& set : problem.constraints) {
-      EXPECT_LT(jacobianError(*set, problem.layout, x), 1e-7);
+    for (const auto* sets : {&problem.energies, &problem.constraints}) {
+      for (const auto& set : *sets) {
+        EXPECT_LT(jacobianError(*set, problem.layout, x), 1e-7);
+        Vector weights(set->numBlocks() * set->residualsPerBlock());
+        for (Index i = 0; i < weights.size(); ++i) weights[i] = jitter(random);
+        Index provided = 0;
+        EXPECT_LT(curvatureError(*set, problem.layout, x, weights, 1e-6, &provided), 1e-7);
+        // Every planar set is linear, bilinear or quadratic: none is left to differences.
+        EXPECT_EQ(provided, set->numBlocks());
+      }
     }
   }
 }

@@ -67,7 +67,8 @@ GeneratedMesh loadOrGenerate(const std::string& name) {
   return {obj.positions, obj.faces};
 }
 
-TEST(DeformSpaceTest, AnalyticJacobiansMatchFiniteDifferences) {
+// The Jacobians, and the curvatures (weighted Hessians) the sets provide for the SQP end phase.
+TEST(DeformSpaceTest, AnalyticJacobiansAndCurvaturesMatchFiniteDifferences) {
   for (const GeneratedMesh& generated : {uvSphere(3, 5), circularQuadBand(3, 5)}) {
     const PolygonMesh mesh(generated.positions, generated.faces);
     std::vector<Vector3> q(mesh.numVertices());
@@ -83,12 +84,22 @@ TEST(DeformSpaceTest, AnalyticJacobiansMatchFiniteDifferences) {
             detail::makeSpaceProblem(mesh, q, roles, system, mode, 0.4);
         Vector x(problem.layout.numVariables());
         for (Index i = 0; i < x.size(); ++i) x[i] = 1.0 + jitter(random);
-        for (const auto& set : problem.energies) {
-          EXPECT_LT(jacobianError(*set, problem.layout, x), 1e-7) << systemName(system);
+        Index blocks = 0, provided = 0;
+        for (const auto* sets : {&problem.energies, &problem.constraints}) {
+          for (const auto& set : *sets) {
+            EXPECT_LT(jacobianError(*set, problem.layout, x), 1e-7) << systemName(system);
+            Vector weights(set->numBlocks() * set->residualsPerBlock());
+            for (Index i = 0; i < weights.size(); ++i) weights[i] = jitter(random);
+            Index count = 0;
+            EXPECT_LT(curvatureError(*set, problem.layout, x, weights, 1e-6, &count), 1e-7)
+                << systemName(system);
+            blocks += set->numBlocks();
+            provided += count;
+          }
         }
-        for (const auto& set : problem.constraints) {
-          EXPECT_LT(jacobianError(*set, problem.layout, x), 1e-7) << systemName(system);
-        }
+        // On triangles every set is linear or bilinear: none is left to differences (polygons'
+        // cross-ratio constraints are).
+        if (generated.faces.degree(0) == 3) EXPECT_EQ(provided, blocks) << systemName(system);
       }
     }
   }

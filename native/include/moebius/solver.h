@@ -79,6 +79,15 @@ class ResidualSet {
   /// Writes the residuals of block b at x, and when `jacobian` is not null its row-major
   /// Jacobian (#R by the sum of the block's node sizes, columns in blockNodes order).
   virtual void evaluate(Index b, const Vector& x, double* residuals, double* jacobian) const = 0;
+  /// Adds sum_k weights[k] Hess r_k of block b at x (#R weights) to `hessian` (row-major, K by K
+  /// for the block's K columns, in blockNodes order) and returns true; false (the default)
+  /// leaves it to the solver, which differences the Jacobian (K more evaluations of the block).
+  /// For the Newton matrix of the SQP end phase.
+  virtual bool addCurvature(Index b, const Vector& x, const double* weights,
+                            double* hessian) const {
+    (void)b, (void)x, (void)weights, (void)hessian;
+    return false;
+  }
 };
 
 /// Energy residual sets, constraint residual sets, and the variable layout they index.
@@ -92,6 +101,11 @@ struct LeastSquaresProblem {
 /// (step h) at x, over every block; for tests of new residual sets.
 double jacobianError(const ResidualSet& set, const VariableLayout& layout, const Vector& x,
                      double h = 1e-6);
+/// Largest difference between ResidualSet::addCurvature of `set` and central differences (step
+/// h) of its Jacobian weighted by `weights` (#R per block, in block order) at x, over the blocks
+/// where it is provided; `provided` (optional) gets how many those are. For tests.
+double curvatureError(const ResidualSet& set, const VariableLayout& layout, const Vector& x,
+                      const Vector& weights, double h = 1e-6, Index* provided = nullptr);
 
 /// Sparse symmetric positive definite solver back end, chosen once per problem.
 class SparseCholesky {
@@ -205,7 +219,8 @@ struct GaussNewtonOptions {
   /// constraints are met to kktStart, SQP steps follow, full steps at a fixed energy weight
   /// (alpha^2 |J_F|^2 = kktWeightRatio |J_C|^2): each solves the equality-constrained quadratic
   /// model on one factorisation of the augmented Lagrangian's Newton matrix (its curvature sum w_k
-  /// Hess r_k by differences of the block Jacobians, exact for the bilinear residuals) by conjugate
+  /// Hess r_k from ResidualSet::addCurvature, or by differences of the block Jacobians for a set
+  /// without it, exact for bilinear residuals) by conjugate
   /// gradients on the multipliers' proximal Schur complement J_C M^-1 J_C^T + 1e-4 I (exact at the
   /// KKT point, where the multipliers stop changing); the first step, and any whose curved matrix
   /// is not definite, use the Gauss-Newton matrix (they converge linearly: the end needs a
