@@ -3,6 +3,7 @@
 
 #include "deform_internal.h"
 #include "moebius/algebra.h"
+#include "residual_blocks.h"
 
 namespace moebius::detail {
 namespace {
@@ -34,18 +35,6 @@ inline Eigen::Matrix2d bilinearComplexBlock(Complex a, Complex W) {
   Eigen::Matrix2d m;
   m << c.real(), c.imag(), c.imag(), -c.real();
   return m;
-}
-
-// Adds `block` at (row, column) and its transpose at (column, row) of a row-major K by K
-// Hessian.
-inline void addMixedBlock(double* hessian, int K, int row, int column,
-                          const Eigen::Matrix2d& block) {
-  for (int r = 0; r < 2; ++r) {
-    for (int c = 0; c < 2; ++c) {
-      hessian[(row + r) * K + column + c] += block(r, c);
-      hessian[(column + c) * K + row + r] += block(r, c);
-    }
-  }
 }
 
 inline void putResidual(double* residual, Complex r) {

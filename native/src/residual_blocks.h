@@ -1,5 +1,5 @@
-// Reading quaternions from the unknowns and writing residuals and Jacobian blocks, shared by
-// the quaternionic residual sets.
+// Reading quaternions from the unknowns and writing residuals, Jacobian and Hessian blocks,
+// shared by the residual sets.
 #pragma once
 
 #include "moebius/algebra.h"
