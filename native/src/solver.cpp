@@ -225,6 +225,7 @@ struct ConstrainedGaussNewton::Impl {
     int slowSteps = 0;
     double shortestStep = std::numeric_limits<double>::infinity();
     int stepsSinceShortest = 0;
+    bool curvedFailed = false;  // the last step's curved matrix was not definite
   } kkt;
 
   Impl(const LeastSquaresProblem& p, std::unique_ptr<SparseCholesky> c)
@@ -960,7 +961,9 @@ bool ConstrainedGaussNewton::Impl::kktStep(const Vector& x, double shift, double
   // indefinite: a Gauss-Newton model gives them. Damping relative to the matrix's size (it
   // changes the rate, not the KKT point) where the curvature is not definite or the last step
   // was rejected; a Gauss-Newton model where even the largest damping does not help.
-  const bool curved = kkt.acceptedSteps > 0;
+  // After a curved matrix that did not factorise, the next step is a Gauss-Newton one: its
+  // multipliers are still off, and each failed attempt costs most of a factorisation.
+  const bool curved = kkt.acceptedSteps > 0 && !kkt.curvedFailed;
   bool factorized = false;
   bool usedCurvature = false;
   for (int model = curved ? 0 : 1; model < 2 && !factorized; ++model) {
@@ -979,6 +982,7 @@ bool ConstrainedGaussNewton::Impl::kktStep(const Vector& x, double shift, double
     }
   }
   factorizationValid = false;
+  kkt.curvedFailed = curved && !usedCurvature;
   if (!factorized) return false;
   // The model's step meets the linearised constraints C + J_C d = 0 with the multipliers mu
   // of the model's KKT point (up to the proximal term below, which vanishes as the phase

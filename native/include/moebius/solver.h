@@ -220,14 +220,15 @@ struct GaussNewtonOptions {
   /// (alpha^2 |J_F|^2 = kktWeightRatio |J_C|^2): each solves the equality-constrained quadratic
   /// model on one factorisation of the augmented Lagrangian's Newton matrix (its curvature sum w_k
   /// Hess r_k from ResidualSet::addCurvature, or by differences of the block Jacobians for a set
-  /// without it, exact for bilinear residuals) by conjugate
-  /// gradients on the multipliers' proximal Schur complement J_C M^-1 J_C^T + 1e-4 I (exact at the
-  /// KKT point, where the multipliers stop changing); the first step, and any whose curved matrix
-  /// is not definite, use the Gauss-Newton matrix (they converge linearly: the end needs a
-  /// stationary Lagrangian too). A step that takes the constraint error above 10^4 kktStart is
-  /// rejected and retried with more damping; three rejections, 120 steps or a stall give up: x goes
-  /// back to where the phase began and the path goes on as if it had not (its own end, bit for
-  /// bit). The state lives over resumed solves. Not with chord steps (previews).
+  /// without it, exact for bilinear residuals) by conjugate gradients on the multipliers'
+  /// proximal Schur complement J_C M^-1 J_C^T + 1e-4 I (exact at the KKT point, where the
+  /// multipliers stop changing); the first step, any whose curved matrix is not definite and the
+  /// step after such a one use the Gauss-Newton matrix (they converge linearly: the end needs a
+  /// stationary Lagrangian too). A step that takes the constraint error
+  /// above 10^4 kktStart is rejected and retried with more damping; three rejections, 120 steps or
+  /// a stall give up: x goes back to where the phase began and the path goes on as if it had not
+  /// (its own end, bit for bit). The state lives over resumed solves. Not with chord steps
+  /// (previews).
   bool kktEndPoint = false;
   double kktStart = 1e-4;  ///< constraint error (L-infinity) where the SQP steps begin
   /// The SQP steps' energy weight, alpha^2 |J_F|^2 against |J_C|^2: small, so that the
