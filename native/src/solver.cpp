@@ -1508,7 +1508,11 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
           }
         }
       }
-    } else if (!accepted || eta < options_.dampingTrigger) {
+    } else if (!accepted || eta < options_.dampingTrigger ||
+               (constrained && alpha <= options_.alphaMin && eta < 1.0)) {
+      // At the floor weight only the constraints drive the steps, and a cut one there means
+      // their model overshoots along weakly determined directions: damping shortens them
+      // (suzanne's CV MC cut every step to 1/4 for 120 iterations before it stalled).
       damping = damping > 0.0 ? damping * 10.0 : options_.dampingStart;
     } else if (eta == 1.0) {
       damping = damping > options_.dampingStart ? damping * 0.1 : 0.0;

@@ -212,6 +212,29 @@ TEST(SolverTest, IterationsBehaveAsDesigned) {
   EXPECT_LT(report.history.back().constraintLInf, options.constraintTolerance);
 }
 
+// At the floor weight only the constraints drive the steps: a cut step there means their model
+// overshoots, and damping follows even for a mild cut (above dampingTrigger).
+TEST(SolverTest, ACutStepAtTheFloorWeightDamps) {
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(1, 1);
+  problem.energies.push_back(std::make_unique<DistanceResiduals>(Vector::Zero(1)));
+  const Vector one = Vector::Ones(1);
+  problem.constraints.push_back(
+      std::make_unique<PowerResiduals>(Vector::Ones(1), Eigen::VectorXi::Constant(1, 3), &one));
+  GaussNewtonOptions options;
+  options.alpha0 = options.alphaMin;
+  ConstrainedGaussNewton solver(problem, options);
+  Vector x = Vector::Constant(1, 0.5);
+  const SolveReport report = solver.solve(x);
+  ASSERT_TRUE(report.converged);
+  // x^3 = 1 from 0.5: the Gauss-Newton step to 1.67 overshoots, half of it is taken.
+  const IterationReport& first = report.history.front();
+  EXPECT_EQ(first.eta, 0.5);
+  EXPECT_GT(first.eta, options.dampingTrigger);
+  EXPECT_GT(first.damping, 0.0);
+  EXPECT_NEAR(x[0], 1.0, 1e-10);
+}
+
 TEST(SolverTest, CallbackCancels) {
   LeastSquaresProblem problem = nearestCirclePoint();
   ConstrainedGaussNewton solver(problem);

@@ -167,8 +167,9 @@ struct GaussNewtonOptions {
   /// energy is frozen: later steps move it by at most 1 % of a Newton step in all.
   double stepTolerance = 1e-9;
   double minStep = 1e-8;  ///< the line search gives up below this eta
-  /// A step cut below this eta (or none) multiplies an extra diagonal damping by 10 for the next
-  /// iterations, starting from dampingStart; full steps divide it by 10 until it vanishes.
+  /// A step cut below this eta (or none; at alphaMin with constraints, any cut step) multiplies
+  /// an extra diagonal damping by 10 for the next iterations, starting from dampingStart; full
+  /// steps divide it by 10 until it vanishes.
   double dampingTrigger = 1.0 / 16.0;
   double dampingStart = 1e-8;
   /// Chord steps: reuse the last numeric factorisation (kept across solve calls) and only
