@@ -1629,38 +1629,55 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
   return report;
 }
 
+namespace {
+
+// The entries of x behind block b's Jacobian columns, in blockNodes order.
+std::vector<Index> blockColumns(const ResidualSet& set, const VariableLayout& layout, Index b) {
+  std::vector<Index> nodes(set.nodesPerBlock()), columns;
+  set.blockNodes(b, nodes.data());
+  for (Index node : nodes) {
+    for (int r = 0; r < layout.nodeSize(node); ++r) columns.push_back(layout.offset(node) + r);
+  }
+  return columns;
+}
+
+// Evaluates block b at probe +- h along entry `at` (probe holds x and gets it back): residuals
+// into plus / minus, Jacobians into the others unless null.
+void evaluateAround(const ResidualSet& set, Index b, Vector& probe, Index at, double h,
+                    double* plus, double* plusJacobian, double* minus, double* minusJacobian) {
+  const double value = probe[at];
+  probe[at] = value + h;
+  set.evaluate(b, probe, plus, plusJacobian);
+  probe[at] = value - h;
+  set.evaluate(b, probe, minus, minusJacobian);
+  probe[at] = value;
+}
+
+}  // namespace
+
 double curvatureError(const ResidualSet& set, const VariableLayout& layout, const Vector& x,
                       const Vector& weights, double h, Index* provided) {
-  const int R = set.residualsPerBlock(), N = set.nodesPerBlock();
-  std::vector<Index> nodes(N);
+  const int R = set.residualsPerBlock();
   double worst = 0.0;
   Index count = 0;
   Vector probe = x;
   for (Index b = 0; b < set.numBlocks(); ++b) {
-    set.blockNodes(b, nodes.data());
-    int K = 0;
-    for (Index node : nodes) K += layout.nodeSize(node);
+    const std::vector<Index> columns = blockColumns(set, layout, b);
+    const int K = static_cast<int>(columns.size());
     const double* w = weights.data() + b * R;
     std::vector<double> hessian(static_cast<size_t>(K) * K, 0.0);
     if (!set.addCurvature(b, x, w, hessian.data())) continue;
     ++count;
     std::vector<double> residual(R), plus(R * K), minus(R * K);
-    int column = 0;
-    for (Index node : nodes) {
-      for (int r = 0; r < layout.nodeSize(node); ++r, ++column) {
-        const Index at = layout.offset(node) + r;
-        probe[at] = x[at] + h;
-        set.evaluate(b, probe, residual.data(), plus.data());
-        probe[at] = x[at] - h;
-        set.evaluate(b, probe, residual.data(), minus.data());
-        probe[at] = x[at];
-        for (int row = 0; row < K; ++row) {
-          double numeric = 0.0;
-          for (int k = 0; k < R; ++k) {
-            numeric += w[k] * (plus[k * K + row] - minus[k * K + row]) / (2.0 * h);
-          }
-          worst = std::max(worst, std::abs(numeric - hessian[row * K + column]));
+    for (int column = 0; column < K; ++column) {
+      evaluateAround(set, b, probe, columns[column], h, residual.data(), plus.data(),
+                     residual.data(), minus.data());
+      for (int row = 0; row < K; ++row) {
+        double numeric = 0.0;
+        for (int k = 0; k < R; ++k) {
+          numeric += w[k] * (plus[k * K + row] - minus[k * K + row]) / (2.0 * h);
         }
+        worst = std::max(worst, std::abs(numeric - hessian[row * K + column]));
       }
     }
   }
@@ -1670,29 +1687,20 @@ double curvatureError(const ResidualSet& set, const VariableLayout& layout, cons
 
 double jacobianError(const ResidualSet& set, const VariableLayout& layout, const Vector& x,
                      double h) {
-  const int R = set.residualsPerBlock(), N = set.nodesPerBlock();
-  std::vector<Index> nodes(N);
+  const int R = set.residualsPerBlock();
   double worst = 0.0;
   Vector probe = x;
   for (Index b = 0; b < set.numBlocks(); ++b) {
-    set.blockNodes(b, nodes.data());
-    int K = 0;
-    for (Index node : nodes) K += layout.nodeSize(node);
+    const std::vector<Index> columns = blockColumns(set, layout, b);
+    const int K = static_cast<int>(columns.size());
     std::vector<double> residual(R), plus(R), minus(R), jacobian(R * K);
     set.evaluate(b, x, residual.data(), jacobian.data());
-    int column = 0;
-    for (Index node : nodes) {
-      for (int r = 0; r < layout.nodeSize(node); ++r, ++column) {
-        const Index at = layout.offset(node) + r;
-        probe[at] = x[at] + h;
-        set.evaluate(b, probe, plus.data(), nullptr);
-        probe[at] = x[at] - h;
-        set.evaluate(b, probe, minus.data(), nullptr);
-        probe[at] = x[at];
-        for (int k = 0; k < R; ++k) {
-          const double numeric = (plus[k] - minus[k]) / (2.0 * h);
-          worst = std::max(worst, std::abs(numeric - jacobian[k * K + column]));
-        }
+    for (int column = 0; column < K; ++column) {
+      evaluateAround(set, b, probe, columns[column], h, plus.data(), nullptr, minus.data(),
+                     nullptr);
+      for (int k = 0; k < R; ++k) {
+        const double numeric = (plus[k] - minus[k]) / (2.0 * h);
+        worst = std::max(worst, std::abs(numeric - jacobian[k * K + column]));
       }
     }
   }
