@@ -11,7 +11,8 @@
 // after AMAP), so it equals the cold solve bit for bit; --warm-release starts it from the
 // drag's last iterate instead. AMAP and CV solves go on from the drag. --no-release times the
 // updates only (beast's release and cold solves take minutes); --each prints every update
-// (its last iteration: step length, line search, whether it factorised afresh); --system
+// (its last iteration: step length, line search, whether it factorised afresh or reused
+// earlier solves); --system
 // picks the 3D system (DeformOptions::system; auto: ED on triangle meshes, CV on others);
 // --seconds adds a time budget per update (the add-on's: a second iteration only while the
 // update is under it). preview-cold is the last update's distance to the cold solve: how far
@@ -205,10 +206,11 @@ int main(int argc, char** argv) {
                     update.maxConstraintError);
         if (!update.history.empty()) {
           const moebius::IterationReport& last = update.history.back();
-          std::printf(" (%d it, alpha %.2g, eta %.3g, step %.2e, damping %.2g, %d cg%s%s)",
+          std::printf(" (%d it, alpha %.2g, eta %.3g, step %.2e, damping %.2g, %d cg%s%s%s)",
                       update.iterations, last.alpha, last.eta, last.stepLInf, last.damping,
                       last.krylovIterations, last.corrected ? ", corrected" : "",
-                      last.factorized ? ", factorised" : "");
+                      last.factorized ? ", factorised" : "",
+                      last.fromEarlierSolves ? ", from earlier solves" : "");
         }
         std::printf("\n");
       }

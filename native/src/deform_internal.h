@@ -86,6 +86,10 @@ inline constexpr double kTrackingFactorizationSeconds = 0.1;
 /// matrix a lot (a first version that took every chord step by conjugate gradients, even those
 /// short of their tolerance, turned a pulled sphere's 20-iteration AMAP into more than 80).
 inline constexpr int kPreviewKrylovIterations = 4;
+/// Earlier solves on the kept factorisation whose span a drag preview's chord step tries first
+/// (GaussNewtonOptions::chordSubspaceSize): most updates of a drag then take no substitution
+/// (bench/RESULTS.md, "Chord steps from earlier solves").
+inline constexpr int kPreviewSubspaceSize = 6;
 
 /// Result of a solve in normalised coordinates.
 struct StagedSolve {

@@ -445,6 +445,7 @@ class PlanarSession final : public SolveSession {
       // falling alpha suit them only for the small moves of a drag.
       amapSolver_.options().chordSteps = chord || mesh_.isTriangleMesh();
       amapSolver_.options().chordKrylovIterations = chord ? kPreviewKrylovIterations : 0;
+      amapSolver_.options().chordSubspaceSize = chord ? kPreviewSubspaceSize : 0;
       amapSolver_.options().trackingAlphaFloor = chord ? tracking_.floor(amapSolver_) : 0.0;
       result.first = amapSolver_.solve(x_, progress, stages_.continuing());
       stages_.firstStageEnded(result.first.converged);

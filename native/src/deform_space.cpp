@@ -865,6 +865,7 @@ class SpaceSession final : public SolveSession {
       // cross-ratios) and a falling alpha suit them only for the small moves of a drag.
       firstSolver_.options().chordSteps = chord || first_.constraints.empty();
       firstSolver_.options().chordKrylovIterations = chord ? kPreviewKrylovIterations : 0;
+      firstSolver_.options().chordSubspaceSize = chord ? kPreviewSubspaceSize : 0;
       // Rounded factors for the unconstrained previews' chord steps only: with CV's constraints
       // beast's rounded chord steps wandered and refactorised 3x as often (bench/RESULTS.md).
       // Conjugate gradients read the rounded factor in every preview: only they use a factor

@@ -176,7 +176,12 @@ struct ConstrainedGaussNewton::Impl {
   int maxResiduals = 0, maxColumns = 0, maxNodes = 0;
   Index numRows = 0;  // residuals of all sets, in SetLayout::firstRow order
   double setupSeconds = 0.0;
-  bool factorizationValid = false;           // the numeric factorisation chord steps may reuse
+  bool factorizationValid = false;  // the numeric factorisation chord steps may reuse
+  int factorizations = 0;           // numeric factorisations so far
+  // GaussNewtonOptions::chordSubspaceSize: orthonormal right-hand sides and their solves, on
+  // the factorisation counted subspaceFactorization.
+  std::vector<Vector> subspaceRhs, subspaceSolves;
+  int subspaceFactorization = -1;
   bool analysed = false;                     // `cholesky` holds the pattern's analysis
   double factorizedAlpha = 0.0;              // the energy weight of that factorisation
   double fastestFactorizationSeconds = 0.0;  // of the numeric factorisations so far
@@ -242,6 +247,9 @@ struct ConstrainedGaussNewton::Impl {
   void build();
   // The back end's analysis of the normal matrix's pattern (once, or again after a release).
   void analyse();
+  // solveStep(rhs, single) through the span of the kept factorisation's last `size` solves
+  // (GaussNewtonOptions::chordSubspaceSize); `reused` tells whether it took no substitution.
+  Vector chordSolve(const Vector& rhs, bool single, int size, double tolerance, bool& reused);
   // The gradient J^T W r over the free unknowns and, when `withMatrix`, the normal matrix.
   // `keepJacobians` (without the matrix) stores every block's Jacobian for applyNormal.
   // `curvature` (#numRows, or null): the matrix also gets sum_k curvature_k Hess r_k, the
@@ -723,6 +731,7 @@ void ConstrainedGaussNewton::Impl::analyse() {
 
 bool ConstrainedGaussNewton::Impl::factorize(double shift) {
   if (!analysed) analyse();
+  ++factorizations;
   double* values = normal.valuePtr();
   if (eliminated.empty()) {
     for (Index c = 0; c < numKept; ++c) values[diagonalIndex[c]] += shift - appliedShift;
@@ -818,6 +827,46 @@ Vector ConstrainedGaussNewton::Impl::solveStep(const Vector& gradient, bool sing
     } else {
       backSubstituteNode<Eigen::Dynamic>(e, gradient, step);
     }
+  }
+  return step;
+}
+
+Vector ConstrainedGaussNewton::Impl::chordSolve(const Vector& rhs, bool single, int size,
+                                                double tolerance, bool& reused) {
+  reused = false;
+  if (subspaceFactorization != factorizations) {
+    subspaceRhs.clear();
+    subspaceSolves.clear();
+    subspaceFactorization = factorizations;
+  }
+  const double norm = rhs.norm();
+  if (size <= 0 || !(norm > 0.0)) return solveStep(rhs, single);
+  Vector rest = rhs;
+  Vector step = Vector::Zero(rhs.size());
+  auto project = [&] {
+    for (size_t k = 0; k < subspaceRhs.size(); ++k) {
+      const double c = subspaceRhs[k].dot(rest);
+      rest -= c * subspaceRhs[k];
+      step += c * subspaceSolves[k];
+    }
+  };
+  project();
+  if (rest.norm() <= tolerance * norm) {
+    reused = true;
+    return step;
+  }
+  // Once more, so that the part that joins the span is orthogonal to it to round-off.
+  project();
+  const double left = rest.norm();
+  const Vector solve = solveStep(rest, single);
+  step += solve;
+  if (left > 0.0 && solve.allFinite()) {
+    if (static_cast<int>(subspaceRhs.size()) >= size) {
+      subspaceRhs.erase(subspaceRhs.begin());
+      subspaceSolves.erase(subspaceSolves.begin());
+    }
+    subspaceRhs.push_back(rest / left);
+    subspaceSolves.push_back(solve / left);
   }
   return step;
 }
@@ -1361,12 +1410,20 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     const bool krylovAllowed =
         chord && options_.chordKrylovIterations > 0 && !impl_->krylovSuspended;
     const bool krylov = chord && krylovPending;
+    // Conjugate gradients start from the plain chord step solved in full: they stop at a
+    // fraction of their first residual, which a start from earlier solves would loosen
+    // (cheburashka's preview lag 1.6e-4 -> 2.2e-3 of the size).
+    const int subspace = chord && !krylov ? options_.chordSubspaceSize : 0;
+    bool fromEarlierSolves = false;
     if (chord) {
       // The Jacobians only for conjugate gradients: the same gradient, bit for bit, either way.
       // A retry evaluates the blocks again to keep them: retries are rare, and keeping them on
       // every update would cost a copy of all Jacobians where the plain step serves.
       impl_->assemble(x, alpha, gradient, false, krylov);
-      if (!retryByKrylov) chordStep = impl_->solveStep(gradient, single);
+      if (!retryByKrylov) {
+        chordStep = impl_->chordSolve(gradient, single, subspace, options_.chordSubspaceTolerance,
+                                      fromEarlierSolves);
+      }
       if (krylov) {
         step = impl_->krylovStep(alpha, beta2 + damping, gradient, chordStep,
                                  options_.chordKrylovIterations, options_.chordKrylovTolerance,
@@ -1427,6 +1484,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     it.alpha = alpha;
     it.factorized = !chord;
     it.krylovIterations = krylovIterations;
+    it.fromEarlierSolves = fromEarlierSolves;
     const double merit0 = merit(energyLInf, constraintLInf);
     const double objective0 = objective(energy, constraintSquares);
     double eta = 1.0;
@@ -1460,7 +1518,9 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
         // Second-order correction: a full step along curved constraints leaves them by the
         // square of its length; one more solve with the same factorisation brings it back.
         impl_->constraintGradient(trial, correction);
-        const Vector back = impl_->solveStep(correction, chord && single);
+        bool reused = false;
+        const Vector back = impl_->chordSolve(correction, chord && single, subspace,
+                                              options_.chordSubspaceTolerance, reused);
         for (Index c = 0; c < impl_->numFree; ++c) trial[freeToFull[c]] += back[c];
         if (improves()) {
           accepted = true;

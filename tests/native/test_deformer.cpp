@@ -345,12 +345,16 @@ TEST(DeformerTest, ChordStepsFollowTheDragAndReleaseExactly) {
     drag.chordSteps = true;
     const int steps = 20;
     double worstPin = 0.0;
+    int fromEarlierSolves = 0;
     for (int step = 1; step <= steps; ++step) {
       const DeformResult preview = deformer.solve(dragTargets(s, step, steps), drag);
       EXPECT_TRUE(preview.positions.allFinite());
       worstPin = std::max(worstPin, preview.maxPinError);
+      for (const IterationReport& it : preview.history) fromEarlierSolves += it.fromEarlierSolves;
     }
     EXPECT_LT(worstPin, 1e-12);  // hard pins are exact in every preview
+    // A drag along a line: most chord steps are combinations of earlier solves.
+    EXPECT_GE(fromEarlierSolves, steps / 2);
     const std::vector<Vector3> last = dragTargets(s, steps, steps);
     const DeformResult released = deformer.solve(last);
     ASSERT_TRUE(released.converged);

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstring>
 #include <string>
+#include <tuple>
 
 #include "../../native/src/deform_internal.h"
 #include "moebius/generate.h"
@@ -638,6 +639,76 @@ TEST(SolverTest, AChordStepThatRaisesTheObjectiveRefactorises) {
   targets.tail(kCubes).array() += 1e-3;
   solver.options().maxIterations = 1;
   EXPECT_FALSE(solver.solve(x).history.at(0).factorized);
+}
+
+// Residual x_{b+1} - x_b per pair of neighbouring one-real nodes: a chain.
+class ChainDifferences final : public ResidualSet {
+ public:
+  explicit ChainDifferences(Index nodes) : nodes_(nodes) {}
+  Index numBlocks() const override { return nodes_ - 1; }
+  int residualsPerBlock() const override { return 1; }
+  int nodesPerBlock() const override { return 2; }
+  void blockNodes(Index b, Index* nodes) const override {
+    nodes[0] = b;
+    nodes[1] = b + 1;
+  }
+  void evaluate(Index b, const Vector& x, double* r, double* j) const override {
+    r[0] = x[b + 1] - x[b];
+    if (j) {
+      j[0] = -1.0;
+      j[1] = 1.0;
+    }
+  }
+
+ private:
+  Index nodes_;
+};
+
+// Chord steps from earlier solves (GaussNewtonOptions::chordSubspaceSize) on a linear problem,
+// a chain whose two ends are pulled to targets that move between solves: a move along an
+// earlier one, or along a combination of earlier ones, takes no substitution and gives the
+// plain chord step (the exact step here) to round-off; a move in a new direction solves; a new
+// factorisation forgets the earlier solves.
+TEST(SolverTest, ChordStepsFromEarlierSolvesAreThePlainChordSteps) {
+  constexpr Index kNodes = 40;
+  Vector targets = Vector::Zero(kNodes);
+  Vector scales = Vector::Constant(kNodes, 0.1);
+  scales[0] = scales[kNodes - 1] = 10.0;
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(kNodes, 1);
+  problem.energies.push_back(std::make_unique<ChainDifferences>(kNodes));
+  problem.energies.push_back(
+      std::make_unique<PowerResiduals>(scales, Eigen::VectorXi::Ones(kNodes), &targets));
+  GaussNewtonOptions options;
+  options.chordSteps = true;
+  options.maxIterations = 1;
+  ConstrainedGaussNewton spanning(problem, options), plain(problem, options);
+  spanning.options().chordSubspaceSize = 4;
+  Vector bySpan = Vector::Zero(kNodes), byPlain = bySpan;
+  ASSERT_TRUE(spanning.solve(bySpan).history.at(0).factorized);
+  ASSERT_TRUE(plain.solve(byPlain).history.at(0).factorized);
+
+  // (targets moved at the first node, at the last; whether the step reuses earlier solves)
+  const std::vector<std::tuple<double, double, bool>> moves = {
+      {0.0, 0.3, false}, {0.0, 0.3, true}, {0.0, -0.6, true},
+      {0.2, 0.0, false}, {0.2, 0.3, true}, {-0.1, 0.7, true}};
+  for (const auto& [first, last, reused] : moves) {
+    targets[0] += first;
+    targets[kNodes - 1] += last;
+    const IterationReport bySpanStep = spanning.solve(bySpan).history.at(0);
+    const IterationReport byPlainStep = plain.solve(byPlain).history.at(0);
+    EXPECT_FALSE(bySpanStep.factorized || byPlainStep.factorized);
+    EXPECT_EQ(bySpanStep.fromEarlierSolves, reused) << first << ", " << last;
+    EXPECT_FALSE(byPlainStep.fromEarlierSolves);
+    EXPECT_LT((bySpan - byPlain).lpNorm<Eigen::Infinity>(), 1e-12) << first << ", " << last;
+  }
+  // The exact minimiser: the end nodes near their targets, the chain nearly straight.
+  EXPECT_NEAR(bySpan[kNodes - 1] - bySpan[0], 0.7 * (targets[kNodes - 1] - targets[0]), 0.3);
+
+  spanning.releaseFactorization();
+  ASSERT_TRUE(spanning.solve(bySpan).history.at(0).factorized);
+  targets[kNodes - 1] += 0.3;
+  EXPECT_FALSE(spanning.solve(bySpan).history.at(0).fromEarlierSolves);
 }
 
 // The same stale matrix as above, with conjugate-gradient chord steps: the plain step fails,

@@ -202,6 +202,16 @@ struct GaussNewtonOptions {
   /// preconditioning): once a factorisation serves them, no plain chord step reads it again, so
   /// the plain steps stay in double while the conjugate-gradient updates read half the bytes.
   bool singlePrecisionKrylov = false;
+  /// Plain chord steps (and their second-order corrections) on a kept factorisation first try
+  /// the span of its last this-many solves: the solve is linear, so the right-hand side's
+  /// orthogonal projection onto the earlier right-hand sides has as its solve the same
+  /// combination of their solves, and when what is left is below chordSubspaceTolerance of the
+  /// right-hand side (2-norms) that combination is the step, with no substitution; otherwise
+  /// the rest is solved and joins the span (the step is then the plain chord step). A drag's
+  /// gradients change little from one update to the next, so most of its updates skip the
+  /// substitutions, which are most of an update (bench/RESULTS.md). 0: every chord step solves.
+  int chordSubspaceSize = 0;
+  double chordSubspaceTolerance = 0.03;
   /// A chord-step solve that does not resume (a drag's next targets, from the last iterate)
   /// starts at the energy weight this solver's last solve reached, raised to this floor, instead
   /// of alpha0; and a kept matrix more than one alphaDecay from the iteration's weight is not
@@ -262,6 +272,9 @@ struct IterationReport {
   bool factorized = false;
   /// Conjugate-gradient iterations of a chord step (GaussNewtonOptions::chordKrylovIterations).
   int krylovIterations = 0;
+  /// The chord step came from earlier solves on the kept factorisation without a substitution
+  /// (GaussNewtonOptions::chordSubspaceSize).
+  bool fromEarlierSolves = false;
 };
 
 /// Called after every iteration; false stops the solve before the next one (the iteration
