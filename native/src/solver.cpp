@@ -47,6 +47,8 @@ constexpr double kChordContraction = 0.5;
 constexpr double kChordAgreement = 0.5;
 // ...unless the prediction is this small against the objective (round-off near convergence).
 constexpr double kChordRoundOff = 1e-10;
+// Relative change of the objective within its round-off (a sum over all residuals).
+constexpr double kObjectiveRoundOff = 1e-13;
 // Conjugate-gradient chord steps refactorise after this many solves with the kept factor beyond
 // each step's first: about two factorisations' cost on bench_drag's 10k-face and 32k-quad
 // meshes (a solve 11 ms against 190 ms, 0.2 s against 3.3 s), spread over many updates
@@ -1503,6 +1505,15 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       if (chord && predicted > kChordRoundOff * objective0 &&
           !(objective0 - trialObjective >= kChordAgreement * predicted)) {
         return false;
+      }
+      // A contracting chord step whose promise the objective cannot resolve is taken unless it
+      // raises the objective beyond round-off: otherwise round-off rejects it, and the fresh
+      // factorisation that follows cuts its own step as short (a release's last factorisation
+      // in 4 iterations). Steps that do not contract take the tests below: a nearly singular
+      // mode (slivers) grows unseen by the objective.
+      if (chord && predicted <= kChordRoundOff * objective0 &&
+          step.lpNorm<Eigen::Infinity>() <= kChordContraction * previousStep) {
+        return trialObjective <= objective0 * (1.0 + kObjectiveRoundOff);
       }
       return merit(trialELInf, trialCLInf) < merit0 || trialObjective < objective0;
     };

@@ -711,6 +711,47 @@ TEST(SolverTest, ChordStepsFromEarlierSolvesAreThePlainChordSteps) {
   EXPECT_FALSE(spanning.solve(bySpan).history.at(0).fromEarlierSolves);
 }
 
+// One residual of a fixed value that no variable changes (its Jacobian is 0), on node 0.
+class ConstantResidual final : public ResidualSet {
+ public:
+  explicit ConstantResidual(double value) : value_(value) {}
+  Index numBlocks() const override { return 1; }
+  int residualsPerBlock() const override { return 1; }
+  int nodesPerBlock() const override { return 1; }
+  void blockNodes(Index, Index* nodes) const override { nodes[0] = 0; }
+  void evaluate(Index, const Vector&, double* r, double* j) const override {
+    r[0] = value_;
+    if (j) j[0] = 0.0;
+  }
+
+ private:
+  double value_;
+};
+
+// Cubes x^3 = 2 beside a residual of 1e4 that nothing moves: once the cubes' part of the
+// objective changes by less than its round-off (about 1e-8 of 1e8), contracting chord steps go
+// on to the step tolerance instead of being rejected, refactorised and ended there by a line
+// search that no step passes (6e-6 from the root).
+TEST(SolverTest, ChordStepsBelowTheObjectivesRoundOffGoOnWhileTheyContract) {
+  constexpr Index kCubes = 5;
+  Vector targets = Vector::Constant(kCubes, 2.0);
+  LeastSquaresProblem problem;
+  problem.layout.addNodes(kCubes, 1);
+  problem.energies.push_back(std::make_unique<PowerResiduals>(
+      Vector::Ones(kCubes), Eigen::VectorXi::Constant(kCubes, 3), &targets));
+  problem.energies.push_back(std::make_unique<ConstantResidual>(1e4));
+  GaussNewtonOptions options;
+  options.chordSteps = true;
+  ConstrainedGaussNewton solver(problem, options);
+  Vector x = Vector::Ones(kCubes);
+  const SolveReport report = solver.solve(x);
+  ASSERT_TRUE(report.converged);
+  int factorisations = 0;
+  for (const IterationReport& it : report.history) factorisations += it.factorized;
+  EXPECT_LT((x.array() - std::cbrt(2.0)).abs().maxCoeff(), 1e-9);
+  EXPECT_LE(factorisations, 3);
+}
+
 // The same stale matrix as above, with conjugate-gradient chord steps: the plain step fails,
 // and M^-1 N has two eigenvalues (1 on the linear node, 36 / 9 = 4 on the cubes), so two
 // iterations solve the current model exactly: the fresh factorisation's step, none made.

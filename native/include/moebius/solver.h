@@ -174,9 +174,10 @@ struct GaussNewtonOptions {
   double dampingStart = 1e-8;
   /// Chord steps: reuse the last numeric factorisation (kept across solve calls) and only
   /// re-assemble the gradient, while full steps keep being accepted and lower the objective by
-  /// at least half what the kept matrix's model predicts; a step that has to be cut, or falls
-  /// short of that, refactorises and redoes the iteration. For interactive updates with small
-  /// target moves.
+  /// at least half what the kept matrix's model predicts (a step shorter than half the last
+  /// whose prediction is below 1e-10 of the objective, which round-off blurs, only must not
+  /// raise it beyond round-off); a step that has to be cut, or falls short of that,
+  /// refactorises and redoes the iteration. For interactive updates with small target moves.
   bool chordSteps = false;
   /// Where a chord step on the kept factorisation fails (or contracted too slowly), the
   /// iteration is redone by at most this many conjugate-gradient iterations on the current
