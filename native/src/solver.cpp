@@ -841,6 +841,10 @@ Vector ConstrainedGaussNewton::Impl::chordSolve(const Vector& rhs, bool single, 
     subspaceSolves.clear();
     subspaceFactorization = factorizations;
   }
+  if (size <= 0) {
+    std::vector<Vector>().swap(subspaceRhs);
+    std::vector<Vector>().swap(subspaceSolves);
+  }
   const double norm = rhs.norm();
   if (size <= 0 || !(norm > 0.0)) return solveStep(rhs, single);
   Vector rest = rhs;
@@ -863,7 +867,7 @@ Vector ConstrainedGaussNewton::Impl::chordSolve(const Vector& rhs, bool single, 
   const Vector solve = solveStep(rest, single);
   step += solve;
   if (left > 0.0 && solve.allFinite()) {
-    if (static_cast<int>(subspaceRhs.size()) >= size) {
+    while (static_cast<int>(subspaceRhs.size()) >= size) {
       subspaceRhs.erase(subspaceRhs.begin());
       subspaceSolves.erase(subspaceSolves.begin());
     }
@@ -1225,6 +1229,8 @@ void ConstrainedGaussNewton::releaseFactorization() {
   impl_->analysed = false;
   impl_->factorizationValid = false;
   for (SetLayout& s : impl_->sets) std::vector<double>().swap(s.jacobians);
+  std::vector<Vector>().swap(impl_->subspaceRhs);
+  std::vector<Vector>().swap(impl_->subspaceSolves);
 }
 
 IterationReport ConstrainedGaussNewton::evaluate(const Vector& x) const {
@@ -1274,6 +1280,9 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
   Vector gradient, trial, chordStep;
   // The last iteration's plain chord step failed: redo it by conjugate gradients (same x).
   bool retryByKrylov = false;
+  // A chord step from earlier solves failed: the iteration again with the plain chord step
+  // solved in full, before conjugate gradients or a refactorisation blame the kept matrix.
+  bool retryInFull = false;
   const double beta2 = options_.beta * options_.beta;
   // Extra damping, Levenberg-Marquardt style: grows when the line search had to cut the step
   // hard (the linear model was poor) and shrinks back when full steps work again.
@@ -1415,7 +1424,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     // Conjugate gradients start from the plain chord step solved in full: they stop at a
     // fraction of their first residual, which a start from earlier solves would loosen
     // (cheburashka's preview lag 1.6e-4 -> 2.2e-3 of the size).
-    const int subspace = chord && !krylov ? options_.chordSubspaceSize : 0;
+    const int subspace = chord && !krylov && !retryInFull ? options_.chordSubspaceSize : 0;
     bool fromEarlierSolves = false;
     if (chord) {
       // The Jacobians only for conjugate gradients: the same gradient, bit for bit, either way.
@@ -1466,6 +1475,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       }
     }
     retryByKrylov = false;
+    retryInFull = false;
     if (!step.allFinite()) {
       // The kept factorisation solves to inf or NaN: redo the iteration with a fresh one.
       impl_->factorizationValid = false;
@@ -1511,9 +1521,14 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       // factorisation that follows cuts its own step as short (a release's last factorisation
       // in 4 iterations). Steps that do not contract take the tests below: a nearly singular
       // mode (slivers) grows unseen by the objective.
-      if (chord && predicted <= kChordRoundOff * objective0 &&
-          step.lpNorm<Eigen::Infinity>() <= kChordContraction * previousStep) {
-        return trialObjective <= objective0 * (1.0 + kObjectiveRoundOff);
+      if (chord && predicted <= kChordRoundOff * objective0) {
+        // From earlier solves the step is exact only up to their span's tolerance, and a small
+        // prediction may be that error's: the full solve decides.
+        if (fromEarlierSolves) return false;
+        if (std::isfinite(previousStep) &&
+            step.lpNorm<Eigen::Infinity>() <= kChordContraction * previousStep) {
+          return trialObjective <= objective0 * (1.0 + kObjectiveRoundOff);
+        }
       }
       return merit(trialELInf, trialCLInf) < merit0 || trialObjective < objective0;
     };
@@ -1546,6 +1561,10 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     }
     if (chord && !accepted) {
       --iteration;
+      if (fromEarlierSolves) {
+        retryInFull = true;
+        continue;
+      }
       if (krylovAllowed && !krylov) {
         retryByKrylov = true;
         impl_->krylovNext = true;

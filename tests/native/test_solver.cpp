@@ -729,9 +729,9 @@ class ConstantResidual final : public ResidualSet {
 };
 
 // Cubes x^3 = 2 beside a residual of 1e4 that nothing moves: once the cubes' part of the
-// objective changes by less than its round-off (about 1e-8 of 1e8), contracting chord steps go
-// on to the step tolerance instead of being rejected, refactorised and ended there by a line
-// search that no step passes (6e-6 from the root).
+// objective changes by less than its round-off (about 2e-6 of alpha0^2 1e8 = 1e10), contracting
+// chord steps go on to the step tolerance instead of being rejected, refactorised and ended
+// there by a line search that no step passes (6e-6 from the root).
 TEST(SolverTest, ChordStepsBelowTheObjectivesRoundOffGoOnWhileTheyContract) {
   constexpr Index kCubes = 5;
   Vector targets = Vector::Constant(kCubes, 2.0);

@@ -208,7 +208,9 @@ struct GaussNewtonOptions {
   /// orthogonal projection onto the earlier right-hand sides has as its solve the same
   /// combination of their solves, and when what is left is below chordSubspaceTolerance of the
   /// right-hand side (2-norms) that combination is the step, with no substitution; otherwise
-  /// the rest is solved and joins the span (the step is then the plain chord step). A drag's
+  /// the rest is solved and joins the span (the step is then the plain chord step). A step
+  /// from earlier solves that fails its tests, or whose predicted decrease is below round-off,
+  /// is redone as the plain chord step before anything else is tried. A drag's
   /// gradients change little from one update to the next, so most of its updates skip the
   /// substitutions, which are most of an update (bench/RESULTS.md). 0: every chord step solves.
   int chordSubspaceSize = 0;
