@@ -829,7 +829,49 @@ void expectKrylovChordIsTheFreshStep(const LeastSquaresProblem& problem, const V
             1e-8 * (byFresh - first).lpNorm<Eigen::Infinity>());
 }
 
-TEST(SolverTest, AConjugateGradientChordStepIsTheFreshStepOnDeformationProblems) {
+// The same chord iteration twice from the same point (the same gradient): the second takes its
+// step from the first's solve (GaussNewtonOptions::chordSubspaceSize), with no substitution, and
+// it is the plain chord step to round-off, through eliminated nodes and corrections too.
+void expectSpanChordIsThePlainChordStep(const LeastSquaresProblem& problem, const Vector& start,
+                                        int warmIterations, bool single) {
+  GaussNewtonOptions options;
+  options.chordSteps = true;
+  options.singlePrecisionChords = single;
+  options.beta = 1e-3;
+  options.alphaDecay = 1.0;
+  options.maxIterations = warmIterations;
+  GaussNewtonOptions warm = options;
+  warm.chordSteps = false;
+  ConstrainedGaussNewton spanning(problem, warm), plain(problem, warm);
+  Vector last = start, other = start;
+  ASSERT_EQ(spanning.solve(last).iterations, warmIterations);
+  ASSERT_EQ(plain.solve(other).iterations, warmIterations);
+  ASSERT_EQ((last - other).lpNorm<Eigen::Infinity>(), 0.0);
+  // The chord steps from where the kept factorisation was made: its fresh step's point.
+  Vector first = start;
+  if (warmIterations > 1) {
+    ConstrainedGaussNewton lead(problem, warm);
+    lead.options().maxIterations = warmIterations - 1;
+    ASSERT_EQ(lead.solve(first).iterations, warmIterations - 1);
+  }
+  options.maxIterations = 1;
+  spanning.options() = options;
+  spanning.options().chordSubspaceSize = 4;
+  plain.options() = options;
+  Vector byPlain = first, once = first, twice = first;
+  const IterationReport plainStep = plain.solve(byPlain).history.at(0);
+  const IterationReport onceStep = spanning.solve(once).history.at(0);
+  const IterationReport twiceStep = spanning.solve(twice).history.at(0);
+  ASSERT_FALSE(plainStep.factorized || onceStep.factorized || twiceStep.factorized);
+  ASSERT_EQ(plainStep.eta, 1.0);
+  EXPECT_FALSE(onceStep.fromEarlierSolves);
+  EXPECT_TRUE(twiceStep.fromEarlierSolves);
+  const double step = (byPlain - first).lpNorm<Eigen::Infinity>();
+  EXPECT_LT((once - byPlain).lpNorm<Eigen::Infinity>(), 1e-12 * step);
+  EXPECT_LT((twice - byPlain).lpNorm<Eigen::Infinity>(), 1e-10 * step);
+}
+
+TEST(SolverTest, ChordStepVariantsAreTheirExactStepsOnDeformationProblems) {
   {
     // Planar AMAP (a complex factorisation) on a disc with three pins.
     const PlanarDisc d(6);
@@ -838,8 +880,9 @@ TEST(SolverTest, AConjugateGradientChordStepIsTheFreshStepOnDeformationProblems)
         detail::makePlanarProblem(d.mesh, d.z, roles, DeformMode::Amap, 0.5);
     SCOPED_TRACE("planar AMAP");
     for (const bool single : {false, true}) {
-      expectKrylovChordIsTheFreshStep(problem, pulledStart(problem, d.z, roles, 1.3, 0.2), 1,
-                                      single);
+      const Vector start = pulledStart(problem, d.z, roles, 1.3, 0.2);
+      expectKrylovChordIsTheFreshStep(problem, start, 1, single);
+      expectSpanChordIsThePlainChordStep(problem, start, 1, single);
     }
   }
   {
@@ -850,6 +893,7 @@ TEST(SolverTest, AConjugateGradientChordStepIsTheFreshStepOnDeformationProblems)
     SCOPED_TRACE("3D ED MC");
     for (const bool single : {false, true}) {
       expectKrylovChordIsTheFreshStep(problem, sphere.start(problem), 7, single);
+      expectSpanChordIsThePlainChordStep(problem, sphere.start(problem), 7, single);
     }
   }
 }
