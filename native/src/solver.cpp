@@ -1429,8 +1429,9 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     if (chord) {
       // The Jacobians only for conjugate gradients: the same gradient, bit for bit, either way.
       // A retry evaluates the blocks again to keep them: retries are rare, and keeping them on
-      // every update would cost a copy of all Jacobians where the plain step serves.
-      impl_->assemble(x, alpha, gradient, false, krylov);
+      // every update would cost a copy of all Jacobians where the plain step serves. A retry in
+      // full has the gradient already: same x, weight and (no conjugate gradients) blocks.
+      if (!retryInFull) impl_->assemble(x, alpha, gradient, false, krylov);
       if (!retryByKrylov) {
         chordStep = impl_->chordSolve(gradient, single, subspace, options_.chordSubspaceTolerance,
                                       fromEarlierSolves);
