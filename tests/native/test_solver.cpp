@@ -688,10 +688,12 @@ TEST(SolverTest, ChordStepsFromEarlierSolvesAreThePlainChordSteps) {
   ASSERT_TRUE(spanning.solve(bySpan).history.at(0).factorized);
   ASSERT_TRUE(plain.solve(byPlain).history.at(0).factorized);
 
-  // (targets moved at the first node, at the last; whether the step reuses earlier solves)
+  // (targets moved at the first node, at the last; whether the step reuses earlier solves). The
+  // fourth move's gradient lies 6.6 % off the span (node 0's 2 against node 39's 30): the step
+  // is the span's part plus the solve of the rest.
   const std::vector<std::tuple<double, double, bool>> moves = {
-      {0.0, 0.3, false}, {0.0, 0.3, true}, {0.0, -0.6, true},
-      {0.2, 0.0, false}, {0.2, 0.3, true}, {-0.1, 0.7, true}};
+      {0.0, 0.3, false}, {0.0, 0.3, true}, {0.0, -0.6, true}, {0.02, 0.3, false},
+      {0.02, 0.3, true}, {0.2, 0.0, true}, {0.2, 0.3, true},  {-0.1, 0.7, true}};
   for (const auto& [first, last, reused] : moves) {
     targets[0] += first;
     targets[kNodes - 1] += last;
@@ -702,8 +704,11 @@ TEST(SolverTest, ChordStepsFromEarlierSolvesAreThePlainChordSteps) {
     EXPECT_FALSE(byPlainStep.fromEarlierSolves);
     EXPECT_LT((bySpan - byPlain).lpNorm<Eigen::Infinity>(), 1e-12) << first << ", " << last;
   }
-  // The exact minimiser: the end nodes near their targets, the chain nearly straight.
-  EXPECT_NEAR(bySpan[kNodes - 1] - bySpan[0], 0.7 * (targets[kNodes - 1] - targets[0]), 0.3);
+  // The problem is linear, so each chord step lands on the minimiser: a cold solve's.
+  ConstrainedGaussNewton cold(problem, GaussNewtonOptions{});
+  Vector minimiser = Vector::Zero(kNodes);
+  ASSERT_TRUE(cold.solve(minimiser).converged);
+  EXPECT_LT((bySpan - minimiser).lpNorm<Eigen::Infinity>(), 1e-9);
 
   spanning.releaseFactorization();
   ASSERT_TRUE(spanning.solve(bySpan).history.at(0).factorized);
@@ -750,6 +755,44 @@ TEST(SolverTest, ChordStepsBelowTheObjectivesRoundOffGoOnWhileTheyContract) {
   for (const IterationReport& it : report.history) factorisations += it.factorized;
   EXPECT_LT((x.array() - std::cbrt(2.0)).abs().maxCoeff(), 1e-9);
   EXPECT_LE(factorisations, 3);
+}
+
+// The round-off rule's guards. The factor kept from the first solve makes the chord iteration
+// scale node A's error by rhoA = 1 - (root / a)^4 a step (a: where it was factorised) and node
+// B's by -1.5. A step that contracts while the objective rises beyond its round-off (B's growth,
+// 9x the rule's 1e-13 of the objective), and one that does not contract (B's growth sets its
+// length) while the rise is below that round-off, are both refused: the iteration refactorises.
+TEST(SolverTest, TheRoundOffRuleRefusesRisingAndNonContractingChordSteps) {
+  struct Case {
+    const char* what;
+    double errorA, errorB, rhoA, scaleB;
+  };
+  const Case cases[] = {{"contracting, rising", 3e-3, 6e-5, 0.3, 22.0},
+                        {"not contracting", 3e-4, 6e-5, 0.0, 1.0}};
+  const double root = std::cbrt(2.0);
+  for (const Case& c : cases) {
+    Vector targets = Vector::Constant(2, 2.0);
+    Vector scales(2);
+    scales << 1.0, c.scaleB;
+    LeastSquaresProblem problem;
+    problem.layout.addNodes(2, 1);
+    problem.energies.push_back(
+        std::make_unique<PowerResiduals>(scales, Eigen::VectorXi::Constant(2, 3), &targets));
+    problem.energies.push_back(std::make_unique<ConstantResidual>(1e4));
+    GaussNewtonOptions options;
+    options.chordSteps = true;
+    options.maxIterations = 1;
+    ConstrainedGaussNewton solver(problem, options);
+    Vector x(2);
+    x << root / std::pow(1.0 - c.rhoA, 0.25), root / std::pow(2.5, 0.25);
+    ASSERT_TRUE(solver.solve(x).history.at(0).factorized) << c.what;
+    solver.options().maxIterations = 2;
+    x << root + c.errorA, root + c.errorB;
+    const SolveReport report = solver.solve(x);
+    ASSERT_EQ(report.history.size(), 2u) << c.what;
+    EXPECT_FALSE(report.history[0].factorized) << c.what;
+    EXPECT_TRUE(report.history[1].factorized) << c.what;
+  }
 }
 
 // The same stale matrix as above, with conjugate-gradient chord steps: the plain step fails,
