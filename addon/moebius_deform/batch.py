@@ -168,6 +168,21 @@ def _pin_groups(text: str) -> list[tuple[str, float | None]]:
     return groups
 
 
+def _assign(settings, name: str, value, option: str) -> None:
+    """Sets a numeric setting; a value outside its range is an error, as Blender would clamp it."""
+    rna = settings.bl_rna.properties[name]
+    if not math.isfinite(value):
+        raise BatchError(f"{option} must be a finite number, got {value}")
+    if not rna.hard_min <= value <= rna.hard_max:
+        bounds = (
+            f"at least {rna.hard_min:g}"
+            if rna.hard_max >= 2**31 - 1 or math.isinf(rna.hard_max)
+            else f"between {rna.hard_min:g} and {rna.hard_max:g}"
+        )
+        raise BatchError(f"{option} must be {bounds}, got {value:g}")
+    setattr(settings, name, value)
+
+
 def _set_pin_groups(settings, text: str) -> None:
     groups = _pin_groups(text)
     settings.pin_groups.clear()
@@ -187,12 +202,12 @@ def _configure_deform(obj, args) -> None:
     settings.dimension = _DIMENSIONS[args.dim]
     if args.alpha_inv is not None:
         settings.inversion = "CUSTOM"
-        settings.alpha_inv = args.alpha_inv
+        _assign(settings, "alpha_inv", args.alpha_inv, "--alpha-inv")
     if args.max_iters is not None:
-        settings.max_iters = args.max_iters
+        _assign(settings, "max_iters", args.max_iters, "--max-iters")
     if args.rings is not None:
         settings.region = "RINGS"
-        settings.rings = args.rings
+        _assign(settings, "rings", args.rings, "--rings")
 
 
 def _configure_project(obj, args) -> None:
@@ -206,21 +221,23 @@ def _configure_project(obj, args) -> None:
     if args.weight is not None:
         if not (args.weight > 0 and math.isfinite(args.weight)):
             raise BatchError(f"--weight must be a positive number, got {args.weight:g}")
-        settings.conformal_weight = args.weight
+        _assign(settings, "conformal_weight", args.weight, "--weight")
     if args.max_iters is not None:
-        settings.max_iters = args.max_iters
+        _assign(settings, "max_iters", args.max_iters, "--max-iters")
 
 
 def _configure_interpolate(obj, args) -> None:
     settings = obj.moebius
     settings.interp_from = args.from_key
     settings.interp_to = args.to_key
-    settings.interp_steps = args.steps
-    settings.interp_t0 = args.t0
-    settings.interp_t1 = args.t1
+    _assign(settings, "interp_steps", args.steps, "--steps")
+    _assign(settings, "interp_t0", args.t0, "--t0")
+    _assign(settings, "interp_t1", args.t1, "--t1")
     settings.interp_exact_mc = args.mc
     if args.frames is not None:
-        settings.interp_frame_start, settings.interp_frame_end = _frames(args.frames)
+        start, end = _frames(args.frames)
+        _assign(settings, "interp_frame_start", start, "--frames")
+        _assign(settings, "interp_frame_end", end, "--frames")
 
 
 def run(argv: list[str]) -> None:

@@ -80,7 +80,23 @@ def pins(obj: bpy.types.Object, required: bool = True) -> tuple[np.ndarray, np.n
         return core.pin_set({}, required=False)
     memberships = group_memberships(obj, [group.name for group in groups])
     weights = {group.name: group.pin_weight for group in groups}
-    return core.pin_set(memberships, weights, required=required)
+    pinned, pin_weights = core.pin_set(memberships, weights, required=required)
+    # No face moves a loose vertex, so pinning one asks nothing of the solve.
+    on_faces = ~loose_vertices(obj.data)[pinned]
+    if required and not on_faces.any():
+        raise core.AddonError(
+            "the pin groups hold only loose vertices (no face uses them): pin vertices of faces"
+        )
+    return pinned[on_faces], pin_weights[on_faces]
+
+
+def loose_vertices(mesh: bpy.types.Mesh) -> np.ndarray:
+    """#V booleans: True for a vertex that no face uses."""
+    corners = np.empty(len(mesh.loops), dtype=np.int32)
+    mesh.loops.foreach_get("vertex_index", corners)
+    loose = np.ones(len(mesh.vertices), dtype=bool)
+    loose[corners] = False
+    return loose
 
 
 @dataclasses.dataclass
@@ -91,6 +107,15 @@ class Shapes:
     target: np.ndarray
     label: str
     write: Callable[[np.ndarray], None]
+    loose: np.ndarray  # #V booleans: no face uses the vertex
+
+    def result(self, vertices: np.ndarray) -> np.ndarray:
+        """A solve's vertices with the target's loose vertices, which no face moves, kept."""
+        if not self.loose.any():
+            return vertices
+        kept = np.array(vertices, dtype=np.float64)
+        kept[self.loose] = self.target[self.loose]
+        return kept
 
 
 def resolve_shapes(obj: bpy.types.Object) -> Shapes:
@@ -119,6 +144,7 @@ def resolve_shapes(obj: bpy.types.Object) -> Shapes:
             target=read_vectors(mesh.vertices),
             label="the mesh",
             write=lambda values: write_vectors(mesh.vertices, values),
+            loose=loose_vertices(mesh),
         )
     basis = key.reference_key
     name = obj.moebius.target_key or (obj.active_shape_key.name if obj.active_shape_key else "")
@@ -135,6 +161,7 @@ def resolve_shapes(obj: bpy.types.Object) -> Shapes:
         target=read_vectors(target.data),
         label=f"shape key '{target.name}'",
         write=lambda values: write_vectors(target.data, values),
+        loose=loose_vertices(mesh),
     )
 
 

@@ -8,6 +8,7 @@ library's; this module only chooses what to ask it and shapes the answers for Bl
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import inspect
 import math
 import time
@@ -509,11 +510,18 @@ def keyframes(plan: list[Sample]) -> list[list[tuple[float, float]]]:
 
 
 def inbetween_prefix(from_name: str, to_name: str) -> str:
-    """The name prefix of the in-between keys of one pair of shape keys."""
-    prefix = f"{from_name}>{to_name} "
-    while len(prefix.encode()) > _NAME_BYTES - 3:
-        prefix = prefix[:-2] + " "
-    return prefix
+    """The name prefix of the in-between keys of one pair of shape keys.
+
+    A pair too long for Blender's names is cut and tagged with a hash of both full names, so
+    two long pairs that begin alike keep apart (making one pair's keys never deletes another's).
+    """
+    pair = f"{from_name}>{to_name}"
+    if len(pair.encode()) + 1 <= _NAME_BYTES - 3:
+        return f"{pair} "
+    tag = "~" + hashlib.sha1(f"{from_name}\0{to_name}".encode()).hexdigest()[:8] + " "
+    while len((pair + tag).encode()) > _NAME_BYTES - 3:
+        pair = pair[:-1]
+    return pair + tag
 
 
 def inbetween_name(from_name: str, to_name: str, index: int) -> str:

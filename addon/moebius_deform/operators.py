@@ -195,7 +195,7 @@ class MOEBIUS_OT_deform(_MeshOperator, bpy.types.Operator):
                 progress=callback,
                 pin_weights=weights,
             )
-        shapes.write(result.vertices)
+        shapes.write(shapes.result(result.vertices))
         obj.data.update()
         soft = np.count_nonzero(np.isfinite(weights))
         return (
@@ -258,7 +258,11 @@ class MOEBIUS_OT_conformalize(_MeshOperator, bpy.types.Operator):
         # Only now, with the solve done, does anything change: a new key, the source's slider.
         block = obj.shape_key_add(name=core.conformal_name(source.name), from_mix=False)
         block.relative_key = basis
-        blender_data.write_vectors(block.data, result.vertices)
+        vertices = np.array(result.vertices, dtype=np.float64)
+        # No face moves a loose vertex: it stays where the shape key has it.
+        loose = blender_data.loose_vertices(mesh)
+        vertices[loose] = blender_data.read_vectors(source.data)[loose]
+        blender_data.write_vectors(block.data, vertices)
         block.value = 1.0
         source.value = 0.0
         obj.active_shape_key_index = key.key_blocks.find(block.name)
@@ -593,12 +597,19 @@ class DragPinsModal:
             return {"CANCELLED"}
         return {"RUNNING_MODAL"}
 
+    def cancel(self, context):
+        """Blender ends the drag itself (a file loaded, the window closed): the shape goes back."""
+        try:
+            self._finish(context, restore=True)
+        except ReferenceError:
+            pass  # the mesh went with the file it belonged to
+
     def _offset(self, event):
         point, direction = self._ray(event)
         return self._session.view_offset(*self._start, point, direction)
 
     def _write(self, context, step):
-        self._shapes.write(step.positions)
+        self._shapes.write(self._shapes.result(step.positions))
         self._obj.data.update()
         self._show(context)
 
@@ -626,7 +637,7 @@ class DragPinsModal:
         if result is None:
             self._write(context, session.last)
             return {"RUNNING_MODAL"}
-        self._shapes.write(result.vertices)
+        self._shapes.write(self._shapes.result(result.vertices))
         self._finish(context, restore=False)
         self.report(
             {"INFO"},

@@ -1105,6 +1105,49 @@ def test_drag_pins_cancel_restores_the_target_bit_for_bit():
         harness.assert_unchanged(before, harness.snapshot(obj))
 
 
+def test_drag_pins_ended_by_blender_restores_the_target():
+    # Blender calls cancel() when it ends a modal operator itself (a file loaded, the window
+    # closed): the preview must not stay in the target.
+    obj = _gingerbread()
+    obj.moebius.active_pin_group = 0
+    before = harness.snapshot(obj)
+    operator = drag_probe()
+    assert operator.invoke(bpy.context, Event("LEFTMOUSE", "PRESS")) == {"RUNNING_MODAL"}
+    for x, y in [(3, 4), (10, -6)]:
+        assert operator.modal(bpy.context, Event("MOUSEMOVE", x=x, y=y)) == {"RUNNING_MODAL"}
+    assert not np.array_equal(harness.key_co(obj, "Wave"), before["keys"][1][2])
+    operator.cancel(bpy.context)
+    harness.assert_unchanged(before, harness.snapshot(obj))
+
+
+def test_loose_vertices_keep_the_target_and_do_not_pin():
+    # A loose vertex (no face uses it) in a pin group and moved in the target: no face moves it,
+    # so Deform and Drag Pins leave it where the target has it and pin the faces' vertices alone.
+    obj = _grid_object()
+    mesh = obj.data
+    mesh.vertices.add(1)
+    loose = len(mesh.vertices) - 1
+    mesh.vertices[loose].co = (0.5, 0.5, 0.0)
+    mesh.update()
+    _pin_group(obj, "Pins", [0, 6, 42, 48, loose])
+    assert bpy.ops.moebius.add_target() == {"FINISHED"}
+    target = harness.key_co(obj, "Target")
+    target[48] += [0.1, 0.05, 0.0]
+    target[loose] = [0.5, 0.5, 1.0]
+    harness.set_co(obj.data.shape_keys.key_blocks["Target"].data, target)
+    assert bpy.ops.moebius.deform() == {"FINISHED"}
+    result = harness.key_co(obj, "Target")
+    assert np.array_equal(result[loose], np.float32([0.5, 0.5, 1.0]))
+    assert np.abs(result[48] - target[48]).max() < F32
+    obj.moebius.active_pin_group = 0
+    assert _drag(drag_probe(), [(4, 2)], Event("LEFTMOUSE", "PRESS")) == {"FINISHED"}
+    assert np.array_equal(harness.key_co(obj, "Target")[loose], np.float32([0.5, 0.5, 1.0]))
+    # Pins on loose vertices alone pin nothing: an error that says so.
+    obj.moebius.pin_groups.clear()
+    _pin_group(obj, "Loose", [loose])
+    harness.expect_error(bpy.ops.moebius.deform, "only loose vertices")
+
+
 def test_drag_pins_in_place_keeps_the_stored_rest():
     obj = _grid_object()
     rest = harness.co(obj.data.vertices)

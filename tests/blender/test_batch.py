@@ -174,6 +174,28 @@ def test_batch_entry_point_in_process():
     )
 
 
+def test_batch_refuses_arguments_outside_the_settings_ranges():
+    # Blender clamps a setting assigned out of its range; batch.py says so and saves nothing.
+    batch = _batch_module()
+    out = harness.temp_dir() / "out_of_range.blend"
+    deform = ["deform", "--object", "Gingerbread", "--pins", PINS, "--key", "Wave"]
+    interpolate = ["interpolate", "--object", "Strip", "--from", "PoseA", "--to", "PoseB"]
+    cases = [
+        ("gingerbread.blend", "Gingerbread", [*deform, "--alpha-inv", "-5"], "--alpha-inv"),
+        ("gingerbread.blend", "Gingerbread", [*deform, "--rings", "0"], "--rings must be"),
+        ("gingerbread.blend", "Gingerbread", [*deform, "--max-iters", "0"], "--max-iters"),
+        ("poses.blend", "Strip", [*interpolate, "--steps", "0"], "--steps must be between 1"),
+        ("poses.blend", "Strip", [*interpolate, "--steps", "4", "--t0", "nan"], "--t0"),
+    ]
+    for sample, name, arguments, fragment in cases:
+        harness.open_sample(sample, name)
+        errors = []
+        with harness.patched(sys, "stderr", type("Err", (), {"write": errors.append})()):
+            assert batch.main([*arguments, "--save", str(out)]) == 1, arguments
+        assert fragment in "".join(errors), (fragment, errors)
+        assert not out.exists()
+
+
 def test_batch_interpolate_in_process_with_a_stand_in():
     batch = _batch_module()
     core = harness.core()

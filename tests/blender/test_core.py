@@ -282,6 +282,12 @@ def test_inbetween_names_fit_and_are_recognised():
     assert not core.is_inbetween("PoseA>PoseB 7", "PoseA", "PoseB")
     long_name = core.inbetween_name("Ä" * 40, "B" * 40, 999)
     assert len(long_name.encode()) <= 63 and core.is_inbetween(long_name, "Ä" * 40, "B" * 40)
+    # Long pairs that differ only beyond the cut keep apart.
+    smile, frown = "Character_Smile_Left_Corrective", "Character_Frown_Right_Corrective"
+    first, second = (core.inbetween_name(smile, f"{frown}_{i}", 0) for i in (1, 2))
+    assert first != second and max(len(first.encode()), len(second.encode())) <= 63
+    assert core.is_inbetween(first, smile, f"{frown}_1")
+    assert not core.is_inbetween(first, smile, f"{frown}_2")
 
 
 def test_pin_set_takes_the_strongest_weight_of_a_vertex():
