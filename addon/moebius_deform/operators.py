@@ -22,6 +22,9 @@ class _MeshOperator:
 
     bl_options = {"REGISTER", "UNDO"}
     needs_object_mode = True
+    # Adds shape keys or vertex groups, which Edit Mode's undo steps do not hold (Blender's own
+    # Add Shape Key is Object Mode only): from Edit Mode it leaves it, so one undo reverts it.
+    leaves_edit_mode = False
 
     @classmethod
     def poll(cls, context):
@@ -33,21 +36,33 @@ class _MeshOperator:
 
     def execute(self, context):
         obj = context.object
+        leaving = self.leaves_edit_mode and obj.mode == "EDIT"
         try:
-            if self.needs_object_mode:
+            if leaving:
+                bpy.ops.object.mode_set(mode="OBJECT")
+                message = self.run(context, obj) + " (in Object Mode now: one undo reverts it)"
+            elif self.needs_object_mode:
                 with blender_data.object_mode(obj):
                     message = self.run(context, obj)
             else:
                 message = self.run(context, obj)
         except (core.AddonError, moebius.MoebiusError) as exc:
+            self._back_to_edit_mode(obj, leaving)
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         except Exception as exc:
             traceback.print_exc()
+            self._back_to_edit_mode(obj, leaving)
             self.report({"ERROR"}, f"{self.bl_label} failed ({type(exc).__name__}: {exc})")
             return {"CANCELLED"}
         self.report({"INFO"}, message)
         return {"FINISHED"}
+
+    @staticmethod
+    def _back_to_edit_mode(obj, left):
+        """A failed operator changes nothing, the mode included."""
+        if left and obj.mode != "EDIT":
+            bpy.ops.object.mode_set(mode="EDIT")
 
     def run(self, context, obj) -> str:
         raise NotImplementedError
@@ -78,6 +93,7 @@ class MOEBIUS_OT_pin_group_new(_MeshOperator, bpy.types.Operator):
 
     bl_idname = "moebius.pin_group_new"
     bl_label = "New Pin Group From Selection"
+    leaves_edit_mode = True
 
     def run(self, context, obj):
         selected = blender_data.selected_vertices(obj.data)
@@ -116,6 +132,7 @@ class MOEBIUS_OT_add_target(_MeshOperator, bpy.types.Operator):
 
     bl_idname = "moebius.add_target"
     bl_label = "Add Target"
+    leaves_edit_mode = True
 
     def run(self, context, obj):
         mesh = obj.data
@@ -212,6 +229,7 @@ class MOEBIUS_OT_conformalize(_MeshOperator, bpy.types.Operator):
 
     bl_idname = "moebius.conformalize"
     bl_label = "Conformalize"
+    leaves_edit_mode = True
 
     def run(self, context, obj):
         settings = obj.moebius

@@ -641,6 +641,45 @@ def test_conformalize_is_one_undo_step():
     assert keys["Stretch"].value == 1.0
 
 
+def test_operators_adding_keys_or_groups_in_edit_mode_are_one_undo_step():
+    # Edit Mode's undo steps hold the mesh, not its shape-key list or vertex groups: these
+    # operators leave Edit Mode, so one undo takes the object back to before, in Edit Mode.
+    def added_key(obj):
+        return [k.name for k in obj.data.shape_keys.key_blocks]
+
+    def added_group(obj):
+        return [g.name for g in obj.vertex_groups], [p.name for p in obj.moebius.pin_groups]
+
+    cases = [
+        ("conformalize", lambda obj: setattr(obj.moebius, "conformal_key", "Stretch"), added_key),
+        ("add_target", lambda obj: None, added_key),
+        ("pin_group_new", lambda obj: setattr(obj.data.vertices[3], "select", True), added_group),
+    ]
+    for name, prepare, state in cases:
+        obj = _gingerbread()
+        _with_stretch(obj)
+        for vertex in obj.data.vertices:
+            vertex.select = False
+        prepare(obj)
+        before = state(obj)
+        bpy.ops.object.mode_set(mode="EDIT")
+        bpy.ops.ed.undo_push(message=f"before {name}")
+        assert getattr(bpy.ops.moebius, name)("EXEC_DEFAULT", True) == {"FINISHED"}, name
+        obj = bpy.data.objects["Gingerbread"]
+        assert obj.mode == "OBJECT" and state(obj) != before, name
+        bpy.ops.ed.undo()
+        obj = bpy.data.objects["Gingerbread"]
+        assert obj.mode == "EDIT" and state(obj) == before, name
+        bpy.ops.object.mode_set(mode="OBJECT")
+    # A failed one leaves the mode as it was too.
+    obj = _gingerbread()
+    obj.moebius.conformal_key = "Nope"
+    bpy.ops.object.mode_set(mode="EDIT")
+    harness.expect_error(bpy.ops.moebius.conformalize, "'Nope'")
+    assert obj.mode == "EDIT"
+    bpy.ops.object.mode_set(mode="OBJECT")
+
+
 # --- interpolation -----------------------------------------------------------------------------
 
 
