@@ -11,6 +11,7 @@ import dataclasses
 import hashlib
 import inspect
 import math
+import re
 import time
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -498,15 +499,50 @@ def keyframes(plan: list[Sample]) -> list[list[tuple[float, float]]]:
     blend between two consecutive frames sums to 1 and every sample frame shows its shape alone.
     Before the first and after the last frame the end shapes hold.
     """
-    points = []
-    for sample in plan:
-        keys = [(sample.frame, 1.0)]
-        if sample.index > 0:
-            keys.insert(0, (plan[sample.index - 1].frame, 0.0))
-        if sample.index < len(plan) - 1:
-            keys.append((plan[sample.index + 1].frame, 0.0))
-        points.append(keys)
-    return points
+    return merged_keyframes(plan, {})[0]
+
+
+def merged_keyframes(
+    plan: list[Sample], others: Mapping[str, float]
+) -> tuple[list[list[tuple[float, float]]], dict[str, list[tuple[float, float]]]]:
+    """keyframes() for a plan among other pairs' animated in-betweens, on one timeline.
+
+    Args:
+        others: name -> its own frame (where its value is 1) of the other in-between keys.
+
+    Returns:
+        (the plan's keyframes, name -> the other key's new keyframes). The plan owns its frame
+        range: other keys whose frames fall in it drop out (no keyframes: their value stays 0).
+        The rest and the plan's samples, in frame order, are each 1 at their own frame and 0 at
+        their neighbours', so every frame shows one blend of two neighbouring shapes (a chain
+        A -> B, B -> C plays as one) and the ends of the whole timeline hold.
+    """
+    start, end = plan[0].frame, plan[-1].frame
+    entries: dict[float, tuple[str, int | str]] = {s.frame: ("plan", s.index) for s in plan}
+    for name, frame in sorted(others.items(), key=lambda item: (item[1], item[0])):
+        if not start <= frame <= end and frame not in entries:
+            entries[frame] = ("other", name)
+    frames = sorted(entries)
+    points: dict[tuple[str, int | str], list[tuple[float, float]]] = {}
+    for i, frame in enumerate(frames):
+        keys = [(frame, 1.0)]
+        if i > 0:
+            keys.insert(0, (frames[i - 1], 0.0))
+        if i < len(frames) - 1:
+            keys.append((frames[i + 1], 0.0))
+        points[entries[frame]] = keys
+    return (
+        [points[("plan", s.index)] for s in plan],
+        {name: points.get(("other", name), []) for name in others},
+    )
+
+
+_INBETWEEN_NAME = re.compile(r".*(>.*|~[0-9a-f]{8}) \d{3}")
+
+
+def looks_like_inbetween(name: str) -> bool:
+    """True for a name inbetween_name() makes, of any pair."""
+    return _INBETWEEN_NAME.fullmatch(name) is not None
 
 
 def inbetween_prefix(from_name: str, to_name: str) -> str:

@@ -342,7 +342,7 @@ class MOEBIUS_OT_interpolate(_MeshOperator, bpy.types.Operator):
         finally:
             window_manager.progress_end()
         names = self.write_keys(obj, ends[0].name, ends[1].name, shapes)
-        self.keyframe(key, names, core.keyframes(plan))
+        self.keyframe(key, names, plan)
         return (
             f"Made {len(names)} in-between shape keys '{names[0]}' to '{names[-1]}' over frames "
             f"{settings.interp_frame_start} to {settings.interp_frame_end}"
@@ -375,17 +375,41 @@ class MOEBIUS_OT_interpolate(_MeshOperator, bpy.types.Operator):
         return names
 
     @staticmethod
-    def keyframe(key, names, points):
-        for name, keys in zip(names, points, strict=True):
+    def keyframe(key, names, plan):
+        """Keys the new in-betweens; other pairs' animated ones make room (merged_keyframes)."""
+        curves = blender_data.fcurves(key)
+        others = {}
+        for block in key.key_blocks if curves is not None else ():
+            if block.name in names or not core.looks_like_inbetween(block.name):
+                continue
+            curve = curves.find(blender_data.key_value_path(block))
+            frame = None if curve is None else _own_frame(curve)
+            if frame is not None:
+                others[block.name] = frame
+        points, other_points = core.merged_keyframes(plan, others)
+        for name in other_points:
+            curves.remove(curves.find(blender_data.key_value_path(key.key_blocks[name])))
+            key.key_blocks[name].value = 0.0
+        keyed = {**dict(zip(names, points, strict=True)), **other_points}
+        for name, keys in keyed.items():
             block = key.key_blocks[name]
             for frame, value in keys:
                 block.value = value
                 block.keyframe_insert("value", frame=frame)
         curves = blender_data.fcurves(key)
-        for name in names:
-            curve = curves.find(blender_data.key_value_path(key.key_blocks[name]))
-            for point in curve.keyframe_points:
-                point.interpolation = "LINEAR"
+        for name, keys in keyed.items():
+            if keys:
+                curve = curves.find(blender_data.key_value_path(key.key_blocks[name]))
+                for point in curve.keyframe_points:
+                    point.interpolation = "LINEAR"
+
+
+def _own_frame(curve) -> float | None:
+    """The frame where an in-between's curve is 1 (it is 0 at every other keyframe), else None:
+    a curve that is not keyed the way Interpolate keys its in-betweens."""
+    ones = [point.co[0] for point in curve.keyframe_points if point.co[1] == 1.0]
+    values = {point.co[1] for point in curve.keyframe_points}
+    return ones[0] if len(ones) == 1 and values <= {0.0, 1.0} else None
 
 
 class MOEBIUS_OT_analyze(_MeshOperator, bpy.types.Operator):

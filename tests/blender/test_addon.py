@@ -228,8 +228,7 @@ def test_pin_group_operators():
     mesh.vertices.foreach_set("select", selection)
     bpy.ops.object.mode_set(mode="EDIT")
     assert bpy.ops.moebius.pin_group_new() == {"FINISHED"}
-    assert obj.mode == "EDIT"
-    bpy.ops.object.mode_set(mode="OBJECT")
+    assert obj.mode == "OBJECT"  # a new vertex group: one undo reverts it from Object Mode
     names = [group.name for group in obj.moebius.pin_groups]
     assert names == ["Left", "Pins"]
     assert harness.pins_of(obj).tolist() == [3, 4]
@@ -543,8 +542,7 @@ def test_conformalize_a_surface_in_edit_mode():
     tall = harness.key_co(obj, "Tall")
     bpy.ops.object.mode_set(mode="EDIT")
     assert bpy.ops.moebius.conformalize() == {"FINISHED"}
-    assert obj.mode == "EDIT"
-    bpy.ops.object.mode_set(mode="OBJECT")
+    assert obj.mode == "OBJECT"  # a new shape key: one undo reverts it from Object Mode
     result = harness.key_co(obj, "Tall Conformal")
     basis = harness.key_co(obj, "Basis")
     measures = harness.library().measure(basis, result, harness.faces_of(obj))
@@ -685,6 +683,28 @@ def test_operators_adding_keys_or_groups_in_edit_mode_are_one_undo_step():
 
 def _poses():
     return harness.open_sample("poses.blend", "Strip")
+
+
+def test_chained_interpolations_play_one_after_the_other():
+    # PoseA -> PoseB over 1..9, then PoseB -> Lift over 9..17: every frame shows one pair's
+    # blend (the in-betweens' values sum to 1), not both pairs' shapes added.
+    obj = _poses()
+    settings = obj.moebius
+    settings.interp_steps = 4
+    core = harness.core()
+    with harness.patched(core, "library_interpolator", harness.stand_in):
+        for pair, frames in ((("PoseA", "PoseB"), (1, 9)), (("PoseB", "Lift"), (9, 17))):
+            settings.interp_from, settings.interp_to = pair
+            settings.interp_frame_start, settings.interp_frame_end = frames
+            assert bpy.ops.moebius.interpolate() == {"FINISHED"}
+    keys = obj.data.shape_keys.key_blocks
+    for frame, name in ((1, "PoseA>PoseB 000"), (5, "PoseA>PoseB 002"), (9, "PoseB>Lift 000")):
+        bpy.context.scene.frame_set(frame)
+        assert np.abs(harness.evaluated_co(obj) - harness.key_co(obj, name)).max() < F32 * 5
+    for frame, name in ((13, "PoseB>Lift 002"), (17, "PoseB>Lift 004"), (30, "PoseB>Lift 004")):
+        bpy.context.scene.frame_set(frame)
+        assert np.abs(harness.evaluated_co(obj) - harness.key_co(obj, name)).max() < F32 * 5
+        assert abs(sum(k.value for k in keys if core.looks_like_inbetween(k.name)) - 1) < 1e-6
 
 
 def _check_inbetweens(obj, interpolate):

@@ -274,6 +274,34 @@ def test_keyframes_play_one_sample_at_its_frame_and_blend_between():
         assert weights == [1.0 if j == sample.index else 0.0 for j in range(len(plan))]
 
 
+def test_merged_keyframes_play_one_timeline_across_pairs():
+    # A -> B keyed over frames 1..9 (own frames 1, 3, 5, 7, 9), then other pairs.
+    earlier = {f"A>B {j:03d}": 1.0 + 2 * j for j in range(5)}
+    cases = [
+        # A chain B -> C from frame 9: it takes frame 9, A>B 004 drops out.
+        (core.sample_plan(2, 0.0, 1.0, 9, 17), {"A>B 004"}),
+        # Overlapping 5..13: A>B 002..004 drop out.
+        (core.sample_plan(2, 0.0, 1.0, 5, 13), {"A>B 002", "A>B 003", "A>B 004"}),
+        # Inside 4..6: A>B 002 drops out; A -> B resumes after frame 6.
+        (core.sample_plan(1, 0.0, 1.0, 4, 6), {"A>B 002"}),
+    ]
+    for plan, dropped in cases:
+        points, others = core.merged_keyframes(plan, earlier)
+        assert {name for name, keys in others.items() if not keys} == dropped
+        curves = points + [keys for keys in others.values() if keys]
+        for frame in np.arange(-2.0, 20.0, 0.25):
+            weights = np.array([_played_weights(keys, frame) for keys in curves])
+            assert abs(weights.sum() - 1.0) < 1e-12, (frame, weights)
+            assert np.count_nonzero(weights) <= 2
+        for sample, keys in zip(plan, points, strict=True):
+            assert _played_weights(keys, sample.frame) == 1.0
+    assert core.merged_keyframes(plan, {})[0] == core.keyframes(plan)
+    assert core.looks_like_inbetween("A>B 004") and core.looks_like_inbetween(
+        core.inbetween_name("x" * 40, "y" * 40, 3)
+    )
+    assert not core.looks_like_inbetween("Blink") and not core.looks_like_inbetween("Blink 001")
+
+
 def test_inbetween_names_fit_and_are_recognised():
     name = core.inbetween_name("PoseA", "PoseB", 7)
     assert name == "PoseA>PoseB 007"

@@ -151,16 +151,16 @@ def test_failed_deform_changes_nothing():
 
 
 def test_failed_deform_of_an_unusable_pin_group_changes_nothing():
-    # A pinned vertex that no face uses: the group makes an invalid problem.
+    # Pins on loose vertices alone (no face uses them; with others they are left out).
     harness.new_scene()
     vertices, faces = harness.library().generate.triangle_grid(4, 4)
-    vertices = np.vstack([vertices, [[2.0, 2.0, 0.0]]])
+    vertices = np.vstack([vertices, [[2.0, 2.0, 0.0], [2.5, 2.0, 0.0]]])
     obj = harness.mesh_object("Grid", vertices, faces)
     assert bpy.ops.moebius.add_target() == {"FINISHED"}
-    loose = len(vertices) - 1
-    obj.vertex_groups.new(name="Pins").add([0, 4, 20, 24, loose], 1.0, "REPLACE")
+    loose = [len(vertices) - 2, len(vertices) - 1]
+    obj.vertex_groups.new(name="Pins").add(loose, 1.0, "REPLACE")
     obj.moebius.pin_groups.add().name = "Pins"
-    _expect_failure(obj, "deform", "not used by any face", "loose pinned vertex")
+    _expect_failure(obj, "deform", "only loose vertices", "loose pinned vertices")
 
 
 def test_failed_conformalize_changes_nothing():
