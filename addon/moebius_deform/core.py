@@ -640,6 +640,23 @@ def drag_handles(
     )
 
 
+def shape_distortion_warning(matrix: Any) -> str | None:
+    """A warning when the object's world matrix (4 x 4) is no similarity, else None.
+
+    The solves and measures work on the mesh's own coordinates, where conformal is conformal
+    as shown only if the object's transform scales uniformly (as Blender's UV unwrap warns).
+    """
+    linear = np.asarray(matrix, dtype=np.float64).reshape(4, 4)[:3, :3]
+    gram = linear.T @ linear
+    scale = np.trace(gram) / 3.0
+    if scale > 0.0 and np.abs(gram - scale * np.eye(3)).max() <= 1e-6 * scale:
+        return None
+    return (
+        "the object's scale is not uniform: the result is conformal in its own coordinates, "
+        "not as shown; apply the scale (Ctrl A) first"
+    )
+
+
 def world_to_local(matrix: Any, point: Any, direction: Any) -> tuple[np.ndarray, np.ndarray]:
     """A point and a direction from world space into the object space of `matrix`.
 

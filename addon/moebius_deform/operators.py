@@ -25,6 +25,8 @@ class _MeshOperator:
     # Adds shape keys or vertex groups, which Edit Mode's undo steps do not hold (Blender's own
     # Add Shape Key is Object Mode only): from Edit Mode it leaves it, so one undo reverts it.
     leaves_edit_mode = False
+    # Solves or measures shapes, in the mesh's own coordinates: warns of a non-uniform scale.
+    shapes_in_object_space = False
 
     @classmethod
     def poll(cls, context):
@@ -56,6 +58,9 @@ class _MeshOperator:
             self.report({"ERROR"}, f"{self.bl_label} failed ({type(exc).__name__}: {exc})")
             return {"CANCELLED"}
         self.report({"INFO"}, message)
+        warning = self.shapes_in_object_space and core.shape_distortion_warning(obj.matrix_world)
+        if warning:
+            self.report({"WARNING"}, warning)
         return {"FINISHED"}
 
     @staticmethod
@@ -191,6 +196,7 @@ class MOEBIUS_OT_deform(_MeshOperator, bpy.types.Operator):
 
     bl_idname = "moebius.deform"
     bl_label = "Deform"
+    shapes_in_object_space = True
 
     def run(self, context, obj):
         settings = obj.moebius
@@ -229,6 +235,7 @@ class MOEBIUS_OT_conformalize(_MeshOperator, bpy.types.Operator):
 
     bl_idname = "moebius.conformalize"
     bl_label = "Conformalize"
+    shapes_in_object_space = True
     leaves_edit_mode = True
 
     def run(self, context, obj):
@@ -298,6 +305,7 @@ class MOEBIUS_OT_interpolate(_MeshOperator, bpy.types.Operator):
 
     bl_idname = "moebius.interpolate"
     bl_label = "Interpolate"
+    shapes_in_object_space = True
 
     def run(self, context, obj):
         settings = obj.moebius
@@ -417,6 +425,7 @@ class MOEBIUS_OT_analyze(_MeshOperator, bpy.types.Operator):
 
     bl_idname = "moebius.analyze"
     bl_label = "Analyze"
+    shapes_in_object_space = True
 
     ATTRIBUTES = {
         "QUASICONFORMAL": ("moebius_quasiconformal", "FACE", "CORNER"),
@@ -570,6 +579,9 @@ class DragPinsModal:
         self._started = True
         self.add_handler(context)
         self._show(context)
+        warning = core.shape_distortion_warning(obj.matrix_world)
+        if warning:
+            self.report({"WARNING"}, warning)
         return {"RUNNING_MODAL"}
 
     def _begin(self, context, obj, event):

@@ -1164,6 +1164,27 @@ def test_drag_pins_cancel_restores_the_target_bit_for_bit():
         harness.assert_unchanged(before, harness.snapshot(obj))
 
 
+def test_a_non_uniform_object_scale_is_warned_of():
+    # The solve works in the mesh's coordinates; scaled unevenly, conformal there is not
+    # conformal as shown: Drag Pins (and the other shape operators) warn, and still run.
+    obj = _gingerbread()
+    obj.scale = (3.0, 1.0, 1.0)
+    bpy.context.view_layer.update()
+    assert bpy.ops.moebius.deform() == {"FINISHED"}
+    obj.moebius.active_pin_group = 0
+    operator = drag_probe()
+    assert _drag(operator, [(3, 4)], Event("ESC", "PRESS")) == {"CANCELLED"}
+    assert any(
+        kinds == {"WARNING"} and "scale is not uniform" in message
+        for kinds, message in operator.reports
+    )
+    obj.scale = (2.0, 2.0, 2.0)
+    bpy.context.view_layer.update()
+    operator = drag_probe()
+    assert _drag(operator, [(3, 4)], Event("ESC", "PRESS")) == {"CANCELLED"}
+    assert not any(kinds == {"WARNING"} for kinds, _ in operator.reports)
+
+
 def test_drag_pins_ended_by_blender_restores_the_target():
     # Blender calls cancel() when it ends a modal operator itself (a file loaded, the window
     # closed): the preview must not stay in the target.

@@ -274,6 +274,22 @@ def test_keyframes_play_one_sample_at_its_frame_and_blend_between():
         assert weights == [1.0 if j == sample.index else 0.0 for j in range(len(plan))]
 
 
+def test_shape_distortion_warning_only_for_non_similar_transforms():
+    def matrix(linear):
+        full = np.eye(4)
+        full[:3, :3] = linear
+        full[:3, 3] = [1.0, -2.0, 3.0]
+        return full
+
+    c, s = np.cos(0.7), np.sin(0.7)
+    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    assert core.shape_distortion_warning(np.eye(4)) is None
+    assert core.shape_distortion_warning(matrix(2.5 * rotation)) is None
+    assert core.shape_distortion_warning(matrix(-rotation)) is None  # a mirror is conformal
+    for linear in (np.diag([3.0, 1.0, 1.0]), rotation @ np.diag([1.0, 1.0, 1.01])):
+        assert "scale is not uniform" in core.shape_distortion_warning(matrix(linear))
+
+
 def test_merged_keyframes_play_one_timeline_across_pairs():
     # A -> B keyed over frames 1..9 (own frames 1, 3, 5, 7, 9), then other pairs.
     earlier = {f"A>B {j:03d}": 1.0 + 2 * j for j in range(5)}
