@@ -25,18 +25,20 @@ def _classes():
 def register():
     import bpy
 
-    from . import props
+    from . import props, ui
 
     for cls in _classes():
         bpy.utils.register_class(cls)
     props.attach()
+    ui.attach()
 
 
 def unregister():
     import bpy
 
-    from . import props
+    from . import props, ui
 
+    ui.detach()
     props.detach()
     for cls in reversed(_classes()):
         bpy.utils.unregister_class(cls)

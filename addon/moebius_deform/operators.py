@@ -576,6 +576,12 @@ class DragPinsModal:
             self._finish(context, restore=False)
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
+        except Exception as exc:
+            # Not expected: nothing was written yet; the mode goes back before the error shows.
+            traceback.print_exc()
+            self._finish(context, restore=False)
+            self.report({"ERROR"}, f"Drag Pins failed ({type(exc).__name__}: {exc})")
+            return {"CANCELLED"}
         self._started = True
         self.add_handler(context)
         self._show(context)

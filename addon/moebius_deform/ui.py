@@ -180,7 +180,44 @@ class MOEBIUS_PT_analysis(_Panel, bpy.types.Panel):
         layout.operator("moebius.analyze", icon="COLOR")
 
 
+class MOEBIUS_MT_operators(bpy.types.Menu):
+    """The operators, in the 3D viewport's Object and Mesh menus (where Blender 4's F3 finds
+    them: its search lists menu entries)."""
+
+    bl_label = "Möbius Deform"
+    bl_idname = "MOEBIUS_MT_operators"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.operator("moebius.deform", icon="MOD_SIMPLEDEFORM")
+        layout.operator("moebius.drag_pins", icon="VIEW_PAN")
+        layout.operator("moebius.conformalize")
+        layout.operator("moebius.interpolate", icon="KEYINGSET")
+        layout.operator("moebius.analyze", icon="COLOR")
+
+
+def _menu_entry(self, context):
+    self.layout.menu(MOEBIUS_MT_operators.bl_idname)
+
+
+# The viewport menus the operators appear in: Object (Object Mode) and Mesh (Edit Mode).
+_MENUS = ("VIEW3D_MT_object", "VIEW3D_MT_edit_mesh")
+
+
+def attach() -> None:
+    """Adds the operators' menu to the viewport menus (after the classes are registered)."""
+    for name in _MENUS:
+        getattr(bpy.types, name).append(_menu_entry)
+
+
+def detach() -> None:
+    """Mirrors attach (before the classes are unregistered)."""
+    for name in reversed(_MENUS):
+        getattr(bpy.types, name).remove(_menu_entry)
+
+
 CLASSES = (
+    MOEBIUS_MT_operators,
     MOEBIUS_UL_pin_groups,
     MOEBIUS_PT_deform,
     MOEBIUS_PT_advanced,

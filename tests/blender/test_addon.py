@@ -968,6 +968,16 @@ def _draw(panel):
     return calls
 
 
+def test_the_operators_menu_is_in_the_viewport_menus():
+    # Blender 4's F3 search lists menu entries: Drag Pins and the others need a menu.
+    calls = _draw(bpy.types.MOEBIUS_MT_operators)
+    for name in ("deform", "drag_pins", "conformalize", "interpolate", "analyze"):
+        assert ("operator", f"moebius.{name}") in calls, name
+    ui = harness.addon().ui
+    for menu in (bpy.types.VIEW3D_MT_object, bpy.types.VIEW3D_MT_edit_mesh):
+        assert ui._menu_entry in getattr(menu.draw, "_draw_funcs", []), menu
+
+
 def test_panels_draw_for_every_setup():
     panels = [bpy.types.MOEBIUS_PT_deform, bpy.types.MOEBIUS_PT_advanced]
     panels += [bpy.types.MOEBIUS_PT_conformalize]
@@ -1334,6 +1344,28 @@ def test_drag_pins_on_a_surface():
     assert _drag(drag_probe(), [(-2, 4), (-5, 10)], Event("LEFTMOUSE", "PRESS")) == {"FINISHED"}
     assert np.abs(harness.key_co(obj, "Perk") - expected).max() < F32 * 10
     assert np.array_equal(harness.key_co(obj, "Basis"), basis)
+
+
+def test_drag_pins_unexpected_error_at_the_start_is_reported_and_changes_nothing():
+    obj = _gingerbread()
+    obj.moebius.active_pin_group = 0
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.object.mode_set(mode="OBJECT")
+    before = harness.snapshot(obj)
+    bpy.ops.object.mode_set(mode="EDIT")
+
+    def failing(*args, **kwargs):
+        raise ZeroDivisionError("a stand-in for an unexpected failure")
+
+    operator = drag_probe()
+    with harness.patched(harness.core(), "DragSession", failing):
+        assert operator.invoke(bpy.context, Event("LEFTMOUSE", "PRESS")) == {"CANCELLED"}
+    assert any(
+        kinds == {"ERROR"} and "ZeroDivisionError" in message for kinds, message in operator.reports
+    )
+    assert obj.mode == "EDIT" and not operator.handled
+    bpy.ops.object.mode_set(mode="OBJECT")
+    harness.assert_unchanged(before, harness.snapshot(obj))
 
 
 def test_drag_pins_errors_are_reported_and_change_nothing():
