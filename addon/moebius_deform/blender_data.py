@@ -108,6 +108,7 @@ class Shapes:
     label: str
     write: Callable[[np.ndarray], None]
     loose: np.ndarray  # #V booleans: no face uses the vertex
+    key_index: int | None = None  # the target shape key's index (None: the mesh itself)
 
     def result(self, vertices: np.ndarray) -> np.ndarray:
         """A solve's vertices with the target's loose vertices, which no face moves, kept."""
@@ -162,6 +163,7 @@ def resolve_shapes(obj: bpy.types.Object) -> Shapes:
         label=f"shape key '{target.name}'",
         write=lambda values: write_vectors(target.data, values),
         loose=loose_vertices(mesh),
+        key_index=key.key_blocks.find(target.name),
     )
 
 

@@ -568,6 +568,7 @@ class DragPinsModal:
         self._obj = obj
         self._edit = obj.mode == "EDIT"
         self._started = False
+        self._display = None
         try:
             if self._edit:
                 bpy.ops.object.mode_set(mode="OBJECT")  # flushes edits and the selection
@@ -626,6 +627,12 @@ class DragPinsModal:
         )
         self._ray = self.viewport_ray(context, obj, self._session.anchor)
         self._start = self._ray(event)
+        if shapes.key_index is not None:
+            # The target key alone on show while dragging: at value 0, or under other keys'
+            # mix, the preview written into it would not be seen.
+            self._display = (obj.show_only_shape_key, obj.active_shape_key_index)
+            obj.show_only_shape_key = True
+            obj.active_shape_key_index = shapes.key_index
 
     def modal(self, context, event):
         try:
@@ -718,6 +725,9 @@ class DragPinsModal:
         """Ends the run: the saved target back (restore), header, status bar, timer, mode."""
         if restore and getattr(self, "_original", None) is not None:
             self._shapes.write(self._original)
+        if getattr(self, "_display", None) is not None:
+            self._obj.show_only_shape_key, self._obj.active_shape_key_index = self._display
+            self._display = None
         if getattr(self, "_obj", None) is not None:
             self._obj.data.update()
         self.remove_handler(context)

@@ -1195,6 +1195,26 @@ def test_a_non_uniform_object_scale_is_warned_of():
     assert not any(kinds == {"WARNING"} for kinds, _ in operator.reports)
 
 
+def test_drag_pins_shows_the_target_key_while_dragging():
+    # At value 0 (or under other keys' mix) the preview written into the target would not show:
+    # the target key shows alone while dragging, and the display goes back after.
+    for finish in ("ESC", "RET"):
+        obj = _gingerbread()
+        obj.moebius.active_pin_group = 0
+        keys = obj.data.shape_keys.key_blocks
+        keys["Wave"].value = 0.0
+        obj.active_shape_key_index = 0
+        operator = drag_probe()
+        assert operator.invoke(bpy.context, Event("LEFTMOUSE", "PRESS")) == {"RUNNING_MODAL"}
+        assert operator.modal(bpy.context, Event("MOUSEMOVE", x=4, y=3)) == {"RUNNING_MODAL"}
+        assert obj.show_only_shape_key and obj.active_shape_key == keys["Wave"]
+        bpy.context.view_layer.update()
+        assert np.abs(harness.evaluated_co(obj) - harness.key_co(obj, "Wave")).max() < F32
+        assert operator.modal(bpy.context, Event(finish, "PRESS")) in ({"CANCELLED"}, {"FINISHED"})
+        assert not obj.show_only_shape_key and obj.active_shape_key_index == 0, finish
+        assert keys["Wave"].value == 0.0
+
+
 def test_drag_pins_ended_by_blender_restores_the_target():
     # Blender calls cancel() when it ends a modal operator itself (a file loaded, the window
     # closed): the preview must not stay in the target.
