@@ -171,15 +171,19 @@ def _pin_groups(text: str) -> list[tuple[str, float | None]]:
 def _assign(settings, name: str, value, option: str) -> None:
     """Sets a numeric setting; a value outside its range is an error, as Blender would clamp it."""
     rna = settings.bl_rna.properties[name]
-    if not math.isfinite(value):
+    if isinstance(value, float) and not math.isfinite(value):
         raise BatchError(f"{option} must be a finite number, got {value}")
-    if not rna.hard_min <= value <= rna.hard_max:
-        bounds = (
-            f"at least {rna.hard_min:g}"
-            if rna.hard_max >= 2**31 - 1 or math.isinf(rna.hard_max)
-            else f"between {rna.hard_min:g} and {rna.hard_max:g}"
-        )
-        raise BatchError(f"{option} must be {bounds}, got {value:g}")
+    low, high = rna.hard_min, rna.hard_max
+    if not low <= value <= high:
+        # Unset bounds are the type's limits (the int32 range, or float's).
+        above, below = high < 2**31 - 1 and high < 1e38, low > -(2**31) and low > -1e38
+        if above and below:
+            bounds = f"between {low:g} and {high:g}"
+        elif value < low:
+            bounds = f"at least {low:g}"
+        else:
+            bounds = f"at most {high:g}"
+        raise BatchError(f"{option} must be {bounds}, got {value}")
     setattr(settings, name, value)
 
 

@@ -515,13 +515,14 @@ def merged_keyframes(
         range: other keys whose frames fall in it drop out (no keyframes: their value stays 0).
         The rest and the plan's samples, in frame order, are each 1 at their own frame and 0 at
         their neighbours', so every frame shows one blend of two neighbouring shapes (a chain
-        A -> B, B -> C plays as one) and the ends of the whole timeline hold.
+        A -> B, B -> C plays as one) and the ends of the whole timeline hold. Other keys on one
+        frame (pairs keyed over the same frames) share it: they keep adding up as they did.
     """
     start, end = plan[0].frame, plan[-1].frame
-    entries: dict[float, tuple[str, int | str]] = {s.frame: ("plan", s.index) for s in plan}
-    for name, frame in sorted(others.items(), key=lambda item: (item[1], item[0])):
-        if not start <= frame <= end and frame not in entries:
-            entries[frame] = ("other", name)
+    entries: dict[float, list[tuple[str, int | str]]] = {s.frame: [("plan", s.index)] for s in plan}
+    for name, frame in others.items():
+        if not start <= frame <= end:
+            entries.setdefault(frame, []).append(("other", name))
     frames = sorted(entries)
     points: dict[tuple[str, int | str], list[tuple[float, float]]] = {}
     for i, frame in enumerate(frames):
@@ -530,7 +531,8 @@ def merged_keyframes(
             keys.insert(0, (frames[i - 1], 0.0))
         if i < len(frames) - 1:
             keys.append((frames[i + 1], 0.0))
-        points[entries[frame]] = keys
+        for member in entries[frame]:
+            points[member] = keys
     return (
         [points[("plan", s.index)] for s in plan],
         {name: points.get(("other", name), []) for name in others},

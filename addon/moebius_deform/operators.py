@@ -305,6 +305,7 @@ class MOEBIUS_OT_interpolate(_MeshOperator, bpy.types.Operator):
 
     bl_idname = "moebius.interpolate"
     bl_label = "Interpolate"
+    leaves_edit_mode = True
     shapes_in_object_space = True
 
     def run(self, context, obj):
@@ -395,21 +396,52 @@ class MOEBIUS_OT_interpolate(_MeshOperator, bpy.types.Operator):
             if frame is not None:
                 others[block.name] = frame
         points, other_points = core.merged_keyframes(plan, others)
-        for name in other_points:
-            curves.remove(curves.find(blender_data.key_value_path(key.key_blocks[name])))
-            key.key_blocks[name].value = 0.0
-        keyed = {**dict(zip(names, points, strict=True)), **other_points}
-        for name, keys in keyed.items():
+        for name, keys in other_points.items():
+            block = key.key_blocks[name]
+            curve = curves.find(blender_data.key_value_path(block))
+            if not keys:
+                # Inside the new range: the new pair shows there instead.
+                curves.remove(curve)
+                block.value = 0.0
+            else:
+                # In place, so a curve keeps what the user set on it (modifiers, mute, the
+                # handles of keyframes that stay); one whose keyframes stay is not touched.
+                _rekey(curve, keys)
+        for name, keys in zip(names, points, strict=True):
             block = key.key_blocks[name]
             for frame, value in keys:
                 block.value = value
                 block.keyframe_insert("value", frame=frame)
         curves = blender_data.fcurves(key)
-        for name, keys in keyed.items():
-            if keys:
-                curve = curves.find(blender_data.key_value_path(key.key_blocks[name]))
-                for point in curve.keyframe_points:
-                    point.interpolation = "LINEAR"
+        for name in names:
+            curve = curves.find(blender_data.key_value_path(key.key_blocks[name]))
+            for point in curve.keyframe_points:
+                point.interpolation = "LINEAR"
+
+
+def _rekey(curve, keys) -> None:
+    """Makes the curve's keyframes `keys` ((frame, value), linear where new)."""
+
+    def at(point, frame):  # keyframes store float32 frames
+        return abs(point.co[0] - frame) <= 1e-4
+
+    current = list(curve.keyframe_points)
+    if len(current) == len(keys) and all(
+        at(point, frame) and point.co[1] == value
+        for point, (frame, value) in zip(current, keys, strict=True)
+    ):
+        return
+    for point in reversed(current):
+        if not any(at(point, frame) for frame, _ in keys):
+            curve.keyframe_points.remove(point)
+    for frame, value in keys:
+        existing = next((p for p in curve.keyframe_points if at(p, frame)), None)
+        if existing is not None:
+            existing.co[1] = value
+            existing.handle_left[1] = existing.handle_right[1] = value
+        else:
+            curve.keyframe_points.insert(frame, value).interpolation = "LINEAR"
+    curve.update()
 
 
 def _own_frame(curve) -> float | None:
@@ -668,8 +700,9 @@ class DragPinsModal:
         """Blender ends the drag itself (a file loaded, the window closed): the shape goes back."""
         try:
             self._finish(context, restore=True)
-        except ReferenceError:
-            pass  # the mesh went with the file it belonged to
+        except (ReferenceError, RuntimeError):
+            # The mesh went with the file it belonged to, or the mode can no longer change.
+            self.remove_handler(context)
 
     def _offset(self, event):
         point, direction = self._ray(event)

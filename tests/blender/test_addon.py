@@ -648,10 +648,26 @@ def test_operators_adding_keys_or_groups_in_edit_mode_are_one_undo_step():
     def added_group(obj):
         return [g.name for g in obj.vertex_groups], [p.name for p in obj.moebius.pin_groups]
 
+    def animated(obj):
+        curves = harness.addon().blender_data.fcurves(obj.data.shape_keys)
+        points = {c.data_path: [tuple(p.co) for p in c.keyframe_points] for c in curves or ()}
+        return added_key(obj), points
+
+    def second_interpolation(obj):
+        # Its keys already animated: Edit Mode's undo would keep the action as it is.
+        settings = obj.moebius
+        settings.interp_steps = 2
+        settings.interp_from, settings.interp_to = "Basis", "Wave"
+        settings.interp_frame_start, settings.interp_frame_end = 1, 9
+        assert bpy.ops.moebius.interpolate() == {"FINISHED"}
+        settings.interp_from, settings.interp_to = "Wave", "Stretch"
+        settings.interp_frame_start, settings.interp_frame_end = 9, 17
+
     cases = [
         ("conformalize", lambda obj: setattr(obj.moebius, "conformal_key", "Stretch"), added_key),
         ("add_target", lambda obj: None, added_key),
         ("pin_group_new", lambda obj: setattr(obj.data.vertices[3], "select", True), added_group),
+        ("interpolate", second_interpolation, animated),
     ]
     for name, prepare, state in cases:
         obj = _gingerbread()
@@ -705,6 +721,43 @@ def test_chained_interpolations_play_one_after_the_other():
         bpy.context.scene.frame_set(frame)
         assert np.abs(harness.evaluated_co(obj) - harness.key_co(obj, name)).max() < F32 * 5
         assert abs(sum(k.value for k in keys if core.looks_like_inbetween(k.name)) - 1) < 1e-6
+
+
+def test_interpolation_leaves_other_pairs_curves_it_need_not_change():
+    # Curves whose keyframes the new pair does not move keep what the user set on them
+    # (interpolation, modifiers, mute), and a pair far from the new range keeps its keyframes.
+    obj = _poses()
+    settings = obj.moebius
+    settings.interp_steps = 4
+    core = harness.core()
+    data = harness.addon().blender_data
+    keys = obj.data.shape_keys
+
+    def interpolate(pair, frames):
+        settings.interp_from, settings.interp_to = pair
+        settings.interp_frame_start, settings.interp_frame_end = frames
+        assert bpy.ops.moebius.interpolate() == {"FINISHED"}
+
+    def curve(name):
+        return data.fcurves(keys).find(data.key_value_path(keys.key_blocks[name]))
+
+    with harness.patched(core, "library_interpolator", harness.stand_in):
+        interpolate(("PoseA", "PoseB"), (1, 9))
+        edited = curve("PoseA>PoseB 001")
+        for point in edited.keyframe_points:
+            point.interpolation = "CONSTANT"
+        edited.modifiers.new("NOISE")
+        curve("PoseA>PoseB 002").mute = True
+        interpolate(("PoseB", "Lift"), (9, 17))
+        edited = curve("PoseA>PoseB 001")
+        assert {p.interpolation for p in edited.keyframe_points} == {"CONSTANT"}
+        assert len(edited.modifiers) == 1 and curve("PoseA>PoseB 002").mute
+        interpolate(("PoseA", "Lift"), (1, 9))
+        shared = {n: [tuple(p.co) for p in curve(n).keyframe_points] for n in ("PoseB>Lift 002",)}
+        interpolate(("Lift", "PoseA"), (40, 48))
+        assert [tuple(p.co) for p in curve("PoseB>Lift 002").keyframe_points] == shared[
+            "PoseB>Lift 002"
+        ]
 
 
 def _check_inbetweens(obj, interpolate):
@@ -763,7 +816,7 @@ def test_interpolation_keys_and_keyframes_with_a_stand_in():
         settings.interp_frame_start, settings.interp_frame_end = 11, 51
         bpy.ops.object.mode_set(mode="EDIT")
         assert bpy.ops.moebius.interpolate() == {"FINISHED"}
-        assert obj.mode == "EDIT"
+        assert obj.mode == "OBJECT"  # new shape keys: one undo reverts them from Object Mode
         bpy.ops.object.mode_set(mode="OBJECT")
         plan, names = _check_inbetweens(obj, harness.linear_blend)
         assert len(names) == 5 and [s.t for s in plan] == [-0.5, 0.0, 0.5, 1.0, 1.5]

@@ -186,6 +186,8 @@ def test_batch_refuses_arguments_outside_the_settings_ranges():
         ("gingerbread.blend", "Gingerbread", [*deform, "--max-iters", "0"], "--max-iters"),
         ("poses.blend", "Strip", [*interpolate, "--steps", "0"], "--steps must be between 1"),
         ("poses.blend", "Strip", [*interpolate, "--steps", "4", "--t0", "nan"], "--t0"),
+        ("poses.blend", "Strip", [*interpolate, "--steps", "10" * 200], "--steps must be between"),
+        ("gingerbread.blend", "Gingerbread", [*deform, "--max-iters", "3000000000"], "at most"),
     ]
     for sample, name, arguments, fragment in cases:
         harness.open_sample(sample, name)

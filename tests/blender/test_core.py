@@ -312,6 +312,13 @@ def test_merged_keyframes_play_one_timeline_across_pairs():
         for sample, keys in zip(plan, points, strict=True):
             assert _played_weights(keys, sample.frame) == 1.0
     assert core.merged_keyframes(plan, {})[0] == core.keyframes(plan)
+    # Two earlier pairs on the same frames keep adding up, and make room the same way.
+    both = {**earlier, **{f"C>D {j:03d}": 1.0 + 2 * j for j in range(5)}}
+    plan = core.sample_plan(2, 0.0, 1.0, 40, 48)
+    others = core.merged_keyframes(plan, both)[1]
+    assert all(others[f"A>B {j:03d}"] == others[f"C>D {j:03d}"] != [] for j in range(5))
+    assert others["A>B 001"] == [(1.0, 0.0), (3.0, 1.0), (5.0, 0.0)]
+    assert others["A>B 004"] == [(7.0, 0.0), (9.0, 1.0), (40.0, 0.0)]
     assert core.looks_like_inbetween("A>B 004") and core.looks_like_inbetween(
         core.inbetween_name("x" * 40, "y" * 40, 3)
     )
