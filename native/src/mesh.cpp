@@ -63,6 +63,18 @@ std::string edgeName(Index a, Index b) {
   return out.str();
 }
 
+// Whether faces f and g of `faces` use the same vertices (in any order).
+bool sameVertexSet(const PolygonList& faces, Index f, Index g) {
+  if (faces.degree(f) != faces.degree(g)) return false;
+  std::vector<Index> a(faces.indices.begin() + faces.offsets[f],
+                       faces.indices.begin() + faces.offsets[f + 1]);
+  std::vector<Index> b(faces.indices.begin() + faces.offsets[g],
+                       faces.indices.begin() + faces.offsets[g + 1]);
+  std::sort(a.begin(), a.end());
+  std::sort(b.begin(), b.end());
+  return a == b;
+}
+
 std::string nonFiniteName(double value) {
   if (std::isnan(value)) return "nan";
   return value > 0 ? "inf" : "-inf";
@@ -226,9 +238,12 @@ void PolygonMesh::buildEdges() {
     if (count == 2) {
       const Index other = keys[first + 1].halfedge;
       if (tail(other) == tail(h)) {
-        throw InvalidMeshError("faces " + std::to_string(halfedgeFace_[h]) + " and " +
-                               std::to_string(halfedgeFace_[other]) +
-                               " have opposite orientations across edge " + edge);
+        const Index f = halfedgeFace_[h], g = halfedgeFace_[other];
+        const std::string pair = "faces " + std::to_string(f) + " and " + std::to_string(g);
+        if (sameVertexSet(faces_, f, g)) {
+          throw InvalidMeshError(pair + " have the same vertices (a duplicate face); remove one");
+        }
+        throw InvalidMeshError(pair + " have opposite orientations across edge " + edge);
       }
       twin_[h] = other;
       twin_[other] = h;

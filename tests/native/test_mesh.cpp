@@ -273,6 +273,13 @@ TEST(MeshTest, RejectsInconsistentOrientation) {
             "faces 1 and 2 have opposite orientations across edge (4, 5)");
 }
 
+TEST(MeshTest, RejectsADuplicateFaceByName) {
+  // The same quad twice (rotated corners): not two orientations but one face too many.
+  const PolygonList faces = makeFaces({{0, 1, 4, 3}, {1, 2, 5, 4}, {4, 3, 0, 1}});
+  EXPECT_EQ(meshError(gridPositions3x3(), faces),
+            "faces 0 and 2 have the same vertices (a duplicate face); remove one");
+}
+
 TEST(MeshTest, AcceptsBowtieVertexAndCountsItsFans) {
   // Two triangles touching only at vertex 4 (the grid centre).
   const PolygonMesh mesh(gridPositions3x3(), makeFaces({{0, 1, 4}, {4, 7, 8}}));
