@@ -642,16 +642,23 @@ def drag_handles(
     )
 
 
-def shape_distortion_warning(matrix: Any) -> str | None:
+def shape_distortion_warning(matrix: Any, positions: Any = None) -> str | None:
     """A warning when the object's world matrix (4 x 4) is no similarity, else None.
 
     The solves and measures work on the mesh's own coordinates, where conformal is conformal
     as shown only if the object's transform scales uniformly (as Blender's UV unwrap warns).
+    For a planar mesh (positions: #V by 3, its vertices) only the transform of its plane counts.
     """
     linear = np.asarray(matrix, dtype=np.float64).reshape(4, 4)[:3, :3]
+    if positions is not None and len(positions) >= 3:
+        centred = np.asarray(positions, dtype=np.float64)
+        centred = centred - centred.mean(axis=0)
+        _, spread, directions = np.linalg.svd(centred, full_matrices=False)
+        if spread[0] > 0.0 and spread[2] <= 1e-9 * spread[0]:
+            linear = linear @ directions[:2].T
     gram = linear.T @ linear
-    scale = np.trace(gram) / 3.0
-    if scale > 0.0 and np.abs(gram - scale * np.eye(3)).max() <= 1e-6 * scale:
+    scale = np.trace(gram) / len(gram)
+    if scale > 0.0 and np.abs(gram - scale * np.eye(len(gram))).max() <= 1e-6 * scale:
         return None
     return (
         "the object's scale is not uniform: the result is conformal in its own coordinates, "

@@ -58,7 +58,9 @@ class _MeshOperator:
             self.report({"ERROR"}, f"{self.bl_label} failed ({type(exc).__name__}: {exc})")
             return {"CANCELLED"}
         self.report({"INFO"}, message)
-        warning = self.shapes_in_object_space and core.shape_distortion_warning(obj.matrix_world)
+        warning = self.shapes_in_object_space and core.shape_distortion_warning(
+            obj.matrix_world, blender_data.read_vectors(obj.data.vertices)
+        )
         if warning:
             self.report({"WARNING"}, warning)
         return {"FINISHED"}
@@ -618,7 +620,7 @@ class DragPinsModal:
         self._started = True
         self.add_handler(context)
         self._show(context)
-        warning = core.shape_distortion_warning(obj.matrix_world)
+        warning = core.shape_distortion_warning(obj.matrix_world, self._shapes.rest)
         if warning:
             self.report({"WARNING"}, warning)
         return {"RUNNING_MODAL"}
