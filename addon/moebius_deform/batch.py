@@ -177,12 +177,16 @@ def _assign(settings, name: str, value, option: str) -> None:
     if not low <= value <= high:
         # Unset bounds are the type's limits (the int32 range, or float's).
         above, below = high < 2**31 - 1 and high < 1e38, low > -(2**31) and low > -1e38
+
+        def shown(bound):
+            return str(int(bound)) if rna.type == "INT" else f"{bound:.9g}"
+
         if above and below:
-            bounds = f"between {low:g} and {high:g}"
+            bounds = f"between {shown(low)} and {shown(high)}"
         elif value < low:
-            bounds = f"at least {low:g}"
+            bounds = f"at least {shown(low)}"
         else:
-            bounds = f"at most {high:g}"
+            bounds = f"at most {shown(high)}"
         raise BatchError(f"{option} must be {bounds}, got {value}")
     setattr(settings, name, value)
 

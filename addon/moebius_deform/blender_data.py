@@ -90,6 +90,15 @@ def pins(obj: bpy.types.Object, required: bool = True) -> tuple[np.ndarray, np.n
     return pinned[on_faces], pin_weights[on_faces]
 
 
+def all_shapes(mesh: bpy.types.Mesh) -> np.ndarray:
+    """The mesh's vertices and every shape key's, stacked (n by 3): all the shapes a solve
+    reads or writes."""
+    shapes = [read_vectors(mesh.vertices)]
+    if mesh.shape_keys is not None:
+        shapes += [read_vectors(block.data) for block in mesh.shape_keys.key_blocks]
+    return np.vstack(shapes)
+
+
 def loose_vertices(mesh: bpy.types.Mesh) -> np.ndarray:
     """#V booleans: True for a vertex that no face uses."""
     corners = np.empty(len(mesh.loops), dtype=np.int32)

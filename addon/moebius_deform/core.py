@@ -429,6 +429,10 @@ class Sample:
     frame: float
 
 
+MIN_FRAME_SPACING = 0.02
+"""Closest in-between samples in frames: Blender merges keyframes within 0.01 of a frame."""
+
+
 def sample_plan(
     steps: int, t0: float, t1: float, frame_start: float, frame_end: float
 ) -> list[Sample]:
@@ -445,6 +449,12 @@ def sample_plan(
     if not frame_end > frame_start:
         raise AddonError(
             f"the frame range must end after it starts, got {frame_start:g} to {frame_end:g}"
+        )
+    if (frame_end - frame_start) / steps < MIN_FRAME_SPACING:
+        raise AddonError(
+            f"{steps} steps over frames {frame_start:g} to {frame_end:g} put keyframes closer "
+            f"than {MIN_FRAME_SPACING:g} frames, which Blender merges: use fewer steps or more "
+            "frames"
         )
     return [
         Sample(
@@ -647,15 +657,17 @@ def shape_distortion_warning(matrix: Any, positions: Any = None) -> str | None:
 
     The solves and measures work on the mesh's own coordinates, where conformal is conformal
     as shown only if the object's transform scales uniformly (as Blender's UV unwrap warns).
-    For a planar mesh (positions: #V by 3, its vertices) only the transform of its plane counts.
+    When every shape of the solve lies in one plane (positions: the rest and the result, or
+    every shape key, stacked, n by 3), only the transform of that plane counts.
     """
     linear = np.asarray(matrix, dtype=np.float64).reshape(4, 4)[:3, :3]
     if positions is not None and len(positions) >= 3:
         centred = np.asarray(positions, dtype=np.float64)
         centred = centred - centred.mean(axis=0)
-        _, spread, directions = np.linalg.svd(centred, full_matrices=False)
-        if spread[0] > 0.0 and spread[2] <= 1e-9 * spread[0]:
-            linear = linear @ directions[:2].T
+        spread, directions = np.linalg.eigh(centred.T @ centred)
+        # Flat to float32's round-off: the spreads are squares, so (1e-6)^2.
+        if spread[2] > 0.0 and spread[0] <= 1e-12 * spread[2]:
+            linear = linear @ directions[:, 1:]
     gram = linear.T @ linear
     scale = np.trace(gram) / len(gram)
     if scale > 0.0 and np.abs(gram - scale * np.eye(len(gram))).max() <= 1e-6 * scale:

@@ -59,7 +59,7 @@ class _MeshOperator:
             return {"CANCELLED"}
         self.report({"INFO"}, message)
         warning = self.shapes_in_object_space and core.shape_distortion_warning(
-            obj.matrix_world, blender_data.read_vectors(obj.data.vertices)
+            obj.matrix_world, blender_data.all_shapes(obj.data)
         )
         if warning:
             self.report({"WARNING"}, warning)
@@ -620,7 +620,9 @@ class DragPinsModal:
         self._started = True
         self.add_handler(context)
         self._show(context)
-        warning = core.shape_distortion_warning(obj.matrix_world, self._shapes.rest)
+        # A planar drag stays in the mesh's plane; in 3D the result may leave it.
+        flat = self._shapes.rest if self._session.dimension == "2d" else None
+        warning = core.shape_distortion_warning(obj.matrix_world, flat)
         if warning:
             self.report({"WARNING"}, warning)
         return {"RUNNING_MODAL"}

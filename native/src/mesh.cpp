@@ -63,16 +63,21 @@ std::string edgeName(Index a, Index b) {
   return out.str();
 }
 
-// Whether faces f and g of `faces` use the same vertices (in any order).
-bool sameVertexSet(const PolygonList& faces, Index f, Index g) {
-  if (faces.degree(f) != faces.degree(g)) return false;
-  std::vector<Index> a(faces.indices.begin() + faces.offsets[f],
-                       faces.indices.begin() + faces.offsets[f + 1]);
-  std::vector<Index> b(faces.indices.begin() + faces.offsets[g],
-                       faces.indices.begin() + faces.offsets[g + 1]);
-  std::sort(a.begin(), a.end());
-  std::sort(b.begin(), b.end());
-  return a == b;
+// Whether face g runs through face f's vertices in the same cyclic order (a duplicate of f).
+bool sameCycle(const PolygonList& faces, Index f, Index g) {
+  const Index n = faces.degree(f);
+  if (faces.degree(g) != n) return false;
+  for (Index shift = 0; shift < n; ++shift) {
+    Index c = 0;
+    while (c < n && faces.vertex(f, c) == faces.vertex(g, (c + shift) % n)) ++c;
+    if (c == n) return true;
+  }
+  return false;
+}
+
+std::string duplicateFaceMessage(Index f, Index g) {
+  return "faces " + std::to_string(f) + " and " + std::to_string(g) +
+         " are the same face (a duplicate); remove one";
 }
 
 std::string nonFiniteName(double value) {
@@ -224,6 +229,12 @@ void PolygonMesh::buildEdges() {
     const Index count = groupStart[group + 1] - first;
     const std::string edge = edgeName(keys[first].low, keys[first].high);
     if (count > 2) {
+      for (Index s = first; s < first + count; ++s) {
+        for (Index t = s + 1; t < first + count; ++t) {
+          const Index f = halfedgeFace_[keys[s].halfedge], g = halfedgeFace_[keys[t].halfedge];
+          if (sameCycle(faces_, f, g)) throw InvalidMeshError(duplicateFaceMessage(f, g));
+        }
+      }
       std::string faceList;
       for (Index s = first; s < first + count; ++s) {
         if (!faceList.empty()) faceList += ", ";
@@ -239,11 +250,9 @@ void PolygonMesh::buildEdges() {
       const Index other = keys[first + 1].halfedge;
       if (tail(other) == tail(h)) {
         const Index f = halfedgeFace_[h], g = halfedgeFace_[other];
-        const std::string pair = "faces " + std::to_string(f) + " and " + std::to_string(g);
-        if (sameVertexSet(faces_, f, g)) {
-          throw InvalidMeshError(pair + " have the same vertices (a duplicate face); remove one");
-        }
-        throw InvalidMeshError(pair + " have opposite orientations across edge " + edge);
+        if (sameCycle(faces_, f, g)) throw InvalidMeshError(duplicateFaceMessage(f, g));
+        throw InvalidMeshError("faces " + std::to_string(f) + " and " + std::to_string(g) +
+                               " have opposite orientations across edge " + edge);
       }
       twin_[h] = other;
       twin_[other] = h;

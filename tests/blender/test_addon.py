@@ -1241,11 +1241,14 @@ def test_a_non_uniform_object_scale_is_warned_of():
         kinds == {"WARNING"} and "scale is not uniform" in message
         for kinds, message in operator.reports
     )
-    obj.scale = (2.0, 2.0, 2.0)
-    bpy.context.view_layer.update()
-    operator = drag_probe()
-    assert _drag(operator, [(3, 4)], Event("ESC", "PRESS")) == {"CANCELLED"}
-    assert not any(kinds == {"WARNING"} for kinds, _ in operator.reports)
+    # A uniform scale, or (the gingerbread is flat, solved in its plane) a scale across the
+    # plane alone, distorts nothing.
+    for scale in ((2.0, 2.0, 2.0), (1.0, 1.0, 3.0)):
+        obj.scale = scale
+        bpy.context.view_layer.update()
+        operator = drag_probe()
+        assert _drag(operator, [(3, 4)], Event("ESC", "PRESS")) == {"CANCELLED"}
+        assert not any(kinds == {"WARNING"} for kinds, _ in operator.reports), scale
 
 
 def test_drag_pins_shows_the_target_key_while_dragging():

@@ -187,7 +187,12 @@ def test_batch_refuses_arguments_outside_the_settings_ranges():
         ("poses.blend", "Strip", [*interpolate, "--steps", "0"], "--steps must be between 1"),
         ("poses.blend", "Strip", [*interpolate, "--steps", "4", "--t0", "nan"], "--t0"),
         ("poses.blend", "Strip", [*interpolate, "--steps", "10" * 200], "--steps must be between"),
-        ("gingerbread.blend", "Gingerbread", [*deform, "--max-iters", "3000000000"], "at most"),
+        (
+            "gingerbread.blend",
+            "Gingerbread",
+            [*deform, "--max-iters", "3000000000"],
+            "at most 2147483647",
+        ),
     ]
     for sample, name, arguments, fragment in cases:
         harness.open_sample(sample, name)

@@ -242,6 +242,9 @@ def test_sample_plan_spaces_t_and_frames():
     _raises(core.AddonError, core.sample_plan, 1000, 0, 1, 1, 9, fragment="steps")
     _raises(core.AddonError, core.sample_plan, 2, 1, 1, 1, 9, fragment="t range")
     _raises(core.AddonError, core.sample_plan, 2, 0, 1, 9, 9, fragment="frame range")
+    # Keyframes closer than 0.01 frames merge in Blender: such a plan is refused.
+    _raises(core.AddonError, core.sample_plan, 200, 0, 1, 1, 2, fragment="closer than")
+    assert len(core.sample_plan(50, 0, 1, 1, 2)) == 51
 
 
 def test_inbetween_shapes_use_the_given_interpolation():

@@ -274,10 +274,15 @@ TEST(MeshTest, RejectsInconsistentOrientation) {
 }
 
 TEST(MeshTest, RejectsADuplicateFaceByName) {
-  // The same quad twice (rotated corners): not two orientations but one face too many.
-  const PolygonList faces = makeFaces({{0, 1, 4, 3}, {1, 2, 5, 4}, {4, 3, 0, 1}});
-  EXPECT_EQ(meshError(gridPositions3x3(), faces),
-            "faces 0 and 2 have the same vertices (a duplicate face); remove one");
+  // The same quad twice (its corners rotated): not two orientations but one face too many, alone
+  // on its edge or beside a neighbour (three faces on edge (1, 4)).
+  EXPECT_EQ(meshError(gridPositions3x3(), makeFaces({{0, 1, 4, 3}, {4, 3, 0, 1}})),
+            "faces 0 and 1 are the same face (a duplicate); remove one");
+  EXPECT_EQ(meshError(gridPositions3x3(), makeFaces({{0, 1, 4, 3}, {1, 2, 5, 4}, {4, 3, 0, 1}})),
+            "faces 0 and 2 are the same face (a duplicate); remove one");
+  // The same vertices in another order are another polygon: a flipped neighbour here.
+  EXPECT_EQ(meshError(gridPositions3x3(), makeFaces({{0, 1, 4, 3}, {0, 1, 3, 4}})),
+            "faces 0 and 1 have opposite orientations across edge (0, 1)");
 }
 
 TEST(MeshTest, AcceptsBowtieVertexAndCountsItsFans) {
