@@ -121,11 +121,16 @@ class Shapes:
 
     def result(self, vertices: np.ndarray) -> np.ndarray:
         """A solve's vertices with the target's loose vertices, which no face moves, kept."""
-        if not self.loose.any():
-            return vertices
-        kept = np.array(vertices, dtype=np.float64)
-        kept[self.loose] = self.target[self.loose]
-        return kept
+        return keep_loose(vertices, self.target, self.loose)
+
+
+def keep_loose(vertices: np.ndarray, shape: np.ndarray, loose: np.ndarray) -> np.ndarray:
+    """A solve's vertices (#V by 3) with the loose ones (#V booleans) where `shape` has them."""
+    if not loose.any():
+        return vertices
+    kept = np.array(vertices, dtype=np.float64)
+    kept[loose] = shape[loose]
+    return kept
 
 
 def resolve_shapes(obj: bpy.types.Object) -> Shapes:

@@ -652,30 +652,37 @@ def drag_handles(
     )
 
 
-def shape_distortion_warning(matrix: Any, positions: Any = None) -> str | None:
+def shape_distortion_warning(matrix: Any, positions: Callable[[], Any] | None = None) -> str | None:
     """A warning when the object's world matrix (4 x 4) is no similarity, else None.
 
     The solves and measures work on the mesh's own coordinates, where conformal is conformal
     as shown only if the object's transform scales uniformly (as Blender's UV unwrap warns).
-    When every shape of the solve lies in one plane (positions: the rest and the result, or
-    every shape key, stacked, n by 3), only the transform of that plane counts.
+    When every shape of the solve lies in one plane (positions(): the rest and the result, or
+    every shape key, stacked, n by 3; called only for a transform that is no similarity), only
+    the transform of that plane counts.
     """
     linear = np.asarray(matrix, dtype=np.float64).reshape(4, 4)[:3, :3]
-    if positions is not None and len(positions) >= 3:
-        centred = np.asarray(positions, dtype=np.float64)
-        centred = centred - centred.mean(axis=0)
+    if _is_similarity(linear):
+        return None
+    shapes = None if positions is None else np.asarray(positions(), dtype=np.float64)
+    if shapes is not None and len(shapes) >= 3:
+        centred = shapes - shapes.mean(axis=0)
         spread, directions = np.linalg.eigh(centred.T @ centred)
         # Flat to float32's round-off: the spreads are squares, so (1e-6)^2.
         if spread[2] > 0.0 and spread[0] <= 1e-12 * spread[2]:
-            linear = linear @ directions[:, 1:]
-    gram = linear.T @ linear
-    scale = np.trace(gram) / len(gram)
-    if scale > 0.0 and np.abs(gram - scale * np.eye(len(gram))).max() <= 1e-6 * scale:
-        return None
+            if _is_similarity(linear @ directions[:, 1:]):
+                return None
     return (
         "the object's scale is not uniform: the result is conformal in its own coordinates, "
         "not as shown; apply the scale (Ctrl A) first"
     )
+
+
+def _is_similarity(linear: np.ndarray) -> bool:
+    """Whether a 3 x k linear map (k = 3, or 2 on a plane's basis) scales every direction alike."""
+    gram = linear.T @ linear
+    scale = np.trace(gram) / len(gram)
+    return bool(scale > 0.0 and np.abs(gram - scale * np.eye(len(gram))).max() <= 1e-6 * scale)
 
 
 def world_to_local(matrix: Any, point: Any, direction: Any) -> tuple[np.ndarray, np.ndarray]:

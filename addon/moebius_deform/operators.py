@@ -59,7 +59,7 @@ class _MeshOperator:
             return {"CANCELLED"}
         self.report({"INFO"}, message)
         warning = self.shapes_in_object_space and core.shape_distortion_warning(
-            obj.matrix_world, blender_data.all_shapes(obj.data)
+            obj.matrix_world, lambda: blender_data.all_shapes(obj.data)
         )
         if warning:
             self.report({"WARNING"}, warning)
@@ -268,10 +268,11 @@ class MOEBIUS_OT_conformalize(_MeshOperator, bpy.types.Operator):
             if settings.conformal_use_pins
             else core.pin_set({}, required=False)
         )
+        shape = blender_data.read_vectors(source.data)
         with blender_data.progress(context.window_manager, settings.max_iters) as callback:
             result = core.conformalize(
                 blender_data.read_vectors(basis.data),
-                blender_data.read_vectors(source.data),
+                shape,
                 blender_data.mesh_faces(mesh),
                 pins,
                 weights,
@@ -285,10 +286,10 @@ class MOEBIUS_OT_conformalize(_MeshOperator, bpy.types.Operator):
         # Only now, with the solve done, does anything change: a new key, the source's slider.
         block = obj.shape_key_add(name=core.conformal_name(source.name), from_mix=False)
         block.relative_key = basis
-        vertices = np.array(result.vertices, dtype=np.float64)
         # No face moves a loose vertex: it stays where the shape key has it.
-        loose = blender_data.loose_vertices(mesh)
-        vertices[loose] = blender_data.read_vectors(source.data)[loose]
+        vertices = blender_data.keep_loose(
+            result.vertices, shape, blender_data.loose_vertices(mesh)
+        )
         blender_data.write_vectors(block.data, vertices)
         block.value = 1.0
         source.value = 0.0
@@ -433,15 +434,12 @@ def _rekey(curve, keys) -> None:
         for point, (frame, value) in zip(current, keys, strict=True)
     ):
         return
+    # A kept point already has its value: the key stays 1 at its own frame and 0 at the others.
     for point in reversed(current):
         if not any(at(point, frame) for frame, _ in keys):
             curve.keyframe_points.remove(point)
     for frame, value in keys:
-        existing = next((p for p in curve.keyframe_points if at(p, frame)), None)
-        if existing is not None:
-            existing.co[1] = value
-            existing.handle_left[1] = existing.handle_right[1] = value
-        else:
+        if not any(at(point, frame) for point in curve.keyframe_points):
             curve.keyframe_points.insert(frame, value).interpolation = "LINEAR"
     curve.update()
 
@@ -621,8 +619,10 @@ class DragPinsModal:
         self.add_handler(context)
         self._show(context)
         # A planar drag stays in the mesh's plane; in 3D the result may leave it.
-        flat = self._shapes.rest if self._session.dimension == "2d" else None
-        warning = core.shape_distortion_warning(obj.matrix_world, flat)
+        rest = self._shapes.rest
+        warning = core.shape_distortion_warning(
+            obj.matrix_world, (lambda: rest) if self._session.dimension == "2d" else None
+        )
         if warning:
             self.report({"WARNING"}, warning)
         return {"RUNNING_MODAL"}

@@ -289,14 +289,21 @@ def test_shape_distortion_warning_only_for_non_similar_transforms():
     assert core.shape_distortion_warning(np.eye(4)) is None
     assert core.shape_distortion_warning(matrix(2.5 * rotation)) is None
     assert core.shape_distortion_warning(matrix(-rotation)) is None  # a mirror is conformal
+
+    def unread():
+        raise AssertionError("the shapes are read only for a transform that is no similarity")
+
+    assert core.shape_distortion_warning(matrix(2.5 * rotation), unread) is None
     for linear in (np.diag([3.0, 1.0, 1.0]), rotation @ np.diag([1.0, 1.0, 1.01])):
         assert "scale is not uniform" in core.shape_distortion_warning(matrix(linear))
     # A planar mesh: only its plane's transform counts (z scaled alone changes nothing there).
     flat = np.array([[0.0, 0.0, 2.0], [1.0, 0.0, 2.0], [0.0, 1.0, 2.0], [1.0, 1.0, 2.0]])
-    assert core.shape_distortion_warning(matrix(np.diag([2.0, 2.0, 1.0])), flat) is None
-    assert core.shape_distortion_warning(matrix(np.diag([2.0, 1.0, 1.0])), flat) is not None
+    assert core.shape_distortion_warning(matrix(np.diag([2.0, 2.0, 1.0])), lambda: flat) is None
+    assert core.shape_distortion_warning(matrix(np.diag([2.0, 1.0, 1.0])), lambda: flat) is not None
     tilted = flat @ rotation.T @ np.array([[1.0, 0, 0], [0, 0.6, -0.8], [0, 0.8, 0.6]])
-    assert core.shape_distortion_warning(matrix(np.diag([2.0, 2.0, 1.0])), tilted) is not None
+    assert (
+        core.shape_distortion_warning(matrix(np.diag([2.0, 2.0, 1.0])), lambda: tilted) is not None
+    )
 
 
 def test_merged_keyframes_play_one_timeline_across_pairs():
