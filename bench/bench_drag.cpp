@@ -3,10 +3,10 @@
 // latency per update, the release time and the distance to a cold solve with the same targets.
 //
 //   build/bin/bench_drag [--shared ../shared]
-//                        [--only disc,sphere,spot,cheburashka,suzanne,beast]
+//                        [--only disc,sphere,spot,cheburashka,suzanne,beast,bands,spot_quads]
 //                        [--steps 60] [--iterations 1] [--seconds S] [--mode amap|mc]
 //                        [--no-chord] [--warm-release] [--no-release] [--each]
-//                        [--system auto|cv|ed] [--interval MS]
+//                        [--system auto|cv|ed] [--preview auto|full|relaxed] [--interval MS]
 // In mode mc the release starts cold (SolveBudget::cold, as Drag Pins confirms an exact stage
 // after AMAP), so it equals the cold solve bit for bit; --warm-release starts it from the
 // drag's last iterate instead. AMAP and CV solves go on from the drag. --no-release times the
@@ -14,17 +14,22 @@
 // (its last iteration: step length, line search, whether it factorised afresh or reused
 // earlier solves); --system
 // picks the 3D system (DeformOptions::system; auto: ED on triangle meshes, CV on others);
+// --preview what the updates of a polygon mesh solve (SolveBudget::preview; relaxed: ED AMAP
+// without the polygons' constraints, auto: relaxed from kRelaxedPreviewPolygons polygons);
 // --seconds adds a time budget per update (the add-on's: a second iteration only while the
 // update is under it). preview-cold is the last update's distance to the cold solve: how far
-// the preview lags (suzanne and beast are polygon meshes, whose previews are constrained).
-// Before the first move, as Drag Pins does when a drag starts, one AMAP solve for the targets as
-// they are (a time budget of 1 s) settles the shape and leaves a factorisation for the first
-// updates; warm_s is its time (setup_s the Deformer's construction). --interval starts the
-// updates at most every MS milliseconds, as mouse moves at a redraw rate do (0: back to back).
+// the preview lags (suzanne and beast are polygon meshes, whose previews are constrained; a *
+// after the name marks relaxed previews).
+// Before the first move, as Drag Pins does when a drag starts, one AMAP preview for the targets
+// as they are (a time budget of 1 s, chord steps) settles the shape and leaves a factorisation
+// for the first updates; warm_s is its time (setup_s the Deformer's construction). --interval
+// starts the updates at most every MS milliseconds, as mouse moves at a redraw rate do (0: back to
+// back).
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
+#include <map>
 #include <string>
 #include <thread>
 #include <vector>
@@ -70,6 +75,33 @@ Scene anchoredScene(const std::string& name, moebius::Positions positions,
   return s;
 }
 
+// Each triangle split into three quads at its edge midpoints and centroid (spot: 17.6k quads, a
+// compact polygon mesh between the bands and beast).
+Scene quadSplitScene(const std::string& name, const moebius::ObjMesh& m, Vector3 direction) {
+  std::vector<Vector3> points;
+  for (Index v = 0; v < m.positions.rows(); ++v) points.push_back(m.positions.row(v).transpose());
+  std::map<std::pair<Index, Index>, Index> midpoint;
+  auto middle = [&](Index a, Index b) {
+    const auto key = std::minmax(a, b);
+    const auto [it, added] = midpoint.try_emplace(key, static_cast<Index>(points.size()));
+    if (added) points.push_back(0.5 * (points[a] + points[b]));
+    return it->second;
+  };
+  moebius::PolygonList faces;
+  for (Index f = 0; f < m.faces.size(); ++f) {
+    const Index a = m.faces.vertex(f, 0), b = m.faces.vertex(f, 1), c = m.faces.vertex(f, 2);
+    const Index ab = middle(a, b), bc = middle(b, c), ca = middle(c, a);
+    const Index g = static_cast<Index>(points.size());
+    points.push_back((points[a] + points[b] + points[c]) / 3.0);
+    faces.add({a, ab, g, ca});
+    faces.add({b, bc, g, ab});
+    faces.add({c, ca, g, bc});
+  }
+  moebius::Positions positions(static_cast<Index>(points.size()), 3);
+  for (size_t v = 0; v < points.size(); ++v) positions.row(static_cast<Index>(v)) = points[v];
+  return anchoredScene(name, std::move(positions), std::move(faces), direction);
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -80,6 +112,7 @@ int main(int argc, char** argv) {
   bool chord = true, warmRelease = false, release = true, each = false;
   moebius::DeformMode mode = moebius::DeformMode::Amap;
   moebius::SpaceSystem spaceSystem = moebius::SpaceSystem::Auto;
+  moebius::PreviewProblem previewProblem = moebius::PreviewProblem::Auto;
   for (int a = 1; a < argc; ++a) {
     const std::string arg = argv[a];
     auto value = [&]() -> std::string {
@@ -113,6 +146,18 @@ int main(int argc, char** argv) {
         std::fprintf(stderr, "--system takes auto, cv or ed, not %s\n", name.c_str());
         return 2;
       }
+    } else if (arg == "--preview") {
+      const std::string name = value();
+      if (name == "auto") {
+        previewProblem = moebius::PreviewProblem::Auto;
+      } else if (name == "full") {
+        previewProblem = moebius::PreviewProblem::Full;
+      } else if (name == "relaxed") {
+        previewProblem = moebius::PreviewProblem::Relaxed;
+      } else {
+        std::fprintf(stderr, "--preview takes auto, full or relaxed, not %s\n", name.c_str());
+        return 2;
+      }
     } else if (arg == "--each") {
       each = true;
     } else if (arg == "--mode") {
@@ -128,6 +173,20 @@ int main(int argc, char** argv) {
   };
   std::vector<Scene> scenes;
   try {
+    // On request only, where Full previews of a polygon mesh stop being interactive
+    // (PreviewProblem::Auto's threshold): circular quad bands of 2k, 4k and 8k faces, and
+    // spot's triangles split into quads.
+    if (std::find(only.begin(), only.end(), "bands") != only.end()) {
+      for (Index rings : {26, 51, 101}) {
+        const moebius::GeneratedMesh b = moebius::circularQuadBand(rings, 80);
+        scenes.push_back(anchoredScene("band_" + std::to_string((rings - 1) * 80 / 1000) + "k",
+                                       b.positions, b.faces, Vector3(1.0, 0.2, 0.4)));
+      }
+    }
+    if (std::find(only.begin(), only.end(), "spot_quads") != only.end()) {
+      scenes.push_back(quadSplitScene("spot_quads", moebius::readObj(shared + "/meshes/spot.obj"),
+                                      Vector3(1.0, 0.2, 0.4)));
+    }
     if (wanted("disc")) {
       const moebius::GeneratedMesh d = moebius::disc(41);  // about 10k triangles
       scenes.push_back(anchoredScene("disc_10k", d.positions, d.faces, Vector3(1.0, 0.5, 0.0)));
@@ -178,6 +237,9 @@ int main(int argc, char** argv) {
     moebius::SolveBudget warmBudget;
     warmBudget.exactStage = false;
     warmBudget.maxSeconds = 1.0;  // the add-on's DRAG_WARM_SECONDS
+    // The first preview, as Drag Pins' (a relaxed one factorises the relaxed problem here).
+    warmBudget.chordSteps = chord;
+    warmBudget.preview = previewProblem;
     start = std::chrono::steady_clock::now();
     deformer.solve(targets, warmBudget);
     const double warm = since(start);
@@ -186,7 +248,9 @@ int main(int argc, char** argv) {
     budget.exactStage = false;
     budget.chordSteps = chord;
     budget.maxSeconds = updateSeconds;
+    budget.preview = previewProblem;
     std::vector<double> latencies;
+    bool relaxed = false;
     const Vector3 handle = targets.back();
     moebius::SpaceSystem system = moebius::SpaceSystem::Auto;
     moebius::Positions preview;
@@ -199,6 +263,7 @@ int main(int argc, char** argv) {
       start = std::chrono::steady_clock::now();
       const moebius::DeformResult update = deformer.solve(targets, budget);
       system = update.system;
+      relaxed = update.relaxedPreview;
       preview = update.positions;
       latencies.push_back(1e3 * since(start));
       if (each) {
@@ -217,7 +282,7 @@ int main(int argc, char** argv) {
     }
     std::vector<double> sorted = latencies;
     std::sort(sorted.begin(), sorted.end());
-    std::printf("%-11s %7ld %9.3f %9.3f %9.1f %9.1f %9.1f", s.name.c_str(),
+    std::printf("%-11s %7ld %9.3f %9.3f %9.1f %9.1f %9.1f", (s.name + (relaxed ? "*" : "")).c_str(),
                 static_cast<long>(mesh.numFaces()), setup, warm, moebius_bench::median(latencies),
                 sorted[sorted.size() * 9 / 10], sorted.back());
     if (!release) {

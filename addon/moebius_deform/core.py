@@ -736,6 +736,9 @@ class DragStep:
     converged: bool
     offset: np.ndarray
     """The handles' offset from where they were at the start, object space."""
+    relaxed: bool = False
+    """A relaxed preview's (moebius.Deformer.solve's `preview`): its polygons are only nearly
+    one Möbius map each, and it has no constraint error to show."""
 
 
 class DragSession:
@@ -744,7 +747,8 @@ class DragSession:
     The handles (a subset of the pins) move by one offset from their start positions; the other
     pins stay where they were. Every mouse move is one budgeted solve (`update`: chord steps,
     AMAP preview, up to `preview_iters` iterations and DRAG_PREVIEW_SECONDS) that warm-starts
-    from the last; `refine` keeps
+    from the last (on polygon meshes of 8000 faces or more a relaxed preview, without the
+    polygons' constraints: moebius.Deformer.solve's `preview`); `refine` keeps
     going while the mouse rests; `confirm` solves fully (with the exact stage of MC and IAP)
     and equals a cold solve with the same targets (bit for bit for an exact stage after AMAP,
     which the confirm starts cold; to the tolerances where it goes on from the drag: AMAP and
@@ -765,6 +769,8 @@ class DragSession:
         preview_iters: iterations per update at most (>= 1; one at least, the later ones while
             the update is within DRAG_PREVIEW_SECONDS).
         ahead_delay: seconds of rest before `solve_ahead` starts (None: never solve ahead).
+        preview: what the previews of a 3D polygon mesh solve, as moebius.Deformer.solve's
+            `preview` ("auto", "full" or "relaxed").
 
     Raises:
         AddonError: a handle that is not pinned, no handle.
@@ -788,8 +794,10 @@ class DragSession:
         rings: int | None = None,
         preview_iters: int = DRAG_PREVIEW_ITERATIONS,
         ahead_delay: float | None = DRAG_AHEAD_DELAY,
+        preview: str = "auto",
     ) -> None:
         self.rest = np.asarray(rest, dtype=np.float64)
+        self.preview = preview
         self.start = np.array(start, dtype=np.float64)
         self.pins = np.asarray(pins, dtype=np.int64)
         self.handles = np.asarray(handles, dtype=np.int64)
@@ -847,7 +855,11 @@ class DragSession:
         # The drag starts from the solution for the targets as they are (AMAP; cheap when the
         # pins are still at rest), so that the first updates are previews of a settled shape.
         # On a large mesh far from it the time budget hands over to the updates and `refine`.
-        warm = self.deformer.solve(exact=False, max_seconds=DRAG_WARM_SECONDS)
+        # The first preview: on a large polygon mesh a relaxed one, whose factorisation the
+        # updates then reuse (beast: the CV factorisation is 7 s, the relaxed one about 4 s).
+        warm = self.deformer.solve(
+            exact=False, chord=True, max_seconds=DRAG_WARM_SECONDS, preview=preview
+        )
         self.dimension = warm.dimension
         # An exact stage after AMAP ends where its start puts it (to 1e-5 of the size on some
         # meshes): such a confirm starts cold, where Deform starts. AMAP and CV solves (one
@@ -862,6 +874,7 @@ class DragSession:
             warm.max_constraint_error,
             warm.converged,
             self.offset.copy(),
+            warm.relaxed_preview,
         )
         self.anchor = self.first_targets[self.moving].mean(axis=0)
         self.normal = None
@@ -920,6 +933,7 @@ class DragSession:
             result.max_constraint_error,
             result.converged,
             self.offset.copy(),
+            result.relaxed_preview,
         )
         return self.last
 
@@ -956,6 +970,7 @@ class DragSession:
             max_seconds=DRAG_PREVIEW_SECONDS,
             exact=False,
             chord=True,
+            preview=self.preview,
         )
 
     def solve_ahead(
@@ -1092,6 +1107,8 @@ class DragSession:
                 f"iteration {step.total_iterations} | error {step.error:.2e} | Esc cancels"
             )
         preview = " (AMAP preview)" if self.exact else ""
+        if step.relaxed:
+            preview = " (relaxed AMAP preview)" if self.exact else " (relaxed preview)"
         state = "settled" if step.converged else "solving"
         ahead = ""
         if self.solved is not None:
@@ -1103,6 +1120,7 @@ class DragSession:
         return (
             f"Drag Pins: {self.mode}{preview}, {self.dimension}, "
             f"{self.handles.size} pin{'s' if self.handles.size != 1 else ''} | "
-            f"iteration {step.total_iterations} ({state}) | error {step.error:.2e} | "
-            f"offset {float(np.linalg.norm(step.offset)):.4g}{ahead}"
+            f"iteration {step.total_iterations} ({state}) | "
+            + ("" if step.relaxed else f"error {step.error:.2e} | ")
+            + f"offset {float(np.linalg.norm(step.offset)):.4g}{ahead}"
         )

@@ -374,9 +374,17 @@ std::unique_ptr<PyDeformer> makeDeformer(const PolygonMesh& mesh, const IndexArr
 /// One budgeted solve; `useTargets` false continues with the current targets.
 py::dict deformerSolve(PyDeformer& self, PositionsRef targets, bool useTargets, int maxIterations,
                        double maxSeconds, bool exactStage, bool chordSteps,
-                       const py::object& progress, bool endsAllowance, bool cold,
-                       bool releaseFirst) {
+                       const py::object& progress, bool endsAllowance, bool cold, bool releaseFirst,
+                       const std::string& preview) {
   checkProgress(progress);
+  moebius::PreviewProblem previewProblem = moebius::PreviewProblem::Auto;
+  if (preview == "full") {
+    previewProblem = moebius::PreviewProblem::Full;
+  } else if (preview == "relaxed") {
+    previewProblem = moebius::PreviewProblem::Relaxed;
+  } else if (preview != "auto") {
+    throw moebius::InvalidArgumentError("preview must be auto, full or relaxed, got " + preview);
+  }
   std::vector<moebius::Vector3> moved;
   if (useTargets) {
     moved.reserve(static_cast<std::size_t>(targets.rows()));
@@ -390,6 +398,7 @@ py::dict deformerSolve(PyDeformer& self, PositionsRef targets, bool useTargets, 
   budget.endsAllowance = endsAllowance;
   budget.cold = cold;
   budget.releaseFirstStage = releaseFirst;
+  budget.preview = previewProblem;
   ProgressBridge bridge(progress);
   moebius::DeformResult result;
   {
@@ -405,8 +414,10 @@ py::dict deformerSolve(PyDeformer& self, PositionsRef targets, bool useTargets, 
   }
   bridge.rethrow();
   const bool exhausted = result.budgetExhausted;
+  const bool relaxed = result.relaxedPreview;
   py::dict out = deformResultToDict(std::move(result), self.tolerance);
   out["budget_exhausted"] = exhausted;
+  out["relaxed_preview"] = relaxed;
   return out;
 }
 
@@ -666,6 +677,7 @@ PYBIND11_MODULE(_native, m) {
       .def("solve", &deformerSolve, "targets"_a, "use_targets"_a, "max_iters"_a = -1,
            "max_seconds"_a = -1.0, "exact"_a = true, "chord"_a = false, "progress"_a = py::none(),
            "ends_allowance"_a = false, "cold"_a = false, "release_first"_a = false,
+           "preview"_a = "auto",
            "Solves with new (k, 3) float64 targets, one per pin given to the constructor "
            "(use_targets false: the current ones), within the budget (max_iters <= 0: the "
            "constructor's limit; max_seconds <= 0: no time limit; it stops after the iteration "
@@ -677,9 +689,10 @@ PYBIND11_MODULE(_native, m) {
            "`ends_allowance` makes "
            "running out of max_iters a final answer that names the worst element, `cold` starts "
            "from where deform() starts (the same result bit for bit), `release_first` frees "
-           "the AMAP stage's factorisation before the exact stage. Returns a dict as "
-           "deform does plus budget_exhausted. The GIL is released, calls on one object run "
-           "one at a time.")
+           "the AMAP stage's factorisation before the exact stage, `preview` (auto, full or "
+           "relaxed) says what chord-step solves of a 3D polygon mesh solve. Returns a dict as "
+           "deform does plus budget_exhausted and relaxed_preview. The GIL is released, calls on "
+           "one object run one at a time.")
       .def_property_readonly(
           "pins",
           [](PyDeformer& self) {

@@ -520,7 +520,7 @@ DeformResult Deformer::solve(const SolveBudget& budget) {
   }
   const detail::StagedSolve stages =
       d.session->solve(d.options, iterations, budget.exactStage, budget.chordSteps,
-                       budget.releaseFirstStage, progress);
+                       budget.releaseFirstStage, budget.preview, progress);
   const std::vector<Vector3> solved = d.session->positions();
 
   DeformResult result;
@@ -556,6 +556,7 @@ DeformResult Deformer::solve(const SolveBudget& budget) {
     }
   }
   result.converged = stages.converged && !result.degenerate;
+  result.relaxedPreview = stages.relaxedPreview;
   result.cancelled = stages.cancelled && !outOfTime;
   // A stage that stalled or failed is a result, not a budget to continue.
   const bool stopped = stages.first.stalled || stages.second.stalled ||
@@ -565,7 +566,9 @@ DeformResult Deformer::solve(const SolveBudget& budget) {
   // budgeted drag update is not one. A call that ran out of time was cancelled.
   const bool wholeAllowance =
       budget.endsAllowance || (budget.maxSeconds <= 0.0 && iterations == d.options.maxIterations);
-  const bool finalAnswer = !stages.cancelled && (wholeAllowance || stopped);
+  // A relaxed preview is not the mode's problem: its shape has no worst element to name.
+  const bool finalAnswer =
+      !stages.cancelled && !stages.relaxedPreview && (wholeAllowance || stopped);
   if (!result.converged && !result.degenerate && finalAnswer) {
     locateWorstElement(mesh, d.options.mode, result);
   }

@@ -97,6 +97,7 @@ struct StagedSolve {
   SolveReport second;  ///< the exact MC or IAP stage (empty for AMAP)
   bool converged = false;
   bool cancelled = false;
+  bool relaxedPreview = false;  ///< `first` is a relaxed preview's (PreviewProblem::Relaxed)
 };
 
 /// Where a session's two stages stand for its current targets, so that a call with the same
@@ -154,9 +155,11 @@ class SolveSession {
   /// then, when `exact` and it converged, the exact MC/IAP stage from its result with the
   /// iterations left. `chord`: stage 1 may reuse its last factorisation (chord steps).
   /// `releaseFirst`: stage 1's factorisation is freed before the exact stage runs
-  /// (SolveBudget::releaseFirstStage).
+  /// (SolveBudget::releaseFirstStage). `preview`: what a chord-step solve solves
+  /// (SolveBudget::preview; sessions without polygons in space ignore it).
   virtual StagedSolve solve(const DeformOptions& options, int iterations, bool exact, bool chord,
-                            bool releaseFirst, const ProgressCallback& progress) = 0;
+                            bool releaseFirst, PreviewProblem preview,
+                            const ProgressCallback& progress) = 0;
   /// #V positions of the last solve.
   virtual std::vector<Vector3> positions() const = 0;
   virtual SpaceSystem system() const { return SpaceSystem::Auto; }

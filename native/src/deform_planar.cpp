@@ -431,8 +431,9 @@ class PlanarSession final : public SolveSession {
     }
   }
 
+  // Planar polygons preview with their own constraints: their updates are cheap (PreviewProblem).
   StagedSolve solve(const DeformOptions& options, int iterations, bool exact, bool chord,
-                    bool releaseFirst, const ProgressCallback& progress) override {
+                    bool releaseFirst, PreviewProblem, const ProgressCallback& progress) override {
     StagedSolve result;
     const bool exactStage = mode_ != DeformMode::Amap && exact;
     // A budget that ended in the exact stage: go on with it, the AMAP stage is done; one that

@@ -783,28 +783,11 @@ class SpaceSession final : public SolveSession {
         first_(makeSpaceProblem(mesh, q_, roles_, system_,
                                 system_ == SpaceSystem::CornerVariables ? mode_ : DeformMode::Amap,
                                 alphaInversion, targets_, true, &pinnedPairScales_)),
-        firstSolver_(first_, solverOptions(options, options.maxIterations)) {
-    const Index V = mesh.numVertices();
-    const bool cv = system_ == SpaceSystem::CornerVariables;
-    x_ = Vector::Zero(first_.layout.numVariables());
-    std::vector<Vector3> initial(V);
-    for (Index v = 0; v < V; ++v) {
-      initial[v] = roles_.fixedPosition(v) ? targets_[v] : (start.empty() ? q_[v] : start[v]);
-      x_.segment<3>(nodes_.wOffset(v)) = initial[v];
-    }
-    // From the identity, or from reciprocals fitted to the start shape (a corner takes its
-    // vertex's).
-    std::vector<Quaternion> y(V, Quaternion::identity());
-    if (!start.empty()) y = spaceReciprocalsFromShape(mesh, q_, initial);
-    for (Index r = 0; r < nodes_.numReciprocals; ++r) {
-      const Index v = cv ? mesh.tail(r) : r;
-      const Quaternion yv = roles_.frozen[v] ? Quaternion::identity() : y[v];
-      x_.segment<4>(nodes_.reciprocalOffset(r)) = yv.coeffs();
-    }
-    for (Index t = 0; t < nodes_.numConjugators; ++t) {
-      x_.segment<4>(nodes_.uOffset(t)) = Quaternion::identity().coeffs();
-    }
-    positions_ = x_;
+        firstSolver_(first_, solverOptions(options, options.maxIterations)),
+        start_(start),
+        previewNodes_(spaceNodes(mesh, SpaceSystem::EdgeDeviation, 0)) {
+    for (Index f = 0; f < mesh.numFaces(); ++f) polygons_ += mesh.faceDegree(f) > 3;
+    startCold();
   }
 
   void setTargets(const std::vector<Vector3>& targets) override {
@@ -820,7 +803,11 @@ class SpaceSession final : public SolveSession {
   }
 
   StagedSolve solve(const DeformOptions& options, int iterations, bool exact, bool chord,
-                    bool releaseFirst, const ProgressCallback& progress) override {
+                    bool releaseFirst, PreviewProblem preview,
+                    const ProgressCallback& progress) override {
+    if (chord && previewsRelaxed(preview))
+      return solveRelaxedPreview(options, iterations, progress);
+    if (previewAhead_) takeOverPreview();
     StagedSolve result;
     const bool exactStage =
         system_ == SpaceSystem::EdgeDeviation && mode_ == DeformMode::MetricConformal && exact;
@@ -880,6 +867,7 @@ class SpaceSession final : public SolveSession {
       firstSolver_.options().kktWeightRatio = kCornerKktWeightRatio;
       result.first = firstSolver_.solve(x_, offsetProgress(progress, relaxed.iterations),
                                         stages_.continuing());
+      solved_ = true;
       if (relaxed.iterations > 0) result.first = chained(relaxed, result.first);
       stages_.firstStageEnded(result.first.converged);
       result.converged = result.first.converged;
@@ -960,12 +948,117 @@ class SpaceSession final : public SolveSession {
 
   std::vector<Vector3> positions() const override {
     std::vector<Vector3> p(mesh_.numVertices());
-    for (Index v = 0; v < mesh_.numVertices(); ++v) p[v] = pointAt(positions_, nodes_.wOffset(v));
+    for (Index v = 0; v < mesh_.numVertices(); ++v) {
+      p[v] = previewAhead_ ? pointAt(previewX_, previewNodes_.wOffset(v))
+                           : pointAt(positions_, nodes_.wOffset(v));
+    }
     return p;
   }
   SpaceSystem system() const override { return system_; }
 
  private:
+  bool previewsRelaxed(PreviewProblem preview) const {
+    if (polygons_ == 0) return false;
+    if (preview == PreviewProblem::Auto) return polygons_ >= kRelaxedPreviewPolygons;
+    return preview == PreviewProblem::Relaxed;
+  }
+
+  // A relaxed preview (PreviewProblem::Relaxed): ED AMAP over the extended edges on its own
+  // iterate, which starts from the shape of the last solve and then follows the drag.
+  StagedSolve solveRelaxedPreview(const DeformOptions& options, int iterations,
+                                  const ProgressCallback& progress) {
+    if (!previewSolver_) {
+      previewProblem_ = std::make_unique<LeastSquaresProblem>(
+          makeSpaceProblem(mesh_, q_, roles_, SpaceSystem::EdgeDeviation, DeformMode::Amap,
+                           alphaInversion_, targets_, false));
+      previewSolver_ = std::make_unique<ConstrainedGaussNewton>(
+          *previewProblem_, solverOptions(options, options.maxIterations));
+      // From the last solve's positions and reciprocals (a vertex takes the mean of its
+      // corners'), or from ED's cold start before any: reciprocals fitted to the rest shape
+      // with the pins moved start the relaxed solve far off (a Möbius image of a quad band:
+      // 200 iterations short of it, against 29 from the identity).
+      const Index V = mesh_.numVertices();
+      Eigen::Matrix<double, 4, Eigen::Dynamic> y =
+          Eigen::Matrix<double, 4, Eigen::Dynamic>::Zero(4, V);
+      std::vector<Index> corners(V, 0);
+      for (Index r = 0; r < nodes_.numReciprocals; ++r) {
+        const Index v = system_ == SpaceSystem::CornerVariables ? mesh_.tail(r) : r;
+        y.col(v) += positions_.segment<4>(nodes_.reciprocalOffset(r));
+        ++corners[v];
+      }
+      previewX_ = Vector::Zero(previewProblem_->layout.numVariables());
+      for (Index v = 0; v < V; ++v) {
+        previewX_.segment<3>(previewNodes_.wOffset(v)) = pointAt(positions_, nodes_.wOffset(v));
+        const bool identity = !solved_ || roles_.frozen[v] || corners[v] == 0;
+        previewX_.segment<4>(previewNodes_.reciprocalOffset(v)) =
+            identity ? Quaternion::identity().coeffs()
+                     : Vector4(y.col(v) / static_cast<double>(corners[v]));
+      }
+      previewTargets_.clear();
+    }
+    for (Index v = 0; v < mesh_.numVertices(); ++v) {
+      if (roles_.fixedPosition(v)) previewX_.segment<3>(previewNodes_.wOffset(v)) = targets_[v];
+    }
+    // As the previews of triangle meshes (no constraints): chord steps on the rounded factor,
+    // conjugate gradients and earlier solves' span where a plain chord step fails.
+    GaussNewtonOptions& gn = previewSolver_->options();
+    gn.maxIterations = iterations;
+    gn.chordSteps = true;
+    gn.chordKrylovIterations = kPreviewKrylovIterations;
+    gn.chordSubspaceSize = kPreviewSubspaceSize;
+    gn.singlePrecisionChords = true;
+    gn.singlePrecisionKrylov = true;
+    const bool continuing = targets_ == previewTargets_;
+    previewTargets_ = targets_;
+    StagedSolve result;
+    result.first = previewSolver_->solve(previewX_, progress, continuing);
+    result.converged = result.first.converged;
+    result.cancelled = result.first.cancelled;
+    result.relaxedPreview = true;
+    previewAhead_ = true;
+    return result;
+  }
+
+  // The iterate a cold solve with the current targets starts from: the start shape (else the
+  // rest) with the fixed positions at their targets, reciprocals from the identity or fitted to
+  // the start shape (a corner takes its vertex's), conjugators from the identity.
+  void startCold() {
+    const Index V = mesh_.numVertices();
+    const bool cv = system_ == SpaceSystem::CornerVariables;
+    x_ = Vector::Zero(first_.layout.numVariables());
+    std::vector<Vector3> initial(V);
+    for (Index v = 0; v < V; ++v) {
+      initial[v] = roles_.fixedPosition(v) ? targets_[v] : (start_.empty() ? q_[v] : start_[v]);
+      x_.segment<3>(nodes_.wOffset(v)) = initial[v];
+    }
+    std::vector<Quaternion> y(V, Quaternion::identity());
+    if (!start_.empty()) y = spaceReciprocalsFromShape(mesh_, q_, initial);
+    for (Index r = 0; r < nodes_.numReciprocals; ++r) {
+      const Index v = cv ? mesh_.tail(r) : r;
+      const Quaternion yv = roles_.frozen[v] ? Quaternion::identity() : y[v];
+      x_.segment<4>(nodes_.reciprocalOffset(r)) = yv.coeffs();
+    }
+    for (Index t = 0; t < nodes_.numConjugators; ++t) {
+      x_.segment<4>(nodes_.uOffset(t)) = Quaternion::identity().coeffs();
+    }
+    positions_ = x_;
+  }
+
+  // After relaxed previews the mode's problem starts where a cold solve starts, so it ends
+  // there too: from the preview's shape beast's release lay 1.5e-8 of the size from the cold
+  // solve and took as long (bench/RESULTS.md). The preview keeps its own iterate.
+  void takeOverPreview() {
+    startCold();
+    stages_ = StageProgress();
+    conjugatorsStale_ = true;
+    relaxedStart_ = !quadruples_.empty() && start_.empty();
+    relaxedSolver_.reset();
+    relaxed_.reset();
+    tracking_ = PreviewTracking();
+    solved_ = false;
+    previewAhead_ = false;
+  }
+
   const PolygonMesh& mesh_;
   std::vector<Vector3> q_;
   VertexRoles roles_;
@@ -992,6 +1085,16 @@ class SpaceSession final : public SolveSession {
   Vector x_;
   Vector positions_;
   StageProgress stages_;
+  std::vector<Vector3> start_;  // the caller's start shape (#V normalised, or empty: the rest)
+  Index polygons_ = 0;          // faces of four or more corners
+  bool solved_ = false;         // the first stage has run since the cold start
+  // Relaxed previews: their problem, solver and iterate once the first runs, and its targets.
+  SpaceNodes previewNodes_;
+  std::unique_ptr<LeastSquaresProblem> previewProblem_;
+  std::unique_ptr<ConstrainedGaussNewton> previewSolver_;
+  Vector previewX_;
+  std::vector<Vector3> previewTargets_;
+  bool previewAhead_ = false;  // the last solve was a relaxed preview: x_ is older than it
 };
 
 }  // namespace

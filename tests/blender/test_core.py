@@ -478,6 +478,44 @@ def test_a_corner_variable_confirm_goes_on_from_the_drag():
         assert other.cold_confirm == cold, sphere_mode
 
 
+def test_a_relaxed_drag_previews_without_the_polygon_constraints_and_confirms_cold():
+    vertices, faces = moebius.generate.circular_quad_band(8, 16)
+    pins = np.array([0, 3, len(vertices) // 2 + 3, len(vertices) - 1])
+    session = core.DragSession(vertices, vertices, faces, pins, pins[-1:], preview="relaxed")
+    assert session.last.relaxed and session.dimension == "3d"
+    for step in range(1, 6):
+        preview = session.update([0.04 * step, 0.02 * step, 0.03 * step])
+        assert preview.relaxed and preview.error == 0.0
+        moved = session.targets_for(preview.offset)
+        assert np.abs(preview.positions[pins] - moved).max() < 1e-12
+    header = session.header()
+    assert header.startswith("Drag Pins: AMAP (relaxed preview), 3d, 1 pin |")
+    assert "error " not in header
+    # Until the confirm: its polygons are not one Möbius map each yet.
+    measured = moebius.measure(vertices, session.last.positions, faces)
+    assert measured["polygon_cross_ratio_max"] > 1e-3
+    result = session.confirm()
+    assert not session.last.relaxed
+    cold = core.solve(vertices, faces, pins, session.targets_for([0.2, 0.1, 0.15]))
+    # The confirm starts the CV solve where a cold one starts: Deform's result bit for bit.
+    assert np.array_equal(result.vertices, cold.vertices)
+    assert moebius.measure(vertices, result.vertices, faces)["polygon_cross_ratio_max"] < 1e-7
+    # The default keeps this small mesh's previews on its constraints.
+    full = core.DragSession(vertices, vertices, faces, pins, pins[-1:])
+    assert not full.update([0.04, 0.02, 0.03]).relaxed
+    _raises(
+        moebius.InvalidArgumentError,
+        core.DragSession,
+        vertices,
+        vertices,
+        faces,
+        pins,
+        pins[-1:],
+        preview="fast",
+        fragment="preview must be auto, full or relaxed",
+    )
+
+
 def test_a_confirm_in_slices_ends_where_one_confirm_ends():
     vertices, faces, pins = _drag_grid()
     results = []

@@ -448,6 +448,157 @@ TEST(DeformerTest, ChordPreviewsOfPolygonMeshesSettleOnTheirConstraints) {
   }
 }
 
+Scene bandScene(Index rings, Index segments) {
+  Scene s{circularQuadBand(rings, segments), {}, Vector3(0.2, 0.1, 0.3)};
+  const Index V = s.mesh.positions.rows();
+  for (Index v : {Index(0), Index(3), V / 2 + 3, V - 1})
+    s.pins.push_back({v, s.mesh.positions.row(v).transpose()});
+  return s;
+}
+
+// A relaxed preview solves ED AMAP over the edges and face diagonals: a Möbius image of the rest
+// shape has zero energy there too (every vertex pair moves by the one map), so pins at such an
+// image give that map on every vertex (alpha_inv = 0, as the notes' oracle).
+TEST(DeformerTest, RelaxedPreviewsReproduceAMoebiusMap) {
+  Scene s = bandScene(8, 16);
+  const PolygonMesh mesh(s.mesh.positions, s.mesh.faces);
+  // Scaled first (still a Möbius map): the band spans 6 units, through the inversion spheres.
+  const Positions image = testing::mapped(
+      s.mesh.positions, [](const Vector3& p) { return testing::spaceMoebius(0.3 * p); });
+  DeformOptions options;
+  options.alphaInversion = 0.0;
+  Deformer deformer(mesh, s.pins, options);
+  std::vector<Vector3> targets;
+  for (const Pin& pin : s.pins) targets.push_back(image.row(pin.vertex).transpose());
+  SolveBudget preview;
+  preview.chordSteps = true;
+  preview.preview = PreviewProblem::Relaxed;
+  const DeformResult r = deformer.solve(targets, preview);
+  EXPECT_TRUE(r.relaxedPreview);
+  ASSERT_TRUE(r.converged);
+  EXPECT_LT(maxDistance(r.positions, image), 1e-7 * sizeOf(image));
+  // The release solves CV from the cold start, and reproduces the map too.
+  const DeformResult released = deformer.solve();
+  EXPECT_FALSE(released.relaxedPreview);
+  ASSERT_TRUE(released.converged);
+  EXPECT_LT(maxDistance(released.positions, image), 1e-7 * sizeOf(image));
+}
+
+// Previews that solve the relaxed problem keep the pins exact, and the release (a solve without
+// chord steps) solves the mode's problem from their shape, to where a cold solve ends.
+TEST(DeformerTest, RelaxedPreviewsReleaseToTheColdSolve) {
+  const std::pair<SpaceSystem, DeformMode> cases[] = {
+      {SpaceSystem::CornerVariables, DeformMode::Amap},
+      {SpaceSystem::CornerVariables, DeformMode::MetricConformal},
+      {SpaceSystem::EdgeDeviation, DeformMode::Amap}};
+  for (const auto& [system, mode] : cases) {
+    const Scene s = bandScene(8, 16);
+    const PolygonMesh mesh(s.mesh.positions, s.mesh.faces);
+    DeformOptions options;
+    options.mode = mode;
+    options.system = system;
+    Deformer deformer(mesh, s.pins, options);
+    ASSERT_TRUE(deformer.solve().converged);
+    SolveBudget drag;
+    drag.maxIterations = 1;
+    drag.chordSteps = true;
+    drag.exactStage = false;
+    drag.preview = PreviewProblem::Relaxed;
+    const int steps = 20;
+    for (int step = 1; step <= steps; ++step) {
+      const DeformResult p = deformer.solve(dragTargets(s, step, steps), drag);
+      EXPECT_TRUE(p.relaxedPreview) << step;
+      EXPECT_TRUE(p.positions.allFinite()) << step;
+      EXPECT_LT(p.maxPinError, 1e-12) << step;
+      EXPECT_EQ(p.maxConstraintError, 0.0) << step;  // the relaxed problem has no constraints
+    }
+    const std::vector<Vector3> last = dragTargets(s, steps, steps);
+    const DeformResult cold = deform(mesh, withTargets(s.pins, last), options);
+    ASSERT_TRUE(cold.converged);
+    // Released in slices, as Drag Pins confirms: the first slice takes the preview over once.
+    SolveBudget slice;
+    slice.maxIterations = 2;
+    const auto [released, total] = solveInSlices(deformer, slice, options.maxIterations);
+    ASSERT_TRUE(released.converged)
+        << spaceSystemName(system) << " " << static_cast<int>(mode) << " after " << total;
+    EXPECT_FALSE(released.relaxedPreview);
+    // It starts where the cold solve starts and takes its path: the same shape, bit for bit.
+    EXPECT_EQ(maxDistance(released.positions, cold.positions), 0.0)
+        << spaceSystemName(system) << " " << static_cast<int>(mode);
+    EXPECT_EQ(total, cold.iterations) << spaceSystemName(system) << " " << static_cast<int>(mode);
+    // Previews after the release continue from their own iterate; the next release again ends
+    // at the cold solve.
+    const DeformResult back = deformer.solve(dragTargets(s, steps / 2, steps), drag);
+    EXPECT_TRUE(back.relaxedPreview);
+    EXPECT_LT(back.maxPinError, 1e-12);
+    const std::vector<Vector3> middle = dragTargets(s, steps / 2, steps);
+    const DeformResult again = deformer.solve(middle);
+    const DeformResult coldMiddle = deform(mesh, withTargets(s.pins, middle), options);
+    ASSERT_TRUE(again.converged && coldMiddle.converged);
+    EXPECT_EQ(maxDistance(again.positions, coldMiddle.positions), 0.0)
+        << spaceSystemName(system) << " " << static_cast<int>(mode);
+  }
+}
+
+// Vertices outside a region solve stay exactly at rest in relaxed previews too.
+TEST(DeformerTest, RelaxedPreviewsKeepTheRegion) {
+  const Scene s = bandScene(8, 16);
+  const PolygonMesh mesh(s.mesh.positions, s.mesh.faces);
+  DeformOptions options;
+  options.regionRings = 2;
+  Deformer deformer(mesh, s.pins, options);
+  SolveBudget drag;
+  drag.maxIterations = 1;
+  drag.chordSteps = true;
+  drag.preview = PreviewProblem::Relaxed;
+  DeformResult p;
+  for (int step = 1; step <= 5; ++step) p = deformer.solve(dragTargets(s, step, 5), drag);
+  ASSERT_TRUE(p.relaxedPreview);
+  const DeformResult whole = deform(mesh, withTargets(s.pins, dragTargets(s, 5, 5)), options);
+  Index outside = 0;
+  for (Index v = 0; v < mesh.numVertices(); ++v) {
+    // The region is what the cold region solve moved; every other vertex is bit-for-bit rest.
+    if ((whole.positions.row(v) - s.mesh.positions.row(v)).norm() == 0.0) {
+      ++outside;
+      EXPECT_EQ((p.positions.row(v) - s.mesh.positions.row(v)).norm(), 0.0) << v;
+    }
+  }
+  EXPECT_GT(outside, mesh.numVertices() / 4);
+}
+
+// Auto previews relaxed from kRelaxedPreviewPolygons polygons; Relaxed means nothing to planar
+// and triangle meshes, whose previews are cheap already.
+TEST(DeformerTest, AutoPreviewsRelaxedOnLargePolygonMeshesOnly) {
+  SolveBudget drag;
+  drag.maxIterations = 1;
+  drag.chordSteps = true;
+  {
+    const Scene large = bandScene(kRelaxedPreviewPolygons / 80 + 1, 80);
+    const PolygonMesh mesh(large.mesh.positions, large.mesh.faces);
+    ASSERT_EQ(mesh.numFaces(), kRelaxedPreviewPolygons);
+    Deformer deformer(mesh, large.pins);
+    EXPECT_TRUE(deformer.solve(dragTargets(large, 1, 10), drag).relaxedPreview);
+    SolveBudget full = drag;
+    full.preview = PreviewProblem::Full;
+    EXPECT_FALSE(deformer.solve(dragTargets(large, 2, 10), full).relaxedPreview);
+  }
+  const Scene small = bandScene(8, 16);
+  Scene planar{quadGrid(8, 8), {}, Vector3(0.1, 0.2, 0.0)};
+  for (Index v : {Index(0), Index(40), Index(80)})
+    planar.pins.push_back({v, planar.mesh.positions.row(v).transpose()});
+  const Scene* const cases[] = {&small, &planar, nullptr};  // nullptr: a triangle mesh
+  for (const Scene* s : cases) {
+    const Scene triangles = spaceScene();
+    const Scene& scene = s ? *s : triangles;
+    const PolygonMesh mesh(scene.mesh.positions, scene.mesh.faces);
+    Deformer deformer(mesh, scene.pins);
+    EXPECT_FALSE(deformer.solve(dragTargets(scene, 1, 10), drag).relaxedPreview);
+    SolveBudget relaxed = drag;
+    relaxed.preview = PreviewProblem::Relaxed;
+    EXPECT_EQ(deformer.solve(dragTargets(scene, 2, 10), relaxed).relaxedPreview, s == &small);
+  }
+}
+
 TEST(DeformerTest, WrongTargetsGetTheirErrors) {
   const Scene s = planarScene();
   const PolygonMesh mesh(s.mesh.positions, s.mesh.faces);

@@ -205,6 +205,35 @@ def test_chord_previews_of_polygon_meshes_settle_on_their_constraints(dim):
     assert _distance(released.vertices, cold.vertices) < 1e-8 * size
 
 
+@pytest.mark.parametrize("mode", ["amap", "mc"])
+def test_relaxed_previews_leave_the_polygons_and_the_release_is_the_cold_solve(mode):
+    vertices, faces = moebius.generate.circular_quad_band(8, 16)
+    count = len(vertices)
+    pins = np.array([0, 3, count // 2 + 3, count - 1])
+    move = np.array([0.2, 0.1, 0.3])
+    deformer = moebius.Deformer(vertices, faces, pins, mode=mode)
+    steps = 10
+    for step in range(1, steps + 1):
+        targets = _drag(vertices, pins, move, step, steps)
+        preview = deformer.solve(targets, max_iters=1, exact=False, chord=True, preview="relaxed")
+        assert preview.relaxed_preview and preview.max_constraint_error == 0.0
+        assert np.abs(preview.vertices[pins] - targets).max() < 1e-12
+        assert "relaxed_preview=True" in repr(preview)
+    # The preview's quads are not one Möbius map each; the release's are, and it is deform's.
+    assert moebius.measure(vertices, preview.vertices, faces)["polygon_cross_ratio_max"] > 1e-3
+    released = deformer.solve(check=True)
+    assert not released.relaxed_preview
+    cold = moebius.deform(vertices, faces, pins, targets, mode=mode)
+    assert np.array_equal(released.vertices, cold.vertices)
+    assert moebius.measure(vertices, released.vertices, faces)["polygon_cross_ratio_max"] < 1e-7
+    # "auto" keeps this small mesh's previews on its constraints; triangles ignore "relaxed".
+    assert not deformer.solve(targets, max_iters=1, chord=True).relaxed_preview
+    sphere, sphere_faces = moebius.generate.uv_sphere(6, 8)
+    ends = np.array([0, len(sphere) - 1])
+    triangles = moebius.Deformer(sphere, sphere_faces, ends)
+    assert not triangles.solve(max_iters=1, chord=True, preview="relaxed").relaxed_preview
+
+
 def test_deform_results_report_no_budget():
     vertices, faces, pins, move = _planar()
     result = moebius.deform(vertices, faces, pins, _drag(vertices, pins, move, 1, 1))
@@ -305,6 +334,8 @@ def test_wrong_budgets_and_options_raise_typed_errors():
         ({"ends_allowance": 2}, "ends_allowance"),
         ({"cold": "no"}, "cold"),
         ({"release_first": 1}, "release_first"),
+        ({"preview": "fast"}, "preview must be auto, full or relaxed"),
+        ({"preview": None}, "preview"),
         ({"progress": 3}, "progress"),
     ]:
         with pytest.raises(moebius.InvalidArgumentError, match=fragment):

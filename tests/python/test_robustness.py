@@ -157,6 +157,7 @@ ENTRY_POINTS: dict[str, tuple[Callable[..., Any], dict[str, Any], dict[str, str]
             "ends_allowance": "flag",
             "cold": "flag",
             "release_first": "flag",
+            "preview": "preview",
         },
     ),
     "Interpolator": (
@@ -442,6 +443,7 @@ def _bad_values(kind: str) -> list[tuple[str, Any]]:
         "mode": ["amp", "AMAP MC", 3, None, b"mc"],
         "dim": ["4d", 4, 2.0, True, None],
         "system": ["fast", 3, None, b"ed"],
+        "preview": ["fast", "Relaxed", 3, None, b"full"],
         "callback": [5, "print", object()],
         "time": ["0.5", math.nan, math.inf, None, 1j, True, [0.5]],
         "times": ["0.5", math.nan, None, 1j, [0.5, math.nan], [0.5, "1"], [[0.5]]],

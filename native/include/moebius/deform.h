@@ -39,6 +39,25 @@ const char* spaceSystemName(SpaceSystem system);
 /// other text.
 bool parseSpaceSystem(const std::string& name, SpaceSystem& system);
 
+/// What the drag previews (SolveBudget::chordSteps) of a polygon mesh in space solve.
+enum class PreviewProblem {
+  /// Relaxed on meshes with at least kRelaxedPreviewPolygons faces of four or more corners,
+  /// Full on smaller ones
+  Auto,
+  /// The solve's own first stage (CV: compatibility as hard constraints, so every polygon
+  /// moves by one Möbius map during the drag too)
+  Full,
+  /// ED AMAP over the extended edges (edges and face diagonals) without the polygons'
+  /// cross-ratio constraints: nearly the shape of a drag on the mesh's triangles, at about
+  /// the cost of one (beast's median update 321 -> 42 ms), its polygons only nearly Möbius
+  /// until a solve without chord steps solves the mode's problem (bench/RESULTS.md)
+  Relaxed,
+};
+
+/// PreviewProblem::Auto's threshold. Median Full (CV) updates: a circular quad band of 8k faces
+/// 24 ms, spot split into 17.6k quads 92 ms, beast (32k) 321 ms; Relaxed: 7, 19 and 42 ms.
+inline constexpr Index kRelaxedPreviewPolygons = 8000;
+
 struct DeformOptions {
   DeformMode mode = DeformMode::Amap;
   Dimension dimension = Dimension::Auto;
@@ -77,6 +96,10 @@ struct DeformResult {
   /// Some edge collapsed to (relatively) zero length: the constraints may hold on a degenerate
   /// shape, so the result does not count as converged.
   bool degenerate = false;
+  /// The positions are a relaxed preview's (SolveBudget::preview): converged, the energy and
+  /// the constraint error (none) are that problem's; the polygons are not yet one Möbius map
+  /// each.
+  bool relaxedPreview = false;
   /// The first collapsed vertex pair (an edge or a face diagonal) when degenerate, else -1s.
   Index collapsedVertices[2] = {-1, -1};
   /// The iteration or time budget ran out first (Deformer::solve); a later call continues.
@@ -150,6 +173,13 @@ struct SolveBudget {
   /// constraints as the drag goes; a later call without chord steps starts the weight afresh
   /// from the last iterate, so the release ends where a cold solve does.
   bool chordSteps = false;
+  /// What chord-step solves of a polygon mesh in space solve. A Relaxed preview keeps its own
+  /// iterate and factorisation (started from the last solve's shape, a vertex taking the mean
+  /// of its corners' reciprocals); the next solve without chord steps starts the mode's problem
+  /// where a cold solve starts, so it ends there (bit for bit in the tests; from the preview's
+  /// shape beast's release took as long and lay 1.5e-8 of the size off). Planar meshes and
+  /// triangle meshes ignore it.
+  PreviewProblem preview = PreviewProblem::Auto;
   /// Free the first stage's factorisation (AMAP before an exact stage) once it converged,
   /// before the exact stage factorises: the peak memory of the exact solve drops by that
   /// factor (989 to 761 MiB for a planar 100k-face MC solve), the result does not change. A

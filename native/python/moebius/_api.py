@@ -147,6 +147,10 @@ class DeformResult:
         budget_exhausted: (`Deformer.solve`) the iteration or time budget ran out before
             convergence; the next solve continues from this iterate. False when the solve
             stalled or failed (no budget helps), and for `deform` and `project`.
+        relaxed_preview: (`Deformer.solve` with chord steps) the vertices are a relaxed
+            preview's (see `Deformer.solve`'s `preview`): `converged`, `energy` and
+            `max_constraint_error` (0: it has no constraints) are that problem's, and the
+            polygons are not yet one Möbius map each.
         degenerate: an edge or face diagonal collapsed to (relatively) zero length, so the
             result does not count as converged even where the constraints hold.
         collapsed_vertices: (i, k) of the first collapsed pair when degenerate, else None.
@@ -171,6 +175,7 @@ class DeformResult:
     max_soft_pin_error: float = 0.0
     rms_soft_pin_error: float = 0.0
     budget_exhausted: bool = False
+    relaxed_preview: bool = False
     degenerate: bool = False
     collapsed_vertices: tuple[int, int] | None = None
     worst_edge: tuple[int, int] | None = None
@@ -204,6 +209,7 @@ class DeformResult:
             f"max_soft_pin_error={self.max_soft_pin_error:.3g}, dimension={self.dimension!r}, "
             f"system={self.system!r}, mode={self.mode!r}, "
             + ("budget_exhausted=True, " if self.budget_exhausted else "")
+            + ("relaxed_preview=True, " if self.relaxed_preview else "")
             + f"vertices=<{self.vertices.shape[0]} x 3>)"
         )
 
@@ -514,6 +520,7 @@ class Deformer:
         ends_allowance: bool = False,
         cold: bool = False,
         release_first: bool = False,
+        preview: str = "auto",
     ) -> DeformResult:
         """Moves the pins to new targets and solves from the last iterate, within a budget.
 
@@ -546,9 +553,19 @@ class Deformer:
                 the exact stage factorises (lower peak memory; `deform` does it). This
                 call's result does not change; a later call factorises the AMAP stage
                 afresh instead of reusing it (chord steps), ending there to the tolerances.
+            preview: what chord-step solves of a 3D polygon mesh solve. "full": the mode's
+                problem (its first stage), so every polygon stays one Möbius map during the
+                drag. "relaxed": AMAP over the edges and face diagonals without the polygons'
+                constraints (nearly the shape of a drag on the triangulated mesh), at about a
+                triangle mesh's cost (beast's median update: 42 ms against 321); the next call
+                without chord steps solves the mode's problem from where a cold solve starts,
+                so it ends where `deform` ends. "auto": relaxed on meshes of at least 8000
+                faces with four or more corners, else full. Planar and triangle meshes ignore
+                it.
 
         Returns:
-            DeformResult; `budget_exhausted` says a budget stopped it before convergence.
+            DeformResult; `budget_exhausted` says a budget stopped it before convergence,
+            `relaxed_preview` that the vertices are a relaxed preview's.
 
         Raises:
             InvalidPinsError: targets of the wrong shape, a non-finite target (the message
@@ -566,6 +583,8 @@ class Deformer:
         final = as_bool(ends_allowance, "ends_allowance")
         restart = as_bool(cold, "cold")
         release = as_bool(release_first, "release_first")
+        if not isinstance(preview, str) or preview not in ("auto", "full", "relaxed"):
+            raise InvalidArgumentError(f"preview must be auto, full or relaxed, not {preview!r}")
         callback = as_progress(progress)
         raw = self._native.solve(
             moved,
@@ -578,6 +597,7 @@ class Deformer:
             final,
             restart,
             release,
+            preview,
         )
         return _checked(raw, self._mode, checked)
 
