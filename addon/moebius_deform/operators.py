@@ -660,6 +660,7 @@ class DragPinsModal:
             rings=settings.rings if settings.region == "RINGS" else None,
             preview_iters=getattr(self, "preview_iterations", core.DRAG_PREVIEW_ITERATIONS),
             ahead_delay=self.ahead_delay if settings.drag_solve_ahead else None,
+            preview=settings.drag_preview.lower(),
         )
         self._ray = self.viewport_ray(context, obj, self._session.anchor)
         self._start = self._ray(event)

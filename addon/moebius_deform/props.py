@@ -107,6 +107,25 @@ class MOEBIUS_PG_settings(bpy.types.PropertyGroup):
         max=-1,
         default=-10,
     )
+    drag_preview: EnumProperty(
+        name="Drag Preview",
+        description="What Drag Pins' updates of a 3D polygon mesh solve",
+        items=(
+            ("AUTO", "Auto", "Relaxed on polygon meshes of 8000 faces or more, else Full"),
+            (
+                "FULL",
+                "Full",
+                "Every polygon stays one Möbius map while dragging (slow on big meshes)",
+            ),
+            (
+                "RELAXED",
+                "Relaxed",
+                "Leave the polygons' constraints to the confirm: updates about as fast as on the "
+                "triangulated mesh",
+            ),
+        ),
+        default="AUTO",
+    )
     drag_solve_ahead: BoolProperty(
         name="Solve Ahead",
         description=(

@@ -112,6 +112,7 @@ class MOEBIUS_PT_advanced(_Panel, bpy.types.Panel):
         col.use_property_decorate = False
         col.prop(settings, "max_iters", text="Iterations")
         col.prop(settings, "tolerance_exponent", text="Tolerance 1e")
+        col.prop(settings, "drag_preview")
         col.prop(settings, "drag_solve_ahead")
 
 

@@ -1409,6 +1409,37 @@ def test_drag_pins_shows_the_header_and_the_status_bar_and_clears_them():
     assert area.header is None and workspace.status is None
 
 
+def test_drag_pins_previews_relaxed_on_request_and_confirms_the_cold_solve():
+    harness.new_scene()
+    vertices, faces = harness.library().generate.circular_quad_band(8, 16)
+    obj = harness.mesh_object("Band", vertices, faces)
+    obj.shape_key_add(name="Basis", from_mix=False)
+    _with_stretch(obj, (1.0, 1.0, 1.0), "Target")
+    count = len(vertices)
+    _pin_group(obj, "Anchors", [0, 3, count // 2 + 3])
+    _pin_group(obj, "Handle", [count - 1])
+    obj.moebius.active_pin_group = 1
+    expected = _expected_drag(obj, "Target", [count - 1], [0.05, 0.03, 0.0])
+    assert obj.moebius.drag_preview == "AUTO"
+    obj.moebius.drag_preview = "RELAXED"
+    operator = drag_probe()
+    assert operator.invoke(bpy.context, Event("LEFTMOUSE", "PRESS")) == {"RUNNING_MODAL"}
+    area, workspace = _Area(), _Workspace()
+    view = type("Context", (), {"area": area, "workspace": workspace})()
+    for x, y in ((2, 1), (5, 3)):
+        assert operator.modal(view, Event("MOUSEMOVE", x=x, y=y)) == {"RUNNING_MODAL"}
+    assert area.header.startswith("Drag Pins: AMAP (relaxed preview), 3d, 1 pin | iteration ")
+    assert "error " not in area.header
+    preview = harness.key_co(obj, "Target")
+    measure = harness.library().measure
+    basis = harness.key_co(obj, "Basis")
+    assert measure(basis, preview, faces)["polygon_cross_ratio_max"] > 1e-3
+    assert operator.modal(view, Event("RET", "PRESS")) == {"FINISHED"}
+    result = harness.key_co(obj, "Target")
+    assert np.abs(result - expected).max() < F32
+    assert measure(basis, expected, faces)["polygon_cross_ratio_max"] < 1e-7
+
+
 def test_drag_pins_on_a_surface():
     harness.skip_unless_3d()
     obj = harness.open_sample("character.blend", "Blob")
