@@ -9,7 +9,8 @@
 //                        [--system auto|cv|ed] [--preview auto|full|relaxed] [--interval MS]
 // In mode mc the release starts cold (SolveBudget::cold, as Drag Pins confirms an exact stage
 // after AMAP), so it equals the cold solve bit for bit; --warm-release starts it from the
-// drag's last iterate instead. AMAP and CV solves go on from the drag. --no-release times the
+// drag's last iterate instead. AMAP and CV solves go on from the drag (after relaxed previews
+// from where a cold solve starts). --no-release times the
 // updates only (beast's release and cold solves take minutes); --each prints every update
 // (its last iteration: step length, line search, whether it factorised afresh or reused
 // earlier solves); --system

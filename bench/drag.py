@@ -1,26 +1,27 @@
 """Interactive drag benchmark of the Python API: moebius.Deformer follows a scripted drag.
 
-A drag starts as Drag Pins starts one: an AMAP solve for the pins as they are, budgeted 1 s
-(`warm_s`). One handle then moves in `--steps` small moves (one budgeted solve each with chord
-steps, as the Blender operator does per mouse move; `--seconds 0.03` adds the operator's time
-budget per update), then the release solve runs to convergence; prints the
-latency per update (median, p90, max, measured around the Python call), the release time, a
-cold moebius.deform with the same targets and the distance between the two (relative to the
-mesh size; in mode mc the release starts cold, as Drag Pins' confirm does, so that distance is
-0 unless --warm-release starts it from the drag's iterate; AMAP and CV solves go on from the
-drag). With --slices S the release runs as the
-Blender operator's confirm does, in time-budgeted solves of S seconds that each resume the last
-(the viewport stays responsive in between): `slices` counts them and `max_slice_ms` is the
-longest. With --rest R the mouse rests R seconds before the release, and the time goes where
-Drag Pins spends it: refining the preview until it settles, then (mode mc) solving the exact
-stage ahead in slices (of --slices S, default 0.1 s) until it converges; `ahead_s` is the time
-so spent and `release_s` what is left for the release. Meshes: a 10k-face disc and a 10k-face
-sphere (moebius.generate), spot and beast from ../shared/meshes (skipped with a message when
-absent).
+A drag starts as Drag Pins starts one: an AMAP preview (chord steps) for the pins as they are,
+budgeted 1 s (`warm_s`). --preview says what the previews of a 3D polygon mesh solve
+(Deformer.solve's `preview`: auto, full or relaxed; a * after the name marks relaxed ones). One
+handle then moves in `--steps` small moves (one budgeted solve each with chord steps, as the
+Blender operator does per mouse move; `--seconds 0.03` adds the operator's time budget per
+update), then the release solve runs to convergence; prints the latency per update (median, p90,
+max, measured around the Python call), the release time, a cold moebius.deform with the same
+targets and the distance between the two (relative to the mesh size; in mode mc the release
+starts cold, as Drag Pins' confirm does, so that distance is 0 unless --warm-release starts it
+from the drag's iterate; AMAP and CV solves go on from the drag, but after relaxed previews from
+where a cold solve starts). With --slices S the release runs as the Blender operator's confirm
+does, in time-budgeted solves of S seconds that each resume the last (the viewport stays
+responsive in between): `slices` counts them and `max_slice_ms` is the longest. With --rest R
+the mouse rests R seconds before the release, and the time goes where Drag Pins spends it:
+refining the preview until it settles, then (mode mc) solving the exact stage ahead in slices
+(of --slices S, default 0.1 s) until it converges; `ahead_s` is the time so spent and
+`release_s` what is left for the release. Meshes: a 10k-face disc and a 10k-face sphere
+(moebius.generate), spot and beast from ../shared/meshes (skipped with a message when absent).
 
     python3 bench/drag.py [--build build] [--shared ../shared] [--only disc,sphere,spot,beast]
                           [--steps 60] [--iterations 1] [--seconds 0.03] [--mode amap|mc]
-                          [--no-chord] [--path-end]
+                          [--no-chord] [--path-end] [--preview auto|full|relaxed]
                           [--slices 0.1] [--rest 1.0] [--warm-release]
 
 The package comes from --build (default $MOEBIUS_BUILD_DIR, else <repo>/build)/python.
@@ -89,6 +90,7 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=None, help="time budget per update")
     parser.add_argument("--mode", choices=("amap", "mc"), default="amap")
     parser.add_argument("--no-chord", action="store_true")
+    parser.add_argument("--preview", choices=("auto", "full", "relaxed"), default="auto")
     parser.add_argument(
         "--path-end",
         action="store_true",
@@ -149,7 +151,7 @@ def main() -> int:
         )
         setup = time.perf_counter() - start
         start = time.perf_counter()
-        deformer.solve(exact=False, max_seconds=WARM_SECONDS)
+        deformer.solve(exact=False, chord=chord, max_seconds=WARM_SECONDS, preview=args.preview)
         warm = time.perf_counter() - start
         targets = vertices[pins].copy()
         handle = targets[-1].copy()
@@ -163,6 +165,7 @@ def main() -> int:
                 max_seconds=args.seconds,
                 exact=False,
                 chord=chord,
+                preview=args.preview,
             )
             latencies.append(1e3 * (time.perf_counter() - start))
             native.append(1e3 * preview.seconds)
@@ -200,8 +203,9 @@ def main() -> int:
         size = float(np.linalg.norm(np.ptp(cold.vertices, axis=0)))
         distance = float(np.linalg.norm(released.vertices - cold.vertices, axis=1).max()) / size
         note = "" if released.converged and cold.converged else "  (not converged)"
+        label = name + ("*" if preview.relaxed_preview else "")
         print(
-            f"{name:<11} {len(faces):>7} {setup:>8.3f} {warm:>7.3f} {np.median(latencies):>9.1f} "
+            f"{label:<11} {len(faces):>7} {setup:>8.3f} {warm:>7.3f} {np.median(latencies):>9.1f} "
             f"{np.percentile(latencies, 90):>8.1f} {max(latencies):>8.1f} "
             f"{np.median(native):>9.1f} {release:>9.3f} {cold_seconds:>8.3f} "
             f"{distance:>12.2e}"
@@ -219,7 +223,9 @@ def _rest(deformer, targets, preview, args, chord, cold):
     the last full-solve result (None when none ran) and the seconds the solve ahead took."""
     start = time.perf_counter()
     while not preview.converged and time.perf_counter() - start < args.rest:
-        preview = deformer.solve(max_iters=args.iterations, exact=False, chord=chord)
+        preview = deformer.solve(
+            max_iters=args.iterations, exact=False, chord=chord, preview=args.preview
+        )
     ahead_start = time.perf_counter()
     ahead = None
     while args.mode != "amap" and time.perf_counter() - start < args.rest:

@@ -80,7 +80,7 @@ struct StageProfile {
   Index freeVariables = 0;
   Index matrixNonZeros = 0;
   double problemSeconds = 0.0;  // residual sets and the starting point
-  double setupSeconds = 0.0;    // solver construction: pattern, block offsets, analysis
+  double setupSeconds = 0.0;    // solver construction: pattern, block offsets
   moebius::SolveReport report;
   double evaluateSeconds = 0.0;  // one residual evaluation (norms), as in every line-search trial
   int trials = 0;                // residual evaluations of the line searches
@@ -119,7 +119,9 @@ StageProfile runStage(const std::string& name, const moebius::LeastSquaresProble
 void printStage(const StageProfile& s) {
   const CholeskyStats& c = s.cholesky;
   const int iterations = std::max(1, s.report.iterations);
-  const double other = s.report.solveSeconds - c.factorizeSeconds - c.solveSeconds;
+  // The analysis runs with the first factorisation, inside the solve.
+  const double other =
+      s.report.solveSeconds - c.analyzeSeconds - c.factorizeSeconds - c.solveSeconds;
   const double norms = s.trials * s.evaluateSeconds;
   // Fill of Eigen's AMD ordering, an estimate of the factor the back end builds.
   Eigen::SimplicialLDLT<SparseMatrix, Eigen::Lower, Eigen::AMDOrdering<int>> symbolic;

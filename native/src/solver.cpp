@@ -527,7 +527,8 @@ void ConstrainedGaussNewton::Impl::build() {
       }
     }
   }
-  analyse();
+  // The analysis waits for the first factorisation: a Deformer whose drag previews solve
+  // another problem (PreviewProblem::Relaxed) needs it only at the release (beast's CV: 5 s).
   setupSeconds = secondsSince(start);
 }
 
@@ -1449,6 +1450,8 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       // or NaN (never a step, nor a failed line search to take for a stationary point); more
       // damping makes it definite.
       auto factorizeAndSolve = [&] {
+        // Not timed as a factorisation: PreviewTracking decides on the numeric one's cost.
+        if (!impl_->analysed) impl_->analyse();
         const auto factorizationStart = std::chrono::steady_clock::now();
         const bool definite = impl_->factorize(beta2 + damping);
         const double seconds = secondsSince(factorizationStart);

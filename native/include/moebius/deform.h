@@ -198,13 +198,13 @@ struct SolveBudget {
 };
 
 /// A deformation kept between solves for interactive use: the topology, the roles of the
-/// vertices, the assembled problems with their analysed sparsity patterns and the last
-/// iterate. Each solve with new targets starts from the last AMAP iterate; a budget returns
-/// the best iterate so far and the next call with the same targets continues the stage it
-/// stopped in, with the same energy weight (calls of a few iterations each reach what one
-/// unbudgeted call reaches). A converged solve equals a cold deform() with the same targets up
-/// to where the start moves the end point (AMAP: to its tolerances; the exact stages restart
-/// from the AMAP result, and their end point can move by 1e-5 of the size with it; ED on
+/// vertices, the assembled problems with their sparsity patterns (analysed at their first
+/// factorisation, then kept) and the last iterate. Each solve with new targets starts from the last
+/// AMAP iterate; a budget returns the best iterate so far and the next call with the same targets
+/// continues the stage it stopped in, with the same energy weight (calls of a few iterations each
+/// reach what one unbudgeted call reaches). A converged solve equals a cold deform() with the same
+/// targets up to where the start moves the end point (AMAP: to its tolerances; the exact stages
+/// restart from the AMAP result, and their end point can move by 1e-5 of the size with it; ED on
 /// polygon meshes freezes its energy short of the minimiser, the point depending on the path by
 /// up to 1e-2 of the size after a drag); a solve with SolveBudget::cold equals deform() bit for
 /// bit.

@@ -18,11 +18,12 @@
 // step test leaves) and the solve ends there. Variables can be fixed (hard pins, region solves):
 // they are eliminated.
 //
-// The sparsity pattern of the normal matrix is built and analysed once per problem; each
-// iteration only re-assembles its values and re-factorises. Nodes marked for elimination (each
-// coupled to the rest only through its own blocks, like an edge's deviation e) leave the sparse
-// system through a Schur complement: their normal-matrix block is small and block diagonal, so
-// the factorised matrix keeps the pattern of the other unknowns and the step is the same.
+// The sparsity pattern of the normal matrix is built once per problem and analysed at its first
+// factorisation; each iteration only re-assembles its values and re-factorises. Nodes marked for
+// elimination (each coupled to the rest only through its own blocks, like an edge's deviation e)
+// leave the sparse system through a Schur complement: their normal-matrix block is small and block
+// diagonal, so the factorised matrix keeps the pattern of the other unknowns and the step is the
+// same.
 #pragma once
 
 #include <functional>
