@@ -21,11 +21,11 @@
 // update is under it). preview-cold is the last update's distance to the cold solve: how far
 // the preview lags (suzanne and beast are polygon meshes, whose previews are constrained; a *
 // after the name marks relaxed previews).
-// Before the first move, as Drag Pins does when a drag starts, one AMAP preview for the targets
-// as they are (a time budget of 1 s, chord steps) settles the shape and leaves a factorisation
-// for the first updates; warm_s is its time (setup_s the Deformer's construction). --interval
-// starts the updates at most every MS milliseconds, as mouse moves at a redraw rate do (0: back to
-// back).
+// Before the first move, as Drag Pins does when a drag starts, one AMAP solve for the targets as
+// they are (a time budget of 1 s; with chord steps where the previews are relaxed) settles the
+// shape and leaves a factorisation for the first updates; warm_s is its time (setup_s the
+// Deformer's construction). --interval starts the updates at most every MS milliseconds, as mouse
+// moves at a redraw rate do (0: back to back).
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -238,8 +238,9 @@ int main(int argc, char** argv) {
     moebius::SolveBudget warmBudget;
     warmBudget.exactStage = false;
     warmBudget.maxSeconds = 1.0;  // the add-on's DRAG_WARM_SECONDS
-    // The first preview, as Drag Pins' (a relaxed one factorises the relaxed problem here).
-    warmBudget.chordSteps = chord;
+    // As Drag Pins: a relaxed drag starts with its first preview (factorising the relaxed
+    // problem), others with the solution for the targets as they are.
+    warmBudget.chordSteps = chord && deformer.relaxesPreviews(previewProblem);
     warmBudget.preview = previewProblem;
     start = std::chrono::steady_clock::now();
     deformer.solve(targets, warmBudget);

@@ -1,23 +1,24 @@
 """Interactive drag benchmark of the Python API: moebius.Deformer follows a scripted drag.
 
-A drag starts as Drag Pins starts one: an AMAP preview (chord steps) for the pins as they are,
-budgeted 1 s (`warm_s`). --preview says what the previews of a 3D polygon mesh solve
-(Deformer.solve's `preview`: auto, full or relaxed; a * after the name marks relaxed ones). One
-handle then moves in `--steps` small moves (one budgeted solve each with chord steps, as the
-Blender operator does per mouse move; `--seconds 0.03` adds the operator's time budget per
-update), then the release solve runs to convergence; prints the latency per update (median, p90,
-max, measured around the Python call), the release time, a cold moebius.deform with the same
-targets and the distance between the two (relative to the mesh size; in mode mc the release
-starts cold, as Drag Pins' confirm does, so that distance is 0 unless --warm-release starts it
-from the drag's iterate; AMAP and CV solves go on from the drag, but after relaxed previews from
-where a cold solve starts). With --slices S the release runs as the Blender operator's confirm
-does, in time-budgeted solves of S seconds that each resume the last (the viewport stays
-responsive in between): `slices` counts them and `max_slice_ms` is the longest. With --rest R
-the mouse rests R seconds before the release, and the time goes where Drag Pins spends it:
-refining the preview until it settles, then (mode mc) solving the exact stage ahead in slices
-(of --slices S, default 0.1 s) until it converges; `ahead_s` is the time so spent and
-`release_s` what is left for the release. Meshes: a 10k-face disc and a 10k-face sphere
-(moebius.generate), spot and beast from ../shared/meshes (skipped with a message when absent).
+A drag starts as Drag Pins starts one: an AMAP solve for the pins as they are, budgeted 1 s
+(`warm_s`; chord steps where the previews are relaxed). --preview says what the previews of a 3D
+polygon mesh solve (Deformer.solve's `preview`: auto, full or relaxed; a * after the name marks
+relaxed ones). One handle then moves in `--steps` small moves (one budgeted solve each with
+chord steps, as the Blender operator does per mouse move; `--seconds 0.03` adds the operator's
+time budget per update), then the release solve runs to convergence; prints the latency per
+update (median, p90, max, measured around the Python call), the release time, a cold
+moebius.deform with the same targets and the distance between the two (relative to the mesh
+size; in mode mc the release starts cold, as Drag Pins' confirm does, so that distance is 0
+unless --warm-release starts it from the drag's iterate; AMAP and CV solves go on from the drag,
+but after relaxed previews from where a cold solve starts). With --slices S the release runs as
+the Blender operator's confirm does, in time-budgeted solves of S seconds that each resume the
+last (the viewport stays responsive in between): `slices` counts them and `max_slice_ms` is the
+longest. With --rest R the mouse rests R seconds before the release, and the time goes where
+Drag Pins spends it: refining the preview until it settles, then (mode mc) solving the exact
+stage ahead in slices (of --slices S, default 0.1 s) until it converges; `ahead_s` is the time
+so spent and `release_s` what is left for the release. Meshes: a 10k-face disc and a 10k-face
+sphere (moebius.generate), spot and beast from ../shared/meshes (skipped with a message when
+absent).
 
     python3 bench/drag.py [--build build] [--shared ../shared] [--only disc,sphere,spot,beast]
                           [--steps 60] [--iterations 1] [--seconds 0.03] [--mode amap|mc]
@@ -151,7 +152,8 @@ def main() -> int:
         )
         setup = time.perf_counter() - start
         start = time.perf_counter()
-        deformer.solve(exact=False, chord=chord, max_seconds=WARM_SECONDS, preview=args.preview)
+        relaxed = chord and deformer.relaxes_previews(args.preview)
+        deformer.solve(exact=False, chord=relaxed, max_seconds=WARM_SECONDS, preview=args.preview)
         warm = time.perf_counter() - start
         targets = vertices[pins].copy()
         handle = targets[-1].copy()

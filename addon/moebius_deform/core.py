@@ -747,8 +747,9 @@ class DragSession:
     The handles (a subset of the pins) move by one offset from their start positions; the other
     pins stay where they were. Every mouse move is one budgeted solve (`update`: chord steps,
     AMAP preview, up to `preview_iters` iterations and DRAG_PREVIEW_SECONDS) that warm-starts
-    from the last (on polygon meshes of 8000 faces or more a relaxed preview, without the
-    polygons' constraints: moebius.Deformer.solve's `preview`); `refine` keeps
+    from the last (on polygon meshes of 8000 moving faces of four or more corners a relaxed
+    preview, without the polygons' constraints: moebius.Deformer.solve's `preview`); `refine`
+    keeps
     going while the mouse rests; `confirm` solves fully (with the exact stage of MC and IAP)
     and equals a cold solve with the same targets (bit for bit for an exact stage after AMAP,
     which the confirm starts cold; to the tolerances where it goes on from the drag: AMAP and
@@ -855,10 +856,16 @@ class DragSession:
         # The drag starts from the solution for the targets as they are (AMAP; cheap when the
         # pins are still at rest), so that the first updates are previews of a settled shape.
         # On a large mesh far from it the time budget hands over to the updates and `refine`.
-        # The first preview: on a large polygon mesh a relaxed one, whose factorisation the
-        # updates then reuse (beast: the CV factorisation is 7 s, the relaxed one about 4 s).
+        # A relaxed drag starts with its first preview, which factorises the relaxed problem for
+        # the updates (beast: not CV's 7 s factorisation); other drags start from the solution
+        # for the targets as they are (a CV chord-step solve stops short of it: 7e-3 of the
+        # size on suzanne with its pins moved).
+        self.relaxed_previews = self.deformer.relaxes_previews(preview)
         warm = self.deformer.solve(
-            exact=False, chord=True, max_seconds=DRAG_WARM_SECONDS, preview=preview
+            exact=False,
+            chord=self.relaxed_previews,
+            max_seconds=DRAG_WARM_SECONDS,
+            preview=preview,
         )
         self.dimension = warm.dimension
         # An exact stage after AMAP ends where its start puts it (to 1e-5 of the size on some
@@ -1080,8 +1087,8 @@ class DragSession:
                 ends_allowance=budget == remaining,
                 cold=cold,
                 # Its own deformer's AMAP stage never serves the drag: the exact stage may
-                # have that factorisation's memory.
-                release_first=self.cold_confirm,
+                # have that factorisation's memory; so may the confirm, a relaxed preview's.
+                release_first=self.cold_confirm or (self.confirming and self.relaxed_previews),
             )
             failure = None
         except moebius.ConvergenceError as exc:

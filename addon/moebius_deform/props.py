@@ -111,7 +111,7 @@ class MOEBIUS_PG_settings(bpy.types.PropertyGroup):
         name="Drag Preview",
         description="What Drag Pins' updates of a 3D polygon mesh solve",
         items=(
-            ("AUTO", "Auto", "Relaxed on polygon meshes of 8000 faces or more, else Full"),
+            ("AUTO", "Auto", "Relaxed where 8000 or more polygons (4+ corners) move, else Full"),
             (
                 "FULL",
                 "Full",

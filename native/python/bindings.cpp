@@ -371,20 +371,20 @@ std::unique_ptr<PyDeformer> makeDeformer(const PolygonMesh& mesh, const IndexArr
   return out;
 }
 
+moebius::PreviewProblem parsePreview(const std::string& preview) {
+  if (preview == "auto") return moebius::PreviewProblem::Auto;
+  if (preview == "full") return moebius::PreviewProblem::Full;
+  if (preview == "relaxed") return moebius::PreviewProblem::Relaxed;
+  throw moebius::InvalidArgumentError("preview must be auto, full or relaxed, got " + preview);
+}
+
 /// One budgeted solve; `useTargets` false continues with the current targets.
 py::dict deformerSolve(PyDeformer& self, PositionsRef targets, bool useTargets, int maxIterations,
                        double maxSeconds, bool exactStage, bool chordSteps,
                        const py::object& progress, bool endsAllowance, bool cold, bool releaseFirst,
                        const std::string& preview) {
   checkProgress(progress);
-  moebius::PreviewProblem previewProblem = moebius::PreviewProblem::Auto;
-  if (preview == "full") {
-    previewProblem = moebius::PreviewProblem::Full;
-  } else if (preview == "relaxed") {
-    previewProblem = moebius::PreviewProblem::Relaxed;
-  } else if (preview != "auto") {
-    throw moebius::InvalidArgumentError("preview must be auto, full or relaxed, got " + preview);
-  }
+  const moebius::PreviewProblem previewProblem = parsePreview(preview);
   std::vector<moebius::Vector3> moved;
   if (useTargets) {
     moved.reserve(static_cast<std::size_t>(targets.rows()));
@@ -693,6 +693,17 @@ PYBIND11_MODULE(_native, m) {
            "relaxed) says what chord-step solves of a 3D polygon mesh solve. Returns a dict as "
            "deform does plus budget_exhausted and relaxed_preview. The GIL is released, calls on "
            "one object run one at a time.")
+      .def(
+          "relaxes_previews",
+          [](PyDeformer& self, const std::string& preview) {
+            const moebius::PreviewProblem problem = parsePreview(preview);
+            py::gil_scoped_release release;
+            const std::lock_guard<std::mutex> lock(self.mutex);
+            return self.deformer->relaxesPreviews(problem);
+          },
+          "preview"_a,
+          "Whether chord-step solves with `preview` (auto, full or relaxed) solve the relaxed "
+          "problem.")
       .def_property_readonly(
           "pins",
           [](PyDeformer& self) {

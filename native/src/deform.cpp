@@ -456,6 +456,10 @@ Deformer::~Deformer() = default;
 
 const std::vector<Pin>& Deformer::pins() const { return impl_->pins; }
 
+bool Deformer::relaxesPreviews(PreviewProblem preview) const {
+  return impl_->session->relaxesPreviews(preview);
+}
+
 DeformResult Deformer::solve(const std::vector<Vector3>& targets, const SolveBudget& budget) {
   Impl& d = *impl_;
   if (targets.size() != d.pinOfInput.size()) {

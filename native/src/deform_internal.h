@@ -163,6 +163,8 @@ class SolveSession {
   /// #V positions of the last solve.
   virtual std::vector<Vector3> positions() const = 0;
   virtual SpaceSystem system() const { return SpaceSystem::Auto; }
+  /// Whether chord-step solves with `preview` solve the relaxed problem (Deformer's).
+  virtual bool relaxesPreviews(PreviewProblem) const { return false; }
 };
 
 /// The planar ED problem: AMAP (+ inversion) energies, soft pins, polygon cross-ratio

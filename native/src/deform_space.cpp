@@ -786,7 +786,10 @@ class SpaceSession final : public SolveSession {
         firstSolver_(first_, solverOptions(options, options.maxIterations)),
         start_(start),
         previewNodes_(spaceNodes(mesh, SpaceSystem::EdgeDeviation, 0)) {
-    for (Index f = 0; f < mesh.numFaces(); ++f) polygons_ += mesh.faceDegree(f) > 3;
+    // Faces that move: a small region of a big mesh previews as cheaply as a small mesh.
+    for (Index f = 0; f < mesh.numFaces(); ++f) {
+      polygons_ += mesh.faceDegree(f) > 3 && !faceFrozen(mesh, f, roles_);
+    }
     startCold();
   }
 
@@ -807,7 +810,7 @@ class SpaceSession final : public SolveSession {
                     const ProgressCallback& progress) override {
     if (chord && previewsRelaxed(preview))
       return solveRelaxedPreview(options, iterations, progress);
-    if (previewAhead_) takeOverPreview();
+    if (previewAhead_) takeOverPreview(releaseFirst);
     StagedSolve result;
     const bool exactStage =
         system_ == SpaceSystem::EdgeDeviation && mode_ == DeformMode::MetricConformal && exact;
@@ -955,6 +958,7 @@ class SpaceSession final : public SolveSession {
     return p;
   }
   SpaceSystem system() const override { return system_; }
+  bool relaxesPreviews(PreviewProblem preview) const override { return previewsRelaxed(preview); }
 
  private:
   bool previewsRelaxed(PreviewProblem preview) const {
@@ -1046,8 +1050,13 @@ class SpaceSession final : public SolveSession {
 
   // After relaxed previews the mode's problem starts where a cold solve starts, so it ends
   // there too: from the preview's shape beast's release lay 1.5e-8 of the size from the cold
-  // solve and took as long (bench/RESULTS.md). The preview keeps its own iterate.
-  void takeOverPreview() {
+  // solve and took as long (bench/RESULTS.md). The preview keeps its own iterate and
+  // factorisation for later previews unless `releasePreview` frees them for the release.
+  void takeOverPreview(bool releasePreview) {
+    if (releasePreview) {
+      previewSolver_.reset();
+      previewProblem_.reset();
+    }
     startCold();
     stages_ = StageProgress();
     conjugatorsStale_ = true;

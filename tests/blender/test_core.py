@@ -478,11 +478,25 @@ def test_a_corner_variable_confirm_goes_on_from_the_drag():
         assert other.cold_confirm == cold, sphere_mode
 
 
+def test_a_drag_with_full_previews_starts_from_the_solution_for_its_targets():
+    # The second drag on a target key starts with its pins moved: the first shape shown is the
+    # converged solve for them (a chord-step CV solve would stop short of it).
+    vertices, faces = moebius.generate.circular_quad_band(8, 16)
+    pins = np.array([0, 3, len(vertices) // 2 + 3, len(vertices) - 1])
+    targets = vertices[pins].copy()
+    targets[-1] += [0.3, 0.2, 0.4]
+    start = core.solve(vertices, faces, pins, targets).vertices
+    session = core.DragSession(vertices, start, faces, pins, pins[-1:])
+    assert not session.relaxed_previews and not session.last.relaxed
+    assert session.last.converged
+    assert np.abs(session.last.positions - start).max() < 1e-8 * _extent(vertices)
+
+
 def test_a_relaxed_drag_previews_without_the_polygon_constraints_and_confirms_cold():
     vertices, faces = moebius.generate.circular_quad_band(8, 16)
     pins = np.array([0, 3, len(vertices) // 2 + 3, len(vertices) - 1])
     session = core.DragSession(vertices, vertices, faces, pins, pins[-1:], preview="relaxed")
-    assert session.last.relaxed and session.dimension == "3d"
+    assert session.relaxed_previews and session.last.relaxed and session.dimension == "3d"
     for step in range(1, 6):
         preview = session.update([0.04 * step, 0.02 * step, 0.03 * step])
         assert preview.relaxed and preview.error == 0.0

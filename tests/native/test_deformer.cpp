@@ -515,9 +515,11 @@ TEST(DeformerTest, RelaxedPreviewsReleaseToTheColdSolve) {
     const std::vector<Vector3> last = dragTargets(s, steps, steps);
     const DeformResult cold = deform(mesh, withTargets(s.pins, last), options);
     ASSERT_TRUE(cold.converged);
-    // Released in slices, as Drag Pins confirms: the first slice takes the preview over once.
+    // Released in slices, as Drag Pins confirms: the first slice takes the preview over once
+    // (and frees the preview's factorisation, as the confirm asks).
     SolveBudget slice;
     slice.maxIterations = 2;
+    slice.releaseFirstStage = true;
     const auto [released, total] = solveInSlices(deformer, slice, options.maxIterations);
     ASSERT_TRUE(released.converged)
         << spaceSystemName(system) << " " << static_cast<int>(mode) << " after " << total;
@@ -526,8 +528,8 @@ TEST(DeformerTest, RelaxedPreviewsReleaseToTheColdSolve) {
     EXPECT_EQ(maxDistance(released.positions, cold.positions), 0.0)
         << spaceSystemName(system) << " " << static_cast<int>(mode);
     EXPECT_EQ(total, cold.iterations) << spaceSystemName(system) << " " << static_cast<int>(mode);
-    // Previews after the release continue from their own iterate; the next release again ends
-    // at the cold solve.
+    // Previews after the release start afresh from its shape; the next release again ends at
+    // the cold solve.
     const DeformResult back = deformer.solve(dragTargets(s, steps / 2, steps), drag);
     EXPECT_TRUE(back.relaxedPreview);
     EXPECT_LT(back.maxPinError, 1e-12);
@@ -577,10 +579,19 @@ TEST(DeformerTest, AutoPreviewsRelaxedOnLargePolygonMeshesOnly) {
     const PolygonMesh mesh(large.mesh.positions, large.mesh.faces);
     ASSERT_EQ(mesh.numFaces(), kRelaxedPreviewPolygons);
     Deformer deformer(mesh, large.pins);
+    EXPECT_TRUE(deformer.relaxesPreviews());
     EXPECT_TRUE(deformer.solve(dragTargets(large, 1, 10), drag).relaxedPreview);
     SolveBudget full = drag;
     full.preview = PreviewProblem::Full;
+    EXPECT_FALSE(deformer.relaxesPreviews(PreviewProblem::Full));
     EXPECT_FALSE(deformer.solve(dragTargets(large, 2, 10), full).relaxedPreview);
+    // A region solve counts the faces that move: three rings of the pins are a small mesh.
+    DeformOptions region;
+    region.regionRings = 3;
+    Deformer local(mesh, large.pins, region);
+    EXPECT_FALSE(local.relaxesPreviews());
+    EXPECT_FALSE(local.solve(dragTargets(large, 1, 10), drag).relaxedPreview);
+    EXPECT_TRUE(local.relaxesPreviews(PreviewProblem::Relaxed));
   }
   const Scene small = bandScene(8, 16);
   Scene planar{quadGrid(8, 8), {}, Vector3(0.1, 0.2, 0.0)};
@@ -592,9 +603,11 @@ TEST(DeformerTest, AutoPreviewsRelaxedOnLargePolygonMeshesOnly) {
     const Scene& scene = s ? *s : triangles;
     const PolygonMesh mesh(scene.mesh.positions, scene.mesh.faces);
     Deformer deformer(mesh, scene.pins);
+    EXPECT_FALSE(deformer.relaxesPreviews());
     EXPECT_FALSE(deformer.solve(dragTargets(scene, 1, 10), drag).relaxedPreview);
     SolveBudget relaxed = drag;
     relaxed.preview = PreviewProblem::Relaxed;
+    EXPECT_EQ(deformer.relaxesPreviews(PreviewProblem::Relaxed), s == &small);
     EXPECT_EQ(deformer.solve(dragTargets(scene, 2, 10), relaxed).relaxedPreview, s == &small);
   }
 }

@@ -227,11 +227,26 @@ def test_relaxed_previews_leave_the_polygons_and_the_release_is_the_cold_solve(m
     assert np.array_equal(released.vertices, cold.vertices)
     assert moebius.measure(vertices, released.vertices, faces)["polygon_cross_ratio_max"] < 1e-7
     # "auto" keeps this small mesh's previews on its constraints; triangles ignore "relaxed".
+    assert not deformer.relaxes_previews() and deformer.relaxes_previews("relaxed")
     assert not deformer.solve(targets, max_iters=1, chord=True).relaxed_preview
     sphere, sphere_faces = moebius.generate.uv_sphere(6, 8)
     ends = np.array([0, len(sphere) - 1])
     triangles = moebius.Deformer(sphere, sphere_faces, ends)
+    assert not triangles.relaxes_previews("relaxed")
     assert not triangles.solve(max_iters=1, chord=True, preview="relaxed").relaxed_preview
+    with pytest.raises(moebius.InvalidArgumentError, match="preview must be"):
+        triangles.relaxes_previews("fast")
+
+
+def test_auto_previews_count_the_polygons_that_move():
+    vertices, faces = moebius.generate.circular_quad_band(101, 80)  # 8000 quads
+    count = len(vertices)
+    pins = np.array([0, 3, count // 2 + 3, count - 1])
+    assert moebius.Deformer(vertices, faces, pins).relaxes_previews()
+    # Three rings of the pins move: a small mesh, whose previews keep the constraints.
+    local = moebius.Deformer(vertices, faces, pins, region_rings=3)
+    assert not local.relaxes_previews()
+    assert not local.solve(max_iters=1, chord=True).relaxed_preview
 
 
 def test_deform_results_report_no_budget():

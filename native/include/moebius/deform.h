@@ -49,13 +49,14 @@ enum class PreviewProblem {
   Full,
   /// ED AMAP over the extended edges (edges and face diagonals) without the polygons'
   /// cross-ratio constraints: nearly the shape of a drag on the mesh's triangles, at about
-  /// the cost of one (beast's median update 321 -> 42 ms), its polygons only nearly Möbius
+  /// the cost of one (beast's median update 321 -> 32 ms), its polygons only nearly Möbius
   /// until a solve without chord steps solves the mode's problem (bench/RESULTS.md)
   Relaxed,
 };
 
-/// PreviewProblem::Auto's threshold. Median Full (CV) updates: a circular quad band of 8k faces
-/// 24 ms, spot split into 17.6k quads 92 ms, beast (32k) 321 ms; Relaxed: 7, 19 and 42 ms.
+/// PreviewProblem::Auto's threshold, counting the faces that move (not those of a region
+/// solve's frozen part). Median Full (CV) updates: a circular quad band of 8k faces
+/// 24 ms, spot split into 17.6k quads 92 ms, beast (32k) 321 ms; Relaxed: 7, 19 and 32 ms.
 inline constexpr Index kRelaxedPreviewPolygons = 8000;
 
 struct DeformOptions {
@@ -184,7 +185,9 @@ struct SolveBudget {
   /// before the exact stage factorises: the peak memory of the exact solve drops by that
   /// factor (989 to 761 MiB for a planar 100k-face MC solve), the result does not change. A
   /// later call that runs the first stage again analyses and factorises it afresh instead of
-  /// taking chord steps on it (the same end, to the tolerances). deform() sets it.
+  /// taking chord steps on it (the same end, to the tolerances). deform() sets it. After
+  /// relaxed previews it also frees their problem and factorisation (the next preview builds
+  /// them afresh, from the last solve's shape).
   bool releaseFirstStage = false;
   /// These iterations are the last the caller allows (the slice of a longer solve that reaches
   /// its iteration cap): running out of them without convergence is a final answer, which
@@ -226,6 +229,9 @@ class Deformer {
   DeformResult solve(const SolveBudget& budget = {});
   /// The validated pins (duplicates merged) with their current targets.
   const std::vector<Pin>& pins() const;
+  /// Whether chord-step solves with `preview` solve the relaxed problem (SolveBudget::preview):
+  /// a 3D polygon mesh under Relaxed, or under Auto with enough moving polygons.
+  bool relaxesPreviews(PreviewProblem preview = PreviewProblem::Auto) const;
 
  private:
   struct Impl;

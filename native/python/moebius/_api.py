@@ -312,6 +312,11 @@ def deform(
     return _checked(raw, options.mode, checked)
 
 
+def _check_preview(preview: Any) -> None:
+    if not isinstance(preview, str) or preview not in ("auto", "full", "relaxed"):
+        raise InvalidArgumentError(f"preview must be auto, full or relaxed, not {preview!r}")
+
+
 def _checked(raw: dict, mode: str, check: bool) -> DeformResult:
     """The result of a native solve, or (check=True) the error of a failed one."""
     # The native library words the failure, as for the command-line tool's exit-3 message.
@@ -557,11 +562,12 @@ class Deformer:
                 problem (its first stage), so every polygon stays one Möbius map during the
                 drag. "relaxed": AMAP over the edges and face diagonals without the polygons'
                 constraints (nearly the shape of a drag on the triangulated mesh), at about a
-                triangle mesh's cost (beast's median update: 42 ms against 321); the next call
+                triangle mesh's cost (beast's median update: 32 ms against 321); the next call
                 without chord steps solves the mode's problem from where a cold solve starts,
                 so it ends where `deform` ends. "auto": relaxed on meshes of at least 8000
-                faces with four or more corners, else full. Planar and triangle meshes ignore
-                it.
+                moving faces with four or more corners, else full (`relaxes_previews` says
+                which). Planar and triangle meshes ignore it. With `release_first` the release
+                also frees the previews' factorisation.
 
         Returns:
             DeformResult; `budget_exhausted` says a budget stopped it before convergence,
@@ -583,8 +589,7 @@ class Deformer:
         final = as_bool(ends_allowance, "ends_allowance")
         restart = as_bool(cold, "cold")
         release = as_bool(release_first, "release_first")
-        if not isinstance(preview, str) or preview not in ("auto", "full", "relaxed"):
-            raise InvalidArgumentError(f"preview must be auto, full or relaxed, not {preview!r}")
+        _check_preview(preview)
         callback = as_progress(progress)
         raw = self._native.solve(
             moved,
@@ -600,6 +605,17 @@ class Deformer:
             preview,
         )
         return _checked(raw, self._mode, checked)
+
+    def relaxes_previews(self, preview: str = "auto") -> bool:
+        """Whether `solve(chord=True, preview=preview)` solves the relaxed problem: a 3D
+        polygon mesh with preview "relaxed", or "auto" and at least 8000 moving faces of four or
+        more corners (faces outside a region solve do not count).
+
+        Raises:
+            InvalidArgumentError: a preview other than "auto", "full" or "relaxed".
+        """
+        _check_preview(preview)
+        return bool(self._native.relaxes_previews(preview))
 
     @property
     def mode(self) -> str:
