@@ -294,6 +294,8 @@ int main(int argc, char** argv) {
     }
     start = std::chrono::steady_clock::now();
     moebius::SolveBudget releaseBudget;
+    // As Drag Pins' confirm after relaxed previews: their factorisation goes.
+    releaseBudget.releaseFirstStage = relaxed;
     releaseBudget.cold = !warmRelease && mode != moebius::DeformMode::Amap &&
                          system != moebius::SpaceSystem::CornerVariables;
     const moebius::DeformResult released = deformer.solve(targets, releaseBudget);

@@ -186,10 +186,11 @@ def main() -> int:
                     targets if released is None else None,
                     max_seconds=args.slices,
                     cold=cold and released is None,
+                    release_first=preview.relaxed_preview,  # as Drag Pins' confirm
                 )
                 slices.append(1e3 * (time.perf_counter() - begin))
         else:
-            released = deformer.solve(targets, cold=cold)
+            released = deformer.solve(targets, cold=cold, release_first=preview.relaxed_preview)
         release = time.perf_counter() - start
         start = time.perf_counter()
         cold = moebius.deform(

@@ -490,7 +490,8 @@ DeformResult Deformer::solve(const SolveBudget& budget) {
   const auto start = std::chrono::steady_clock::now();
   const PolygonMesh& mesh = d.mesh;
   const Index V = mesh.numVertices();
-  // Built before the old one goes, so a failure (out of memory) leaves the deformer as it was.
+  // Built before the old one goes, so a failure (out of memory) there leaves the deformer as it
+  // was; the analysis and the factorisations come later, in the solve.
   if (budget.cold) d.session = d.buildSession();
   std::vector<Vector3> shift;
   const std::vector<Vector3> targets = d.targetsFor(shift);

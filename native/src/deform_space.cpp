@@ -810,7 +810,10 @@ class SpaceSession final : public SolveSession {
                     const ProgressCallback& progress) override {
     if (chord && previewsRelaxed(preview))
       return solveRelaxedPreview(options, iterations, progress);
-    if (previewAhead_) takeOverPreview(releaseFirst);
+    if (previewAhead_) takeOverPreview();
+    // Drag Pins' confirm, also after a slice solved ahead (which took the preview over and
+    // kept it for the moves that could follow).
+    if (releaseFirst) releasePreview();
     StagedSolve result;
     const bool exactStage =
         system_ == SpaceSystem::EdgeDeviation && mode_ == DeformMode::MetricConformal && exact;
@@ -1048,15 +1051,18 @@ class SpaceSession final : public SolveSession {
     positions_ = x_;
   }
 
+  // The relaxed previews' problem and factorisation go; the next preview builds them afresh
+  // from the last solve's shape.
+  void releasePreview() {
+    previewSolver_.reset();
+    previewProblem_.reset();
+  }
+
   // After relaxed previews the mode's problem starts where a cold solve starts, so it ends
   // there too: from the preview's shape beast's release lay 1.5e-8 of the size from the cold
   // solve and took as long (bench/RESULTS.md). The preview keeps its own iterate and
-  // factorisation for later previews unless `releasePreview` frees them for the release.
-  void takeOverPreview(bool releasePreview) {
-    if (releasePreview) {
-      previewSolver_.reset();
-      previewProblem_.reset();
-    }
+  // factorisation for later previews.
+  void takeOverPreview() {
     startCold();
     stages_ = StageProgress();
     conjugatorsStale_ = true;

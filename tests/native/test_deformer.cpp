@@ -515,12 +515,15 @@ TEST(DeformerTest, RelaxedPreviewsReleaseToTheColdSolve) {
     const std::vector<Vector3> last = dragTargets(s, steps, steps);
     const DeformResult cold = deform(mesh, withTargets(s.pins, last), options);
     ASSERT_TRUE(cold.converged);
-    // Released in slices, as Drag Pins confirms: the first slice takes the preview over once
-    // (and frees the preview's factorisation, as the confirm asks).
+    // Released in slices, as Drag Pins solves ahead and then confirms: the first slice takes
+    // the preview over (keeping it for moves that could follow), the confirm's free it.
     SolveBudget slice;
     slice.maxIterations = 2;
+    const DeformResult ahead = deformer.solve(slice);
+    ASSERT_TRUE(ahead.budgetExhausted);
     slice.releaseFirstStage = true;
-    const auto [released, total] = solveInSlices(deformer, slice, options.maxIterations);
+    auto [released, total] = solveInSlices(deformer, slice, options.maxIterations);
+    total += ahead.iterations;
     ASSERT_TRUE(released.converged)
         << spaceSystemName(system) << " " << static_cast<int>(mode) << " after " << total;
     EXPECT_FALSE(released.relaxedPreview);

@@ -185,8 +185,8 @@ struct SolveBudget {
   /// before the exact stage factorises: the peak memory of the exact solve drops by that
   /// factor (989 to 761 MiB for a planar 100k-face MC solve), the result does not change. A
   /// later call that runs the first stage again analyses and factorises it afresh instead of
-  /// taking chord steps on it (the same end, to the tolerances). deform() sets it. After
-  /// relaxed previews it also frees their problem and factorisation (the next preview builds
+  /// taking chord steps on it (the same end, to the tolerances). deform() sets it. It also
+  /// frees the relaxed previews' problem and factorisation, if any (the next preview builds
   /// them afresh, from the last solve's shape).
   bool releaseFirstStage = false;
   /// These iterations are the last the caller allows (the slice of a longer solve that reaches
