@@ -1001,14 +1001,16 @@ bool ConstrainedGaussNewton::Impl::kktStep(const Vector& x, double shift, double
   if (kkt.multipliers.size() != numRows) kkt.multipliers.setZero(numRows);
   const double a2 = kkt.alpha * kkt.alpha;
   residuals(x, all);
-  // Constraint rows of the residuals; the Lagrangian's residual weights.
+  // Constraint rows of the residuals; the Lagrangian's residual weights. The constraints'
+  // curvature is weighted by the multipliers alone: the penalty's own term C Hess C, which
+  // vanishes at the KKT point, made curved matrices away from it fail to factorise (spot_pull's
+  // exact MC: 10 SQP steps -> 6, a disc's MC 7 -> 5 and IAP 8 -> 5, the same end points).
   Vector constraints = Vector::Zero(numRows), weights(numRows);
   for (const SetLayout& s : sets) {
     const Index rows = s.set->numBlocks() * s.residuals;
     if (s.isConstraint) {
       constraints.segment(s.firstRow, rows) = all.segment(s.firstRow, rows);
-      weights.segment(s.firstRow, rows) =
-          all.segment(s.firstRow, rows) + kkt.multipliers.segment(s.firstRow, rows);
+      weights.segment(s.firstRow, rows) = kkt.multipliers.segment(s.firstRow, rows);
     } else {
       weights.segment(s.firstRow, rows) = a2 * all.segment(s.firstRow, rows);
     }

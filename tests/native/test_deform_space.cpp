@@ -437,6 +437,20 @@ TEST_P(SharedMetricConformalTest, EveryInteriorEdgeKeepsItsLengthCrossRatio) {
   }
   EXPECT_LT(maxPinError(result.positions, pins), 1e-9 * mesh.boundingBoxDiagonal());
   EXPECT_GT(measures.quasiconformal.maxCoeff(), 1.01);  // a real deformation
+  // It ends at the constrained minimiser by Newton steps on the Lagrangian: once the first
+  // steps have given the multipliers, each step is below a tenth of the one before (quadratic
+  // convergence) until round-off. Before the curvature dropped the penalty's own term C Hess C
+  // the curved matrices of spot's ED MC did not factorise and its steps fell by 0.65 to 0.8.
+  std::vector<double> steps;
+  for (const IterationReport& it : result.history) {
+    if (it.kkt) steps.push_back(it.stepLInf);
+  }
+  ASSERT_FALSE(steps.empty());
+  EXPECT_TRUE(result.history.back().kkt);
+  for (size_t k = 3; k < steps.size(); ++k) {
+    if (steps[k - 1] < 1e-8 * steps[0]) break;
+    EXPECT_LT(steps[k], 0.1 * steps[k - 1]) << "end-phase step " << k;
+  }
 }
 
 INSTANTIATE_TEST_SUITE_P(

@@ -233,9 +233,10 @@ struct GaussNewtonOptions {
   /// the input's scale and the schedule (bench/RESULTS.md, "Exact-stage end point"). Once the
   /// constraints are met to kktStart, SQP steps follow, full steps at a fixed energy weight
   /// (alpha^2 |J_F|^2 = kktWeightRatio |J_C|^2): each solves the equality-constrained quadratic
-  /// model on one factorisation of the augmented Lagrangian's Newton matrix (its curvature sum w_k
-  /// Hess r_k from ResidualSet::addCurvature, or by differences of the block Jacobians for a set
-  /// without it, exact for bilinear residuals) by conjugate gradients on the multipliers'
+  /// model on one factorisation of the Lagrangian's Newton matrix plus the penalty J_C^T J_C (its
+  /// curvature sum w_k Hess r_k, w the energy residuals times alpha^2 and the multipliers, from
+  /// ResidualSet::addCurvature, or by differences of the block Jacobians for a set without it,
+  /// exact for bilinear residuals) by conjugate gradients on the multipliers'
   /// proximal Schur complement J_C M^-1 J_C^T + 1e-4 I (exact at the KKT point, where the
   /// multipliers stop changing); the first step, any whose curved matrix is not definite and the
   /// step after such a one use the Gauss-Newton matrix (they converge linearly: the end needs a
