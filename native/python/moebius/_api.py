@@ -29,6 +29,7 @@ from ._validate import (
     as_pin_weights,
     as_pins,
     as_pose_pair,
+    as_preview,
     as_progress,
     as_real,
     as_region_options,
@@ -312,11 +313,6 @@ def deform(
     return _checked(raw, options.mode, checked)
 
 
-def _check_preview(preview: Any) -> None:
-    if not isinstance(preview, str) or preview not in ("auto", "full", "relaxed"):
-        raise InvalidArgumentError(f"preview must be auto, full or relaxed, not {preview!r}")
-
-
 def _checked(raw: dict, mode: str, check: bool) -> DeformResult:
     """The result of a native solve, or (check=True) the error of a failed one."""
     # The native library words the failure, as for the command-line tool's exit-3 message.
@@ -589,7 +585,7 @@ class Deformer:
         final = as_bool(ends_allowance, "ends_allowance")
         restart = as_bool(cold, "cold")
         release = as_bool(release_first, "release_first")
-        _check_preview(preview)
+        problem = as_preview(preview)
         callback = as_progress(progress)
         raw = self._native.solve(
             moved,
@@ -602,7 +598,7 @@ class Deformer:
             final,
             restart,
             release,
-            preview,
+            problem,
         )
         return _checked(raw, self._mode, checked)
 
@@ -614,8 +610,7 @@ class Deformer:
         Raises:
             InvalidArgumentError: a preview other than "auto", "full" or "relaxed".
         """
-        _check_preview(preview)
-        return bool(self._native.relaxes_previews(preview))
+        return bool(self._native.relaxes_previews(as_preview(preview)))
 
     @property
     def mode(self) -> str:

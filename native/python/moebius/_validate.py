@@ -27,6 +27,7 @@ _POLYGON_TYPES = (Sequence, np.ndarray)
 
 MODES = ("amap", "mc", "iap")
 SYSTEMS = ("auto", "cv", "ed")
+PREVIEWS = ("auto", "full", "relaxed")
 _DIMS = {"auto": "auto", "2d": "2d", "3d": "3d", "2": "2d", "3": "3d", 2: "2d", 3: "3d"}
 
 
@@ -367,6 +368,13 @@ def as_system(system: Any) -> str:
     if not isinstance(system, str) or system.lower() not in SYSTEMS:
         raise InvalidArgumentError(f"system must be one of 'auto', 'cv', 'ed', got {system!r}")
     return system.lower()
+
+
+def as_preview(preview: Any) -> str:
+    """Returns the drag-preview problem 'auto', 'full' or 'relaxed' (lower case only)."""
+    if not isinstance(preview, str) or preview not in PREVIEWS:
+        raise InvalidArgumentError(f"preview must be auto, full or relaxed, got {preview!r}")
+    return preview
 
 
 def as_region(region: Any, region_rings: int) -> np.ndarray:
