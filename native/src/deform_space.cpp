@@ -395,6 +395,91 @@ class SpaceCrossRatioConstraints final : public ResidualSet {
     putBlock(jacobian, 16, 0, 9, byD - byC);
     putBlock(jacobian, 16, 0, 12, cr.leftMatrix() - t.rest.rightMatrix());
   }
+  // Exact: the forward differences that the solver would take otherwise, with a step relative
+  // to the positions' norm, are off by the step over the edge length (12% on beast's quads).
+  bool addCurvature(Index b, const Vector& x, const double* weights,
+                    double* hessian) const override {
+    const Quadruple& t = quadruples_[b];
+    Vector3 w[4];
+    for (int c = 0; c < 4; ++c) w[c] = pointAt(x, n_.wOffset(t.v[c]));
+    // cr = F0 F1 F2 F3 s with the edge factors F_k = w_k - w_k+1 (so B = F1, D = F3; conj of
+    // an imaginary quaternion is its negative) and s = 1 / (|F1|^2 |F3|^2).
+    Vector3 f[4];
+    Quaternion F[4];
+    for (int k = 0; k < 4; ++k) {
+      f[k] = w[k] - w[(k + 1) % 4];
+      F[k] = Quaternion::imaginary(f[k]);
+    }
+    const double b2 = f[1].squaredNorm(), d2 = f[3].squaredNorm();
+    const double s = 1.0 / (b2 * d2);
+    // The product with factor i's (and j's) coordinate alpha (beta) in place of the factor.
+    auto product = [&](int i, int alpha, int j, int beta) {
+      Quaternion p = Quaternion::identity();
+      for (int k = 0; k < 4; ++k) {
+        Vector3 unit = Vector3::Zero();
+        if (k == i) unit[alpha] = 1.0;
+        if (k == j) unit[beta] = 1.0;
+        p = p * (k == i || k == j ? Quaternion::imaginary(unit) : F[k]);
+      }
+      return p;
+    };
+    const Quaternion P = product(-1, 0, -1, 0);
+    if (t.pinned && conjugateToRoundOff(P * s, t.rest)) return true;  // evaluate's zeros
+    const Quaternion lambda(weights[0], weights[1], weights[2], weights[3]);
+    const Quaternion u = quaternionAt(x, n_.uOffset(b));
+    // <lambda, cr u> = <lambda conj(u), cr>: only cr is curved, and only in the positions.
+    const Vector4 mu = (lambda * u.conj()).coeffs();
+    using Factors = Eigen::Matrix<double, 12, 1>;
+    Eigen::Matrix<double, 12, 12> curvature = Eigen::Matrix<double, 12, 12>::Zero();
+    Eigen::Matrix<double, 12, 4> crByFactor;  // d cr / d factor coordinate, one per row
+    Factors phiGradient, sGradient = Factors::Zero();
+    sGradient.segment<3>(3) = -2.0 * s / b2 * f[1];
+    sGradient.segment<3>(9) = -2.0 * s / d2 * f[3];
+    for (int i = 0; i < 4; ++i) {
+      for (int alpha = 0; alpha < 3; ++alpha) {
+        const Vector4 byCoordinate = product(i, alpha, -1, 0).coeffs();
+        phiGradient[3 * i + alpha] = mu.dot(byCoordinate);
+        crByFactor.row(3 * i + alpha) =
+            (s * byCoordinate + sGradient[3 * i + alpha] * P.coeffs()).transpose();
+        for (int j = i + 1; j < 4; ++j) {
+          for (int beta = 0; beta < 3; ++beta) {
+            const double value = s * mu.dot(product(i, alpha, j, beta).coeffs());
+            curvature(3 * i + alpha, 3 * j + beta) = value;
+            curvature(3 * j + beta, 3 * i + alpha) = value;
+          }
+        }
+      }
+    }
+    // Hess s in (F1, F3), times phi = <mu, P>.
+    const double phi = mu.dot(P.coeffs());
+    const Eigen::Matrix3d I = Eigen::Matrix3d::Identity();
+    curvature.block<3, 3>(3, 3) +=
+        phi * s * (8.0 / (b2 * b2) * f[1] * f[1].transpose() - 2.0 / b2 * I);
+    curvature.block<3, 3>(9, 9) +=
+        phi * s * (8.0 / (d2 * d2) * f[3] * f[3].transpose() - 2.0 / d2 * I);
+    const Eigen::Matrix3d crossS = phi * 4.0 * s / (b2 * d2) * f[1] * f[3].transpose();
+    curvature.block<3, 3>(3, 9) += crossS;
+    curvature.block<3, 3>(9, 3) += crossS.transpose();
+    curvature += sGradient * phiGradient.transpose() + phiGradient * sGradient.transpose();
+    // Mixed in (factor, u): <lambda, (d cr) e_d> for the basis quaternions e_d.
+    Eigen::Matrix<double, 12, 4> mixed;
+    for (int row = 0; row < 12; ++row) {
+      const Quaternion byCoordinate = Quaternion::fromVector(crByFactor.row(row).transpose());
+      mixed.row(row) = (byCoordinate.conj() * lambda).coeffs().transpose();
+    }
+    // Factors to vertices: F_k = w_k - w_k+1.
+    Eigen::Matrix<double, 12, 12> byVertex = Eigen::Matrix<double, 12, 12>::Zero();
+    for (int k = 0; k < 4; ++k) {
+      byVertex.block<3, 3>(3 * k, 3 * k) = I;
+      byVertex.block<3, 3>(3 * k, 3 * ((k + 1) % 4)) = -I;
+    }
+    const Eigen::Matrix<double, 12, 12> positions = byVertex.transpose() * curvature * byVertex;
+    for (int r = 0; r < 12; ++r) {
+      for (int c = 0; c < 12; ++c) hessian[r * 16 + c] += positions(r, c);
+    }
+    addMixedBlock(hessian, 16, 0, 12, byVertex.transpose() * mixed);
+    return true;
+  }
 
  private:
   std::vector<Quadruple> quadruples_;
@@ -867,9 +952,14 @@ class SpaceSession final : public SolveSession {
       firstSolver_.options().singlePrecisionKrylov = chord;
       firstSolver_.options().trackingAlphaFloor = chord ? tracking_.floor(firstSolver_) : 0.0;
       // CV MC has no stage after this one: it ends at the constrained minimiser here.
-      firstSolver_.options().kktEndPoint = system_ == SpaceSystem::CornerVariables &&
-                                           mode_ == DeformMode::MetricConformal && exact &&
-                                           options.endAtConstrainedMinimiser;
+      // CV MC has no stage after this one: it ends at the constrained minimiser here, and so does
+      // CV AMAP on triangle meshes (spot 20 -> 14 iterations, cow and cheburashka 19 -> 13,
+      // closing warm and scale gaps to round-off). With polygons its curved matrices do not
+      // factorise and the phase gives up (circular quad band 29 -> 51, beast 32 -> 41): there
+      // it ends where the path does.
+      firstSolver_.options().kktEndPoint = system_ == SpaceSystem::CornerVariables && exact &&
+                                           options.endAtConstrainedMinimiser &&
+                                           (mode_ == DeformMode::MetricConformal || polygons_ == 0);
       firstSolver_.options().kktWeightRatio = kCornerKktWeightRatio;
       result.first = firstSolver_.solve(x_, offsetProgress(progress, relaxed.iterations),
                                         stages_.continuing());

@@ -88,12 +88,14 @@ constexpr double kKktSlowRatio = 0.9;
 constexpr int kKktSlowSteps = 5;
 constexpr int kKktWanderSteps = 10;
 // Converged: constraints met and a step below this fraction of the iterate's size, or one that
-// no longer halves and is below this fraction of the phase's first step (round-off's floor).
+// no longer halves and is below this fraction of the phase's first step (round-off's floor:
+// quad_band_1600's exact MC steps fell quadratically from 2e-2 to 3e-11, 1.5e-9 of the first,
+// and at 1e-9 the phase wandered there for 15 steps and gave up).
 constexpr double kKktRoundOff = 1e-13;
+constexpr double kKktStepTolerance = 1e-8;
 // Damping of a curved matrix that is not definite, relative to its largest diagonal entry.
 constexpr double kKktDampingStart = 1e-8;
 constexpr double kKktDampingEnd = 1e-4;
-constexpr double kKktStepTolerance = 1e-9;
 // The Lagrangian's gradient, against the larger of its two parts, at a KKT point.
 constexpr double kKktStationarity = 1e-8;
 

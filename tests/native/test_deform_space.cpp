@@ -97,9 +97,9 @@ TEST(DeformSpaceTest, AnalyticJacobiansAndCurvaturesMatchFiniteDifferences) {
             provided += count;
           }
         }
-        // On triangles every set is linear or bilinear: none is left to differences (polygons'
-        // cross-ratio constraints are).
-        if (generated.faces.degree(0) == 3) EXPECT_EQ(provided, blocks) << systemName(system);
+        // Every set provides its curvature, polygons' cross-ratio constraints included: none is
+        // left to the solver's differences.
+        EXPECT_EQ(provided, blocks) << systemName(system);
       }
     }
   }

@@ -478,6 +478,51 @@ TEST(RobustnessTest, TinyAndHugeCornerVariableCopiesEndAtOneConstrainedMinimiser
   EXPECT_LE(base.energy, path.energy * (1.0 + 1e-12));
 }
 
+// Within `tolerance` of `expected` (the solve of `pins` with `options`): the same solve on copies
+// scaled by 1e-6 and 1e6 (divided back), and a Deformer's warm solve after one from `near`.
+void expectTheSameAtAnyScaleAndStart(const PolygonMesh& mesh, const std::vector<Pin>& pins,
+                                     const std::vector<Pin>& near, const DeformOptions& options,
+                                     const Positions& expected, double tolerance) {
+  for (double scale : {1e-6, 1e6}) {
+    const DeformResult result = deform(scaledMesh(mesh, scale), scaledPins(pins, scale), options);
+    ASSERT_TRUE(result.converged) << scale;
+    EXPECT_LT(maxDistance(result.positions / scale, expected), tolerance) << scale;
+  }
+  Deformer deformer(mesh, near, options);
+  ASSERT_TRUE(deformer.solve().converged);
+  std::vector<Vector3> targets;
+  for (const Pin& pin : pins) targets.push_back(pin.target);
+  const DeformResult warm = deformer.solve(targets);
+  ASSERT_TRUE(warm.converged);
+  EXPECT_LT(maxDistance(warm.positions, expected), tolerance);
+}
+
+// CV AMAP on a triangle mesh ends at its constrained minimiser as CV MC does: scaled copies and
+// a warm start from nearby targets meet it to round-off. Its path's end (endAtConstrainedMinimiser
+// off) left the copies 2.4e-7 and 1.3e-7 of the size apart and the warm start 9.3e-6, at a
+// higher energy.
+TEST(RobustnessTest, CornerVariableAmapOnTrianglesEndsAtOneConstrainedMinimiser) {
+  const GeneratedMesh sphere = uvSphere(12, 16);
+  const PolygonMesh mesh(sphere.positions, sphere.faces);
+  const double size = sizeOf(sphere.positions);
+  // Spread pins (farthest points), the last one moved by a fifth of the size.
+  std::vector<Pin> pins = pinsAt({89, 81, 29, 133}, sphere.positions);
+  const Vector3 direction = Vector3(0.3, 0.5, 0.8).normalized();
+  std::vector<Pin> near = pins;
+  near[3].target += 0.15 * size * direction;
+  pins[3].target += 0.2 * size * direction;
+  const DeformOptions amap = options(DeformMode::Amap, SpaceSystem::CornerVariables);
+  const DeformResult base = deform(mesh, pins, amap);
+  ASSERT_TRUE(base.converged);
+  EXPECT_LT(base.maxConstraintError, 1e-12);
+  expectTheSameAtAnyScaleAndStart(mesh, pins, near, amap, base.positions, 1e-12 * size);
+  DeformOptions pathEnd = amap;
+  pathEnd.endAtConstrainedMinimiser = false;
+  const DeformResult path = deform(mesh, pins, pathEnd);
+  ASSERT_TRUE(path.converged);
+  EXPECT_LT(base.energy, path.energy);
+}
+
 // ED MC on a circular quad band with two pins moved far (bench/scale_gaps.py's case): line
 // searches cut most steps of the penalty path. Halving its weight after each of them lost the
 // energy (60 times this end's) and ended where round-off led: 1.7e-3 of the size apart at the
@@ -499,18 +544,7 @@ TEST(RobustnessTest, ExactMcOnAStretchedQuadBandEndsAtOnePoint) {
   const DeformationMeasures measures = measureDeformation(mesh, base.positions);
   EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7);
   EXPECT_LT(maxPinError(base.positions, pins), 1e-9 * size);
-  for (double scale : {1e-6, 1e6}) {
-    const DeformResult result = deform(scaledMesh(mesh, scale), scaledPins(pins, scale), mc);
-    ASSERT_TRUE(result.converged) << scale;
-    EXPECT_LT(maxDistance(result.positions / scale, base.positions), 1e-7 * size) << scale;
-  }
-  Deformer deformer(mesh, near, mc);
-  ASSERT_TRUE(deformer.solve().converged);
-  std::vector<Vector3> targets;
-  for (const Pin& pin : pins) targets.push_back(pin.target);
-  const DeformResult warm = deformer.solve(targets);
-  ASSERT_TRUE(warm.converged);
-  EXPECT_LT(maxDistance(warm.positions, base.positions), 1e-7 * size);
+  expectTheSameAtAnyScaleAndStart(mesh, pins, near, mc, base.positions, 1e-7 * size);
 }
 
 TEST(RobustnessTest, TinyAndHugeCopiesKeepTheExactModes) {

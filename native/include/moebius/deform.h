@@ -85,7 +85,9 @@ struct DeformOptions {
   /// 36 -> 44 to a third of the path's energy, woody IAP 36 -> 35; CV MC, one stage, on a
   /// pulled sphere 6.4e-8 -> 2e-16, cow_twist 21 -> 16 at 1.2x). Where the SQP steps leave
   /// the constraints (an error above 1: large random pulls) they give up after a few and the
-  /// path's own end is the result (bench/RESULTS.md). false: the path's end.
+  /// path's own end is the result (bench/RESULTS.md). CV AMAP on triangle meshes ends the
+  /// same way (a pulled sphere's copies 2.4e-7 -> 2e-16 apart, spot 20 -> 14 iterations); on
+  /// polygon meshes, where its end phase gives up, at its path's end. false: the path's end.
   bool endAtConstrainedMinimiser = true;
   ProgressCallback progress;
 };

@@ -266,11 +266,12 @@ def deform(
             a positive number makes the pin soft, a least-squares pull of that weight times
             the vertex's share of the mesh area (so a weight means the same on any mesh
             size or resolution). None: every pin is hard.
-        end_at_minimiser: the exact stage ("mc", "iap") ends at the constrained minimiser of
-            the energy, the same point (to round-off) at any scale of the input and from any
-            start; False ends it where its penalty path freezes the energy, up to 1e-6 of
-            the size away (bench/RESULTS.md). Where the minimiser is not within reach of its
-            steps the path's end is the result either way.
+        end_at_minimiser: the exact stage ("mc", "iap"), and CV's "amap" on triangle meshes,
+            ends at the constrained minimiser of the energy, the same point (to round-off) at
+            any scale of the input and from any start; False ends it where its penalty path
+            freezes the energy, up to 1e-6 of the size away (bench/RESULTS.md). Where the
+            minimiser is not within reach of its steps the path's end is the result either
+            way.
 
     Returns:
         DeformResult with (n, 3) float64 `vertices`.
