@@ -149,13 +149,7 @@ int main(int argc, char** argv) {
       }
     } else if (arg == "--preview") {
       const std::string name = value();
-      if (name == "auto") {
-        previewProblem = moebius::PreviewProblem::Auto;
-      } else if (name == "full") {
-        previewProblem = moebius::PreviewProblem::Full;
-      } else if (name == "relaxed") {
-        previewProblem = moebius::PreviewProblem::Relaxed;
-      } else {
+      if (!moebius::parsePreviewProblem(name, previewProblem)) {
         std::fprintf(stderr, "--preview takes auto, full or relaxed, not %s\n", name.c_str());
         return 2;
       }

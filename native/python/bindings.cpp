@@ -372,9 +372,8 @@ std::unique_ptr<PyDeformer> makeDeformer(const PolygonMesh& mesh, const IndexArr
 }
 
 moebius::PreviewProblem parsePreview(const std::string& preview) {
-  if (preview == "auto") return moebius::PreviewProblem::Auto;
-  if (preview == "full") return moebius::PreviewProblem::Full;
-  if (preview == "relaxed") return moebius::PreviewProblem::Relaxed;
+  moebius::PreviewProblem parsed;
+  if (moebius::parsePreviewProblem(preview, parsed)) return parsed;
   throw moebius::InvalidArgumentError("preview must be auto, full or relaxed, got " + preview);
 }
 

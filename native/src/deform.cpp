@@ -3,6 +3,7 @@
 #include <Eigen/Eigenvalues>
 #include <chrono>
 #include <cmath>
+#include <initializer_list>
 #include <limits>
 #include <map>
 #include <optional>
@@ -29,6 +30,19 @@ std::string formatPoint(const Vector3& p) {
   return out.str();
 }
 
+// The candidate that `nameOf` spells as `name`, into `value`; false, `value` untouched, if none.
+template <typename Enum>
+bool parseName(const std::string& name, std::initializer_list<Enum> candidates,
+               const char* (*nameOf)(Enum), Enum& value) {
+  for (Enum candidate : candidates) {
+    if (name == nameOf(candidate)) {
+      value = candidate;
+      return true;
+    }
+  }
+  return false;
+}
+
 }  // namespace
 
 const char* spaceSystemName(SpaceSystem system) {
@@ -44,14 +58,26 @@ const char* spaceSystemName(SpaceSystem system) {
 }
 
 bool parseSpaceSystem(const std::string& name, SpaceSystem& system) {
-  for (SpaceSystem candidate :
-       {SpaceSystem::Auto, SpaceSystem::CornerVariables, SpaceSystem::EdgeDeviation}) {
-    if (name == spaceSystemName(candidate)) {
-      system = candidate;
-      return true;
-    }
+  return parseName(name,
+                   {SpaceSystem::Auto, SpaceSystem::CornerVariables, SpaceSystem::EdgeDeviation},
+                   spaceSystemName, system);
+}
+
+const char* previewProblemName(PreviewProblem preview) {
+  switch (preview) {
+    case PreviewProblem::Full:
+      return "full";
+    case PreviewProblem::Relaxed:
+      return "relaxed";
+    case PreviewProblem::Auto:
+      break;
   }
-  return false;
+  return "auto";
+}
+
+bool parsePreviewProblem(const std::string& name, PreviewProblem& preview) {
+  return parseName(name, {PreviewProblem::Auto, PreviewProblem::Full, PreviewProblem::Relaxed},
+                   previewProblemName, preview);
 }
 
 std::string failureMessage(const DeformResult& result, double tolerance) {

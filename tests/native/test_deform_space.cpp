@@ -647,6 +647,25 @@ TEST(DeformSpaceTest, SystemNamesParseBackToTheirSystems) {
   EXPECT_EQ(untouched, SpaceSystem::CornerVariables);
 }
 
+// Python's preview= and bench_drag's --preview spell the preview problems through one mapping.
+TEST(DeformSpaceTest, PreviewProblemNamesParseBackToTheirProblems) {
+  for (PreviewProblem preview :
+       {PreviewProblem::Auto, PreviewProblem::Full, PreviewProblem::Relaxed}) {
+    PreviewProblem parsed =
+        preview == PreviewProblem::Auto ? PreviewProblem::Relaxed : PreviewProblem::Auto;
+    ASSERT_TRUE(parsePreviewProblem(previewProblemName(preview), parsed))
+        << previewProblemName(preview);
+    EXPECT_EQ(parsed, preview);
+  }
+  EXPECT_STREQ(previewProblemName(PreviewProblem::Full), "full");
+  EXPECT_STREQ(previewProblemName(PreviewProblem::Relaxed), "relaxed");
+  PreviewProblem untouched = PreviewProblem::Full;
+  for (const char* other : {"Relaxed", "", "auto ", "fast"}) {
+    EXPECT_FALSE(parsePreviewProblem(other, untouched)) << other;
+  }
+  EXPECT_EQ(untouched, PreviewProblem::Full);
+}
+
 TEST(DeformSpaceTest, SpaceOnlyErrors) {
   const GeneratedMesh band = circularQuadBand(4, 8);
   const PolygonMesh mesh(band.positions, band.faces);

@@ -59,6 +59,12 @@ enum class PreviewProblem {
 /// 24 ms, spot split into 17.6k quads 92 ms, beast (32k) 321 ms; Relaxed: 7, 19 and 32 ms.
 inline constexpr Index kRelaxedPreviewPolygons = 8000;
 
+/// "auto", "full" or "relaxed": how Python's preview= and bench_drag's --preview spell it.
+const char* previewProblemName(PreviewProblem preview);
+/// The preview problem `name` spells (previewProblemName's inverse); false, `preview` untouched,
+/// for any other text.
+bool parsePreviewProblem(const std::string& name, PreviewProblem& preview);
+
 struct DeformOptions {
   DeformMode mode = DeformMode::Amap;
   Dimension dimension = Dimension::Auto;
