@@ -94,9 +94,10 @@ std::string usage() {
          "                      by blanks or newlines, # starts a comment); with --region-rings\n"
          "                      too, a vertex moves when either allows it. A pin outside the\n"
          "                      region must keep its rest position\n"
-         "  --path-end          mc, iap (and cv amap on triangles): end where the penalty path\n"
-         "                      freezes the energy, not at the constrained minimiser (the\n"
-         "                      default: the same result at any scale and from any start)\n"
+         "  --path-end          mc, iap (and cv amap where the moving faces are triangles): end\n"
+         "                      where the penalty path freezes the energy, not at the\n"
+         "                      constrained minimiser (the default: the same result at any\n"
+         "                      scale and from any start)\n"
          "  --alpha-inv A       inversion control, A >= 0 (default 0.1 planar, 0.5 space)\n"
          "  --max-iters N       iteration limit, N >= 1 (default " +
          std::to_string(defaults.maxIterations) +

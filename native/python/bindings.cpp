@@ -619,8 +619,8 @@ PYBIND11_MODULE(_native, m) {
         "result. `system` is 'auto', 'cv' or 'ed' (space solves); `region_rings` >= 0 and the "
         "(r,) int64 `region` restrict which vertices move (-1 and empty: no restriction); "
         "(k,) float64 `pin_weights` make pins soft (infinity: hard; empty: all hard); "
-        "`end_at_minimiser` ends the exact stage at the constrained minimiser (false: where "
-        "its path freezes the energy). The "
+        "`end_at_minimiser` ends the exact stage (and CV AMAP where the moving faces are "
+        "triangles) at the constrained minimiser (false: where its path freezes the energy). The "
         "GIL is released during the solve; `progress(report)` is called with it held and "
         "cancels when it returns a false value other than None or raises.");
   m.def("project", &projectMesh, "mesh"_a, "shape"_a, "pin_vertices"_a, "pin_targets"_a,

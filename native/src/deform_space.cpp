@@ -834,10 +834,10 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
 
 namespace {
 
-// CV MC's SQP energy weight (GaussNewtonOptions::kktWeightRatio): at the default 1e-4 every step
-// ran the conjugate gradients' cap on its multipliers (compatibility's weakly determined
-// directions) and converged linearly, cow_twist in 47 iterations against the path's 21; at 1e-6
-// 16 (bench/RESULTS.md).
+// CV's SQP energy weight (GaussNewtonOptions::kktWeightRatio; MC, and AMAP on triangles): at the
+// default 1e-4 every step ran the conjugate gradients' cap on its multipliers (compatibility's
+// weakly determined directions) and converged linearly, cow_twist in 47 iterations against the
+// path's 21; at 1e-6 16 (bench/RESULTS.md).
 constexpr double kCornerKktWeightRatio = 1e-6;
 
 // The space solve kept between calls (see PlanarSession). CV solves AMAP and MC in one go
@@ -951,12 +951,11 @@ class SpaceSession final : public SolveSession {
       firstSolver_.options().singlePrecisionChords = chord && first_.constraints.empty();
       firstSolver_.options().singlePrecisionKrylov = chord;
       firstSolver_.options().trackingAlphaFloor = chord ? tracking_.floor(firstSolver_) : 0.0;
-      // CV MC has no stage after this one: it ends at the constrained minimiser here.
       // CV MC has no stage after this one: it ends at the constrained minimiser here, and so does
-      // CV AMAP on triangle meshes (spot 20 -> 14 iterations, cow and cheburashka 19 -> 13,
-      // closing warm and scale gaps to round-off). With polygons its curved matrices do not
-      // factorise and the phase gives up (circular quad band 29 -> 51, beast 32 -> 41): there
-      // it ends where the path does.
+      // CV AMAP where the faces that move are all triangles (spot 20 -> 14 iterations, cow and
+      // cheburashka 19 -> 13, closing warm and scale gaps to round-off). With polygons its
+      // curved matrices do not factorise and the phase gives up (circular quad band 29 -> 51,
+      // beast 32 -> 41): there it ends where the path does.
       firstSolver_.options().kktEndPoint = system_ == SpaceSystem::CornerVariables && exact &&
                                            options.endAtConstrainedMinimiser &&
                                            (mode_ == DeformMode::MetricConformal || polygons_ == 0);

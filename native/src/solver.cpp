@@ -1371,11 +1371,13 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
         const double size = x.lpNorm<Eigen::Infinity>();
         // At the KKT point the steps fall quadratically to round-off, then stop shrinking.
         // A damped or Gauss-Newton model's steps are short for the damping's or the linear
-        // rate's sake: the point must also be stationary.
-        converged = (!kkt.damped || kkt.stationarity <= kKktStationarity) &&
-                    constraintLInf <= tolerance &&
-                    (dn <= kKktRoundOff * size ||
-                     (dn >= 0.5 * kkt.previousStep && dn <= kKktStepTolerance * kkt.firstStep));
+        // rate's sake: the point must also be stationary. So must steps that stopped halving
+        // (a linear rate between 0.5 and 0.9 also passes that test).
+        const bool stationary = kkt.stationarity <= kKktStationarity;
+        const bool stalled = dn >= 0.5 * kkt.previousStep &&
+                             dn <= kKktStepTolerance * kkt.firstStep && stationary;
+        converged = (!kkt.damped || stationary) && constraintLInf <= tolerance &&
+                    (dn <= kKktRoundOff * size || stalled);
         kkt.slowSteps = dn > kKktSlowRatio * kkt.previousStep ? kkt.slowSteps + 1 : 0;
         kkt.stepsSinceShortest = dn < kkt.shortestStep ? 0 : kkt.stepsSinceShortest + 1;
         kkt.shortestStep = std::min(kkt.shortestStep, dn);

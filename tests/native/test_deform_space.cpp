@@ -69,7 +69,15 @@ GeneratedMesh loadOrGenerate(const std::string& name) {
 
 // The Jacobians, and the curvatures (weighted Hessians) the sets provide for the SQP end phase.
 TEST(DeformSpaceTest, AnalyticJacobiansAndCurvaturesMatchFiniteDifferences) {
-  for (const GeneratedMesh& generated : {uvSphere(3, 5), circularQuadBand(3, 5)}) {
+  // A hexagon, whose quadruples (v0, v1, v3, vm) only faces of five or more corners have.
+  GeneratedMesh hexagon;
+  hexagon.positions.resize(6, 3);
+  for (Index v = 0; v < 6; ++v) {
+    const double angle = 2.0 * 3.14159265358979 * v / 6.0;
+    hexagon.positions.row(v) << std::cos(angle), std::sin(angle), 0.2 * (v % 2);
+  }
+  hexagon.faces.add({0, 1, 2, 3, 4, 5});
+  for (const GeneratedMesh& generated : {uvSphere(3, 5), circularQuadBand(3, 5), hexagon}) {
     const PolygonMesh mesh(generated.positions, generated.faces);
     std::vector<Vector3> q(mesh.numVertices());
     for (Index v = 0; v < mesh.numVertices(); ++v) q[v] = generated.positions.row(v).transpose();

@@ -74,3 +74,46 @@ def test_a_release_after_a_drag_ends_where_a_cold_solve_ends(dim):
     cold = moebius.deform(vertices, faces, pins, targets, mode="mc")
     # The penalty path's end moves with the start by up to 1e-5 of the size; the KKT point not.
     assert _distance(released.vertices, cold.vertices) < 1e-11 * _size(cold.vertices)
+
+
+def _band_pull(rings: int, segments: int):
+    """A circular quad band, two corners held and the opposite two moved by 15 % of its size."""
+    vertices, faces = moebius.generate.circular_quad_band(rings, segments)
+    low, high = vertices.min(axis=0), vertices.max(axis=0)
+    chosen: list[int] = []
+    for at in (low, [high[0], low[1], low[2]], high, [low[0], high[1], high[2]]):
+        distance = np.linalg.norm(vertices - np.asarray(at), axis=1)
+        distance[chosen] = np.inf
+        chosen.append(int(np.argmin(distance)))
+    pins = np.array(chosen)
+    targets = vertices[pins].copy()
+    targets[2:] += 0.15 * _size(vertices) * np.array([0.6, 0.8, 0.0])
+    return vertices, faces, pins, targets
+
+
+def test_an_end_phase_whose_steps_stall_at_round_off_keeps_its_point():
+    # Its steps fall quadratically from 2e-2 to 3e-11, 1.5e-9 of the first, and stall there:
+    # counted as a wander, that threw the minimiser away for the path's end.
+    vertices, faces, pins, targets = _band_pull(20, 80)
+    result = moebius.deform(vertices, faces, pins, targets, mode="mc", system="ed")
+    assert any(h["kkt"] for h in result.history)
+    assert not any(h["kkt_abandoned"] for h in result.history)
+    assert result.history[-1]["kkt"]
+    assert result.max_constraint_error < 1e-12
+
+
+def test_cv_amap_ends_at_its_minimiser_where_only_triangles_move():
+    vertices, faces, pins, targets = _sphere_pull()
+    minimiser = moebius.deform(vertices, faces, pins, targets, mode="amap", system="cv")
+    assert minimiser.history[-1]["kkt"]
+    assert not any(h["kkt_abandoned"] for h in minimiser.history)
+    path = moebius.deform(
+        vertices, faces, pins, targets, mode="amap", system="cv", end_at_minimiser=False
+    )
+    assert not any(h["kkt"] for h in path.history)
+    assert minimiser.energy < path.energy
+    # Circular quads: its curved matrices do not factorise, the path's end is the result.
+    vertices, faces, pins, targets = _band_pull(6, 16)
+    band = moebius.deform(vertices, faces, pins, targets, mode="amap", system="cv")
+    assert band.converged
+    assert not any(h["kkt"] for h in band.history)

@@ -91,9 +91,10 @@ struct DeformOptions {
   /// 36 -> 44 to a third of the path's energy, woody IAP 36 -> 35; CV MC, one stage, on a
   /// pulled sphere 6.4e-8 -> 2e-16, cow_twist 21 -> 16 at 1.2x). Where the SQP steps leave
   /// the constraints (an error above 1: large random pulls) they give up after a few and the
-  /// path's own end is the result (bench/RESULTS.md). CV AMAP on triangle meshes ends the
-  /// same way (a pulled sphere's copies 2.4e-7 -> 2e-16 apart, spot 20 -> 14 iterations); on
-  /// polygon meshes, where its end phase gives up, at its path's end. false: the path's end.
+  /// path's own end is the result (bench/RESULTS.md). CV AMAP ends the same way where the
+  /// faces that move are all triangles (a pulled sphere's copies 2.4e-7 -> 2e-16 apart, spot
+  /// 20 -> 14 iterations); with polygons, where that phase gave up, at its path's end. false:
+  /// the path's end.
   bool endAtConstrainedMinimiser = true;
   ProgressCallback progress;
 };
@@ -169,7 +170,9 @@ struct SolveBudget {
   double maxSeconds = -1.0;
   /// Run the exact MC/IAP stage after AMAP converges; false previews with AMAP (for drags in an
   /// exact mode, the result then reports the AMAP stage) and keeps the exact stage for the
-  /// release. CV solves have no separate AMAP stage and ignore it.
+  /// release. CV solves have no separate AMAP stage: false skips only the end phase that ends
+  /// CV MC (and CV AMAP on triangles) at the constrained minimiser, so they stop at the path's
+  /// end (DeformOptions::endAtConstrainedMinimiser).
   bool exactStage = true;
   /// Reuse the last factorisation while its steps stay good (chord steps, see
   /// GaussNewtonOptions::chordSteps): much cheaper updates for small target moves; on 3D

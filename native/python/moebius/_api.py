@@ -137,9 +137,9 @@ class DeformResult:
         mode: "amap", "mc" or "iap".
         history: one dict a iteration: iteration, energy, constraint_error, alpha, eta,
             energy_linf, merit, step, factorized (False: a chord step on the kept
-            factorisation), kkt (an SQP step of the exact stage's end phase, which ends at
-            the constrained minimiser), kkt_abandoned (that phase gave up here and the
-            iterate went back to where it began).
+            factorisation), kkt (an SQP step of the end phase, which ends the exact stage,
+            or CV's "amap" on triangles, at the constrained minimiser), kkt_abandoned (that
+            phase gave up here and the iterate went back to where it began).
         system: the unknowns of a 3D solve, "cv" (corner variables) or "ed" (edge
             deviations); None for a 2D solve.
         max_soft_pin_error: largest distance of a soft pin to its target (0 without soft
@@ -266,12 +266,12 @@ def deform(
             a positive number makes the pin soft, a least-squares pull of that weight times
             the vertex's share of the mesh area (so a weight means the same on any mesh
             size or resolution). None: every pin is hard.
-        end_at_minimiser: the exact stage ("mc", "iap"), and CV's "amap" on triangle meshes,
-            ends at the constrained minimiser of the energy, the same point (to round-off) at
-            any scale of the input and from any start; False ends it where its penalty path
-            freezes the energy, up to 1e-6 of the size away (bench/RESULTS.md). Where the
-            minimiser is not within reach of its steps the path's end is the result either
-            way.
+        end_at_minimiser: the exact stage ("mc", "iap"), and CV's "amap" where the faces that
+            move are all triangles, ends at the constrained minimiser of the energy, the same
+            point (to round-off) at any scale of the input and from any start; False ends it
+            where its penalty path freezes the energy, up to 1e-6 of the size away
+            (bench/RESULTS.md). Where the minimiser is not within reach of its steps the
+            path's end is the result either way.
 
     Returns:
         DeformResult with (n, 3) float64 `vertices`.
@@ -534,8 +534,10 @@ class Deformer:
             max_seconds: stop after the iteration that passes this many seconds (> 0); None:
                 no time limit.
             exact: run the exact stage of mode "mc" or "iap"; False previews with AMAP (for
-                drags; the exact stage is left for the release). Ignored by "amap" and by
-                3D corner-variable solves, which have no separate AMAP stage.
+                drags; the exact stage is left for the release). Ignored by "amap" in ED
+                and the plane; 3D corner-variable solves have no separate AMAP stage, and
+                False only keeps them at the path's end (no end phase to the constrained
+                minimiser of "mc", or of "amap" where the moving faces are triangles).
             chord: reuse the last factorisation while its steps stay good (much cheaper
                 updates for small moves of the targets); where a factorisation takes under
                 0.1 s, constrained previews (polygon meshes) also keep their energy weight
