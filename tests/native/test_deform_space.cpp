@@ -73,7 +73,7 @@ TEST(DeformSpaceTest, AnalyticJacobiansAndCurvaturesMatchFiniteDifferences) {
   GeneratedMesh hexagon;
   hexagon.positions.resize(6, 3);
   for (Index v = 0; v < 6; ++v) {
-    const double angle = 2.0 * 3.14159265358979 * v / 6.0;
+    const double angle = 2.0 * kPi * v / 6.0;
     hexagon.positions.row(v) << std::cos(angle), std::sin(angle), 0.2 * (v % 2);
   }
   hexagon.faces.add({0, 1, 2, 3, 4, 5});
@@ -136,8 +136,7 @@ TEST(DeformSpaceTest, PolygonCrossRatioConstraintsHaveTheRankOfTheMoebiusQuotien
         for (Index v = 0; v < n; ++v) {
           if (circular) {
             // Random angles on a unit circle, in order, in a random plane of space.
-            const double angle =
-                2.0 * 3.14159265358979 * (v + 0.8 * (coordinate(random) + 1) / 2) / n;
+            const double angle = 2.0 * kPi * (v + 0.8 * (coordinate(random) + 1) / 2) / n;
             polygon.positions.row(v) = Vector3(std::cos(angle), std::sin(angle), 0.0).transpose();
           } else {
             for (int c = 0; c < 3; ++c) polygon.positions(v, c) = coordinate(random);
