@@ -2,10 +2,12 @@
 #include <Eigen/Eigenvalues>
 #include <Eigen/Geometry>
 #include <Eigen/SparseCholesky>
+#include <array>
 #include <cmath>
 #include <numeric>
 
 #include "deform_internal.h"
+#include "jet.h"
 #include "moebius/algebra.h"
 #include "residual_blocks.h"
 
@@ -486,6 +488,144 @@ class SpaceCrossRatioConstraints final : public ResidualSet {
   SpaceNodes n_;
 };
 
+template <typename S>
+using Point = std::array<S, 3>;
+template <typename S>
+Point<S> operator-(const Point<S>& a, const Point<S>& b) {
+  return {a[0] - b[0], a[1] - b[1], a[2] - b[2]};
+}
+template <typename S>
+S dot(const Point<S>& a, const Point<S>& b) {
+  return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+}
+template <typename S>
+Point<S> cross(const Point<S>& a, const Point<S>& b) {
+  return {a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]};
+}
+template <typename S>
+Point<S> scaled(const Point<S>& a, const S& s) {
+  return {a[0] * s, a[1] * s, a[2] * s};
+}
+
+// The cross-ratio cr of the quadruple (0, p1, p2, p3) in the frame of the circle through its
+// first three points: (Re cr, vec cr . n, vec cr . m) with n the circle's unit normal and m the
+// unit normal to the circle's tangent t at 0 in its plane. vec cr is always orthogonal to t (to
+// round-off, for any four points), so these three numbers are all of cr.
+template <typename S>
+std::array<S, 3> circleFrameCrossRatio(const Point<S>& p1, const Point<S>& p2, const Point<S>& p3) {
+  // cr = A B^-1 C D^-1 = A B C D / (|B|^2 |D|^2) for A = -p1, B = p1 - p2, C = p2 - p3, D = p3
+  // (B^-1 = -B / |B|^2 for imaginary B), as products (s, v) of imaginary quaternions.
+  using std::sqrt;
+  const Point<S> zero{S(0.0), S(0.0), S(0.0)};
+  const Point<S> a = zero - p1, b = p1 - p2, c = p2 - p3;
+  const S abReal = -dot(a, b), cdReal = -dot(c, p3);
+  const Point<S> abVec = cross(a, b), cdVec = cross(c, p3);
+  const S scale = reciprocal(dot(b, b) * dot(p3, p3));
+  const S real = abReal * cdReal - dot(abVec, cdVec);
+  const Point<S> crossed = cross(abVec, cdVec);
+  Point<S> vec;
+  for (int k = 0; k < 3; ++k) vec[k] = abReal * cdVec[k] + cdReal * abVec[k] + crossed[k];
+  // Inverted about 0 the circle is a line through p1 / |p1|^2 and p2 / |p2|^2, parallel to t.
+  const Point<S> normal = cross(p1, p2);
+  const Point<S> tangent =
+      scaled(p2, reciprocal(dot(p2, p2))) - scaled(p1, reciprocal(dot(p1, p1)));
+  const S normalLength = sqrt(dot(normal, normal));
+  const S inPlane = reciprocal(normalLength * sqrt(dot(tangent, tangent)));
+  return {real * scale, dot(vec, normal) * (scale / normalLength),
+          dot(vec, cross(normal, tangent)) * (scale * inPlane)};
+}
+
+// One Möbius map per circular polygon (ED): the cross-ratio cr of (v0, v1, v2, vm) for m >= 3
+// keeps its three components in the frame of the circle through v0, v1, v2. On a concyclic
+// quadruple the conjugated form cr u = u cr0 is useless: every u commutes with the real cr0,
+// and its four rows have rank 3 on the circle but 4 off it, so the multiplier of the fourth is
+// undetermined and its curvature made the end phase's Newton matrix indefinite. These rows keep
+// rank 3 (3n - 9 for an n-gon, the codimension of its orbit) everywhere, with no conjugator.
+class CircleCrossRatioConstraints final : public ResidualSet {
+ public:
+  struct Quadruple {
+    Index v[4];
+    Vector3 rest;  // circleFrameCrossRatio at rest
+    bool pinned;   // all four positions fixed
+  };
+  CircleCrossRatioConstraints(std::vector<Quadruple> quadruples, SpaceNodes n)
+      : quadruples_(std::move(quadruples)), n_(n) {}
+  Index numBlocks() const override { return static_cast<Index>(quadruples_.size()); }
+  int residualsPerBlock() const override { return 3; }
+  int nodesPerBlock() const override { return 4; }
+  void blockNodes(Index b, Index* nodes) const override {
+    for (int c = 0; c < 4; ++c) nodes[c] = n_.w(quadruples_[b].v[c]);
+  }
+  void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
+    const Quadruple& t = quadruples_[b];
+    using Tangent = Jet<9, false>;
+    const std::array<Tangent, 3> rows = frameCrossRatio<Tangent>(t, x);
+    if (withinRoundOff(t, rows)) {
+      std::fill(residual, residual + 3, 0.0);
+      if (jacobian) std::fill(jacobian, jacobian + 3 * 12, 0.0);
+      return;
+    }
+    for (int r = 0; r < 3; ++r) residual[r] = rows[r].value - t.rest[r];
+    if (!jacobian) return;
+    for (int r = 0; r < 3; ++r) {
+      const Eigen::Matrix<double, 12, 1> byVertex = differences().transpose() * rows[r].gradient;
+      for (int c = 0; c < 12; ++c) jacobian[r * 12 + c] = byVertex[c];
+    }
+  }
+  bool addCurvature(Index b, const Vector& x, const double* weights,
+                    double* hessian) const override {
+    const Quadruple& t = quadruples_[b];
+    using Curved = Jet<9, true>;
+    const std::array<Curved, 3> rows = frameCrossRatio<Curved>(t, x);
+    if (withinRoundOff(t, rows)) return true;  // evaluate's zeros
+    Curved weighted = rows[0] * weights[0] + rows[1] * weights[1] + rows[2] * weights[2];
+    const Eigen::Matrix<double, 12, 12> byVertex =
+        differences().transpose() * weighted.hessian * differences();
+    for (int r = 0; r < 12; ++r) {
+      for (int c = 0; c < 12; ++c) hessian[r * 12 + c] += byVertex(r, c);
+    }
+    return true;
+  }
+
+ private:
+  // The quadruple's frame cross-ratio on the differences w_k - w_0 (k = 1, 2, 3) as variables.
+  template <typename S>
+  std::array<S, 3> frameCrossRatio(const Quadruple& t, const Vector& x) const {
+    const Vector3 origin = pointAt(x, n_.wOffset(t.v[0]));
+    Point<S> p[3];
+    for (int k = 0; k < 3; ++k) {
+      const Vector3 d = pointAt(x, n_.wOffset(t.v[k + 1])) - origin;
+      for (int c = 0; c < 3; ++c) p[k][c] = S::variable(3 * k + c, d[c]);
+    }
+    return circleFrameCrossRatio(p[0], p[1], p[2]);
+  }
+  // Four pins and no unknown: the targets meet the condition up to their round-off.
+  template <typename S>
+  static bool withinRoundOff(const Quadruple& t, const std::array<S, 3>& rows) {
+    if (!t.pinned) return false;
+    const double scale = kPinnedRoundOff * std::max(1.0, t.rest.norm());
+    for (int r = 0; r < 3; ++r) {
+      if (!(std::abs(rows[r].value - t.rest[r]) <= scale)) return false;
+    }
+    return true;
+  }
+  // d (w_1 - w_0, w_2 - w_0, w_3 - w_0) / d (w_0, w_1, w_2, w_3).
+  static const Eigen::Matrix<double, 9, 12>& differences() {
+    static const Eigen::Matrix<double, 9, 12> map = [] {
+      Eigen::Matrix<double, 9, 12> m = Eigen::Matrix<double, 9, 12>::Zero();
+      for (int k = 0; k < 3; ++k) {
+        m.block<3, 3>(3 * k, 0) = -Eigen::Matrix3d::Identity();
+        m.block<3, 3>(3 * k, 3 * (k + 1)) = Eigen::Matrix3d::Identity();
+      }
+      return m;
+    }();
+    return map;
+  }
+
+  std::vector<Quadruple> quadruples_;
+  SpaceNodes n_;
+};
+
 // A conjugator is fixed only up to the rotations that commute with its rest cross-ratio (all of
 // them on a concyclic quadruple): off the constraints that direction is nearly null, and an
 // undamped step turns u by O(1) there, which the line search then cuts to 1/32 or less.
@@ -496,14 +636,46 @@ bool constrainedPolygon(const PolygonMesh& mesh, Index f, const VertexRoles& rol
   return mesh.faceDegree(f) >= 4 && !faceFrozen(mesh, f, roles);
 }
 
-// The quadruples that make a face of degree n one Möbius image: (v0, v1, v2, vm) for m >= 3 fix
-// every vertex but one rotation about the circle through v0, v1, v2, which (v0, v1, v3, vm) for
-// m >= 4 remove (3n - 10 independent conditions, some rows redundant).
-std::vector<SpaceCrossRatioConstraints::Quadruple> polygonQuadruples(const PolygonMesh& mesh,
-                                                                     const std::vector<Vector3>& q,
-                                                                     const VertexRoles& roles) {
-  std::vector<SpaceCrossRatioConstraints::Quadruple> quadruples;
-  auto add = [&](Index f, Index third, Index m) {
+// A face is circular when its rest cross-ratios (v0, v1, v2, vm) are real to this fraction of
+// their size: generated circular meshes are to 1e-15, coordinates read from a file to about
+// 1e-7, too far to treat as circles. The circle form keeps the rest's frame components, so the
+// invariants stay exact; its extra condition (the direction of vec cr in the frame) costs a
+// shape change of this order.
+constexpr double kConcyclicFace = 1e-8;
+// ... and the sine of its angle at v0 is at least this: the frame's normal is v1 - v0 cross
+// v2 - v0 (a regular 3000-gon's is 1e-3).
+constexpr double kCircleFrameSine = 1e-3;
+
+// The ED polygon conditions: conjugated cross-ratios for general faces, the circle frame's for
+// circular ones.
+struct PolygonConditions {
+  std::vector<SpaceCrossRatioConstraints::Quadruple> conjugated;  // one conjugator each
+  std::vector<CircleCrossRatioConstraints::Quadruple> circular;
+  bool empty() const { return conjugated.empty() && circular.empty(); }
+};
+
+bool circularFace(const PolygonMesh& mesh, Index f, const std::vector<Vector3>& q) {
+  const Vector3 origin = q[mesh.faceVertex(f, 0)];
+  const Vector3 p1 = q[mesh.faceVertex(f, 1)] - origin, p2 = q[mesh.faceVertex(f, 2)] - origin;
+  if (!(p1.cross(p2).norm() >= kCircleFrameSine * p1.norm() * p2.norm())) return false;
+  for (Index m = 3; m < mesh.faceDegree(f); ++m) {
+    Quaternion p[4];
+    for (int c = 0; c < 4; ++c) p[c] = Quaternion::imaginary(q[mesh.faceVertex(f, c < 3 ? c : m)]);
+    const Quaternion cr = crossRatio(p[0], p[1], p[2], p[3]);
+    if (!(cr.vec().norm() <= kConcyclicFace * cr.norm())) return false;
+  }
+  return true;
+}
+
+// The conditions that make a face of degree n one Möbius image. For a general face the
+// quadruples (v0, v1, v2, vm) for m >= 3 fix every vertex but one rotation about the circle
+// through v0, v1, v2, which (v0, v1, v3, vm) for m >= 4 remove (3n - 10 independent conditions,
+// some rows redundant). A circular face's orbit has codimension 3n - 9, the circle rows of the
+// first kind alone, with no row redundant.
+PolygonConditions polygonConditions(const PolygonMesh& mesh, const std::vector<Vector3>& q,
+                                    const VertexRoles& roles) {
+  PolygonConditions conditions;
+  auto conjugated = [&](Index f, Index third, Index m) {
     SpaceCrossRatioConstraints::Quadruple t;
     t.v[0] = mesh.faceVertex(f, 0);
     t.v[1] = mesh.faceVertex(f, 1);
@@ -513,15 +685,32 @@ std::vector<SpaceCrossRatioConstraints::Quadruple> polygonQuadruples(const Polyg
     for (int c = 0; c < 4; ++c) p[c] = Quaternion::imaginary(q[t.v[c]]);
     t.rest = crossRatio(p[0], p[1], p[2], p[3]);
     t.pinned = roles.fixedPositions(t.v);
-    quadruples.push_back(t);
+    conditions.conjugated.push_back(t);
+  };
+  auto circular = [&](Index f, Index m) {
+    CircleCrossRatioConstraints::Quadruple t;
+    for (int c = 0; c < 4; ++c) t.v[c] = mesh.faceVertex(f, c < 3 ? c : m);
+    Point<double> p[3];
+    for (int k = 0; k < 3; ++k) {
+      const Vector3 d = q[t.v[k + 1]] - q[t.v[0]];
+      p[k] = {d.x(), d.y(), d.z()};
+    }
+    const std::array<double, 3> rest = circleFrameCrossRatio(p[0], p[1], p[2]);
+    t.rest = Vector3(rest[0], rest[1], rest[2]);
+    t.pinned = roles.fixedPositions(t.v);
+    conditions.circular.push_back(t);
   };
   for (Index f = 0; f < mesh.numFaces(); ++f) {
     if (!constrainedPolygon(mesh, f, roles)) continue;
     const Index degree = mesh.faceDegree(f);
-    for (Index m = 3; m < degree; ++m) add(f, 2, m);
-    for (Index m = 4; m < degree; ++m) add(f, 3, m);
+    if (circularFace(mesh, f, q)) {
+      for (Index m = 3; m < degree; ++m) circular(f, m);
+      continue;
+    }
+    for (Index m = 3; m < degree; ++m) conjugated(f, 2, m);
+    for (Index m = 4; m < degree; ++m) conjugated(f, 3, m);
   }
-  return quadruples;
+  return conditions;
 }
 
 // Sets every conjugator to the unit u nearest to solving cr u = u cr0 for the current positions
@@ -544,7 +733,7 @@ void alignConjugators(const std::vector<SpaceCrossRatioConstraints::Quadruple>& 
   }
 }
 
-// `numQuadruples`: polygonQuadruples' count (ED), one conjugator each.
+// `numQuadruples`: the conjugated polygon quadruples' count (ED), one conjugator each.
 SpaceNodes spaceNodes(const PolygonMesh& mesh, SpaceSystem system, size_t numQuadruples) {
   const bool cv = system == SpaceSystem::CornerVariables;
   return {cv ? mesh.numHalfedges() : mesh.numVertices(), mesh.numVertices(),
@@ -732,9 +921,9 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
   const bool cv = system == SpaceSystem::CornerVariables;
   const std::vector<VertexPair> pairs = activePairs(mesh, roles);
   const bool edDeviations = !cv && exactMode == DeformMode::MetricConformal;
-  std::vector<SpaceCrossRatioConstraints::Quadruple> quadruples;
-  if (!cv && polygonFaces) quadruples = polygonQuadruples(mesh, q, roles);
-  const SpaceNodes nodes = spaceNodes(mesh, system, quadruples.size());
+  PolygonConditions polygons;
+  if (!cv && polygonFaces) polygons = polygonConditions(mesh, q, roles);
+  const SpaceNodes nodes = spaceNodes(mesh, system, polygons.conjugated.size());
   LeastSquaresProblem problem;
   std::vector<SpaceSoftPins::Pull> pulls;
   for (Index v = 0; v < static_cast<Index>(roles.softWeight.size()); ++v) {
@@ -777,9 +966,13 @@ LeastSquaresProblem makeSpaceProblem(const PolygonMesh& mesh, const std::vector<
       problem.constraints.push_back(std::make_unique<UnitQuaternionConstraints>(
           exactShapedEdges(pairs, q, roles, targets), nodes.e(0), nodes.eOffset(0)));
     }
-    if (!quadruples.empty()) {
+    if (!polygons.circular.empty()) {
       problem.constraints.push_back(
-          std::make_unique<SpaceCrossRatioConstraints>(std::move(quadruples), nodes));
+          std::make_unique<CircleCrossRatioConstraints>(std::move(polygons.circular), nodes));
+    }
+    if (!polygons.conjugated.empty()) {
+      problem.constraints.push_back(
+          std::make_unique<SpaceCrossRatioConstraints>(std::move(polygons.conjugated), nodes));
       std::vector<Index> conjugators(nodes.numConjugators);
       std::iota(conjugators.begin(), conjugators.end(), Index{0});
       problem.constraints.push_back(std::make_unique<UnitQuaternionConstraints>(
@@ -854,17 +1047,17 @@ class SpaceSession final : public SolveSession {
         mode_(options.mode),
         alphaInversion_(alphaInversion),
         system_(chooseSystem(mesh, options.system)),
-        quadruples_(system_ == SpaceSystem::CornerVariables
-                        ? std::vector<SpaceCrossRatioConstraints::Quadruple>()
-                        : polygonQuadruples(mesh, q_, roles_)),
-        nodes_(spaceNodes(mesh, system_, quadruples_.size())),
+        polygonConditions_(system_ == SpaceSystem::CornerVariables
+                               ? PolygonConditions()
+                               : polygonConditions(mesh, q_, roles_)),
+        nodes_(spaceNodes(mesh, system_, polygonConditions_.conjugated.size())),
         targets_(targets),
         pinnedPairs_(system_ == SpaceSystem::CornerVariables && mode_ == DeformMode::MetricConformal
                          ? pinnedTrianglePairs(mesh, roles_)
                          : PinnedTrianglePairs{}),
         pinnedPairScales_(pinnedPairScales(pinnedPairs_, q_, targets_)),
         // A start shape is the caller's guess: the relaxed start would throw it away.
-        relaxedStart_(!quadruples_.empty() && start.empty()),
+        relaxedStart_(!polygonConditions_.empty() && start.empty()),
         first_(makeSpaceProblem(mesh, q_, roles_, system_,
                                 system_ == SpaceSystem::CornerVariables ? mode_ : DeformMode::Amap,
                                 alphaInversion, targets_, true, &pinnedPairScales_)),
@@ -917,7 +1110,7 @@ class SpaceSession final : public SolveSession {
       // Before the first stage starts from new positions, not between the calls of one run:
       // that would change its iterate under it.
       if (conjugatorsStale_ && !relaxedStart_) {
-        alignConjugators(quadruples_, nodes_, x_);
+        alignConjugators(polygonConditions_.conjugated, nodes_, x_);
         conjugatorsStale_ = false;
       }
       const int remaining = iterations - relaxed.iterations;
@@ -930,7 +1123,7 @@ class SpaceSession final : public SolveSession {
         // With conjugators fitted to these positions (as the polygons' stage will start): the
         // ones in x_ date from before the pins moved, and their error would grow with the drag.
         Vector fitted = x_;
-        alignConjugators(quadruples_, nodes_, fitted);
+        alignConjugators(polygonConditions_.conjugated, nodes_, fitted);
         result.first.maxConstraintError = firstSolver_.evaluate(fitted).constraintLInf;
         result.cancelled = relaxed.cancelled;
         stages_.firstStageEnded(false);
@@ -1155,7 +1348,7 @@ class SpaceSession final : public SolveSession {
     startCold();
     stages_ = StageProgress();
     conjugatorsStale_ = true;
-    relaxedStart_ = !quadruples_.empty() && start_.empty();
+    relaxedStart_ = !polygonConditions_.empty() && start_.empty();
     relaxedSolver_.reset();
     relaxed_.reset();
     tracking_ = PreviewTracking();
@@ -1169,7 +1362,7 @@ class SpaceSession final : public SolveSession {
   DeformMode mode_;
   double alphaInversion_;
   SpaceSystem system_;
-  std::vector<SpaceCrossRatioConstraints::Quadruple> quadruples_;  // ED: conjugators' quadruples
+  PolygonConditions polygonConditions_;  // ED
   SpaceNodes nodes_;
   std::vector<Vector3> targets_;
   // CV exact MC (none elsewhere): pairs found once, scales per targets, read by its compatibility.

@@ -1374,8 +1374,8 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
         // rate's sake: the point must also be stationary. So must steps that stopped halving
         // (a linear rate between 0.5 and 0.9 also passes that test).
         const bool stationary = kkt.stationarity <= kKktStationarity;
-        const bool stalled = dn >= 0.5 * kkt.previousStep &&
-                             dn <= kKktStepTolerance * kkt.firstStep && stationary;
+        const bool stalled =
+            dn >= 0.5 * kkt.previousStep && dn <= kKktStepTolerance * kkt.firstStep && stationary;
         converged = (!kkt.damped || stationary) && constraintLInf <= tolerance &&
                     (dn <= kKktRoundOff * size || stalled);
         kkt.slowSteps = dn > kKktSlowRatio * kkt.previousStep ? kkt.slowSteps + 1 : 0;

@@ -176,32 +176,36 @@ TEST(DeformSpaceTest, PolygonCrossRatioConstraintsHaveTheRankOfTheMoebiusQuotien
           rows += set->numBlocks() * set->residualsPerBlock();
         }
         const Index wColumns = 3 * n, uColumns = layout.numVariables() - layout.offset(2 * n);
-        Eigen::MatrixXd jacobian = Eigen::MatrixXd::Zero(rows, wColumns + uColumns);
-        Index row = 0;
-        for (const auto& set : problem.constraints) {
-          const int R = set->residualsPerBlock(), N = set->nodesPerBlock();
-          std::vector<Index> nodes(N);
-          for (Index b = 0; b < set->numBlocks(); ++b, row += R) {
-            set->blockNodes(b, nodes.data());
-            int width = 0;
-            for (int c = 0; c < N; ++c) width += layout.nodeSize(nodes[c]);
-            std::vector<double> residual(R), block(R * width);
-            set->evaluate(b, x, residual.data(), block.data());
-            int column = 0;
-            for (int c = 0; c < N; ++c) {
-              const int size = layout.nodeSize(nodes[c]);
-              ASSERT_GE(nodes[c], n);  // no reciprocal in a polygon constraint
-              const Index first = layout.offset(nodes[c]) - layout.offset(n);
-              for (int r = 0; r < R; ++r) {
-                EXPECT_LT(std::abs(residual[r]), 1e-12) << n;
-                for (int k = 0; k < size; ++k) {
-                  jacobian(row + r, first + k) += block[r * width + column + k];
+        auto constraintJacobian = [&](const Vector& at, double residualBound) {
+          Eigen::MatrixXd jacobian = Eigen::MatrixXd::Zero(rows, wColumns + uColumns);
+          Index row = 0;
+          for (const auto& set : problem.constraints) {
+            const int R = set->residualsPerBlock(), N = set->nodesPerBlock();
+            std::vector<Index> nodes(N);
+            for (Index b = 0; b < set->numBlocks(); ++b, row += R) {
+              set->blockNodes(b, nodes.data());
+              int width = 0;
+              for (int c = 0; c < N; ++c) width += layout.nodeSize(nodes[c]);
+              std::vector<double> residual(R), block(R * width);
+              set->evaluate(b, at, residual.data(), block.data());
+              int column = 0;
+              for (int c = 0; c < N; ++c) {
+                const int size = layout.nodeSize(nodes[c]);
+                EXPECT_GE(nodes[c], n);  // no reciprocal in a polygon constraint
+                const Index first = layout.offset(nodes[c]) - layout.offset(n);
+                for (int r = 0; r < R; ++r) {
+                  EXPECT_LE(std::abs(residual[r]), residualBound) << n;
+                  for (int k = 0; k < size; ++k) {
+                    jacobian(row + r, first + k) += block[r * width + column + k];
+                  }
                 }
+                column += size;
               }
-              column += size;
             }
           }
-        }
+          return jacobian;
+        };
+        const Eigen::MatrixXd jacobian = constraintJacobian(x, 1e-12);
         // Directions of the positions the constraints allow, conjugators free: the codimension
         // is rank(J) - rank(J restricted to the conjugators).
         const Index codimension =
@@ -210,6 +214,19 @@ TEST(DeformSpaceTest, PolygonCrossRatioConstraintsHaveTheRankOfTheMoebiusQuotien
         // their orbit is 9-dimensional.
         EXPECT_EQ(codimension, 3 * n - (circular ? 9 : 10))
             << "n = " << n << " trial " << trial << (circular ? " circular" : "");
+        if (!circular) continue;
+        // A circular polygon's rows are exactly its orbit's codimension, with no conjugator, and
+        // keep that rank off the circle (conjugated rows of a concyclic quadruple gain one there,
+        // whose multiplier no step determines), well-conditioned.
+        EXPECT_EQ(rows, 3 * n - 9) << "n = " << n;
+        EXPECT_EQ(uColumns, 0) << "n = " << n;
+        Vector off = x;
+        for (Index v = 0; v < n; ++v) {
+          for (int c = 0; c < 3; ++c) off[layout.offset(n + v) + c] += 1e-3 * coordinate(random);
+        }
+        const Eigen::VectorXd sigma =
+            Eigen::JacobiSVD<Eigen::MatrixXd>(constraintJacobian(off, 1e-1)).singularValues();
+        EXPECT_GT(sigma[sigma.size() - 1], 1e-3 * sigma[0]) << "n = " << n << " trial " << trial;
       }
     }
   }
@@ -517,6 +534,29 @@ TEST(DeformSpaceTest, CircularQuadMeshStaysCircular) {
         EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7) << label;
       }
     }
+  }
+}
+
+// ED on a net whose quads are circular but those at a few vertices moved off their circles: the
+// circle frame's rows and the conjugated ones side by side, every face one Möbius image.
+TEST(DeformSpaceTest, CircularAndGeneralQuadsMixInTheEdgeSystem) {
+  GeneratedMesh band = circularQuadBand(8, 24);
+  const double edge = (band.positions.row(1) - band.positions.row(0)).norm();
+  const std::vector<Index> moved{40, 99, 130};
+  for (Index v : moved) band.positions.row(v) += 0.1 * edge * Vector3(0.3, -0.5, 0.8).transpose();
+  const PolygonMesh mesh(band.positions, band.faces);
+  const Vector rest = faceConcyclicity(mesh, band.positions);
+  ASSERT_GT(rest.maxCoeff(), 1e-4);
+  const std::vector<Pin> pins = bandPull(band.positions);
+  for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal}) {
+    const DeformResult result = deform(mesh, pins, spaceOptions(mode, SpaceSystem::EdgeDeviation));
+    ASSERT_TRUE(result.converged) << static_cast<int>(mode);
+    const DeformationMeasures measures = measureDeformation(mesh, result.positions);
+    EXPECT_LT(measures.polygonCrossRatio.maxCoeff(), 1e-7) << static_cast<int>(mode);
+    for (Index f = 0; f < mesh.numFaces(); ++f) {
+      if (rest[f] < 1e-12) EXPECT_LT(measures.concyclicity[f], 1e-8) << f;
+    }
+    EXPECT_LT(maxPinError(result.positions, pins), 1e-9 * mesh.boundingBoxDiagonal());
   }
 }
 

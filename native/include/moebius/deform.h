@@ -154,7 +154,8 @@ bool isPlanar(const PolygonMesh& mesh);
 /// CV system (a reciprocal per face corner, compatibility of every vertex pair of a face as hard
 /// constraints, so every polygon moves by one Möbius map) or the ED system (a reciprocal per
 /// vertex; a polygon's cross-ratios are hard constraints up to a conjugating unit quaternion per
-/// vertex quadruple). Exact MC keeps the modulus of the reciprocals equal around every vertex
+/// vertex quadruple, a circular polygon's in the frame of its circle, 3n - 9 rows for n corners
+/// with no conjugator). Exact MC keeps the modulus of the reciprocals equal around every vertex
 /// (CV) or the edge deviations unit (ED); IAP is planar only (paper 5.2).
 /// A component without pins stays where it is; one with a single pin translates. Hard pins
 /// (Pin::weight infinite) are met exactly, soft pins are least-squares pulls (see Pin).
