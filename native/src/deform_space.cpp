@@ -26,8 +26,9 @@ inline Eigen::Matrix<double, 4, 3> imaginaryEmbedding() {
 
 // Node numbering shared by both systems: a quaternion node per reciprocal (face corner in CV,
 // vertex in ED), then a 3-real position node per vertex, then (ED with polygons) a quaternion
-// conjugator per polygon quadruple, then (ED exact MC) a quaternion edge deviation per extended
-// edge. Offsets into x follow from the sizes; the AMAP layout is a prefix of the exact one.
+// conjugator per quadruple of a face that is not circular, then (ED exact MC) a quaternion edge
+// deviation per extended edge. Offsets into x follow from the sizes; the AMAP layout is a prefix of
+// the exact one.
 struct SpaceNodes {
   Index numReciprocals;
   Index numVertices;
@@ -335,12 +336,12 @@ bool conjugateToRoundOff(const Quaternion& cr, const Quaternion& rest) {
          std::abs(cr.coeffs().tail<3>().norm() - rest.coeffs().tail<3>().norm()) <= scale;
 }
 
-// One Möbius map per polygon (ED): a Möbius map of space changes the quaternionic cross-ratio
-// cr = A B^-1 C D^-1 of a quadruple (i, j, k, l) (A = w_i - w_j, B = w_j - w_k, C = w_k - w_l,
-// D = w_l - w_i) only by conjugation, so cr u = u cr0 with a unit conjugator u per quadruple.
-// The invariants |cr| and Re(cr) alone lose rank on concyclic quadruples (real cr0, whose orbit
-// is a point: |vec cr|^2 = 0 is a squared condition), and Gauss-Newton crawls on rectangles. The
-// residual is dimensionless: multiplied out by |B|^2 |D|^2 it would grow with the 4th power of the
+// One Möbius map per polygon that is not circular (ED; circular ones: CircleCrossRatioConstraints):
+// a Möbius map of space changes the quaternionic cross-ratio cr = A B^-1 C D^-1 of a quadruple
+// (i, j, k, l) (A = w_i - w_j, B = w_j - w_k, C = w_k - w_l, D = w_l - w_i) only by conjugation,
+// so cr u = u cr0 with a unit conjugator u per quadruple. The invariants |cr| and Re(cr) alone
+// lose rank where cr0 is nearly real (|vec cr|^2 = 0 is a squared condition). The residual is
+// dimensionless: multiplied out by |B|^2 |D|^2 it would grow with the 4th power of the
 // stretch next to a moved pin.
 class SpaceCrossRatioConstraints final : public ResidualSet {
  public:
@@ -558,6 +559,15 @@ class CircleCrossRatioConstraints final : public ResidualSet {
   }
   void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
     const Quadruple& t = quadruples_[b];
+    if (!jacobian) {
+      const std::array<double, 3> rows = frameCrossRatio<double>(t, x);
+      if (withinRoundOff(t, rows)) {
+        std::fill(residual, residual + 3, 0.0);
+        return;
+      }
+      for (int r = 0; r < 3; ++r) residual[r] = rows[r] - t.rest[r];
+      return;
+    }
     using Tangent = Jet<9, false>;
     const std::array<Tangent, 3> rows = frameCrossRatio<Tangent>(t, x);
     if (withinRoundOff(t, rows)) {
@@ -566,7 +576,6 @@ class CircleCrossRatioConstraints final : public ResidualSet {
       return;
     }
     for (int r = 0; r < 3; ++r) residual[r] = rows[r].value - t.rest[r];
-    if (!jacobian) return;
     for (int r = 0; r < 3; ++r) {
       const Eigen::Matrix<double, 12, 1> byVertex = differences().transpose() * rows[r].gradient;
       for (int c = 0; c < 12; ++c) jacobian[r * 12 + c] = byVertex[c];
@@ -578,7 +587,7 @@ class CircleCrossRatioConstraints final : public ResidualSet {
     using Curved = Jet<9, true>;
     const std::array<Curved, 3> rows = frameCrossRatio<Curved>(t, x);
     if (withinRoundOff(t, rows)) return true;  // evaluate's zeros
-    Curved weighted = rows[0] * weights[0] + rows[1] * weights[1] + rows[2] * weights[2];
+    const Curved weighted = rows[0] * weights[0] + rows[1] * weights[1] + rows[2] * weights[2];
     const Eigen::Matrix<double, 12, 12> byVertex =
         differences().transpose() * weighted.hessian * differences();
     for (int r = 0; r < 12; ++r) {
@@ -595,7 +604,7 @@ class CircleCrossRatioConstraints final : public ResidualSet {
     Point<S> p[3];
     for (int k = 0; k < 3; ++k) {
       const Vector3 d = pointAt(x, n_.wOffset(t.v[k + 1])) - origin;
-      for (int c = 0; c < 3; ++c) p[k][c] = S::variable(3 * k + c, d[c]);
+      for (int c = 0; c < 3; ++c) p[k][c] = variable<S>(3 * k + c, d[c]);
     }
     return circleFrameCrossRatio(p[0], p[1], p[2]);
   }
@@ -605,7 +614,7 @@ class CircleCrossRatioConstraints final : public ResidualSet {
     if (!t.pinned) return false;
     const double scale = kPinnedRoundOff * std::max(1.0, t.rest.norm());
     for (int r = 0; r < 3; ++r) {
-      if (!(std::abs(rows[r].value - t.rest[r]) <= scale)) return false;
+      if (!(std::abs(valueOf(rows[r]) - t.rest[r]) <= scale)) return false;
     }
     return true;
   }
@@ -627,8 +636,9 @@ class CircleCrossRatioConstraints final : public ResidualSet {
 };
 
 // A conjugator is fixed only up to the rotations that commute with its rest cross-ratio (all of
-// them on a concyclic quadruple): off the constraints that direction is nearly null, and an
-// undamped step turns u by O(1) there, which the line search then cuts to 1/32 or less.
+// them on a concyclic quadruple, which faces that are not circular can have too): off the
+// constraints that direction is nearly null, and an undamped step turns u by O(1) there, which the
+// line search then cuts to 1/32 or less.
 constexpr double kConjugatorDamping = 1e-3;
 
 // Whether face f gets cross-ratio constraints in the ED system.
@@ -636,14 +646,14 @@ bool constrainedPolygon(const PolygonMesh& mesh, Index f, const VertexRoles& rol
   return mesh.faceDegree(f) >= 4 && !faceFrozen(mesh, f, roles);
 }
 
-// A face is circular when its rest cross-ratios (v0, v1, v2, vm) are real to this fraction of
-// their size: generated circular meshes are to 1e-15, coordinates read from a file to about
-// 1e-7, too far to treat as circles. The circle form keeps the rest's frame components, so the
-// invariants stay exact; its extra condition (the direction of vec cr in the frame) costs a
-// shape change of this order.
-constexpr double kConcyclicFace = 1e-8;
-// ... and the sine of its angle at v0 is at least this: the frame's normal is v1 - v0 cross
-// v2 - v0 (a regular 3000-gon's is 1e-3).
+// A face is circular when its rest cross-ratios from its frame corner are real to this fraction
+// of their size (generated circular meshes are to 1e-15; coordinates read from a file to about
+// 1e-7). The circle rows also fix the direction of vec cr in the frame, which a Möbius map
+// other than a similarity turns: Möbius pins then leave residuals of this order, below the
+// constraint tolerance (1e-10) only for real cross-ratios to 1e-12 or so.
+constexpr double kConcyclicFace = 1e-12;
+// The circle frame's normal is v1 - v0 cross v2 - v0 from the frame corner v0: the sine of its
+// angle there is at least this (a regular 3000-gon's is 1e-3).
 constexpr double kCircleFrameSine = 1e-3;
 
 // The ED polygon conditions: conjugated cross-ratios for general faces, the circle frame's for
@@ -654,24 +664,36 @@ struct PolygonConditions {
   bool empty() const { return conjugated.empty() && circular.empty(); }
 };
 
-bool circularFace(const PolygonMesh& mesh, Index f, const std::vector<Vector3>& q) {
-  const Vector3 origin = q[mesh.faceVertex(f, 0)];
-  const Vector3 p1 = q[mesh.faceVertex(f, 1)] - origin, p2 = q[mesh.faceVertex(f, 2)] - origin;
-  if (!(p1.cross(p2).norm() >= kCircleFrameSine * p1.norm() * p2.norm())) return false;
-  for (Index m = 3; m < mesh.faceDegree(f); ++m) {
-    Quaternion p[4];
-    for (int c = 0; c < 4; ++c) p[c] = Quaternion::imaginary(q[mesh.faceVertex(f, c < 3 ? c : m)]);
-    const Quaternion cr = crossRatio(p[0], p[1], p[2], p[3]);
-    if (!(cr.vec().norm() <= kConcyclicFace * cr.norm())) return false;
+// The frame corner of a circular face f at rest (its corner with the widest angle to the next
+// two, where the circle's frame is best conditioned), or -1 when f is not circular.
+Index circleFrameCorner(const PolygonMesh& mesh, Index f, const std::vector<Vector3>& q) {
+  const Index degree = mesh.faceDegree(f);
+  auto corner = [&](Index s, Index k) { return mesh.faceVertex(f, (s + k) % degree); };
+  Index best = -1;
+  double widest = kCircleFrameSine;
+  for (Index s = 0; s < degree; ++s) {
+    const Vector3 p1 = q[corner(s, 1)] - q[corner(s, 0)], p2 = q[corner(s, 2)] - q[corner(s, 0)];
+    const double sine = p1.cross(p2).norm() / (p1.norm() * p2.norm());
+    if (sine >= widest) {
+      widest = sine;
+      best = s;
+    }
   }
-  return true;
+  if (best < 0) return -1;
+  for (Index m = 3; m < degree; ++m) {
+    Quaternion p[4];
+    for (int c = 0; c < 4; ++c) p[c] = Quaternion::imaginary(q[corner(best, c < 3 ? c : m)]);
+    const Quaternion cr = crossRatio(p[0], p[1], p[2], p[3]);
+    if (!(cr.vec().norm() <= kConcyclicFace * cr.norm())) return -1;
+  }
+  return best;
 }
 
 // The conditions that make a face of degree n one Möbius image. For a general face the
 // quadruples (v0, v1, v2, vm) for m >= 3 fix every vertex but one rotation about the circle
 // through v0, v1, v2, which (v0, v1, v3, vm) for m >= 4 remove (3n - 10 independent conditions,
-// some rows redundant). A circular face's orbit has codimension 3n - 9, the circle rows of the
-// first kind alone, with no row redundant.
+// some rows redundant). A circular face's orbit has codimension 3n - 9: the circle rows of the
+// first kind alone, counted from its frame corner, with no row redundant.
 PolygonConditions polygonConditions(const PolygonMesh& mesh, const std::vector<Vector3>& q,
                                     const VertexRoles& roles) {
   PolygonConditions conditions;
@@ -687,9 +709,10 @@ PolygonConditions polygonConditions(const PolygonMesh& mesh, const std::vector<V
     t.pinned = roles.fixedPositions(t.v);
     conditions.conjugated.push_back(t);
   };
-  auto circular = [&](Index f, Index m) {
+  auto circular = [&](Index f, Index start, Index m) {
     CircleCrossRatioConstraints::Quadruple t;
-    for (int c = 0; c < 4; ++c) t.v[c] = mesh.faceVertex(f, c < 3 ? c : m);
+    const Index degree = mesh.faceDegree(f);
+    for (int c = 0; c < 4; ++c) t.v[c] = mesh.faceVertex(f, (start + (c < 3 ? c : m)) % degree);
     Point<double> p[3];
     for (int k = 0; k < 3; ++k) {
       const Vector3 d = q[t.v[k + 1]] - q[t.v[0]];
@@ -703,8 +726,9 @@ PolygonConditions polygonConditions(const PolygonMesh& mesh, const std::vector<V
   for (Index f = 0; f < mesh.numFaces(); ++f) {
     if (!constrainedPolygon(mesh, f, roles)) continue;
     const Index degree = mesh.faceDegree(f);
-    if (circularFace(mesh, f, q)) {
-      for (Index m = 3; m < degree; ++m) circular(f, m);
+    const Index start = circleFrameCorner(mesh, f, q);
+    if (start >= 0) {
+      for (Index m = 3; m < degree; ++m) circular(f, start, m);
       continue;
     }
     for (Index m = 3; m < degree; ++m) conjugated(f, 2, m);

@@ -4,6 +4,7 @@
 
 #include <Eigen/Core>
 #include <cmath>
+#include <type_traits>
 
 namespace moebius::detail {
 
@@ -20,7 +21,7 @@ struct Jet {
   Hessian hessian = Hessian::Zero();
 
   Jet() = default;
-  Jet(double constant) : value(constant) {}  // NOLINT: constants mix into formulas
+  explicit Jet(double constant) : value(constant) {}
   /// Variable i of the N, at `at`.
   static Jet variable(int i, double at) {
     Jet x(at);
@@ -36,7 +37,10 @@ struct Jet {
     return result;
   }
 
-  Jet operator-() const { return chain(-value, -1.0, 0.0); }
+  Jet operator-() const {
+    Jet result = *this;
+    return result *= -1.0;
+  }
   Jet& operator+=(const Jet& o) {
     value += o.value;
     gradient += o.gradient;
@@ -63,7 +67,6 @@ struct Jet {
     const double r = 1.0 / value;
     return chain(r, -r * r, 2.0 * r * r * r);
   }
-
   // By a constant: no product of derivatives.
   Jet& operator*=(double s) {
     value *= s;
@@ -84,6 +87,22 @@ template <int N, bool kHessian>
 Jet<N, kHessian> sqrt(const Jet<N, kHessian>& x) {
   const double root = std::sqrt(x.value);
   return x.chain(root, 0.5 / root, -0.25 / (root * x.value));
+}
+
+/// Variable i at `at` as a jet, or the plain value for double: one formula serves both.
+template <typename S>
+S variable(int i, double at) {
+  if constexpr (std::is_same_v<S, double>) {
+    (void)i;
+    return at;
+  } else {
+    return S::variable(i, at);
+  }
+}
+inline double valueOf(double x) { return x; }
+template <int N, bool kHessian>
+double valueOf(const Jet<N, kHessian>& x) {
+  return x.value;
 }
 
 /// 1 / x for plain scalars and jets alike, so one formula serves both.

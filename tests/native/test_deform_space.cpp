@@ -92,6 +92,16 @@ TEST(DeformSpaceTest, AnalyticJacobiansAndCurvaturesMatchFiniteDifferences) {
             detail::makeSpaceProblem(mesh, q, roles, system, mode, 0.4);
         Vector x(problem.layout.numVariables());
         for (Index i = 0; i < x.size(); ++i) x[i] = 1.0 + jitter(random);
+        // Positions: the rest shape (of unit size) crumpled by up to 1/8, not random points,
+        // whose nearly collinear corners make the circle frame so steep that differences of
+        // step 1e-6 erred by 2e-7 (falling as the step squared: the analytic one held).
+        const Index reciprocals =
+            system == SpaceSystem::EdgeDeviation ? mesh.numVertices() : mesh.numHalfedges();
+        for (Index v = 0; v < mesh.numVertices(); ++v) {
+          for (int c = 0; c < 3; ++c) {
+            x[problem.layout.offset(reciprocals + v) + c] = q[v][c] + 0.25 * jitter(random);
+          }
+        }
         Index blocks = 0, provided = 0;
         for (const auto* sets : {&problem.energies, &problem.constraints}) {
           for (const auto& set : *sets) {
@@ -306,6 +316,37 @@ TEST(DeformSpaceTest, GeneratedMoebiusPinsGiveTheMoebiusMap) {
     const DeformResult result = deform(mesh, pins, spaceOptions(DeformMode::Amap, system, 0.0));
     ASSERT_TRUE(result.converged);
     EXPECT_LT(maxDistance(result.positions, expected), 1e-6 * size) << systemName(system);
+  }
+}
+
+// A circular net's circle rows (ED) fix the direction of vec cr in the frame, which Möbius maps
+// other than similarities turn: they must still take the map, also where faces are circular only
+// to round-off. Pins on no common circle, which would leave the map
+// free to turn about it.
+TEST(DeformSpaceTest, MoebiusPinsGiveTheMoebiusMapOnCircularNets) {
+  // Rough to 0, 1e-13, 1e-10 and 3e-9 of the size: the last two are too far from circular for the
+  // circle rows (with the looser 1e-8 of an earlier threshold, 3e-9 missed the map by 4e-6 and
+  // MC did not converge).
+  for (double roughness : {0.0, 1e-13, 1e-10, 3e-9}) {
+    GeneratedMesh band = circularQuadBand(6, 16);
+    std::mt19937 random(3);
+    std::uniform_real_distribution<double> offset(-1.0, 1.0);
+    for (Index i = 0; i < band.positions.size(); ++i) {
+      band.positions.data()[i] += roughness * offset(random);
+    }
+    const PolygonMesh mesh(band.positions, band.faces);
+    const Positions expected = mapped(band.positions, orientationPreservingMoebius);
+    const std::vector<Pin> pins = pinsAt({0, 17, 40, 48, 70, 95}, expected);
+    const double size = (expected.colwise().maxCoeff() - expected.colwise().minCoeff()).norm();
+    for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal}) {
+      const DeformResult result =
+          deform(mesh, pins, spaceOptions(mode, SpaceSystem::EdgeDeviation, 0.0));
+      SCOPED_TRACE(::testing::Message()
+                   << "roughness " << roughness << " mode " << static_cast<int>(mode));
+      ASSERT_TRUE(result.converged);
+      EXPECT_LT(result.maxConstraintError, 1e-10);
+      EXPECT_LT(maxDistance(result.positions, expected), 1e-6 * size);
+    }
   }
 }
 

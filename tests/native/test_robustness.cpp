@@ -526,9 +526,9 @@ TEST(RobustnessTest, CornerVariableAmapOnTrianglesEndsAtOneConstrainedMinimiser)
 // ED MC on a circular quad band with two pins moved far (bench/scale_gaps.py's case): line
 // searches cut most steps of the penalty path. Halving its weight after each of them lost the
 // energy (60 times this end's) and ended where round-off led: 1.7e-3 of the size apart at the
-// scales 1e-6 and 1e6, 4e-2 apart from a warm start. A weight that waits for cut steps ends within
-// 3e-8 from all of them; the end phase still gives up here (its first steps leave the
-// constraints by 0.2), so this is the path's end, not the minimiser to round-off.
+// scales 1e-6 and 1e6, 4e-2 apart from a warm start. A weight that waits for cut steps ended
+// within 3e-8 from all of them, where the end phase gave up; with the circle rows of constant
+// rank it converges, to the minimiser at round-off.
 TEST(RobustnessTest, ExactMcOnAStretchedQuadBandEndsAtOnePoint) {
   const GeneratedMesh band = circularQuadBand(6, 16);
   const PolygonMesh mesh(band.positions, band.faces);
@@ -544,7 +544,7 @@ TEST(RobustnessTest, ExactMcOnAStretchedQuadBandEndsAtOnePoint) {
   const DeformationMeasures measures = measureDeformation(mesh, base.positions);
   EXPECT_LT(measures.metricConformal.maxCoeff(), 1e-7);
   EXPECT_LT(maxPinError(base.positions, pins), 1e-9 * size);
-  expectTheSameAtAnyScaleAndStart(mesh, pins, near, mc, base.positions, 1e-7 * size);
+  expectTheSameAtAnyScaleAndStart(mesh, pins, near, mc, base.positions, 1e-12 * size);
 }
 
 TEST(RobustnessTest, TinyAndHugeCopiesKeepTheExactModes) {
