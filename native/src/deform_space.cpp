@@ -1080,18 +1080,17 @@ class SpaceSession final : public SolveSession {
                          ? pinnedTrianglePairs(mesh, roles_)
                          : PinnedTrianglePairs{}),
         pinnedPairScales_(pinnedPairScales(pinnedPairs_, q_, targets_)),
-        // A start shape is the caller's guess: the relaxed start would throw it away.
-        relaxedStart_(!polygonConditions_.empty() && start.empty()),
         first_(makeSpaceProblem(mesh, q_, roles_, system_,
                                 system_ == SpaceSystem::CornerVariables ? mode_ : DeformMode::Amap,
                                 alphaInversion, targets_, true, &pinnedPairScales_)),
         firstSolver_(first_, solverOptions(options, options.maxIterations)),
         start_(start),
-        previewNodes_(spaceNodes(mesh, SpaceSystem::EdgeDeviation, 0)) {
+        relaxedNodes_(spaceNodes(mesh, SpaceSystem::EdgeDeviation, 0)) {
     // Faces that move: a small region of a big mesh previews as cheaply as a small mesh.
     for (Index f = 0; f < mesh.numFaces(); ++f) {
       polygons_ += mesh.faceDegree(f) > 3 && !faceFrozen(mesh, f, roles_);
     }
+    relaxedStart_ = startsRelaxed();
     startCold();
   }
 
@@ -1233,24 +1232,40 @@ class SpaceSession final : public SolveSession {
     return result;
   }
 
+  // Cold solves where polygons move begin with the unconstrained ED AMAP over the extended edges
+  // (solveRelaxed). A start shape is the caller's guess: the relaxed start would throw it away.
+  // CV too: from the rest shape with the pins moved, its path ended on a circular quad band
+  // pulled by a Möbius map at energy 2.9, 0.31 of the size from the map, which the relaxed
+  // start reaches exactly (bench/RESULTS.md).
+  bool startsRelaxed() const { return polygons_ > 0 && start_.empty(); }
+
   // The unconstrained ED AMAP (no polygon cross-ratios) from x_'s reciprocals and positions,
-  // which lead x_ (the conjugators follow them).
+  // which lead x_ (ED's conjugators follow them; CV's corners take their vertex's reciprocal).
   // Kept until it converges, so budgets that end inside it resume it (its factorisation and
   // chord state too), as one call would have gone on.
   SolveReport solveRelaxed(const DeformOptions& options, int iterations,
                            const ProgressCallback& progress) {
     const bool resume = relaxedSolver_ != nullptr;
     if (!resume) {
-      relaxed_ = std::make_unique<LeastSquaresProblem>(makeSpaceProblem(
-          mesh_, q_, roles_, system_, DeformMode::Amap, alphaInversion_, targets_, false));
+      relaxed_ = std::make_unique<LeastSquaresProblem>(
+          makeSpaceProblem(mesh_, q_, roles_, SpaceSystem::EdgeDeviation, DeformMode::Amap,
+                           alphaInversion_, targets_, false));
       GaussNewtonOptions gn = solverOptions(options, iterations);
       gn.chordSteps = true;
       relaxedSolver_ = std::make_unique<ConstrainedGaussNewton>(*relaxed_, gn);
     }
     relaxedSolver_->options().maxIterations = iterations;
-    Vector head = x_.head(relaxed_->layout.numVariables());
-    const SolveReport report = relaxedSolver_->solve(head, progress, resume);
-    x_.head(head.size()) = head;
+    Vector relaxed = relaxedIterate(x_, false);
+    const SolveReport report = relaxedSolver_->solve(relaxed, progress, resume);
+    const bool cv = system_ == SpaceSystem::CornerVariables;
+    for (Index v = 0; v < mesh_.numVertices(); ++v) {
+      x_.segment<3>(nodes_.wOffset(v)) = pointAt(relaxed, relaxedNodes_.wOffset(v));
+    }
+    for (Index r = 0; r < nodes_.numReciprocals; ++r) {
+      const Index v = cv ? mesh_.tail(r) : r;
+      x_.segment<4>(nodes_.reciprocalOffset(r)) =
+          relaxed.segment<4>(relaxedNodes_.reciprocalOffset(v));
+    }
     if (report.converged) {
       relaxedSolver_.reset();
       relaxed_.reset();
@@ -1258,10 +1273,35 @@ class SpaceSession final : public SolveSession {
     return report;
   }
 
+  // `from` (in this session's layout) in the relaxed problem's: the positions, the fixed ones at
+  // their targets, and a vertex's reciprocal the mean of its corners' (the identity where
+  // `identity` or the vertex is frozen).
+  Vector relaxedIterate(const Vector& from, bool identity) const {
+    const Index V = mesh_.numVertices();
+    Eigen::Matrix<double, 4, Eigen::Dynamic> y =
+        Eigen::Matrix<double, 4, Eigen::Dynamic>::Zero(4, V);
+    std::vector<Index> corners(V, 0);
+    for (Index r = 0; r < nodes_.numReciprocals; ++r) {
+      const Index v = system_ == SpaceSystem::CornerVariables ? mesh_.tail(r) : r;
+      y.col(v) += from.segment<4>(nodes_.reciprocalOffset(r));
+      ++corners[v];
+    }
+    Vector relaxed = Vector::Zero(relaxedNodes_.wOffset(V));
+    for (Index v = 0; v < V; ++v) {
+      relaxed.segment<3>(relaxedNodes_.wOffset(v)) =
+          roles_.fixedPosition(v) ? targets_[v] : pointAt(from, nodes_.wOffset(v));
+      relaxed.segment<4>(relaxedNodes_.reciprocalOffset(v)) =
+          identity || roles_.frozen[v] || corners[v] == 0
+              ? Quaternion::identity().coeffs()
+              : Vector4(y.col(v) / static_cast<double>(corners[v]));
+    }
+    return relaxed;
+  }
+
   std::vector<Vector3> positions() const override {
     std::vector<Vector3> p(mesh_.numVertices());
     for (Index v = 0; v < mesh_.numVertices(); ++v) {
-      p[v] = previewAhead_ ? pointAt(previewX_, previewNodes_.wOffset(v))
+      p[v] = previewAhead_ ? pointAt(previewX_, relaxedNodes_.wOffset(v))
                            : pointAt(positions_, nodes_.wOffset(v));
     }
     return p;
@@ -1290,27 +1330,11 @@ class SpaceSession final : public SolveSession {
       // corners'), or from ED's cold start before any: reciprocals fitted to the rest shape
       // with the pins moved start the relaxed solve far off (a Möbius image of a quad band:
       // 200 iterations short of it, against 29 from the identity).
-      const Index V = mesh_.numVertices();
-      Eigen::Matrix<double, 4, Eigen::Dynamic> y =
-          Eigen::Matrix<double, 4, Eigen::Dynamic>::Zero(4, V);
-      std::vector<Index> corners(V, 0);
-      for (Index r = 0; r < nodes_.numReciprocals; ++r) {
-        const Index v = system_ == SpaceSystem::CornerVariables ? mesh_.tail(r) : r;
-        y.col(v) += positions_.segment<4>(nodes_.reciprocalOffset(r));
-        ++corners[v];
-      }
-      previewX_ = Vector::Zero(previewProblem_->layout.numVariables());
-      for (Index v = 0; v < V; ++v) {
-        previewX_.segment<3>(previewNodes_.wOffset(v)) = pointAt(positions_, nodes_.wOffset(v));
-        const bool identity = !solved_ || roles_.frozen[v] || corners[v] == 0;
-        previewX_.segment<4>(previewNodes_.reciprocalOffset(v)) =
-            identity ? Quaternion::identity().coeffs()
-                     : Vector4(y.col(v) / static_cast<double>(corners[v]));
-      }
+      previewX_ = relaxedIterate(positions_, !solved_);
       previewTargets_.clear();
     }
     for (Index v = 0; v < mesh_.numVertices(); ++v) {
-      if (roles_.fixedPosition(v)) previewX_.segment<3>(previewNodes_.wOffset(v)) = targets_[v];
+      if (roles_.fixedPosition(v)) previewX_.segment<3>(relaxedNodes_.wOffset(v)) = targets_[v];
     }
     // As the previews of triangle meshes (no constraints): chord steps on the rounded factor,
     // conjugate gradients and earlier solves' span where a plain chord step fails.
@@ -1372,7 +1396,7 @@ class SpaceSession final : public SolveSession {
     startCold();
     stages_ = StageProgress();
     conjugatorsStale_ = true;
-    relaxedStart_ = !polygonConditions_.empty() && start_.empty();
+    relaxedStart_ = startsRelaxed();
     relaxedSolver_.reset();
     relaxed_.reset();
     tracking_ = PreviewTracking();
@@ -1393,8 +1417,8 @@ class SpaceSession final : public SolveSession {
   PinnedTrianglePairs pinnedPairs_;
   std::vector<double> pinnedPairScales_;  // CV MC: per compatibility block (pinnedPairScales)
   std::vector<Index> shapedEdges_;        // the exact problem's deviations with |e| = 1 (ED)
-  bool relaxedStart_;  // the next solve begins with solveRelaxed (ED polygons, cold start)
-  bool conjugatorsStale_ = true;                  // positions moved since alignConjugators last ran
+  bool relaxedStart_ = false;             // the next solve begins with solveRelaxed (startsRelaxed)
+  bool conjugatorsStale_ = true;          // positions moved since alignConjugators last ran
   std::unique_ptr<LeastSquaresProblem> relaxed_;  // solveRelaxed's, while it runs
   std::unique_ptr<ConstrainedGaussNewton> relaxedSolver_;
   LeastSquaresProblem first_;
@@ -1410,7 +1434,7 @@ class SpaceSession final : public SolveSession {
   Index polygons_ = 0;          // faces of four or more corners
   bool solved_ = false;         // the first stage has run since the cold start
   // Relaxed previews: their problem, solver and iterate once the first runs, and its targets.
-  SpaceNodes previewNodes_;
+  SpaceNodes relaxedNodes_;  // the relaxed problem's (ED over the extended edges, no conjugator)
   std::unique_ptr<LeastSquaresProblem> previewProblem_;
   std::unique_ptr<ConstrainedGaussNewton> previewSolver_;
   Vector previewX_;

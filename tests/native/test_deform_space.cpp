@@ -321,8 +321,9 @@ TEST(DeformSpaceTest, GeneratedMoebiusPinsGiveTheMoebiusMap) {
 
 // A circular net's circle rows (ED) fix the direction of vec cr in the frame, which Möbius maps
 // other than similarities turn: they must still take the map, also where faces are circular only
-// to round-off. Pins on no common circle, which would leave the map
-// free to turn about it.
+// to round-off. The map stretches the band 30-fold, which CV from the rest shape missed by 0.31
+// of the size before its relaxed start. Pins on no common circle, which would leave the map free
+// to turn about it.
 TEST(DeformSpaceTest, MoebiusPinsGiveTheMoebiusMapOnCircularNets) {
   // Rough to 0, 1e-13, 1e-10 and 3e-9 of the size: the last two are too far from circular for the
   // circle rows (with the looser 1e-8 of an earlier threshold, 3e-9 missed the map by 4e-6 and
@@ -338,14 +339,15 @@ TEST(DeformSpaceTest, MoebiusPinsGiveTheMoebiusMapOnCircularNets) {
     const Positions expected = mapped(band.positions, orientationPreservingMoebius);
     const std::vector<Pin> pins = pinsAt({0, 17, 40, 48, 70, 95}, expected);
     const double size = (expected.colwise().maxCoeff() - expected.colwise().minCoeff()).norm();
-    for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal}) {
-      const DeformResult result =
-          deform(mesh, pins, spaceOptions(mode, SpaceSystem::EdgeDeviation, 0.0));
-      SCOPED_TRACE(::testing::Message()
-                   << "roughness " << roughness << " mode " << static_cast<int>(mode));
-      ASSERT_TRUE(result.converged);
-      EXPECT_LT(result.maxConstraintError, 1e-10);
-      EXPECT_LT(maxDistance(result.positions, expected), 1e-6 * size);
+    for (SpaceSystem system : {SpaceSystem::EdgeDeviation, SpaceSystem::CornerVariables}) {
+      for (DeformMode mode : {DeformMode::Amap, DeformMode::MetricConformal}) {
+        const DeformResult result = deform(mesh, pins, spaceOptions(mode, system, 0.0));
+        SCOPED_TRACE(::testing::Message() << systemName(system) << " roughness " << roughness
+                                          << " mode " << static_cast<int>(mode));
+        ASSERT_TRUE(result.converged);
+        EXPECT_LT(result.maxConstraintError, 1e-10);
+        EXPECT_LT(maxDistance(result.positions, expected), 1e-6 * size);
+      }
     }
   }
 }

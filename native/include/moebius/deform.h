@@ -156,7 +156,9 @@ bool isPlanar(const PolygonMesh& mesh);
 /// vertex; a polygon's cross-ratios are hard constraints up to a conjugating unit quaternion per
 /// vertex quadruple, a circular polygon's in the frame of its circle, 3n - 9 rows for n corners
 /// with no conjugator). Exact MC keeps the modulus of the reciprocals equal around every vertex
-/// (CV) or the edge deviations unit (ED); IAP is planar only (paper 5.2).
+/// (CV) or the edge deviations unit (ED); IAP is planar only (paper 5.2). Where polygons move, a
+/// cold solve without a start shape begins, in either system, from the ED AMAP over the extended
+/// edges without the polygons' constraints (faces nearly Möbius, a Möbius image exactly).
 /// A component without pins stays where it is; one with a single pin translates. Hard pins
 /// (Pin::weight infinite) are met exactly, soft pins are least-squares pulls (see Pin).
 /// Throws InvalidPinsError, InvalidArgumentError or UnsupportedError.
