@@ -1124,9 +1124,10 @@ class SpaceSession final : public SolveSession {
     if (!resumeExact && !stages_.startsExact(exactStage)) {
       SolveReport relaxed;
       if (relaxedStart_) {
-        // ED polygons, first solve: the cross-ratio constraints start from the unconstrained AMAP
-        // over the extended edges (the faces nearly Moebius already, a similarity exactly), not
-        // from the rest shape with the pins moved, where they fail by the size of the pin moves.
+        // Polygons, first solve: their constraints (ED's cross-ratios, CV's compatibility) start
+        // from the unconstrained AMAP over the extended edges (the faces nearly Möbius already, a
+        // Möbius image exactly), not from the rest shape with the pins moved, where they fail by
+        // the size of the pin moves.
         relaxed = solveRelaxed(options, iterations, progress);
         if (relaxed.converged) relaxedStart_ = false;
       }
@@ -1170,14 +1171,15 @@ class SpaceSession final : public SolveSession {
       // CV MC has no stage after this one: it ends at the constrained minimiser here, and so does
       // CV AMAP where the faces that move are all triangles (spot 20 -> 14 iterations, cow and
       // cheburashka 19 -> 13, closing warm and scale gaps to round-off). With polygons its
-      // curved matrices do not factorise and the phase gives up (circular quad band 29 -> 51,
-      // beast 32 -> 41): there it ends where the path does.
+      // curved matrices did not factorise and the phase gave up (circular quad band 29 -> 51,
+      // beast 32 -> 41, from before the relaxed start): there it ends where the path does.
       firstSolver_.options().kktEndPoint = system_ == SpaceSystem::CornerVariables && exact &&
                                            options.endAtConstrainedMinimiser &&
                                            (mode_ == DeformMode::MetricConformal || polygons_ == 0);
       firstSolver_.options().kktWeightRatio = kCornerKktWeightRatio;
+      // Not a run from before the cold start that a relaxed start's budgets kept continuing.
       result.first = firstSolver_.solve(x_, offsetProgress(progress, relaxed.iterations),
-                                        stages_.continuing());
+                                        stages_.continuing() && solved_);
       solved_ = true;
       if (relaxed.iterations > 0) result.first = chained(relaxed, result.first);
       stages_.firstStageEnded(result.first.converged);
@@ -1255,8 +1257,14 @@ class SpaceSession final : public SolveSession {
       relaxedSolver_ = std::make_unique<ConstrainedGaussNewton>(*relaxed_, gn);
     }
     relaxedSolver_->options().maxIterations = iterations;
-    Vector relaxed = relaxedIterate(x_, false);
-    const SolveReport report = relaxedSolver_->solve(relaxed, progress, resume);
+    // Resumed from its own iterate: CV's corners give a vertex's reciprocal back only to
+    // round-off (a mean of 3 equal doubles is not always that double).
+    if (!resume) relaxedX_ = relaxedIterate(x_, false);
+    for (Index v = 0; v < mesh_.numVertices(); ++v) {
+      if (roles_.fixedPosition(v)) relaxedX_.segment<3>(relaxedNodes_.wOffset(v)) = targets_[v];
+    }
+    const SolveReport report = relaxedSolver_->solve(relaxedX_, progress, resume);
+    const Vector& relaxed = relaxedX_;
     const bool cv = system_ == SpaceSystem::CornerVariables;
     for (Index v = 0; v < mesh_.numVertices(); ++v) {
       x_.segment<3>(nodes_.wOffset(v)) = pointAt(relaxed, relaxedNodes_.wOffset(v));
@@ -1269,6 +1277,7 @@ class SpaceSession final : public SolveSession {
     if (report.converged) {
       relaxedSolver_.reset();
       relaxed_.reset();
+      relaxedX_ = Vector();
     }
     return report;
   }
@@ -1327,7 +1336,7 @@ class SpaceSession final : public SolveSession {
       previewSolver_ = std::make_unique<ConstrainedGaussNewton>(
           *previewProblem_, solverOptions(options, options.maxIterations));
       // From the last solve's positions and reciprocals (a vertex takes the mean of its
-      // corners'), or from ED's cold start before any: reciprocals fitted to the rest shape
+      // corners'), or from the identity before any: reciprocals fitted to the rest shape
       // with the pins moved start the relaxed solve far off (a Möbius image of a quad band:
       // 200 iterations short of it, against 29 from the identity).
       previewX_ = relaxedIterate(positions_, !solved_);
@@ -1421,6 +1430,7 @@ class SpaceSession final : public SolveSession {
   bool conjugatorsStale_ = true;          // positions moved since alignConjugators last ran
   std::unique_ptr<LeastSquaresProblem> relaxed_;  // solveRelaxed's, while it runs
   std::unique_ptr<ConstrainedGaussNewton> relaxedSolver_;
+  Vector relaxedX_;  // solveRelaxed's iterate, in relaxedNodes_' layout
   LeastSquaresProblem first_;
   ConstrainedGaussNewton firstSolver_;
   PreviewTracking tracking_;

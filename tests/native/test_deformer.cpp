@@ -234,8 +234,6 @@ TEST(DeformerTest, BudgetedConstrainedStagesContinueToTheColdResult) {
   }
 }
 
-// ED on polygons starts with an unconstrained AMAP: budgets that end inside it must not change
-// where the solve ends (the next calls go on with it).
 // Targets no MC map meets (every vertex pinned, jittered): the exact stage stalls at the
 // smallest alpha. Budgets of one iteration must find the stall where a cold solve does, not
 // run on to the iteration limit.
@@ -300,39 +298,57 @@ TEST(DeformerTest, TheSliceThatEndsTheAllowanceNamesTheWorstEdge) {
   EXPECT_EQ(r.worstError, capped.worstError);
 }
 
-TEST(DeformerTest, BudgetedEdPolygonSolvesEndWhereAColdSolveEnds) {
+// Both systems start polygon solves with an unconstrained ED AMAP: budgets that end inside it must
+// not change where the solve ends (the next calls go on with it, from its own iterate: CV's
+// corners would give a vertex's reciprocal back only to round-off where 3, 5 or more meet, as
+// here, where the first ring of quads is split into triangles).
+TEST(DeformerTest, BudgetedPolygonSolvesEndWhereAColdSolveEnds) {
   const GeneratedMesh band = circularQuadBand(5, 12);
-  const PolygonMesh mesh(band.positions, band.faces);
+  PolygonList faces;
+  for (Index f = 0; f < band.faces.size(); ++f) {
+    Index corner[4];
+    for (int c = 0; c < 4; ++c) corner[c] = band.faces.vertex(f, c);
+    if (f < 12) {
+      faces.add({corner[0], corner[1], corner[2]});
+      faces.add({corner[0], corner[2], corner[3]});
+    } else {
+      faces.add({corner[0], corner[1], corner[2], corner[3]});
+    }
+  }
+  const PolygonMesh mesh(band.positions, faces);
   const Index V = mesh.numVertices();
   std::vector<Pin> pins;
   for (Index v : {Index(0), V / 3, V - 1}) pins.push_back({v, band.positions.row(v).transpose()});
   pins.back().target += Vector3(0.2, -0.1, 0.15);
-  DeformOptions options;
-  options.system = SpaceSystem::EdgeDeviation;
-  Deformer deformer(mesh, pins, options);
-  SolveBudget one;
-  one.maxIterations = 1;
-  DeformResult r = deformer.solve(one);
-  EXPECT_FALSE(r.converged);
-  EXPECT_TRUE(r.budgetExhausted);
-  EXPECT_TRUE(r.positions.allFinite());
-  EXPECT_GT(r.maxConstraintError, 0.0);
-  for (int call = 0; call < 5; ++call) {
-    r = deformer.solve(one);
+  for (SpaceSystem system : {SpaceSystem::EdgeDeviation, SpaceSystem::CornerVariables}) {
+    SCOPED_TRACE(system == SpaceSystem::EdgeDeviation ? "ed" : "cv");
+    DeformOptions options;
+    options.system = system;
+    Deformer deformer(mesh, pins, options);
+    SolveBudget one;
+    one.maxIterations = 1;
+    DeformResult r = deformer.solve(one);
     EXPECT_FALSE(r.converged);
+    EXPECT_TRUE(r.budgetExhausted);
     EXPECT_TRUE(r.positions.allFinite());
+    EXPECT_GT(r.maxConstraintError, 0.0);
+    for (int call = 0; call < 5; ++call) {
+      r = deformer.solve(one);
+      EXPECT_FALSE(r.converged);
+      EXPECT_TRUE(r.positions.allFinite());
+    }
+    r = deformer.solve();
+    ASSERT_TRUE(r.converged);
+    const DeformResult cold = deform(mesh, pins, options);
+    ASSERT_TRUE(cold.converged);
+    EXPECT_LT(maxDistance(r.positions, cold.positions), 1e-8 * sizeOf(cold.positions));
+    // Budgets of one iteration all the way: the cold solve's iterations and result.
+    Deformer stepwise(mesh, pins, options);
+    const auto [stepped, total] = solveInSlices(stepwise, one, 2 * options.maxIterations);
+    ASSERT_TRUE(stepped.converged);
+    EXPECT_EQ(total, cold.iterations);
+    EXPECT_EQ(maxDistance(stepped.positions, cold.positions), 0.0);
   }
-  r = deformer.solve();
-  ASSERT_TRUE(r.converged);
-  const DeformResult cold = deform(mesh, pins, options);
-  ASSERT_TRUE(cold.converged);
-  EXPECT_LT(maxDistance(r.positions, cold.positions), 1e-8 * sizeOf(cold.positions));
-  // Budgets of one iteration all the way: the cold solve's iterations and result.
-  Deformer stepwise(mesh, pins, options);
-  const auto [stepped, total] = solveInSlices(stepwise, one, 2 * options.maxIterations);
-  ASSERT_TRUE(stepped.converged);
-  EXPECT_EQ(total, cold.iterations);
-  EXPECT_LT(maxDistance(stepped.positions, cold.positions), 1e-12 * sizeOf(cold.positions));
 }
 
 TEST(DeformerTest, ChordStepsFollowTheDragAndReleaseExactly) {
