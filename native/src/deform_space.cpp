@@ -536,6 +536,18 @@ std::array<S, 3> circleFrameCrossRatio(const Point<S>& p1, const Point<S>& p2, c
           dot(vec, cross(normal, tangent)) * (scale * inPlane)};
 }
 
+// circleFrameCrossRatio of the points w[0..3], on the differences w_k - w_0 (k = 1, 2, 3) as the
+// variables of a jet S (or plain doubles).
+template <typename S>
+std::array<S, 3> frameCrossRatioOf(const Vector3 (&w)[4]) {
+  Point<S> p[3];
+  for (int k = 0; k < 3; ++k) {
+    const Vector3 d = w[k + 1] - w[0];
+    for (int c = 0; c < 3; ++c) p[k][c] = variable<S>(3 * k + c, d[c]);
+  }
+  return circleFrameCrossRatio(p[0], p[1], p[2]);
+}
+
 // One Möbius map per circular polygon (ED): the cross-ratio cr of (v0, v1, v2, vm) for m >= 3
 // keeps its three components in the frame of the circle through v0, v1, v2. On a concyclic
 // quadruple the conjugated form cr u = u cr0 is useless: every u commutes with the real cr0,
@@ -560,22 +572,14 @@ class CircleCrossRatioConstraints final : public ResidualSet {
   void evaluate(Index b, const Vector& x, double* residual, double* jacobian) const override {
     const Quadruple& t = quadruples_[b];
     if (!jacobian) {
-      const std::array<double, 3> rows = frameCrossRatio<double>(t, x);
-      if (withinRoundOff(t, rows)) {
-        std::fill(residual, residual + 3, 0.0);
-        return;
-      }
-      for (int r = 0; r < 3; ++r) residual[r] = rows[r] - t.rest[r];
+      putResiduals(t, frameCrossRatio<double>(t, x), residual);
       return;
     }
-    using Tangent = Jet<9, false>;
-    const std::array<Tangent, 3> rows = frameCrossRatio<Tangent>(t, x);
-    if (withinRoundOff(t, rows)) {
-      std::fill(residual, residual + 3, 0.0);
-      if (jacobian) std::fill(jacobian, jacobian + 3 * 12, 0.0);
+    const std::array<Jet<9, false>, 3> rows = frameCrossRatio<Jet<9, false>>(t, x);
+    if (!putResiduals(t, rows, residual)) {
+      std::fill(jacobian, jacobian + 3 * 12, 0.0);
       return;
     }
-    for (int r = 0; r < 3; ++r) residual[r] = rows[r].value - t.rest[r];
     for (int r = 0; r < 3; ++r) {
       const Eigen::Matrix<double, 12, 1> byVertex = differences().transpose() * rows[r].gradient;
       for (int c = 0; c < 12; ++c) jacobian[r * 12 + c] = byVertex[c];
@@ -597,16 +601,11 @@ class CircleCrossRatioConstraints final : public ResidualSet {
   }
 
  private:
-  // The quadruple's frame cross-ratio on the differences w_k - w_0 (k = 1, 2, 3) as variables.
   template <typename S>
   std::array<S, 3> frameCrossRatio(const Quadruple& t, const Vector& x) const {
-    const Vector3 origin = pointAt(x, n_.wOffset(t.v[0]));
-    Point<S> p[3];
-    for (int k = 0; k < 3; ++k) {
-      const Vector3 d = pointAt(x, n_.wOffset(t.v[k + 1])) - origin;
-      for (int c = 0; c < 3; ++c) p[k][c] = variable<S>(3 * k + c, d[c]);
-    }
-    return circleFrameCrossRatio(p[0], p[1], p[2]);
+    Vector3 w[4];
+    for (int c = 0; c < 4; ++c) w[c] = pointAt(x, n_.wOffset(t.v[c]));
+    return frameCrossRatioOf<S>(w);
   }
   // Four pins and no unknown: the targets meet the condition up to their round-off.
   template <typename S>
@@ -617,6 +616,13 @@ class CircleCrossRatioConstraints final : public ResidualSet {
       if (!(std::abs(valueOf(rows[r]) - t.rest[r]) <= scale)) return false;
     }
     return true;
+  }
+  // Writes rows - rest, or zeros where withinRoundOff (then returns false).
+  template <typename S>
+  static bool putResiduals(const Quadruple& t, const std::array<S, 3>& rows, double* residual) {
+    const bool met = withinRoundOff(t, rows);
+    for (int r = 0; r < 3; ++r) residual[r] = met ? 0.0 : valueOf(rows[r]) - t.rest[r];
+    return !met;
   }
   // d (w_1 - w_0, w_2 - w_0, w_3 - w_0) / d (w_0, w_1, w_2, w_3).
   static const Eigen::Matrix<double, 9, 12>& differences() {
@@ -712,13 +718,12 @@ PolygonConditions polygonConditions(const PolygonMesh& mesh, const std::vector<V
   auto circular = [&](Index f, Index start, Index m) {
     CircleCrossRatioConstraints::Quadruple t;
     const Index degree = mesh.faceDegree(f);
-    for (int c = 0; c < 4; ++c) t.v[c] = mesh.faceVertex(f, (start + (c < 3 ? c : m)) % degree);
-    Point<double> p[3];
-    for (int k = 0; k < 3; ++k) {
-      const Vector3 d = q[t.v[k + 1]] - q[t.v[0]];
-      p[k] = {d.x(), d.y(), d.z()};
+    Vector3 w[4];
+    for (int c = 0; c < 4; ++c) {
+      t.v[c] = mesh.faceVertex(f, (start + (c < 3 ? c : m)) % degree);
+      w[c] = q[t.v[c]];
     }
-    const std::array<double, 3> rest = circleFrameCrossRatio(p[0], p[1], p[2]);
+    const std::array<double, 3> rest = frameCrossRatioOf<double>(w);
     t.rest = Vector3(rest[0], rest[1], rest[2]);
     t.pinned = roles.fixedPositions(t.v);
     conditions.circular.push_back(t);
@@ -1264,15 +1269,14 @@ class SpaceSession final : public SolveSession {
       if (roles_.fixedPosition(v)) relaxedX_.segment<3>(relaxedNodes_.wOffset(v)) = targets_[v];
     }
     const SolveReport report = relaxedSolver_->solve(relaxedX_, progress, resume);
-    const Vector& relaxed = relaxedX_;
     const bool cv = system_ == SpaceSystem::CornerVariables;
     for (Index v = 0; v < mesh_.numVertices(); ++v) {
-      x_.segment<3>(nodes_.wOffset(v)) = pointAt(relaxed, relaxedNodes_.wOffset(v));
+      x_.segment<3>(nodes_.wOffset(v)) = pointAt(relaxedX_, relaxedNodes_.wOffset(v));
     }
     for (Index r = 0; r < nodes_.numReciprocals; ++r) {
       const Index v = cv ? mesh_.tail(r) : r;
       x_.segment<4>(nodes_.reciprocalOffset(r)) =
-          relaxed.segment<4>(relaxedNodes_.reciprocalOffset(v));
+          relaxedX_.segment<4>(relaxedNodes_.reciprocalOffset(v));
     }
     if (report.converged) {
       relaxedSolver_.reset();
@@ -1282,9 +1286,9 @@ class SpaceSession final : public SolveSession {
     return report;
   }
 
-  // `from` (in this session's layout) in the relaxed problem's: the positions, the fixed ones at
-  // their targets, and a vertex's reciprocal the mean of its corners' (the identity where
-  // `identity` or the vertex is frozen).
+  // `from` (in this session's layout) in the relaxed problem's: the positions (the callers put
+  // the fixed ones at their targets) and a vertex's reciprocal the mean of its corners' (the
+  // identity where `identity` or the vertex is frozen).
   Vector relaxedIterate(const Vector& from, bool identity) const {
     const Index V = mesh_.numVertices();
     Eigen::Matrix<double, 4, Eigen::Dynamic> y =
@@ -1297,8 +1301,7 @@ class SpaceSession final : public SolveSession {
     }
     Vector relaxed = Vector::Zero(relaxedNodes_.wOffset(V));
     for (Index v = 0; v < V; ++v) {
-      relaxed.segment<3>(relaxedNodes_.wOffset(v)) =
-          roles_.fixedPosition(v) ? targets_[v] : pointAt(from, nodes_.wOffset(v));
+      relaxed.segment<3>(relaxedNodes_.wOffset(v)) = pointAt(from, nodes_.wOffset(v));
       relaxed.segment<4>(relaxedNodes_.reciprocalOffset(v)) =
           identity || roles_.frozen[v] || corners[v] == 0
               ? Quaternion::identity().coeffs()
