@@ -15,9 +15,11 @@ GaussNewtonOptions solverOptions(const DeformOptions& options, int maxIterations
   return gn;
 }
 
-GaussNewtonOptions exactSolverOptions(const DeformOptions& options, int maxIterations) {
+GaussNewtonOptions exactSolverOptions(const DeformOptions& options, int maxIterations,
+                                      bool polygons) {
   GaussNewtonOptions gn = solverOptions(options, maxIterations);
   gn.kktEndPoint = options.endAtConstrainedMinimiser;
+  if (!polygons) gn.kktStart = kEdgeKktStart;
   return gn;
 }
 

@@ -30,8 +30,18 @@ struct VertexRoles {
 };
 
 GaussNewtonOptions solverOptions(const DeformOptions& options, int maxIterations);
-// The exact stage's (MC, IAP): solverOptions that end at the constrained minimiser.
-GaussNewtonOptions exactSolverOptions(const DeformOptions& options, int maxIterations);
+// The exact stage's (MC, IAP): solverOptions that end at the constrained minimiser. Their SQP
+// steps begin at kEdgeKktStart where the constraints are the edges' alone; moving polygons'
+// cross-ratio rows (`polygons`) keep GaussNewtonOptions' 1e-4.
+GaussNewtonOptions exactSolverOptions(const DeformOptions& options, int maxIterations,
+                                      bool polygons);
+/// The exact stages' constraint error where the SQP steps take over from the penalty path when
+/// the constraints are the edges' MC or IAP conditions alone. From 0.1 the steps reach the
+/// minimiser in fewer iterations than the path's further halvings of alpha would take (spot_pull
+/// ED MC 27 -> 21, woody MC 42 -> 20 and IAP 35 -> 21, sphere_10k 33 -> 24); from 0.3 spot's steps
+/// wandered (27). With polygons from 0.1 they wandered and gave up (quad_band_1600 ED MC 67 ->
+/// 108), as did CV's (its first stage, spot CV MC 17 -> 63).
+constexpr double kEdgeKktStart = 0.1;
 /// The extended edges with at least one vertex that is not frozen.
 std::vector<VertexPair> activePairs(const PolygonMesh& mesh, const VertexRoles& roles);
 /// The exact stages' condition on the edge between two hard-pinned vertices i, k involves their

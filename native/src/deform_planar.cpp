@@ -468,7 +468,8 @@ class PlanarSession final : public SolveSession {
       shapedEdges_ = std::move(shaped);
       exactProblem_ = makePlanarProblem(mesh_, z_, roles_, mode_, alphaInversion_, targets_);
       exact_ = std::make_unique<ConstrainedGaussNewton>(
-          exactProblem_, exactSolverOptions(options, options.maxIterations));
+          exactProblem_, exactSolverOptions(options, options.maxIterations,
+                                            !polygonRuns(mesh_, z_, roles_).empty()));
     }
     if (resumeExact)
       return solveExact(stages_.exactIterate(), iterations, 0, true, progress, result);

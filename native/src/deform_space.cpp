@@ -1209,7 +1209,7 @@ class SpaceSession final : public SolveSession {
       exactProblem_ =
           makeSpaceProblem(mesh_, q_, roles_, system_, mode_, alphaInversion_, targets_);
       exact_ = std::make_unique<ConstrainedGaussNewton>(
-          exactProblem_, exactSolverOptions(options, options.maxIterations));
+          exactProblem_, exactSolverOptions(options, options.maxIterations, polygons_ > 0));
     }
     if (resumeExact) {
       stages_.solveExact(*exact_, stages_.exactIterate(), iterations, 0, true, progress, result);

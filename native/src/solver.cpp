@@ -71,12 +71,13 @@ constexpr double kKktMultiplierProximity = 1e-4;
 // cow, a sphere, woody after a few Gauss-Newton steps while its curved matrices are not yet
 // definite).
 constexpr int kKktSteps = 120;
-// A step that takes the constraint error above this multiple of kktStart is rejected (and
-// retried with 100 times the damping); this many rejections abandon the phase. Woody's first
-// steps leave the constraints by 0.17 (MC) and 0.10 (IAP) on their way to minimisers with 31 %
-// and 94 % of the path's energy; steps that go on to errors above 1 wander (random pulls of a
-// disc).
+// A step that takes the constraint error above this multiple of kktStart, or above the cap, is
+// rejected (and retried with 100 times the damping); this many rejections abandon the phase.
+// Woody's first steps from 1e-4 leave the constraints by 0.17 (MC) and 0.10 (IAP) on their way
+// to minimisers with 31 % and 94 % of the path's energy; steps that go on to errors above 1
+// wander (random pulls of a disc).
 constexpr double kKktConstraintGrowth = 1e4;
+constexpr double kKktConstraintCap = 1.0;
 constexpr int kKktRejections = 3;
 // Steps that shrink by less than this ratio, this many times in a row, abandon the phase: a
 // damped model that creeps along a flat direction; so do this many steps in a row none shorter
@@ -1348,7 +1349,8 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
         // A full step or none: one that leaves the constraints far went along a flat direction
         // of the model that the constraints' curvature does not allow (woody's head pins):
         // again with more damping, which shortens it.
-        rejected = !std::isfinite(tE) || !(tC <= kKktConstraintGrowth * options_.kktStart);
+        const double bound = std::min(kKktConstraintGrowth * options_.kktStart, kKktConstraintCap);
+        rejected = !std::isfinite(tE) || !(tC <= bound);
         if (rejected) {
           kkt.multipliers = multipliers;
           kkt.damping = std::max(kkt.damping * 100.0, kKktDampingStart);

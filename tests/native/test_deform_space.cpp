@@ -3,6 +3,7 @@
 
 #include <Eigen/Geometry>
 #include <Eigen/SVD>
+#include <limits>
 #include <random>
 
 #include "../../native/src/deform_internal.h"
@@ -505,16 +506,24 @@ TEST_P(SharedMetricConformalTest, EveryInteriorEdgeKeepsItsLengthCrossRatio) {
   EXPECT_LT(maxPinError(result.positions, pins), 1e-9 * mesh.boundingBoxDiagonal());
   EXPECT_GT(measures.quasiconformal.maxCoeff(), 1.01);  // a real deformation
   // It ends at the constrained minimiser by Newton steps on the Lagrangian: once the first
-  // steps have given the multipliers, each step is below a tenth of the one before (quadratic
+  // steps have given the multipliers and the iterates are near the constraints (an error below
+  // 1e-4 before the step that precedes), each step is below a tenth of the one before (quadratic
   // convergence) until round-off. Before the curvature dropped the penalty's own term C Hess C
   // the curved matrices of spot's ED MC did not factorise and its steps fell by 0.65 to 0.8.
+  // ED's phase begins at 0.1 (kEdgeKktStart), where its first steps on spot do not shrink yet.
   std::vector<double> steps;
-  for (const IterationReport& it : result.history) {
-    if (it.kkt) steps.push_back(it.stepLInf);
+  // The first step taken from an iterate within 1e-4 of the constraints.
+  size_t near = std::numeric_limits<size_t>::max();
+  for (size_t i = 0; i < result.history.size(); ++i) {
+    if (!result.history[i].kkt) continue;
+    const bool fromNear = i > 0 && result.history[i - 1].constraintLInf <= 1e-4;
+    if (fromNear && near > steps.size()) near = steps.size();
+    steps.push_back(result.history[i].stepLInf);
   }
   ASSERT_FALSE(steps.empty());
   EXPECT_TRUE(result.history.back().kkt);
-  for (size_t k = 3; k < steps.size(); ++k) {
+  ASSERT_LT(near, steps.size()) << "no end-phase step from near the constraints";
+  for (size_t k = std::max<size_t>(3, near + 1); k < steps.size(); ++k) {
     if (steps[k - 1] < 1e-8 * steps[0]) break;
     EXPECT_LT(steps[k], 0.1 * steps[k - 1]) << "end-phase step " << k;
   }
