@@ -36,12 +36,14 @@ GaussNewtonOptions solverOptions(const DeformOptions& options, int maxIterations
 GaussNewtonOptions exactSolverOptions(const DeformOptions& options, int maxIterations,
                                       bool polygons);
 /// The exact stages' constraint error where the SQP steps take over from the penalty path when
-/// the constraints are the edges' MC or IAP conditions alone. From 0.1 the steps reach the
+/// the constraints are the edges' MC or IAP conditions alone. From there the steps reach the
 /// minimiser in fewer iterations than the path's further halvings of alpha would take (spot_pull
-/// ED MC 27 -> 21, woody MC 42 -> 20 and IAP 35 -> 21, sphere_10k 33 -> 24); from 0.3 spot's steps
-/// wandered (27). With polygons from 0.1 they wandered and gave up (quad_band_1600 ED MC 67 ->
-/// 108), as did CV's (its first stage, spot CV MC 17 -> 63).
-constexpr double kEdgeKktStart = 0.1;
+/// ED MC 27 -> 21, cow_twist 25 -> 23, sphere_1k 29 -> 24, sphere_10k 33 -> 25, cheburashka 27
+/// -> 23, woody MC 42 -> 23 and IAP 35 -> 21). From 0.1 a pulled sphere_1k's first step left the
+/// constraints to 1.7 and its steps wandered for 12 iterations (31 in all); from 0.3 spot's did
+/// (27). With polygons they wandered and gave up from 0.1 (quad_band_1600 ED MC 67 -> 108), as did
+/// CV's (its first stage; spot CV MC 17 -> 63).
+constexpr double kEdgeKktStart = 3e-2;
 /// The extended edges with at least one vertex that is not frozen.
 std::vector<VertexPair> activePairs(const PolygonMesh& mesh, const VertexRoles& roles);
 /// The exact stages' condition on the edge between two hard-pinned vertices i, k involves their
