@@ -83,12 +83,12 @@ struct DeformOptions {
   /// from local similarity fits to it. Projection starts from the shape it projects.
   Positions start;
   /// The exact stage (MC, IAP) ends at the constrained minimiser of the energy (a KKT point,
-  /// by SQP steps once the constraints are met to 1e-4) instead of where the falling energy
-  /// weight freezes it: the same result, to round-off, at any scale of the input and from any
-  /// start (spot_pull ED MC: 2.9e-6 -> 1.7e-15 of the size between the copies scaled by 1e-6
-  /// and 1e6), at the energy's constrained minimum, in fewer but dearer iterations (spot 32 ->
-  /// 30 in about the same time, cow_twist 32 -> 25 at 1.4x, a 4.4k-face disc 1.2x; woody MC
-  /// 36 -> 44 to a third of the path's energy, woody IAP 36 -> 35; CV MC, one stage, on a
+  /// by SQP steps once the constraints are met to 3e-2, or to 1e-4 where polygons move and in
+  /// CV's one stage) instead of where the falling energy weight freezes it: the same result, to
+  /// round-off, at any scale of the input and from any start (spot_pull ED MC: 2.9e-6 ->
+  /// 1.7e-15 of the size between the copies scaled by 1e-6 and 1e6), at the energy's
+  /// constrained minimum, in fewer iterations (spot 32 -> 21, cow_twist 32 -> 23; woody MC
+  /// 36 -> 23 to a third of the path's energy, woody IAP 36 -> 21; CV MC, one stage, on a
   /// pulled sphere 6.4e-8 -> 2e-16, cow_twist 21 -> 16 at 1.2x). Where the SQP steps leave
   /// the constraints (an error above 1: large random pulls) they give up after a few and the
   /// path's own end is the result (bench/RESULTS.md). CV AMAP ends the same way where the
