@@ -71,13 +71,15 @@ constexpr double kKktMultiplierProximity = 1e-4;
 // cow, a sphere, woody after a few Gauss-Newton steps while its curved matrices are not yet
 // definite).
 constexpr int kKktSteps = 120;
-// A step that takes the constraint error above this multiple of kktStart is rejected (and
-// retried with 100 times the damping); this many rejections abandon the phase. Woody's first
-// steps from 1e-4 leave the constraints by 0.17 (MC) and 0.10 (IAP) on their way to minimisers
-// with 31 % and 94 % of the path's energy; steps that go on to errors above 1 wander (random
-// pulls of a disc). From 0.1, a pulled sphere's first step went to 1.7 and the phase converged
-// 12 steps later: capping the bound at 1 made it give up (31 -> 40 iterations).
+// A step that takes the constraint error above this multiple of kktStart, or above the cap, is
+// rejected (and retried with 100 times the damping); this many rejections abandon the phase.
+// Woody's first steps from 1e-4 leave the constraints by 0.17 (MC) and 0.10 (IAP) on their way
+// to minimisers with 31 % and 94 % of the path's energy. From 3e-2 a pulled sphere_1k's steps
+// reach 1.2 and converge, while a random pull of a disc (DeformPlanarTest.
+// AnAbandonedEndPhaseLeavesThePathsEnd) wandered at errors of 2 to 130 for 22 steps with no cap;
+// capped at 1, the sphere from 0.1 gave up (31 -> 40 iterations).
 constexpr double kKktConstraintGrowth = 1e4;
+constexpr double kKktConstraintCap = 10.0;
 constexpr int kKktRejections = 3;
 // Steps that shrink by less than this ratio, this many times in a row, abandon the phase: a
 // damped model that creeps along a flat direction; so do this many steps in a row none shorter
@@ -1349,7 +1351,8 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
         // A full step or none: one that leaves the constraints far went along a flat direction
         // of the model that the constraints' curvature does not allow (woody's head pins):
         // again with more damping, which shortens it.
-        rejected = !std::isfinite(tE) || !(tC <= kKktConstraintGrowth * options_.kktStart);
+        const double bound = std::min(kKktConstraintGrowth * options_.kktStart, kKktConstraintCap);
+        rejected = !std::isfinite(tE) || !(tC <= bound);
         if (rejected) {
           kkt.multipliers = multipliers;
           kkt.damping = std::max(kkt.damping * 100.0, kKktDampingStart);

@@ -510,7 +510,7 @@ TEST_P(SharedMetricConformalTest, EveryInteriorEdgeKeepsItsLengthCrossRatio) {
   // 1e-4 before the step that precedes), each step is below a tenth of the one before (quadratic
   // convergence) until round-off. Before the curvature dropped the penalty's own term C Hess C
   // the curved matrices of spot's ED MC did not factorise and its steps fell by 0.65 to 0.8.
-  // ED's phase begins at 0.1 (kEdgeKktStart), where its first steps on spot do not shrink yet.
+  // ED's phase begins at 3e-2 (kEdgeKktStart), where its first steps on spot do not shrink yet.
   std::vector<double> steps;
   // The first step taken from an iterate within 1e-4 of the constraints.
   size_t near = std::numeric_limits<size_t>::max();
@@ -523,10 +523,15 @@ TEST_P(SharedMetricConformalTest, EveryInteriorEdgeKeepsItsLengthCrossRatio) {
   ASSERT_FALSE(steps.empty());
   EXPECT_TRUE(result.history.back().kkt);
   ASSERT_LT(near, steps.size()) << "no end-phase step from near the constraints";
+  // Round-off's floor relative to the first step from near the constraints: the phase's first
+  // steps, 2e-2 away, are a hundred times longer on spot.
+  int compared = 0;
   for (size_t k = std::max<size_t>(3, near + 1); k < steps.size(); ++k) {
-    if (steps[k - 1] < 1e-8 * steps[0]) break;
+    if (steps[k - 1] < 1e-8 * steps[near]) break;
     EXPECT_LT(steps[k], 0.1 * steps[k - 1]) << "end-phase step " << k;
+    ++compared;
   }
+  EXPECT_GE(compared, 2) << "too few end-phase steps near the minimiser to see their rate";
 }
 
 INSTANTIATE_TEST_SUITE_P(

@@ -90,11 +90,11 @@ struct DeformOptions {
   /// constrained minimum, in fewer iterations (spot 32 -> 21, cow_twist 32 -> 23; woody MC
   /// 36 -> 23 to a third of the path's energy, woody IAP 36 -> 21; CV MC, one stage, on a
   /// pulled sphere 6.4e-8 -> 2e-16, cow_twist 21 -> 16 at 1.2x). Where the SQP steps leave
-  /// the constraints (an error above 1: large random pulls) they give up after a few and the
-  /// path's own end is the result (bench/RESULTS.md). CV AMAP ends the same way where the
-  /// faces that move are all triangles (a pulled sphere's copies 2.4e-7 -> 2e-16 apart, spot
-  /// 20 -> 14 iterations); with polygons, where that phase gave up, at its path's end. false:
-  /// the path's end.
+  /// the constraints (an error above 1, or above 10 where they begin at 3e-2: large random pulls)
+  /// they give up after a few and the path's own end is the result (bench/RESULTS.md). CV AMAP ends
+  /// the same way where the faces that move are all triangles (a pulled sphere's copies 2.4e-7 ->
+  /// 2e-16 apart, spot 20 -> 14 iterations); with polygons, where that phase gave up, at its path's
+  /// end. false: the path's end.
   bool endAtConstrainedMinimiser = true;
   ProgressCallback progress;
 };

@@ -240,10 +240,10 @@ struct GaussNewtonOptions {
   /// proximal Schur complement J_C M^-1 J_C^T + 1e-4 I (exact at the KKT point, where the
   /// multipliers stop changing); the first step, any whose curved matrix is not definite and the
   /// step after such a one use the Gauss-Newton matrix (they converge linearly: the end needs a
-  /// stationary Lagrangian too). A step that takes the constraint error above 10^4 kktStart is
-  /// rejected and retried with more damping; three rejections, 120 steps or a stall give up: x
-  /// goes back to where the phase began and the path goes on as if it had not (its own end, bit
-  /// for bit). The state lives over resumed solves. Not with chord steps (previews).
+  /// stationary Lagrangian too). A step that takes the constraint error above 10^4 kktStart (at
+  /// most 10) is rejected and retried with more damping; three rejections, 120 steps or a stall
+  /// give up: x goes back to where the phase began and the path goes on as if it had not (its own
+  /// end, bit for bit). The state lives over resumed solves. Not with chord steps (previews).
   bool kktEndPoint = false;
   double kktStart = 1e-4;  ///< constraint error (L-infinity) where the SQP steps begin
   /// The SQP steps' energy weight, alpha^2 |J_F|^2 against |J_C|^2: small, so that the
