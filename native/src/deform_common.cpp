@@ -188,6 +188,16 @@ bool faceFrozen(const PolygonMesh& mesh, Index f, const VertexRoles& roles) {
   return true;
 }
 
+bool constrainedPolygon(const PolygonMesh& mesh, Index f, const VertexRoles& roles) {
+  return mesh.faceDegree(f) >= 4 && !faceFrozen(mesh, f, roles);
+}
+
+Index constrainedPolygons(const PolygonMesh& mesh, const VertexRoles& roles) {
+  Index count = 0;
+  for (Index f = 0; f < mesh.numFaces(); ++f) count += constrainedPolygon(mesh, f, roles);
+  return count;
+}
+
 }  // namespace moebius::detail
 
 namespace moebius::detail {

@@ -65,6 +65,10 @@ inline constexpr double kPinnedRoundOff = 1e-4;
 
 /// True when every vertex of face f is frozen, so the face takes no part in the solve.
 bool faceFrozen(const PolygonMesh& mesh, Index f, const VertexRoles& roles);
+/// Whether face f gets cross-ratio constraints: four or more corners, not all frozen.
+bool constrainedPolygon(const PolygonMesh& mesh, Index f, const VertexRoles& roles);
+/// The faces that get cross-ratio constraints (constrainedPolygon).
+Index constrainedPolygons(const PolygonMesh& mesh, const VertexRoles& roles);
 /// Shifts the iteration numbers a later stage reports by the iterations of the earlier ones.
 ProgressCallback offsetProgress(const ProgressCallback& progress, int offset);
 /// One report for two solves run one after the other: `later`'s outcome, both histories (later's

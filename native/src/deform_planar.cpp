@@ -296,8 +296,8 @@ std::vector<CrossRatioConstraints::Run> polygonRuns(const PolygonMesh& mesh,
                                                     const VertexRoles& roles) {
   std::vector<CrossRatioConstraints::Run> runs;
   for (Index f = 0; f < mesh.numFaces(); ++f) {
+    if (!constrainedPolygon(mesh, f, roles)) continue;
     const Index degree = mesh.faceDegree(f);
-    if (faceFrozen(mesh, f, roles)) continue;
     // A polygon has degree - 3 independent cross-ratios beyond its Möbius map.
     for (Index start = 0; start + 3 < degree; ++start) {
       CrossRatioConstraints::Run run;
@@ -469,7 +469,7 @@ class PlanarSession final : public SolveSession {
       exactProblem_ = makePlanarProblem(mesh_, z_, roles_, mode_, alphaInversion_, targets_);
       exact_ = std::make_unique<ConstrainedGaussNewton>(
           exactProblem_, exactSolverOptions(options, options.maxIterations,
-                                            !polygonRuns(mesh_, z_, roles_).empty()));
+                                            constrainedPolygons(mesh_, roles_) > 0));
     }
     if (resumeExact)
       return solveExact(stages_.exactIterate(), iterations, 0, true, progress, result);

@@ -647,11 +647,6 @@ class CircleCrossRatioConstraints final : public ResidualSet {
 // line search then cuts to 1/32 or less.
 constexpr double kConjugatorDamping = 1e-3;
 
-// Whether face f gets cross-ratio constraints in the ED system.
-bool constrainedPolygon(const PolygonMesh& mesh, Index f, const VertexRoles& roles) {
-  return mesh.faceDegree(f) >= 4 && !faceFrozen(mesh, f, roles);
-}
-
 // A face is circular when its rest cross-ratios from its frame corner are real to this fraction
 // of their size (generated circular meshes are to 1e-15; coordinates read from a file to about
 // 1e-7). The circle rows also fix the direction of vec cr in the frame, which a Möbius map
@@ -1092,9 +1087,7 @@ class SpaceSession final : public SolveSession {
         start_(start),
         relaxedNodes_(spaceNodes(mesh, SpaceSystem::EdgeDeviation, 0)) {
     // Faces that move: a small region of a big mesh previews as cheaply as a small mesh.
-    for (Index f = 0; f < mesh.numFaces(); ++f) {
-      polygons_ += mesh.faceDegree(f) > 3 && !faceFrozen(mesh, f, roles_);
-    }
+    polygons_ = constrainedPolygons(mesh, roles_);
     relaxedStart_ = startsRelaxed();
     startCold();
   }
@@ -1444,7 +1437,7 @@ class SpaceSession final : public SolveSession {
   Vector positions_;
   StageProgress stages_;
   std::vector<Vector3> start_;  // the caller's start shape (#V normalised, or empty: the rest)
-  Index polygons_ = 0;          // faces of four or more corners
+  Index polygons_ = 0;          // constrainedPolygons: faces of four or more corners that move
   bool solved_ = false;         // the first stage has run since the cold start
   // Relaxed previews: their problem, solver and iterate once the first runs, and its targets.
   SpaceNodes relaxedNodes_;  // the relaxed problem's (ED over the extended edges, no conjugator)
