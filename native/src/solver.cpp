@@ -223,6 +223,10 @@ struct ConstrainedGaussNewton::Impl {
     Vector multipliers;      // #numRows, the constraint rows' Lagrange multipliers
     Vector start;            // x where it began, and the path's weight there
     double startAlpha = 0.0;
+    double startConstraintError = 0.0;
+    // Where a solve stopped inside the phase whose iterate was farther from the constraints than
+    // the start: the caller got the start, and a resumed solve goes on from here (else empty).
+    Vector stoppedAt;
     bool startConverged = false;  // the path would have ended there
     double damping = 0.0;         // relative to the largest diagonal entry of the matrix
     int rejections = 0;
@@ -1263,12 +1267,15 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
   for (const auto& set : problem_.constraints) constrained = constrained || set->numBlocks() > 0;
   const double tolerance = options_.constraintTolerance;
 
-  double energy, energyLInf, constraintLInf, constraintSquares;
-  impl_->norms(x, energy, energyLInf, constraintLInf, constraintSquares);
   const bool tracking = options_.chordSteps && options_.trackingAlphaFloor > 0.0;
   // Tracked weights end the path elsewhere than alpha0's (5e-7 of the size on a circular quad
   // band): a solve that stops tracking (a drag's release) restarts the weight from the iterate.
   const bool resuming = resume && impl_->resumable && (tracking || !impl_->tracked);
+  auto& kkt = impl_->kkt;
+  if (resuming && kkt.active && kkt.stoppedAt.size() > 0 && x == kkt.start) x.swap(kkt.stoppedAt);
+  kkt.stoppedAt.resize(0);
+  double energy, energyLInf, constraintLInf, constraintSquares;
+  impl_->norms(x, energy, energyLInf, constraintLInf, constraintSquares);
   impl_->tracked = tracking;
   double alpha = resuming ? impl_->resumeAlpha : options_.alpha0;
   if (tracking && !resuming && impl_->trackable) {
@@ -1297,7 +1304,6 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
   double damping = resuming ? impl_->resumeDamping : 0.0;
   double previousStep = resuming ? impl_->resumeStep : std::numeric_limits<double>::infinity();
   auto& recent = impl_->recent;
-  auto& kkt = impl_->kkt;
   if (!resuming) {
     recent.clear();
     impl_->tailStep.resize(0);
@@ -1687,6 +1693,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
       kkt.active = true;
       kkt.start = x;
       kkt.startAlpha = std::max(alpha * options_.alphaDecay, options_.alphaMin);
+      kkt.startConstraintError = constraintLInf;
       kkt.startConverged = pathEnds;
       if (!goOn) break;
       continue;
@@ -1721,6 +1728,13 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     }
     if (constrained) alpha = std::max(alpha * decay, options_.alphaMin);
     if (!goOn) break;
+  }
+  if (kkt.active && !report.converged && constraintLInf > kkt.startConstraintError) {
+    // Stopped (budget, cancel) while the SQP steps are farther from the constraints than where
+    // they began: the start is the best iterate so far.
+    kkt.stoppedAt = x;
+    x = kkt.start;
+    impl_->norms(x, energy, energyLInf, constraintLInf, constraintSquares);
   }
   impl_->resumable = !report.converged && !report.factorizationFailed;
   impl_->trackable = !report.factorizationFailed;

@@ -512,11 +512,9 @@ TEST(DeformPlanarTest, ScaledInputGivesTheScaledResult) {
   }
 }
 
-// A pull whose SQP end phase leaves the constraints (error above 1): it gives up, and the
-// path goes on from where the phase began, to its own end bit for bit, a few iterations later.
-TEST(DeformPlanarTest, AnAbandonedEndPhaseLeavesThePathsEnd) {
-  const GeneratedMesh generated = disc(4);
-  const PolygonMesh mesh(generated.positions, generated.faces);
+// Five pins of a disc moved at random: the exact MC stage's SQP end phase leaves the
+// constraints (error above 1).
+std::vector<Pin> randomDiscPull(const GeneratedMesh& generated) {
   const Index pinned[] = {34, 53, 33, 8, 59};
   const double offsets[][2] = {{0.3, -0.2}, {-0.25, 0.35}, {0.1, 0.4}, {-0.4, -0.1}, {0.2, 0.3}};
   std::vector<Pin> pins;
@@ -526,6 +524,15 @@ TEST(DeformPlanarTest, AnAbandonedEndPhaseLeavesThePathsEnd) {
     target.y() += offsets[p][1];
     pins.push_back({pinned[p], target});
   }
+  return pins;
+}
+
+// The end phase of randomDiscPull gives up, and the path goes on from where the phase began,
+// to its own end bit for bit, a few iterations later.
+TEST(DeformPlanarTest, AnAbandonedEndPhaseLeavesThePathsEnd) {
+  const GeneratedMesh generated = disc(4);
+  const PolygonMesh mesh(generated.positions, generated.faces);
+  const std::vector<Pin> pins = randomDiscPull(generated);
   DeformOptions options = withMode(DeformMode::MetricConformal);
   const DeformResult ended = deform(mesh, pins, options);
   options.endAtConstrainedMinimiser = false;
@@ -535,6 +542,45 @@ TEST(DeformPlanarTest, AnAbandonedEndPhaseLeavesThePathsEnd) {
                           [](const IterationReport& it) { return it.kktAbandoned; }));
   EXPECT_GT(ended.iterations, path.iterations);
   EXPECT_EQ(ended.positions, path.positions);
+}
+
+// A budget that runs out while the end phase's steps are farther from the constraints than
+// where it began gives back where it began (the best iterate so far); the next call goes on
+// with the steps, to where one call without a budget ends, bit for bit.
+TEST(DeformPlanarTest, ABudgetEndingInAWanderingEndPhaseGivesBackItsStart) {
+  const GeneratedMesh generated = disc(4);
+  const PolygonMesh mesh(generated.positions, generated.faces);
+  const std::vector<Pin> pins = randomDiscPull(generated);
+  DeformOptions options = withMode(DeformMode::MetricConformal);
+  const DeformResult whole = deform(mesh, pins, options);
+  ASSERT_TRUE(whole.converged);
+  const auto& history = whole.history;
+  const auto first = std::find_if(history.begin(), history.end(),
+                                  [](const IterationReport& it) { return it.kkt; });
+  ASSERT_NE(first, history.end());
+  ASSERT_NE(first, history.begin());
+  const double startError = std::prev(first)->constraintLInf;
+  const auto wander = std::find_if(first, history.end(), [&](const IterationReport& it) {
+    return it.kkt && !it.kktAbandoned && it.constraintLInf > 10.0 * startError;
+  });
+  ASSERT_NE(wander, history.end());
+
+  options.maxIterations = std::prev(first)->iteration;
+  const DeformResult start = deform(mesh, pins, options);
+  Deformer deformer(mesh, pins, withMode(DeformMode::MetricConformal));
+  SolveBudget budget;
+  budget.maxIterations = wander->iteration;
+  const DeformResult stopped = deformer.solve(budget);
+  EXPECT_TRUE(stopped.budgetExhausted);
+  EXPECT_FALSE(stopped.converged);
+  EXPECT_EQ(stopped.positions, start.positions);
+  EXPECT_EQ(stopped.maxConstraintError, start.maxConstraintError);
+  EXPECT_GT(stopped.history.back().constraintLInf, 10.0 * stopped.maxConstraintError);
+
+  const DeformResult resumed = deformer.solve();
+  ASSERT_TRUE(resumed.converged);
+  EXPECT_EQ(stopped.iterations + resumed.iterations, whole.iterations);
+  EXPECT_EQ(resumed.positions, whole.positions);
 }
 
 TEST(DeformPlanarTest, IterationLimitAndCancelReportHonestly) {

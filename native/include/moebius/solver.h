@@ -243,7 +243,10 @@ struct GaussNewtonOptions {
   /// stationary Lagrangian too). A step that takes the constraint error above 10^4 kktStart (at
   /// most 10) is rejected and retried with more damping; three rejections, 120 steps or a stall
   /// give up: x goes back to where the phase began and the path goes on as if it had not (its own
-  /// end, bit for bit). The state lives over resumed solves. Not with chord steps (previews).
+  /// end, bit for bit). The state lives over resumed solves: one stopped (budget, cancel) while
+  /// the phase's iterate is farther from the constraints than its start leaves the start in x,
+  /// the best iterate so far, and resumed from that x the phase goes on from its own iterate.
+  /// Not with chord steps (previews).
   bool kktEndPoint = false;
   double kktStart = 1e-4;  ///< constraint error (L-infinity) where the SQP steps begin
   /// The SQP steps' energy weight, alpha^2 |J_F|^2 against |J_C|^2: small, so that the
