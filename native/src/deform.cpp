@@ -528,7 +528,8 @@ DeformResult Deformer::solve(const SolveBudget& budget) {
   const int iterations = budget.maxIterations > 0
                              ? std::min(budget.maxIterations, d.options.maxIterations)
                              : d.options.maxIterations;
-  // A time budget stops at the end of the iteration that passes it, keeping that iterate, or
+  // A time budget stops at the end of the iteration that passes it, keeping that iterate (in an
+  // end phase farther from the constraints than its start, that start: solver.h), or
   // before one that would pass it if it took as long as the last (a drag's update of two
   // iterations then stays within its frame when the first took most of it).
   bool outOfTime = false;

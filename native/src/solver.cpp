@@ -96,6 +96,10 @@ constexpr int kKktWanderSteps = 10;
 // and at 1e-9 the phase wandered there for 15 steps and gave up).
 constexpr double kKktRoundOff = 1e-13;
 constexpr double kKktStepTolerance = 1e-8;
+// Two curved steps in a row each below this fraction of the one before: the rate is quadratic,
+// and the next step would be about step^3 / previous^2; below round-off, the iterate is where
+// the phase would end one factorisation later (spot_pull ED MC: steps 1.1e-6, 3.7e-11 -> 4.5e-20).
+constexpr double kKktQuadraticRatio = 0.1;
 // Damping of a curved matrix that is not definite, relative to its largest diagonal entry.
 constexpr double kKktDampingStart = 1e-8;
 constexpr double kKktDampingEnd = 1e-4;
@@ -233,9 +237,11 @@ struct ConstrainedGaussNewton::Impl {
     // The last step's model: damped (or Gauss-Newton after curved ones), and the Lagrangian's
     // gradient at its start against the larger of its two parts (0 at a KKT point).
     bool damped = false;
+    bool newton = false;  // the last step's model was the curved one, undamped
     double stationarity = 0.0;
     double firstStep = 0.0;
     double previousStep = std::numeric_limits<double>::infinity();
+    bool previousQuadratic = false;  // the last accepted step was a quadratic-rate one
     int steps = 0;
     int acceptedSteps = 0;
     int slowSteps = 0;
@@ -1061,6 +1067,7 @@ bool ConstrainedGaussNewton::Impl::kktStep(const Vector& x, double shift, double
         std::max(gradient.lpNorm<Eigen::Infinity>(), (base - gradient).lpNorm<Eigen::Infinity>());
     kkt.stationarity = pull > 0.0 ? base.lpNorm<Eigen::Infinity>() / pull : 0.0;
     kkt.damped = kkt.damping > 0.0 || (curved && !usedCurvature);
+    kkt.newton = usedCurvature && kkt.damping == 0.0;
   }
   // With them the step is d(mu) = -M^-1 (g + J_C^T mu), and the model's multipliers solve
   // S mu = C - J_C M^-1 g for the Schur complement S = J_C M^-1 J_C^T. Conjugate gradients on
@@ -1311,6 +1318,14 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     kkt = {};
   }
   const bool kktAllowed = options_.kktEndPoint && !options_.chordSteps && constrained && hasEnergy;
+  if (kkt.active && !kktAllowed) {
+    // Resumed without the end phase (a preview, SolveBudget::exactStage false): the path goes on
+    // from where the phase began, which a later solve with it may begin again.
+    x = kkt.start;
+    impl_->norms(x, energy, energyLInf, constraintLInf, constraintSquares);
+    alpha = kkt.startAlpha;
+    kkt.active = false;
+  }
   // Completes `it` with the iterate's norms at energy weight `weight`, records it and asks
   // `progress` whether to go on.
   auto record = [&](IterationReport& it, double weight) {
@@ -1386,8 +1401,13 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
         const bool stationary = kkt.stationarity <= kKktStationarity;
         const bool stalled =
             dn >= 0.5 * kkt.previousStep && dn <= kKktStepTolerance * kkt.firstStep && stationary;
+        const double ratio = dn / kkt.previousStep;
+        const bool quadratic = kkt.newton && ratio <= kKktQuadraticRatio;
+        const bool nextBelowRoundOff =
+            quadratic && kkt.previousQuadratic && dn * ratio * ratio <= kKktRoundOff * size;
         converged = (!kkt.damped || stationary) && constraintLInf <= tolerance &&
-                    (dn <= kKktRoundOff * size || stalled);
+                    (dn <= kKktRoundOff * size || stalled || nextBelowRoundOff);
+        kkt.previousQuadratic = quadratic;
         kkt.slowSteps = dn > kKktSlowRatio * kkt.previousStep ? kkt.slowSteps + 1 : 0;
         kkt.stepsSinceShortest = dn < kkt.shortestStep ? 0 : kkt.stepsSinceShortest + 1;
         kkt.shortestStep = std::min(kkt.shortestStep, dn);

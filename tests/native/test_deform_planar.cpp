@@ -579,8 +579,15 @@ TEST(DeformPlanarTest, ABudgetEndingInAWanderingEndPhaseGivesBackItsStart) {
 
   const DeformResult resumed = deformer.solve();
   ASSERT_TRUE(resumed.converged);
-  EXPECT_EQ(stopped.iterations + resumed.iterations, whole.iterations);
+  ASSERT_EQ(stopped.iterations + resumed.iterations, whole.iterations);
   EXPECT_EQ(resumed.positions, whole.positions);
+  // The same steps, not only the same end (this phase gives up, which restores its start).
+  for (size_t k = 0; k < resumed.history.size(); ++k) {
+    const IterationReport& later = whole.history[k + stopped.iterations];
+    EXPECT_EQ(resumed.history[k].constraintLInf, later.constraintLInf) << k;
+    EXPECT_EQ(resumed.history[k].energy, later.energy) << k;
+    EXPECT_EQ(resumed.history[k].stepLInf, later.stepLInf) << k;
+  }
 }
 
 TEST(DeformPlanarTest, IterationLimitAndCancelReportHonestly) {

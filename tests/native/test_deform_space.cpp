@@ -506,11 +506,13 @@ TEST_P(SharedMetricConformalTest, EveryInteriorEdgeKeepsItsLengthCrossRatio) {
   EXPECT_LT(maxPinError(result.positions, pins), 1e-9 * mesh.boundingBoxDiagonal());
   EXPECT_GT(measures.quasiconformal.maxCoeff(), 1.01);  // a real deformation
   // It ends at the constrained minimiser by Newton steps on the Lagrangian: once the first
-  // steps have given the multipliers and the iterates are near the constraints (an error below
-  // 1e-4 before the step that precedes), each step is below a tenth of the one before (quadratic
-  // convergence) until round-off. Before the curvature dropped the penalty's own term C Hess C
-  // the curved matrices of spot's ED MC did not factorise and its steps fell by 0.65 to 0.8.
-  // ED's phase begins at 3e-2 (kEdgeKktStart), where its first steps on spot do not shrink yet.
+  // step (Gauss-Newton) has given the multipliers and the iterates are near the constraints (an
+  // error below 1e-4 before the step that precedes), each step from the third on is below a
+  // tenth of the one before (quadratic convergence) until round-off, which the phase's last step
+  // no longer reaches (it ends where the next would be below round-off). Before the curvature
+  // dropped the penalty's own term C Hess C the curved matrices of spot's ED MC did not factorise
+  // and its steps fell by 0.65 to 0.8. ED's phase begins at 3e-2 (kEdgeKktStart), where its first
+  // steps on spot do not shrink yet.
   std::vector<double> steps;
   // The first step taken from an iterate within 1e-4 of the constraints.
   size_t near = std::numeric_limits<size_t>::max();
@@ -526,7 +528,7 @@ TEST_P(SharedMetricConformalTest, EveryInteriorEdgeKeepsItsLengthCrossRatio) {
   // Round-off's floor relative to the first step from near the constraints: the phase's first
   // steps, 2e-2 away, are a hundred times longer on spot.
   int compared = 0;
-  for (size_t k = std::max<size_t>(3, near + 1); k < steps.size(); ++k) {
+  for (size_t k = std::max<size_t>(2, near + 1); k < steps.size(); ++k) {
     if (steps[k - 1] < 1e-8 * steps[near]) break;
     EXPECT_LT(steps[k], 0.1 * steps[k - 1]) << "end-phase step " << k;
     ++compared;

@@ -1,6 +1,7 @@
 // The persistent Deformer: warm starts, budgets, and equality with a cold deform().
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <chrono>
 #include <random>
 #include <string>
@@ -348,6 +349,102 @@ TEST(DeformerTest, BudgetedPolygonSolvesEndWhereAColdSolveEnds) {
     ASSERT_TRUE(stepped.converged);
     EXPECT_EQ(total, cold.iterations);
     EXPECT_EQ(maxDistance(stepped.positions, cold.positions), 0.0);
+  }
+}
+
+// A small sphere pulled at four vertices: both systems' MC end phases climb above the
+// constraint error they began at before they converge.
+std::vector<Pin> climbingPull(const PolygonMesh& mesh) {
+  const double offsets[4][3] = {{0.0079102904640018235, -0.39932183933392218, -0.3133897999392582},
+                                {-0.48172845899923411, 0.3139446338798757, 0.24651164674500636},
+                                {-0.12099737902532226, 0.33452153764731563, -0.18960187611408252},
+                                {0.47334892242036775, 0.36925783917510202, 0.56347102378932501}};
+  std::vector<Pin> pins;
+  for (int p = 0; p < 4; ++p) {
+    const Index v = p * mesh.numVertices() / 4 + 1;
+    const Vector3 offset(offsets[p][0], offsets[p][1], offsets[p][2]);
+    pins.push_back({v, mesh.positions().row(v).transpose() + 0.45 * offset});
+  }
+  return pins;
+}
+
+// Budgets that end where the end phase is farther from the constraints than where it began give
+// back that start; the next call goes on with the phase's own iterate, to the cold solve's
+// iterations and result bit for bit.
+TEST(DeformerTest, BudgetsInsideAClimbingEndPhaseEndWhereAColdSolveEnds) {
+  const GeneratedMesh sphere = uvSphere(6, 10);
+  const PolygonMesh mesh(sphere.positions, sphere.faces);
+  const std::vector<Pin> pins = climbingPull(mesh);
+  for (SpaceSystem system : {SpaceSystem::EdgeDeviation, SpaceSystem::CornerVariables}) {
+    SCOPED_TRACE(system == SpaceSystem::EdgeDeviation ? "ed" : "cv");
+    DeformOptions options;
+    options.mode = DeformMode::MetricConformal;
+    options.system = system;
+    const DeformResult cold = deform(mesh, pins, options);
+    ASSERT_TRUE(cold.converged);
+    ASSERT_TRUE(cold.history.back().kkt);
+    // (budget, the iteration where its phase began) for each climbing step.
+    std::vector<std::pair<int, int>> climbs;
+    int start = 0;
+    double startError = 0.0;
+    for (const IterationReport& it : cold.history) {
+      if (!it.kkt) {
+        start = it.iteration;
+        startError = it.constraintLInf;
+      } else if (!it.kktAbandoned && it.constraintLInf > startError) {
+        climbs.emplace_back(it.iteration, start);
+      }
+    }
+    ASSERT_FALSE(climbs.empty());
+    for (const auto& [budget, phaseStart] : climbs) {
+      SCOPED_TRACE(budget);
+      SolveBudget first;
+      first.maxIterations = phaseStart;
+      const DeformResult atStart = Deformer(mesh, pins, options).solve(first);
+      Deformer deformer(mesh, pins, options);
+      first.maxIterations = budget;
+      const DeformResult stopped = deformer.solve(first);
+      ASSERT_FALSE(stopped.converged);
+      EXPECT_EQ(stopped.positions, atStart.positions);
+      const DeformResult resumed = deformer.solve();
+      ASSERT_TRUE(resumed.converged);
+      EXPECT_EQ(stopped.iterations + resumed.iterations, cold.iterations);
+      EXPECT_EQ(resumed.positions, cold.positions);
+    }
+  }
+}
+
+// A preview after a budget that stopped inside CV's end phase (SolveBudget::exactStage false)
+// takes path steps from where the phase began, not SQP steps; the next full solve converges.
+TEST(DeformerTest, APreviewAfterAStopInsideTheEndPhaseTakesNoSqpSteps) {
+  const GeneratedMesh sphere = uvSphere(6, 10);
+  const PolygonMesh mesh(sphere.positions, sphere.faces);
+  const std::vector<Pin> pins = climbingPull(mesh);
+  DeformOptions options;
+  options.mode = DeformMode::MetricConformal;
+  options.system = SpaceSystem::CornerVariables;
+  const DeformResult cold = deform(mesh, pins, options);
+  ASSERT_TRUE(cold.converged);
+  const auto firstSqp = std::find_if(cold.history.begin(), cold.history.end(),
+                                     [](const IterationReport& it) { return it.kkt; });
+  ASSERT_NE(firstSqp, cold.history.end());
+  for (bool chord : {false, true}) {
+    SCOPED_TRACE(chord ? "chord steps" : "full steps");
+    Deformer deformer(mesh, pins, options);
+    SolveBudget budget;
+    budget.maxIterations = firstSqp->iteration + 1;
+    ASSERT_TRUE(deformer.solve(budget).history.back().kkt);
+    SolveBudget preview;
+    preview.exactStage = false;
+    preview.chordSteps = chord;
+    preview.maxIterations = 3;
+    const DeformResult previewed = deformer.solve(preview);
+    EXPECT_TRUE(std::none_of(previewed.history.begin(), previewed.history.end(),
+                             [](const IterationReport& it) { return it.kkt; }));
+    const DeformResult released = deformer.solve();
+    ASSERT_TRUE(released.converged);
+    EXPECT_LE(released.maxConstraintError, options.tolerance);
+    EXPECT_LT(maxDistance(released.positions, cold.positions), 1e-8 * sizeOf(cold.positions));
   }
 }
 

@@ -130,6 +130,9 @@ struct DeformResult {
   double maxPinError = 0.0;         ///< hard pins, in the input's units
   double maxSoftPinError = 0.0;     ///< largest distance of a soft pin to its target
   double rmsSoftPinError = 0.0;     ///< root mean square of the soft pins' distances
+  /// Every iteration of every stage. A budget that stopped inside an exact stage's end phase,
+  /// farther from the constraints than where the phase began, returns that start: the last
+  /// entry is then the phase's iterate, and maxConstraintError the start's.
   std::vector<IterationReport> history;
 };
 

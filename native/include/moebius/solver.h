@@ -240,13 +240,16 @@ struct GaussNewtonOptions {
   /// proximal Schur complement J_C M^-1 J_C^T + 1e-4 I (exact at the KKT point, where the
   /// multipliers stop changing); the first step, any whose curved matrix is not definite and the
   /// step after such a one use the Gauss-Newton matrix (they converge linearly: the end needs a
-  /// stationary Lagrangian too). A step that takes the constraint error above 10^4 kktStart (at
-  /// most 10) is rejected and retried with more damping; three rejections, 120 steps or a stall
-  /// give up: x goes back to where the phase began and the path goes on as if it had not (its own
-  /// end, bit for bit). The state lives over resumed solves: one stopped (budget, cancel) while
-  /// the phase's iterate is farther from the constraints than its start leaves the start in x,
-  /// the best iterate so far, and resumed from that x the phase goes on from its own iterate.
-  /// Not with chord steps (previews).
+  /// stationary Lagrangian too). The phase ends at a step below round-off or, after two curved
+  /// steps each below a tenth of the one before, where the next (about step^3 / previous^2) would
+  /// be below round-off: one factorisation sooner. A step that takes the constraint error above
+  /// 10^4 kktStart (at most 10) is rejected and retried with more damping; three rejections, 120
+  /// steps or a stall give up: x goes back to where the phase began and the path goes on as if it
+  /// had not (its own end, bit for bit). The state lives over resumed solves: one stopped (budget,
+  /// cancel) while the phase's iterate is farther from the constraints than its start leaves the
+  /// start in x, the best iterate so far, and resumed from that x the phase goes on from its own
+  /// iterate. Not with chord steps (previews): a solve resumed with them, or with kktEndPoint
+  /// false, goes on with the path from where the phase began.
   bool kktEndPoint = false;
   double kktStart = 1e-4;  ///< constraint error (L-infinity) where the SQP steps begin
   /// The SQP steps' energy weight, alpha^2 |J_F|^2 against |J_C|^2: small, so that the
