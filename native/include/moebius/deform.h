@@ -87,9 +87,9 @@ struct DeformOptions {
   /// CV's one stage) instead of where the falling energy weight freezes it: the same result, to
   /// round-off, at any scale of the input and from any start (spot_pull ED MC: 2.9e-6 ->
   /// 1.7e-15 of the size between the copies scaled by 1e-6 and 1e6), at the energy's
-  /// constrained minimum, in fewer iterations (spot 32 -> 21, cow_twist 32 -> 23; woody MC
-  /// 36 -> 23 to a third of the path's energy, woody IAP 36 -> 21; CV MC, one stage, on a
-  /// pulled sphere 6.4e-8 -> 2e-16, cow_twist 21 -> 16 at 1.2x). Where the SQP steps leave
+  /// constrained minimum, in fewer iterations (spot 32 -> 20, cow_twist 32 -> 22; woody MC
+  /// 36 -> 19 to a third of the path's energy, woody IAP 36 -> 19; CV MC, one stage, on a
+  /// pulled sphere 6.4e-8 -> 2e-16, cow_twist 21 -> 14). Where the SQP steps leave
   /// the constraints (an error above 1, or above 10 where they begin at 3e-2: large random pulls)
   /// they give up after a few and the path's own end is the result (bench/RESULTS.md). CV AMAP ends
   /// the same way where the faces that move are all triangles (a pulled sphere's copies 2.4e-7 ->
