@@ -1709,7 +1709,9 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
          (constrained && alpha <= kFrozenEnergyWeight * options_.beta));
     if (kktAllowed && !kkt.abandoned && accepted && constraintLInf <= options_.kktStart) {
       // Near enough the constraints for the SQP steps: they take over from the next iteration,
-      // and an abandoned phase gives back this iterate with the path's next weight.
+      // and an abandoned phase gives back this iterate with the path's next weight. A phase
+      // begins afresh: one that a solve without it left (below) keeps no steps or multipliers.
+      kkt = {};
       kkt.active = true;
       kkt.start = x;
       kkt.startAlpha = std::max(alpha * options_.alphaDecay, options_.alphaMin);

@@ -428,23 +428,27 @@ TEST(DeformerTest, APreviewAfterAStopInsideTheEndPhaseTakesNoSqpSteps) {
   const auto firstSqp = std::find_if(cold.history.begin(), cold.history.end(),
                                      [](const IterationReport& it) { return it.kkt; });
   ASSERT_NE(firstSqp, cold.history.end());
-  for (bool chord : {false, true}) {
-    SCOPED_TRACE(chord ? "chord steps" : "full steps");
-    Deformer deformer(mesh, pins, options);
-    SolveBudget budget;
-    budget.maxIterations = firstSqp->iteration + 1;
-    ASSERT_TRUE(deformer.solve(budget).history.back().kkt);
-    SolveBudget preview;
-    preview.exactStage = false;
-    preview.chordSteps = chord;
-    preview.maxIterations = 3;
-    const DeformResult previewed = deformer.solve(preview);
-    EXPECT_TRUE(std::none_of(previewed.history.begin(), previewed.history.end(),
-                             [](const IterationReport& it) { return it.kkt; }));
-    const DeformResult released = deformer.solve();
-    ASSERT_TRUE(released.converged);
-    EXPECT_LE(released.maxConstraintError, options.tolerance);
-    EXPECT_LT(maxDistance(released.positions, cold.positions), 1e-8 * sizeOf(cold.positions));
+  // Later stops too: a phase begun again after the preview must not inherit the first one's
+  // steps (their shortest step made it give up as wandering, 5.6e-2 of the size from cold).
+  for (int into : {1, 4, 8}) {
+    for (bool chord : {false, true}) {
+      SCOPED_TRACE(std::to_string(into) + (chord ? " chord steps" : " full steps"));
+      Deformer deformer(mesh, pins, options);
+      SolveBudget budget;
+      budget.maxIterations = firstSqp->iteration + into;
+      ASSERT_TRUE(deformer.solve(budget).history.back().kkt);
+      SolveBudget preview;
+      preview.exactStage = false;
+      preview.chordSteps = chord;
+      preview.maxIterations = 3;
+      const DeformResult previewed = deformer.solve(preview);
+      EXPECT_TRUE(std::none_of(previewed.history.begin(), previewed.history.end(),
+                               [](const IterationReport& it) { return it.kkt; }));
+      const DeformResult released = deformer.solve();
+      ASSERT_TRUE(released.converged);
+      EXPECT_LE(released.maxConstraintError, options.tolerance);
+      EXPECT_LT(maxDistance(released.positions, cold.positions), 1e-8 * sizeOf(cold.positions));
+    }
   }
 }
 
