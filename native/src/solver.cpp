@@ -1710,7 +1710,8 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     if (kktAllowed && !kkt.abandoned && accepted && constraintLInf <= options_.kktStart) {
       // Near enough the constraints for the SQP steps: they take over from the next iteration,
       // and an abandoned phase gives back this iterate with the path's next weight. A phase
-      // begins afresh: one that a solve without it left (below) keeps no steps or multipliers.
+      // begins afresh: one that a solve without it left (kktAllowed false) keeps no steps or
+      // multipliers.
       kkt = {};
       kkt.active = true;
       kkt.start = x;
