@@ -1318,14 +1318,20 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     kkt = {};
   }
   const bool kktAllowed = options_.kktEndPoint && !options_.chordSteps && constrained && hasEnergy;
-  if (kkt.active && !kktAllowed) {
-    // Resumed without the end phase (a preview, SolveBudget::exactStage false): the path goes on
-    // from where the phase began, which a later solve with it may begin again.
+  // x back where the end phase began, with its norms.
+  auto toPhaseStart = [&] {
     x = kkt.start;
     impl_->norms(x, energy, energyLInf, constraintLInf, constraintSquares);
+  };
+  // As if the phase had never begun: the path's state is as it left it there.
+  auto leavePhase = [&] {
+    toPhaseStart();
     alpha = kkt.startAlpha;
     kkt.active = false;
-  }
+  };
+  // Resumed without the end phase (a preview, SolveBudget::exactStage false): the path goes on
+  // from where the phase began, which a later solve with it may begin again.
+  if (kkt.active && !kktAllowed) leavePhase();
   // Completes `it` with the iterate's norms at energy weight `weight`, records it and asks
   // `progress` whether to go on.
   auto record = [&](IterationReport& it, double weight) {
@@ -1417,11 +1423,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
                            kkt.stepsSinceShortest >= kKktWanderSteps || kkt.steps >= kKktSteps);
       }
       if (abandon) {
-        // As if the phase had never begun: the path's state is as it left it.
-        x = kkt.start;
-        impl_->norms(x, energy, energyLInf, constraintLInf, constraintSquares);
-        alpha = kkt.startAlpha;
-        kkt.active = false;
+        leavePhase();
         kkt.abandoned = true;
         it.kktAbandoned = true;
         converged = kkt.startConverged;
@@ -1756,8 +1758,7 @@ SolveReport ConstrainedGaussNewton::solve(Vector& x, const ProgressCallback& pro
     // Stopped (budget, cancel) while the SQP steps are farther from the constraints than where
     // they began: the start is the best iterate so far.
     kkt.stoppedAt = x;
-    x = kkt.start;
-    impl_->norms(x, energy, energyLInf, constraintLInf, constraintSquares);
+    toPhaseStart();
   }
   impl_->resumable = !report.converged && !report.factorizationFailed;
   impl_->trackable = !report.factorizationFailed;
